@@ -1,0 +1,199 @@
+"""BodyModel: validated, read-only arrays of a body model and its forward pass.
+
+Construct models through :func:`posecli.load_model` or
+:func:`posecli.formats.native.model_from_arrays`, which validate every array; the constructor
+itself only derives the cached quantities.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from types import MappingProxyType
+from typing import Any
+
+import numpy as np
+
+from .blendshapes import blend, pose_feature
+from .errors import PosecliError
+from .kinematics import forward_kinematics, skinning_transforms, to_homogeneous, tree_levels
+from .rotations import rotvec_to_matrix
+from .skinning import linear_blend_skinning
+
+__all__ = ["BodyModel", "ModelOutput"]
+
+
+@dataclass(frozen=True)
+class ModelOutput:
+    """Result of :meth:`BodyModel.forward`; batch dimensions ``...`` as given to it.
+
+    vertices : (..., V, 3) posed mesh, metres;  joints : (..., J, 3) posed joint positions
+    transforms : (..., J, 4, 4) world transform of each joint frame (rotation and position),
+    translation included
+    """
+
+    vertices: np.ndarray
+    joints: np.ndarray
+    transforms: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class BodyModel:
+    """A parametric body: template, blend shapes, regressor, weights and kinematic tree.
+
+    v_template : (V, 3) rest mesh, metres;  faces : (F, 3) int vertex indices
+    weights : (V, J) skinning weights, rows sum to 1;  parents : (J,) int, -1 for the root
+    J_regressor : (J, V) rest joints from the shaped mesh;  shapedirs : (V, 3, S)
+    posedirs : (V, 3, P) pose correctives with P = 9 (J - 1), or P = 0 for none
+    joint_names : J names;  shape_names : S names;  metadata : free-form, JSON-compatible
+    """
+
+    v_template: np.ndarray
+    faces: np.ndarray
+    weights: np.ndarray
+    parents: np.ndarray
+    J_regressor: np.ndarray
+    shapedirs: np.ndarray
+    posedirs: np.ndarray
+    joint_names: tuple[str, ...]
+    shape_names: tuple[str, ...]
+    name: str = "model"
+    metadata: Any = field(default_factory=dict)
+    # Derived once: depth levels of the tree and the regressor folded into the shape space,
+    # J(betas) = J_regressor @ (v_template + shapedirs . betas) = J_template + J_shapedirs . betas.
+    levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
+    J_template: np.ndarray = field(init=False, repr=False)
+    J_shapedirs: np.ndarray = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        put(self, "metadata", MappingProxyType(dict(self.metadata)))
+        put(self, "levels", tree_levels(self.parents))
+        put(self, "J_template", self.J_regressor @ self.v_template)
+        # J_shapedirs[j, c, s] = sum_v J_regressor[j, v] shapedirs[v, c, s]
+        v, c, s = self.shapedirs.shape
+        folded = self.J_regressor @ self.shapedirs.reshape(v, c * s)
+        put(self, "J_shapedirs", folded.reshape(-1, c, s))
+        for name in ("v_template", "faces", "weights", "parents", "J_regressor", "shapedirs",
+                     "posedirs", "J_template", "J_shapedirs"):
+            getattr(self, name).flags.writeable = False
+
+    # Sizes -------------------------------------------------------------------------------
+    @property
+    def dtype(self) -> np.dtype:
+        return self.v_template.dtype
+
+    @property
+    def num_vertices(self) -> int:
+        return self.v_template.shape[0]
+
+    @property
+    def num_faces(self) -> int:
+        return self.faces.shape[0]
+
+    @property
+    def num_joints(self) -> int:
+        return self.parents.shape[0]
+
+    @property
+    def num_betas(self) -> int:
+        return self.shapedirs.shape[2]
+
+    @property
+    def num_pose_correctives(self) -> int:
+        return self.posedirs.shape[2]
+
+    def astype(self, dtype: Any) -> BodyModel:
+        """The same model with its float arrays in ``dtype``."""
+        dtype = np.dtype(dtype)
+        if dtype == self.dtype:
+            return self
+        cast = {n: getattr(self, n).astype(dtype) for n in
+                ("v_template", "weights", "J_regressor", "shapedirs", "posedirs")}
+        return BodyModel(faces=self.faces, parents=self.parents, joint_names=self.joint_names,
+                         shape_names=self.shape_names, name=self.name,
+                         metadata=dict(self.metadata), **cast)
+
+    # Inputs ------------------------------------------------------------------------------
+    def pad_betas(self, betas: Any) -> np.ndarray:
+        """Betas ``(..., S')`` with ``S' <= S`` zero-padded to ``(..., S)`` in the model dtype."""
+        b = np.asarray(betas, dtype=self.dtype)
+        if b.ndim == 0:
+            raise PosecliError(f"betas: expected an array (..., <= {self.num_betas}), found a "
+                               "scalar")
+        if b.shape[-1] > self.num_betas:
+            raise PosecliError(f"betas: the model has {self.num_betas} shape parameters, found "
+                               f"{b.shape[-1]} values")
+        if b.shape[-1] < self.num_betas:
+            pad = [(0, 0)] * (b.ndim - 1) + [(0, self.num_betas - b.shape[-1])]
+            b = np.pad(b, pad)
+        return b
+
+    def pose_to_matrices(self, pose: Any) -> np.ndarray:
+        """Joint rotations from ``(..., J, 3)`` axis-angle, a flat ``(..., 3 J)`` pose vector or
+        ``(..., J, 3, 3)`` matrices (chosen when the last three dimensions are ``(J, 3, 3)``)."""
+        p = np.asarray(pose, dtype=self.dtype)
+        j = self.num_joints
+        if p.ndim >= 3 and p.shape[-3:] == (j, 3, 3):
+            return p
+        if p.ndim >= 2 and p.shape[-2:] == (j, 3):
+            return rotvec_to_matrix(p)
+        if p.ndim >= 1 and j > 1 and p.shape[-1] == 3 * j:
+            return rotvec_to_matrix(p.reshape(p.shape[:-1] + (j, 3)))
+        raise PosecliError(f"pose: expected (..., {j}, 3) axis-angle, (..., {3 * j}) or "
+                           f"(..., {j}, 3, 3) matrices, found shape {p.shape}")
+
+    # Pipeline ----------------------------------------------------------------------------
+    def shape(self, betas: Any = None) -> tuple[np.ndarray, np.ndarray]:
+        """Shaped rest mesh and its regressed joints.
+
+        betas : (..., <= S) or None  ->  (v_shaped (..., V, 3), joints (..., J, 3))
+        """
+        b = self.pad_betas(np.zeros(self.num_betas) if betas is None else betas)
+        return blend(self.v_template, self.shapedirs, b), blend(self.J_template,
+                                                                self.J_shapedirs, b)
+
+    def forward(self, pose: Any = None, betas: Any = None, transl: Any = None) -> ModelOutput:
+        """Pose the model: shape blend shapes, joint regression, pose correctives, forward
+        kinematics, linear blend skinning, then translation.
+
+        pose : (..., J, 3) axis-angle radians, (..., 3 J), or (..., J, 3, 3); None is the rest pose
+        betas : (..., <= S) shape coefficients, zero-padded;  transl : (..., 3) metres
+        Batch dimensions broadcast; unbatched inputs give unbatched outputs.
+        """
+        eye = np.eye(3, dtype=self.dtype)
+        rot = (np.broadcast_to(eye, (self.num_joints, 3, 3)) if pose is None
+               else self.pose_to_matrices(pose))
+        b = self.pad_betas(np.zeros(self.num_betas) if betas is None else betas)
+        t = np.zeros(3, dtype=self.dtype) if transl is None else np.asarray(transl, self.dtype)
+        if t.ndim == 0 or t.shape[-1] != 3:
+            raise PosecliError(f"transl: expected shape (..., 3), found {t.shape}")
+        batch = np.broadcast_shapes(rot.shape[:-3], b.shape[:-1], t.shape[:-1])
+
+        v_shaped = blend(self.v_template, self.shapedirs, b)
+        rest_joints = blend(self.J_template, self.J_shapedirs, b)
+        v_posed = (blend(v_shaped, self.posedirs, pose_feature(rot))
+                   if self.num_pose_correctives else v_shaped)
+        world_r, world_t = forward_kinematics(rot, rest_joints, self.parents, self.levels)
+        a = skinning_transforms(world_r, world_t, np.broadcast_to(rest_joints,
+                                                                  batch + rest_joints.shape[-2:]))
+        vertices = linear_blend_skinning(self.weights, a, v_posed)
+        tv = t[..., None, :]
+        vertices = np.broadcast_to(vertices + tv, batch + vertices.shape[-2:])
+        joints = np.broadcast_to(world_t + tv, batch + world_t.shape[-2:])
+        transforms = to_homogeneous(world_r, world_t + tv)
+        return ModelOutput(vertices=np.ascontiguousarray(vertices),
+                           joints=np.ascontiguousarray(joints),
+                           transforms=np.broadcast_to(transforms, batch + transforms.shape[-3:]))
+
+    def describe(self) -> dict[str, Any]:
+        """Counts and metadata, as ``posecli info`` shows them."""
+        return {
+            "name": self.name,
+            "vertices": self.num_vertices,
+            "faces": self.num_faces,
+            "joints": self.num_joints,
+            "betas": self.num_betas,
+            "pose_correctives": self.num_pose_correctives,
+            "dtype": str(self.dtype),
+            **{k: v for k, v in self.metadata.items() if k not in ("source",)},
+        }
