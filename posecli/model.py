@@ -45,6 +45,7 @@ class BodyModel:
     J_regressor : (J, V) rest joints from the shaped mesh;  shapedirs : (V, 3, S)
     posedirs : (V, 3, P) pose correctives with P = 9 (J - 1), or P = 0 for none
     joint_names : J names;  shape_names : S names;  metadata : free-form, JSON-compatible
+    extras : further named arrays a model family carries (hand PCA, landmarks ...), read-only
     """
 
     v_template: np.ndarray
@@ -58,6 +59,7 @@ class BodyModel:
     shape_names: tuple[str, ...]
     name: str = "model"
     metadata: Any = field(default_factory=dict)
+    extras: Any = field(default_factory=dict)
     # Derived once: depth levels of the tree and the regressor folded into the shape space,
     # J(betas) = J_regressor @ (v_template + shapedirs . betas) = J_template + J_shapedirs . betas.
     levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
@@ -67,6 +69,9 @@ class BodyModel:
     def __post_init__(self) -> None:
         put = object.__setattr__
         put(self, "metadata", MappingProxyType(dict(self.metadata)))
+        put(self, "extras", MappingProxyType(dict(self.extras)))
+        for array in self.extras.values():
+            array.flags.writeable = False
         put(self, "levels", tree_levels(self.parents))
         put(self, "J_template", self.J_regressor @ self.v_template)
         # J_shapedirs[j, c, s] = sum_v J_regressor[j, v] shapedirs[v, c, s]
@@ -111,7 +116,7 @@ class BodyModel:
                 ("v_template", "weights", "J_regressor", "shapedirs", "posedirs")}
         return BodyModel(faces=self.faces, parents=self.parents, joint_names=self.joint_names,
                          shape_names=self.shape_names, name=self.name,
-                         metadata=dict(self.metadata), **cast)
+                         metadata=dict(self.metadata), extras=dict(self.extras), **cast)
 
     # Inputs ------------------------------------------------------------------------------
     def pad_betas(self, betas: Any) -> np.ndarray:

@@ -39,7 +39,8 @@ def _load(name: str, dtype: str) -> BodyModel:
 def _fields(model: BodyModel) -> dict[str, Any]:
     return {n: getattr(model, n) for n in ("v_template", "faces", "weights", "parents",
                                             "J_regressor", "shapedirs", "posedirs",
-                                            "joint_names", "shape_names", "metadata")}
+                                            "joint_names", "shape_names", "metadata",
+                                            "extras")}
 
 
 def load(name: str, *, dtype: Any = np.float32) -> BodyModel:

@@ -1,0 +1,30 @@
+"""Wavefront OBJ writer, formatted with numpy (no generic exporter on the hot path)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .mesh import Mesh
+
+
+def _rows(prefix: str, fmt: str, array: np.ndarray) -> bytes:
+    if len(array) == 0:
+        return b""
+    line = prefix + " " + " ".join([fmt] * array.shape[1]) + "\n"
+    return ((line * len(array)) % tuple(array.ravel().tolist())).encode("ascii")
+
+
+def export_obj(mesh: Mesh, *, normals: bool = False, **_: object) -> bytes:
+    """OBJ text: ``v`` lines with 9 significant digits (float32 round-trips exactly), optional
+    ``vn`` lines, then 1-based ``f`` lines (``f a//a ...`` when normals are written)."""
+    header = b"# posecli\n"
+    v = _rows("v", "%.9g", np.asarray(mesh.vertices, dtype=np.float32).astype(np.float64))
+    faces = np.asarray(mesh.faces, dtype=np.int64) + 1
+    if not normals:
+        return header + v + _rows("f", "%d", faces)
+    n = _rows("vn", "%.6f", mesh.with_normals().normals.astype(np.float64))
+    doubled = np.repeat(faces, 2, axis=1)
+    return header + v + n + _rows("f", "%d//%d", doubled)
+
+
+EXPORTERS = {"obj": export_obj}
