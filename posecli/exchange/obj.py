@@ -10,7 +10,8 @@ from .mesh import Mesh
 def _rows(prefix: str, fmt: str, array: np.ndarray) -> bytes:
     if len(array) == 0:
         return b""
-    line = prefix + " " + " ".join([fmt] * array.shape[1]) + "\n"
+    per_row = array.shape[1] // fmt.count("%")
+    line = prefix + " " + " ".join([fmt] * per_row) + "\n"
     return ((line * len(array)) % tuple(array.ravel().tolist())).encode("ascii")
 
 
