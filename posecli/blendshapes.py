@@ -8,7 +8,8 @@ __all__ = ["blend", "pose_feature"]
 
 
 def blend(base: np.ndarray, dirs: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
-    """``base + dirs . coeffs``: ``out[..., v, c] = base[v, c] + sum_k dirs[v, c, k] coeffs[..., k]``.
+    """``base + dirs . coeffs``, that is
+    ``out[..., v, c] = base[v, c] + sum_k dirs[v, c, k] coeffs[..., k]``.
 
     Used for shape blend shapes (dirs ``(V, 3, S)``, betas), pose correctives (``(V, 3, P)``, the
     pose feature) and the folded joint regression (``(J, 3, S)``).

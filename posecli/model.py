@@ -77,7 +77,7 @@ class BodyModel:
         # J_shapedirs[j, c, s] = sum_v J_regressor[j, v] shapedirs[v, c, s]
         v, c, s = self.shapedirs.shape
         folded = self.J_regressor @ self.shapedirs.reshape(v, c * s)
-        put(self, "J_shapedirs", folded.reshape(-1, c, s))
+        put(self, "J_shapedirs", folded.reshape(self.J_regressor.shape[0], c, s))
         for name in ("v_template", "faces", "weights", "parents", "J_regressor", "shapedirs",
                      "posedirs", "J_template", "J_shapedirs"):
             getattr(self, name).flags.writeable = False

@@ -7,8 +7,8 @@ Conventions (stated once, true everywhere in posecli):
 - quaternions are Hamilton quaternions stored scalar-last ``(x, y, z, w)``, like
   ``scipy.spatial.transform.Rotation``; ``scalar_first=True`` reads or writes ``(w, x, y, z)``;
 - Euler orders follow scipy: upper-case letters are intrinsic axes (``"XYZ"`` means
-  ``R = Rx(a) @ Ry(b) @ Rz(c)``), lower-case extrinsic (``"xyz"`` means ``R = Rz(c) @ Ry(b) @ Rx(a)``),
-  angles listed in the order of the letters.
+  ``R = Rx(a) @ Ry(b) @ Rz(c)``), lower-case extrinsic (``"xyz"`` means
+  ``R = Rz(c) @ Ry(b) @ Rx(a)``), angles listed in the order of the letters.
 
 Kernels trust their inputs: shape checks happen at the edges (``spec.py``, ``model.py``).
 """

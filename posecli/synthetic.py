@@ -180,7 +180,9 @@ def random_model_arrays(
         regressor[j, idx] = rng.random(len(idx)) + 0.1
     regressor /= regressor.sum(axis=1, keepdims=True)
     n_faces = faces if faces is not None else max(1, 2 * num_vertices - 4)
-    f = rng.integers(0, num_vertices, size=(n_faces, 3)).astype(np.int32)
+    # Every vertex in some face (readers drop unreferenced vertices), in a random order.
+    corners = np.arange(3 * n_faces) % num_vertices
+    f = rng.permutation(corners).reshape(n_faces, 3).astype(np.int32)
     arrays = {
         "v_template": v_template, "f": f, "weights": w, "parents": parents,
         "J_regressor": regressor,

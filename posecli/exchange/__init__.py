@@ -19,3 +19,25 @@ MULTI_FILE: dict = {}
 FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE}))
 
 __all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "Mesh"]
+
+
+def format_of(path: str, explicit: str | None = None) -> str:
+    """The format named by ``explicit`` or by the extension of ``path``."""
+    from ..errors import PosecliError
+
+    if explicit:
+        return explicit.lower()
+    suffix = path.rsplit(".", 1)[-1].lower() if "." in path.rsplit("/", 1)[-1] else ""
+    if suffix not in FORMATS:
+        found = f"'.{suffix}'" if suffix else "no extension"
+        raise PosecliError(f"{path}: unknown output format: expected an extension among "
+                           f"{', '.join('.' + f for f in FORMATS)}, found {found}")
+    return suffix
+
+
+def serialize(mesh: Mesh, fmt: str, name: str, **options) -> dict[str, bytes]:
+    """``{file name: bytes}`` of ``mesh`` in ``fmt``; ``name`` is the main file's name."""
+    if fmt in MULTI_FILE:
+        stem = name.rsplit(".", 1)[0] if name.lower().endswith("." + fmt) else name
+        return MULTI_FILE[fmt](mesh, name=stem, **options)
+    return {name: EXPORTERS[fmt](mesh, **options)}

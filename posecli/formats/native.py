@@ -99,7 +99,7 @@ class _Checker:
         if value.dtype.kind not in allowed:
             raise self.fail(key, f"expected a {kind} array, found dtype {value.dtype}")
         if value.ndim != len(shape) or any(s is not None and s != n
-                                           for s, n in zip(shape, value.shape)):
+                                           for s, n in zip(shape, value.shape, strict=True)):
             want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
             raise self.fail(key, f"expected shape {want}, found {value.shape}")
         if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
@@ -216,7 +216,7 @@ def model_from_arrays(
     return BodyModel(
         v_template=np.ascontiguousarray(v_template, dtype=dtype),
         faces=np.ascontiguousarray(faces, dtype=np.int64),
-        weights=np.ascontiguousarray(weights / sums[:, None], dtype=dtype),
+        weights=np.ascontiguousarray(weights, dtype=dtype),  # as stored, like the reference
         parents=parents,
         J_regressor=np.ascontiguousarray(regressor, dtype=dtype),
         shapedirs=np.ascontiguousarray(shapedirs, dtype=dtype),
@@ -252,7 +252,8 @@ def _metadata(check: _Checker) -> dict[str, Any]:
 
 
 def model_to_arrays(model: BodyModel) -> dict[str, np.ndarray]:
-    """The native NPZ arrays of ``model`` (lossless round trip through :func:`model_from_arrays`)."""
+    """The native NPZ arrays of ``model`` (a lossless round trip through
+    :func:`model_from_arrays`)."""
     return {
         "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
         "v_template": model.v_template,

@@ -1,0 +1,39 @@
+"""Writers for named points (posed joints, keypoints): JSON, NPY and CSV."""
+
+from __future__ import annotations
+
+import io
+import json
+from collections.abc import Sequence
+
+import numpy as np
+
+
+def export_points(names: Sequence[str], points: np.ndarray, fmt: str) -> bytes:
+    """names : K names;  points : (K, 3) float, metres  ->  file bytes in ``fmt``.
+
+    ``json``: ``{"units": "m", "points": {name: [x, y, z], ...}}`` in order;
+    ``npy``: a structured array with fields ``name`` (str) and ``position`` ((3,) float32),
+    readable with ``np.load(path)`` (no pickle); ``csv``: ``name,x,y,z`` lines under a header.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if fmt == "json":
+        rows = [f"  {json.dumps(n)}: [{p[0]:.9g}, {p[1]:.9g}, {p[2]:.9g}]"
+                for n, p in zip(names, pts, strict=True)]
+        return ('{"units": "m", "points": {\n' + ",\n".join(rows) + "\n}}\n").encode()
+    if fmt == "npy":
+        width = max((len(n) for n in names), default=1)
+        rec = np.empty(len(names), dtype=[("name", f"<U{width}"), ("position", "<f4", (3,))])
+        rec["name"] = list(names)
+        rec["position"] = pts
+        buf = io.BytesIO()
+        np.save(buf, rec, allow_pickle=False)
+        return buf.getvalue()
+    if fmt == "csv":
+        rows = ["name,x,y,z"] + [f"{n},{p[0]:.9g},{p[1]:.9g},{p[2]:.9g}"
+                                 for n, p in zip(names, pts, strict=True)]
+        return ("\n".join(rows) + "\n").encode()
+    raise ValueError(f"unknown point format {fmt!r}")
+
+
+POINT_FORMATS = ("json", "npy", "csv")

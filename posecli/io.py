@@ -1,0 +1,80 @@
+"""The one place that writes files: atomically (temporary file in the same folder, then rename),
+so a failed or interrupted run never leaves a partial or corrupt output behind."""
+
+from __future__ import annotations
+
+import os
+import sys
+import tempfile
+from collections.abc import Mapping
+from pathlib import Path
+
+from .errors import PosecliError
+
+__all__ = ["atomic_write", "read_text", "write_files", "write_stdout"]
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def atomic_write(path: str | Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same folder and a rename."""
+    path = Path(path)
+    folder = path.parent
+    if not folder.is_dir():
+        raise PosecliError(f"{path}: the output folder '{folder}' does not exist")
+    if path.is_dir():
+        raise PosecliError(f"{path}: expected a file name, found a folder")
+    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{path.name}.", suffix=".part")
+    try:
+        with os.fdopen(fd, "wb") as handle:
+            handle.write(data)
+        os.chmod(tmp, 0o666 & ~_umask())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_files(folder: str | Path, files: Mapping[str, bytes]) -> list[Path]:
+    """Write ``{file name: bytes}`` into ``folder``, the main (first) file last, so that it only
+    appears once the files it refers to are complete. Returns the paths written."""
+    folder = Path(folder)
+    names = list(files)
+    written = []
+    try:
+        for name in names[1:] + names[:1]:
+            atomic_write(folder / name, files[name])
+            written.append(folder / name)
+    except BaseException:
+        for done in written:
+            done.unlink(missing_ok=True)
+        raise
+    return [folder / n for n in names]
+
+
+def write_stdout(data: bytes) -> None:
+    stream = sys.stdout.buffer
+    stream.write(data)
+    stream.flush()
+
+
+def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
+    """Text of ``path`` (``-`` reads standard input) and the name to use in messages."""
+    if path == "-":
+        return sys.stdin.read(), "<stdin>"
+    p = Path(path)
+    try:
+        return p.read_text(encoding="utf-8"), str(p)
+    except FileNotFoundError:
+        raise PosecliError(f"{p}: no such {what}") from None
+    except IsADirectoryError:
+        raise PosecliError(f"{p}: expected a {what}, found a folder") from None
+    except PermissionError:
+        raise PosecliError(f"{p}: permission denied") from None
+    except UnicodeDecodeError as exc:
+        raise PosecliError(f"{p}: expected UTF-8 text, found undecodable bytes at offset "
+                           f"{exc.start}") from None
