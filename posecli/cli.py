@@ -65,66 +65,88 @@ def cli() -> None:
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output.")
+              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
+              "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
+              ".glb/.gltf for one animated file.")
 @click.option("-f", "--format", "fmt", type=click.Choice(_formats(), case_sensitive=False),
               help="Mesh format (default: from the output's extension; needed with -o -).")
 @click.option("--ascii", is_flag=True, help="Write PLY as ASCII instead of binary.")
 @click.option("--normals", is_flag=True, help="Write vertex normals in OBJ and PLY "
               "(glTF always has them).")
 @click.option("--joints", "joints_file", metavar="FILE",
-              help="Also write the posed joints with their names (.json, .npy or .csv).")
+              help="Also write the posed joints with their names (.json, .npy or .csv; "
+              "'{frame}' in the name for one file per frame).")
+@click.option("--skinned", is_flag=True, help="Write a single pose as a skinned glTF (a rig "
+              "that can be re-posed) instead of a static mesh.")
+@click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
+              show_default=True, help="Pose correctives in a skinned glTF: as morph targets, "
+              "or left out.")
+@click.option("--fps", type=float, help="Frames per second of the output (resamples a motion "
+              "file with slerp; overrides a timeline's fps).")
+@click.option("--frames", "frame_range", metavar="START:STOP:STEP",
+              help="Only these frames (Python slice rules, after --fps).")
+@click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up.")
 @click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
               show_default=True, help="Precision of the computation.")
 @_run
-def pose(model, spec, output, fmt, ascii, normals, joints_file, dtype) -> None:
-    """Pose MODEL with the pose spec SPEC (YAML; '-' reads standard input) and write the mesh.
+def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
+         frame_range, motion_up, dtype) -> None:
+    """Pose MODEL with SPEC and write the mesh.
 
-    MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`).
+    SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
+    style) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name of a
+    built-in model (see `posecli models`).
 
     \b
     Examples:
-      posecli pose tiny configs/tiny_wave.yaml -o wave.obj
+      posecli pose tiny configs/wave.yaml -o wave.obj
       posecli pose model.npz pose.yaml -o posed.glb --joints joints.json
       posecli pose model.npz - -o - --format ply < pose.yaml > posed.ply
+      posecli pose tiny configs/walk.yaml -o 'walk/frame_{frame:04d}.ply'
+      posecli pose tiny configs/walk.yaml -o walk.glb
+      posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
     """
-    from .exchange import Mesh, format_of, serialize
-    from .exchange.points import POINT_FORMATS, export_points
+    from .exchange import format_of
     from .formats import load_model
-    from .io import atomic_write, read_text, write_files, write_stdout
-    from .spec import load_document, parse_pose_spec
+    from .jobs import OutputPlan, read_input, template_fields, write_sequence
+    from .motion import parse_frames
 
     if output == "-" and not fmt:
         raise click.UsageError("--format is required when the output is '-' (standard output)")
+    if output == "-" and "frame" in template_fields(output):
+        raise click.UsageError("a frame template cannot be standard output")
     fmt = format_of(output, fmt)
     if output == "-" and fmt == "gltf":
         raise click.UsageError("a .gltf is several files: use --format glb for standard output")
-    joints_fmt = None
+    if skinned and fmt not in ("glb", "gltf"):
+        raise click.UsageError("--skinned writes glTF: use a .glb or .gltf output")
+    unknown = template_fields(output) - {"frame"}
+    if unknown:
+        raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
+                           "expected {frame}")
     if joints_file:
-        joints_fmt = Path(joints_file).suffix.lower().lstrip(".")
-        if joints_fmt not in POINT_FORMATS:
-            raise PosecliError(f"{joints_file}: unknown joints format: expected "
-                               f"{', '.join('.' + f for f in POINT_FORMATS)}, found "
-                               f"'{Path(joints_file).suffix or 'no extension'}'")
+        _check_points_file(joints_file)
     if output != "-":
-        _check_folder(output)
-    if joints_file:
-        _check_folder(joints_file)
+        _check_folder(output.format(frame=0) if "frame" in template_fields(output) else output)
 
     body = load_model(model, dtype=dtype)
-    text, source = read_text(spec, what="pose spec")
-    parsed = parse_pose_spec(load_document(text, source), body, source)
-    out = body.forward(pose=parsed.rotations, betas=parsed.betas, transl=parsed.transl)
+    frames = parse_frames(frame_range) if frame_range else None
+    seq, _ = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
+                      correctives=correctives == "morph")
+    write_sequence(body, seq, plan, joints_file=joints_file)
 
-    mesh = Mesh(out.vertices, body.faces)
-    options = {"ascii": ascii, "normals": normals}
-    name = "-" if output == "-" else Path(output).name
-    files = serialize(mesh, fmt, name, **options)
-    if output == "-":
-        write_stdout(next(iter(files.values())))
-    else:
-        write_files(Path(output).parent, files)
-    if joints_file:
-        atomic_write(joints_file, export_points(body.joint_names, out.joints, joints_fmt))
+
+def _check_points_file(path: str) -> None:
+    from .exchange.points import POINT_FORMATS
+
+    suffix = Path(path).suffix.lower()
+    if suffix.lstrip(".") not in POINT_FORMATS:
+        raise PosecliError(f"{path}: unknown joints format: expected "
+                           f"{', '.join('.' + f for f in POINT_FORMATS)}, found "
+                           f"'{suffix or 'no extension'}'")
+    _check_folder(path.format(frame=0) if "{frame" in path else path)
 
 
 def _check_folder(path: str) -> None:
