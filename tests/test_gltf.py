@@ -6,15 +6,16 @@ import io
 import json
 import struct
 
-import _gltf
 import numpy as np
 import pytest
-from _gltf import assert_valid, validate
 
 from posecli import PosecliError, load_model
 from posecli.exchange import EXPORTERS, FORMATS, MULTI_FILE, Mesh
 from posecli.exchange.gltf import export_glb, export_gltf
 from posecli.synthetic import random_pose
+
+import _gltf
+from _gltf import assert_valid, validate
 
 
 def parse_glb(data: bytes) -> tuple[dict, bytes]:
