@@ -19,7 +19,10 @@ from .animation import Sequence, sequence_from_spec
 from .errors import PosecliError
 from .model import BodyModel
 
-__all__ = ["OutputPlan", "frames_forward", "read_input", "template_fields", "write_sequence"]
+__all__ = [
+    "OutputPlan", "frames_forward", "read_input", "template_fields", "write_frames",
+    "write_sequence",
+]
 
 FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
 
@@ -93,33 +96,39 @@ def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                    joints_file: str | None = None) -> list[str]:
     """Pose every frame and write the outputs the plan asks for; returns the files written."""
-    from .exchange import Mesh, serialize
-    from .io import write_files, write_stdout
-
     if plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned):
         return _write_rig(model, seq, plan)
     if seq.num_frames > 1 and not plan.per_frame:
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
-    written: list[str] = []
+    targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
+               else [plan.template])
+    joints = write_frames(model, seq, targets, plan.fmt, plan.options)
+    if joints_file:
+        _write_joints(model, joints, joints_file)
+    return [t for t in targets if t != "-"]
+
+
+def write_frames(model: BodyModel, seq: Sequence, targets: list[str], fmt: str,
+                 options: dict) -> np.ndarray:
+    """Pose the frames in chunks and write frame k as a ``fmt`` mesh to ``targets[k]`` ('-' is
+    standard output) -> the posed joints (F, J, 3)."""
+    from .exchange import Mesh, serialize
+    from .io import write_files, write_stdout
+
     all_joints = []
     for start, out in frames_forward(model, seq):
         for k in range(out.vertices.shape[0]):
-            index = start + k
-            target = plan.path(frame=index) if plan.per_frame else plan.template
-            mesh = Mesh(out.vertices[k], model.faces)
+            target = targets[start + k]
             name = "-" if target == "-" else Path(target).name
-            files = serialize(mesh, plan.fmt, name, **plan.options)
+            files = serialize(Mesh(out.vertices[k], model.faces), fmt, name, **options)
             if target == "-":
                 write_stdout(next(iter(files.values())))
             else:
                 write_files(Path(target).parent, files)
-                written.append(target)
         all_joints.append(out.joints)
-    if joints_file:
-        _write_joints(model, np.concatenate(all_joints), joints_file)
-    return written
+    return np.concatenate(all_joints)
 
 
 def _write_joints(model: BodyModel, joints: np.ndarray, joints_file: str) -> None:
