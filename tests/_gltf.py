@@ -51,10 +51,13 @@ def assert_valid(*paths: str | Path) -> list[dict]:
     return reports
 
 
-def evaluate(path: str | Path, times: list[float] | np.ndarray, out: Path) -> np.ndarray:
+def evaluate(path: str | Path, times: list[float] | np.ndarray, out: Path, *,
+             manual: bool = False) -> np.ndarray:
     """Vertex positions of the GLB's skinned mesh evaluated by three.js at ``times`` seconds
-    (morph targets, then skinning, on the CPU): (T, V, 3) float32."""
+    (morph targets, then skinning, on the CPU): (T, V, 3) float32. ``manual`` sums the skinning
+    in the script over three's bone matrices (always done for more than four influences)."""
     times = [float(t) for t in times]
-    meta = json.loads(_run("evaluate.mjs", str(path), str(out), *map(repr, times)))
+    flags = ["--manual"] if manual else []
+    meta = json.loads(_run("evaluate.mjs", *flags, str(path), str(out), *map(repr, times)))
     data = np.fromfile(out, dtype="<f4")
     return data.reshape(len(times), meta["vertices"], 3)

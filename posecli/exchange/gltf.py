@@ -82,13 +82,14 @@ class Document:
             accessor["max"] = [v.item() for v in flat.max(axis=0)]
         return self.add("accessors", accessor)
 
-    def sparse_accessor(self, array: np.ndarray, *, bounds: bool = False) -> int:
+    def sparse_accessor(self, array: np.ndarray, *, target: int | None = None,
+                        bounds: bool = False) -> int:
         """Store the non-zero rows of ``array (N, C)`` as a sparse accessor over zeros (worth it
         for morph targets that move few vertices); falls back to dense when most rows move."""
         array = np.ascontiguousarray(array)
         rows = np.flatnonzero(np.any(array != 0, axis=1))
         if len(rows) == 0 or 2 * len(rows) > len(array):
-            return self.accessor(array, bounds=bounds)
+            return self.accessor(array, target=target, bounds=bounds)
         idx = rows.astype(index_dtype(len(array)))
         accessor = {"componentType": _COMPONENT[array.dtype], "count": int(array.shape[0]),
                     "type": _TYPE[array.shape[1:]],
