@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import shutil
+import struct
 import subprocess
 from pathlib import Path
 
@@ -61,3 +62,29 @@ def evaluate(path: str | Path, times: list[float] | np.ndarray, out: Path, *,
     meta = json.loads(_run("evaluate.mjs", *flags, str(path), str(out), *map(repr, times)))
     data = np.fromfile(out, dtype="<f4")
     return data.reshape(len(times), meta["vertices"], 3)
+
+
+def parse_glb(data: bytes) -> tuple[dict, bytes]:
+    """JSON and BIN chunks of a GLB, checking the container layout on the way."""
+    magic, version, length = struct.unpack_from("<III", data, 0)
+    assert (magic, version, length) == (0x46546C67, 2, len(data))
+    json_len, json_type = struct.unpack_from("<II", data, 12)
+    assert json_type == 0x4E4F534A and json_len % 4 == 0
+    doc = json.loads(data[20:20 + json_len])
+    rest = 20 + json_len
+    if rest == len(data):
+        return doc, b""
+    bin_len, bin_type = struct.unpack_from("<II", data, rest)
+    assert bin_type == 0x004E4942 and bin_len % 4 == 0 and rest + 8 + bin_len == len(data)
+    return doc, data[rest + 8:]
+
+
+def accessor_array(doc: dict, payload: bytes, index: int) -> np.ndarray:
+    """Dense accessor ``index`` read independently of the writer (no sparse, no stride)."""
+    acc = doc["accessors"][index]
+    view = doc["bufferViews"][acc["bufferView"]]
+    dtype = {5121: "<u1", 5123: "<u2", 5125: "<u4", 5126: "<f4"}[acc["componentType"]]
+    width = {"SCALAR": 1, "VEC3": 3, "VEC4": 4, "MAT4": 16}[acc["type"]]
+    start = view["byteOffset"] + acc.get("byteOffset", 0)
+    flat = np.frombuffer(payload, dtype=dtype, count=acc["count"] * width, offset=start)
+    return flat.reshape(acc["count"], width) if width > 1 else flat

@@ -7,8 +7,7 @@ import json
 
 import numpy as np
 import pytest
-from _gltf import assert_valid, evaluate
-from test_gltf import accessor_array, parse_glb
+from _gltf import accessor_array, assert_valid, evaluate, parse_glb
 
 from posecli import PosecliError, load_model
 from posecli.exchange.gltf_skin import corrective_targets, joint_influences, skinned_gltf
@@ -56,7 +55,19 @@ def _check_against_forward(model, tmp_path, n_frames=6, seed=0, every=1, manual=
     want = reference.forward(pose[picked], betas, transl[picked]).vertices
     error = np.abs(got - want).max()
     assert error < TOLERANCE, error
-    return parse_glb(data)
+    doc, payload = parse_glb(data)
+    _assert_morph_weights_bounded(doc, payload)
+    return doc, payload
+
+
+def _assert_morph_weights_bounded(doc, payload):
+    """Every morph weight in the file, default and animated, lies in [0, 1]."""
+    weights = list(doc["meshes"][0].get("weights", []))
+    for channel in doc.get("animations", [{}])[0].get("channels", []):
+        if channel["target"]["path"] == "weights":
+            sampler = doc["animations"][0]["samplers"][channel["sampler"]]
+            weights += accessor_array(doc, payload, sampler["output"]).tolist()
+    assert all(0 <= w <= 1 for w in weights)
 
 
 def _without_correctives(model):

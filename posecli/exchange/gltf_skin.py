@@ -204,31 +204,11 @@ def skinned_gltf(
     doc = Document()
     _skeleton(doc, model, joints)
     mesh_node = model.num_joints
-
-    positions = v_shaped.astype(np.float32)
-    normals = Mesh(v_shaped, model.faces).with_normals().normals
-    normals = (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)
-    primitive = add_primitive(doc, positions, normals, model.faces)
-    influence_joints, influence_weights = joint_influences(model.weights)
-    for s in range(influence_joints.shape[1] // 4):
-        cols = slice(4 * s, 4 * s + 4)
-        primitive["attributes"][f"JOINTS_{s}"] = doc.accessor(influence_joints[:, cols],
-                                                              target=ARRAY_BUFFER)
-        primitive["attributes"][f"WEIGHTS_{s}"] = doc.accessor(influence_weights[:, cols],
-                                                               target=ARRAY_BUFFER)
+    primitive = _skinned_primitive(doc, model, v_shaped)
     mesh: dict[str, Any] = {"name": model.name, "primitives": [primitive]}
     weights = np.zeros((len(times32), 0))
     if correctives and model.num_pose_correctives:
-        names = tuple(f"{model.joint_names[1 + k // 9]}_{_ENTRY[k % 9]}"
-                      for k in range(model.num_pose_correctives))
-        targets, weights, rest, labels = corrective_targets(model.posedirs, pose_feature(rot),
-                                                            names)
-        if len(labels):
-            primitive["targets"] = [{"POSITION": doc.sparse_accessor(
-                t.astype(np.float32), target=ARRAY_BUFFER, bounds=True)} for t in targets]
-            single = len(times32) == 1
-            mesh["weights"] = (weights[0] if single else rest).astype(np.float32).tolist()
-            mesh["extras"] = {"targetNames": labels}
+        weights = _corrective_morphs(doc, model, mesh, pose_feature(rot))
     doc.add("meshes", mesh)
     doc.add("nodes", {"name": name, "mesh": 0, "skin": 0})
     root = int(model.levels[0][0])
@@ -244,6 +224,38 @@ def skinned_gltf(
     doc.json["scenes"] = [{"nodes": [mesh_node, root]}]
     doc.json["scene"] = 0
     return doc.glb() if binary else doc.gltf(name)
+
+
+def _skinned_primitive(doc: Document, model: BodyModel, v_shaped: np.ndarray) -> dict[str, Any]:
+    """The shaped rest mesh with its normals and every JOINTS_n/WEIGHTS_n set."""
+    normals = Mesh(v_shaped, model.faces).with_normals().normals
+    normals = (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)
+    primitive = add_primitive(doc, v_shaped.astype(np.float32), normals, model.faces)
+    influence_joints, influence_weights = joint_influences(model.weights)
+    for s in range(influence_joints.shape[1] // 4):
+        cols = slice(4 * s, 4 * s + 4)
+        primitive["attributes"][f"JOINTS_{s}"] = doc.accessor(influence_joints[:, cols],
+                                                              target=ARRAY_BUFFER)
+        primitive["attributes"][f"WEIGHTS_{s}"] = doc.accessor(influence_weights[:, cols],
+                                                               target=ARRAY_BUFFER)
+    return primitive
+
+
+def _corrective_morphs(doc: Document, model: BodyModel, mesh: dict[str, Any],
+                       features: np.ndarray) -> np.ndarray:
+    """Morph targets of the pose correctives on the mesh's primitive, named in
+    ``extras.targetNames``, default weights: the rest pose (the pose itself for one frame).
+    Returns the (T, K) weights per frame."""
+    names = tuple(f"{model.joint_names[1 + k // 9]}_{_ENTRY[k % 9]}"
+                  for k in range(model.num_pose_correctives))
+    targets, weights, rest, labels = corrective_targets(model.posedirs, features, names)
+    if labels:
+        mesh["primitives"][0]["targets"] = [{"POSITION": doc.sparse_accessor(
+            t.astype(np.float32), target=ARRAY_BUFFER, bounds=True)} for t in targets]
+        default = weights[0] if len(weights) == 1 else rest
+        mesh["weights"] = default.astype(np.float32).tolist()
+        mesh["extras"] = {"targetNames": labels}
+    return weights
 
 
 def _animation(doc: Document, times: np.ndarray, quats: np.ndarray, root: int,
