@@ -157,9 +157,11 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan) -> list[str]:
         raise PosecliError(f"{plan.template}: an animated glTF has one body shape, but the "
                            "shape changes over the frames; write frame files instead")
     name = "-" if plan.template == "-" else Path(plan.template).name
-    files = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
-                         times=seq.times if seq.animated else None,
-                         correctives=plan.correctives, binary=plan.fmt == "glb", name=name)
+    stem = name[: -len(plan.fmt) - 1] if name.lower().endswith("." + plan.fmt) else name
+    data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
+                        times=seq.times, correctives=plan.correctives,
+                        binary=plan.fmt == "glb", name=stem)
+    files = {name: data} if isinstance(data, bytes) else data
     if plan.template == "-":
         write_stdout(next(iter(files.values())))
         return []
