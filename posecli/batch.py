@@ -20,7 +20,10 @@ from .animation import Sequence
 from .errors import PosecliError
 from .jobs import OutputPlan, read_input, template_fields, write_frames, write_sequence
 
-__all__ = ["BatchItem", "Report", "Task", "check_template", "plan_tasks", "run_tasks"]
+__all__ = [
+    "BatchItem", "Report", "Task", "check_template", "items_from_paths", "items_from_stream",
+    "plan_tasks", "read_list", "run_dask", "run_processes", "run_serial", "run_tasks",
+]
 
 TEMPLATE_FIELDS = {"stem", "index", "frame", "ext"}
 TASK_FRAMES = 256  # frames per task: enough to amortise, small enough to spread over workers
@@ -69,6 +72,52 @@ class Report:
         return (f"posecli batch: {self.inputs} inputs, {self.frames} frames, {self.files} files"
                 f" ({self.skipped} existing skipped), {len(self.failures)} failed, "
                 f"{self.seconds:.2f} s, {rate:.0f} frames/s")
+
+
+def items_from_paths(paths: Iterable[str]) -> Iterator[BatchItem]:
+    for path in paths:
+        yield BatchItem(name=path, stem=Path(path).stem, path=path)
+
+
+def read_list(text: str, source: str) -> list[str]:
+    """A file list: one path per line; blank lines and lines starting with '#' are skipped."""
+    return [line.strip() for line in text.splitlines()
+            if line.strip() and not line.lstrip().startswith("#")]
+
+
+def items_from_stream(text: str, source: str = "<stdin>") -> list[BatchItem]:
+    """Pose documents from a stream: JSON lines (each line one object) or multi-document YAML
+    (documents separated by '---')."""
+    import json
+
+    import yaml
+
+    items = []
+    if text.lstrip().startswith("{"):
+        for number, line in enumerate(text.splitlines(), start=1):
+            if not line.strip():
+                continue
+            try:
+                doc = json.loads(line)
+            except json.JSONDecodeError as exc:
+                raise PosecliError(f"{source}: line {number}, column {exc.colno}: JSON syntax "
+                                   f"error: {exc.msg}") from None
+            items.append((f"{source}: line {number}", doc))
+    else:
+        try:
+            docs = list(yaml.safe_load_all(text))
+        except yaml.MarkedYAMLError as exc:
+            mark = exc.problem_mark
+            at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
+            raise PosecliError(f"{source}: {at}YAML syntax error: {exc.problem}") from None
+        items = [(f"{source}: document {k}", d) for k, d in enumerate(docs) if d is not None]
+    out = []
+    for k, (name, doc) in enumerate(items):
+        if not isinstance(doc, dict):
+            raise PosecliError(f"{name}: expected a mapping of keys (pose, betas, ...), found "
+                               f"{type(doc).__name__}")
+        out.append(BatchItem(name=name, stem=f"doc{k:06d}", doc=doc))
+    return out
 
 
 def check_template(template: str, many_inputs: bool) -> Path:
@@ -133,6 +182,8 @@ def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, 
         except PosecliError as exc:
             yield Task(index, item.name, error=str(exc))
             continue
+        if skip_existing:
+            _remove_stale_parts(targets)
         keep = [k for k in range(count) if not (skip_existing and os.path.exists(targets[k]))]
         if report is not None:
             report.skipped += count - len(keep)
@@ -146,6 +197,22 @@ def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, 
                        tuple(targets[k] for k in chosen))
         if not keep:
             yield Task(index, item.name)  # nothing left to do, still counted as an input
+
+
+def _remove_stale_parts(targets: list[str]) -> None:
+    """Delete temporary files a killed run left beside these targets (``.NAME.XXXX.part``)."""
+    by_folder: dict[str, set[str]] = {}
+    for target in targets:
+        by_folder.setdefault(os.path.dirname(target) or ".", set()).add(os.path.basename(target))
+    for folder, names in by_folder.items():
+        try:
+            entries = list(os.scandir(folder))
+        except OSError:
+            continue
+        for entry in entries:
+            n = entry.name
+            if n.startswith(".") and n.endswith(".part") and n[1:].rsplit(".", 2)[0] in names:
+                Path(entry.path).unlink(missing_ok=True)
 
 
 def run_task(model, task: Task, plan: OutputPlan) -> tuple[int, int, str | None]:
@@ -187,3 +254,92 @@ def run_tasks(results: Iterable[tuple[Task, tuple[int, int, str | None]]], repor
             if not keep_going:
                 break
     return report
+
+
+# Executors ---------------------------------------------------------------------------------
+# Each turns tasks into (task without its arrays, result) pairs in input order, keeping at most
+# a few tasks in flight so memory stays bounded however many inputs there are.
+
+def _light(task: Task) -> Task:
+    return Task(task.index, task.name, targets=task.targets, error=task.error)
+
+
+def run_serial(model, tasks: Iterable[Task], plan: OutputPlan) -> Iterator[tuple]:
+    for task in tasks:
+        yield _light(task), run_task(model, task, plan)
+
+
+_WORKER: dict[str, Any] = {}
+
+
+def _model_for(model_arg: str, dtype: str):
+    key = f"{model_arg}|{dtype}"
+    if key not in _WORKER:
+        from .formats import load_model
+
+        _WORKER.clear()
+        _WORKER[key] = load_model(model_arg, dtype=dtype)
+    return _WORKER[key]
+
+
+def _init_worker(model_arg: str, dtype: str) -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    _model_for(model_arg, dtype)
+
+
+def _work(model_arg: str, dtype: str, task: Task, plan: OutputPlan) -> tuple:
+    return _light(task), run_task(_model_for(model_arg, dtype), task, plan)
+
+
+def _in_order(submit, tasks: Iterable[Task], window: int) -> Iterator[tuple]:
+    """Submit tasks with ``submit(task) -> handle`` (``handle()`` waits for the result),
+    ``window`` at a time; on stop or Ctrl-C, wait for those in flight so no write is cut."""
+    from collections import deque
+
+    pending: deque = deque()
+    try:
+        for task in tasks:
+            pending.append(submit(task))
+            if len(pending) >= window:
+                yield pending.popleft()()
+        while pending:
+            yield pending.popleft()()
+    finally:
+        for handle in pending:  # a stopped run: let work in flight finish writing
+            try:
+                handle()
+            except BaseException:  # noqa: BLE001 - only draining
+                pass
+
+
+def run_processes(model_arg: str, dtype: str, tasks: Iterable[Task], plan: OutputPlan,
+                  jobs: int) -> Iterator[tuple]:
+    import multiprocessing
+
+    with multiprocessing.get_context().Pool(jobs, initializer=_init_worker,
+                                            initargs=(model_arg, dtype)) as pool:
+        def submit(task):
+            return pool.apply_async(_work, (model_arg, dtype, task, plan)).get
+
+        yield from _in_order(submit, tasks, 2 * jobs)
+
+
+def run_dask(address: str, model_arg: str, dtype: str, tasks: Iterable[Task],
+             plan: OutputPlan) -> Iterator[tuple]:
+    try:
+        from dask.distributed import Client
+    except ImportError:
+        raise PosecliError("--scheduler needs Dask: pip install 'posecli[dask]'") from None
+    try:
+        client = Client(address, timeout="10s")
+    except OSError as exc:
+        raise PosecliError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
+    with client:
+        workers = max(1, sum(client.nthreads().values()))
+
+        def submit(task):
+            return client.submit(_work, model_arg, dtype, task, plan, pure=False).result
+
+        yield from _in_order(submit, tasks, 2 * workers)

@@ -7,13 +7,14 @@ import json
 
 import numpy as np
 import pytest
-from _gltf import accessor_array, assert_valid, evaluate, parse_glb
 
 from posecli import PosecliError, load_model
 from posecli.exchange.gltf_skin import corrective_targets, joint_influences, skinned_gltf
 from posecli.formats import model_from_arrays
 from posecli.rotations import rotvec_to_matrix
 from posecli.synthetic import random_model_arrays, random_pose
+
+from _gltf import accessor_array, assert_valid, evaluate, parse_glb
 
 TOLERANCE = 1e-5  # metres, three.js against BodyModel.forward at the frame times
 
