@@ -11,12 +11,14 @@ import numpy as np
 from ..errors import PosecliError
 from ..model import BodyModel
 from . import builtin
-from .native import load_native, model_from_arrays, model_to_arrays
+from .native import model_from_arrays, model_to_arrays
+from .smpl import load_npz, load_pkl
 
 __all__ = ["load_model", "model_from_arrays", "model_to_arrays", "READERS"]
 
-# File extension -> reader(path, dtype=...) -> BodyModel.
-READERS = {".npz": load_native}
+# File extension -> reader(path, dtype=...) -> BodyModel. One NPZ reader takes both posecli's
+# native files and smplx-style ones; .pkl is the SMPL family's legacy pickle, read safely.
+READERS = {".npz": load_npz, ".pkl": load_pkl}
 
 
 def load_model(model: str | Path | BodyModel, *, dtype: Any = np.float32) -> BodyModel:

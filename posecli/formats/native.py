@@ -15,8 +15,22 @@ Keys (SMPL-family names; everything but ``v_template``, ``f``, ``weights`` and a
 ``joint_names``     (J,) str      default ``joint_0 ...``
 ``shape_names``     (S,) str      default ``beta_0 ...``
 ``format_version``  () int        1
-``metadata``        () str        JSON object: units, up axis, source, licence ...
+``metadata``        () str        JSON object: units, up axis, source, licence, and for
+                                  the SMPL family ``family``, ``num_shape``,
+                                  ``expression_start``, ``num_expression``
 ==================  ============  ==================================================
+
+Optional extras a model family carries, kept in :attr:`BodyModel.extras`:
+
+=============================  ==============  ================================================
+``hands_components{l,r,}``     (C, 45) float   hand pose PCA basis (left, right, or MANO's one)
+``hands_mean{l,r,}``           (45,) float     mean hand pose, axis-angle of 15 joints
+``lmk_faces_idx``              (L,) int        faces holding the face landmarks (SMPL-X)
+``lmk_bary_coords``            (L, 3) float    barycentric coordinates in those faces
+``dynamic_lmk_faces_idx``      (A, L2) int     contour landmark faces per head-turn angle
+``dynamic_lmk_bary_coords``    (A, L2, 3)      their barycentric coordinates
+``vt`` / ``ft``                (T, 2) / (F, 3) texture coordinates and their faces
+=============================  ==============  ================================================
 """
 
 from __future__ import annotations
@@ -24,6 +38,7 @@ from __future__ import annotations
 import json
 import zipfile
 from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -36,18 +51,38 @@ from ..model import BodyModel
 FORMAT_VERSION = 1
 _WEIGHT_SUM_TOLERANCE = 1e-4
 _ROOT_UINT32 = 4294967295
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
 
 
-def read_npz(path: str | Path) -> dict[str, np.ndarray]:
-    """All arrays of an NPZ file, loaded with ``allow_pickle=False``."""
+@dataclass(frozen=True)
+class PickledMember:
+    """An object array of an NPZ file, left unread (it is a pickle): decode it only through
+    :func:`posecli.formats.pickle_safe.load_npz_member`, and only when it is needed."""
+
+    path: Path
+    key: str
+
+
+def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
+    """All arrays of an NPZ file, loaded with ``allow_pickle=False``. Object arrays are an
+    error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
     path = Path(path)
     try:
+        with open(path, "rb") as head:
+            magic = head.read(4)
+        if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+            found = ("a pickle (a .pkl file with the wrong extension?)" if magic[:1] == b"\x80"
+                     else "an empty file" if not magic else "a file that is not a ZIP archive")
+            raise PosecliError(f"{path}: expected an NPZ archive, found {found}")
         with np.load(path, allow_pickle=False) as data:
-            arrays = {}
+            arrays: dict[str, Any] = {}
             for key in data.files:
                 try:
                     arrays[key] = data[key]
-                except ValueError as exc:  # object arrays need pickle: refused
+                except ValueError as exc:  # object arrays need pickle
+                    if keep_objects:
+                        arrays[key] = PickledMember(path, key)
+                        continue
                     raise PosecliError(f"{path}: key '{key}': expected a numeric or string "
                                        f"array, found an object array ({exc})") from None
             return arrays
@@ -60,8 +95,8 @@ def read_npz(path: str | Path) -> dict[str, np.ndarray]:
     except PermissionError:
         raise PosecliError(f"{path}: permission denied") from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise PosecliError(f"{path}: expected an NPZ archive, found an unreadable file "
-                           f"({exc})") from None
+        raise PosecliError(f"{path}: expected an NPZ archive, found a truncated or damaged "
+                           f"file ({exc})") from None
 
 
 def load_native(path: str | Path, *, dtype: Any = np.float32) -> BodyModel:
@@ -99,11 +134,14 @@ class _Checker:
         if value.dtype.kind not in allowed:
             raise self.fail(key, f"expected a {kind} array, found dtype {value.dtype}")
         if value.ndim != len(shape) or any(s is not None and s != n
-                                           for s, n in zip(shape, value.shape)):
+                                           for s, n in zip(shape, value.shape, strict=False)):
             want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
             raise self.fail(key, f"expected shape {want}, found {value.shape}")
         if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
             raise self.fail(key, "expected finite values, found NaN or infinity")
+        if value.dtype.kind == "f" and value.size and np.abs(value).max() > _FLOAT32_MAX:
+            raise self.fail(key, f"expected values within float32 range, found "
+                                 f"{np.abs(value).max():.3g} (a corrupted file?)")
         return value
 
     def names(self, key: str, count: int, default_prefix: str) -> tuple[str, ...]:
@@ -213,6 +251,7 @@ def model_from_arrays(
     dtype = np.dtype(dtype)
     if dtype not in (np.float32, np.float64):
         raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
+    extras = _extras(check, len(faces), dtype)
     return BodyModel(
         v_template=np.ascontiguousarray(v_template, dtype=dtype),
         faces=np.ascontiguousarray(faces, dtype=np.int64),
@@ -225,7 +264,51 @@ def model_from_arrays(
         shape_names=check.names("shape_names", shapedirs.shape[2], "beta_"),
         name=name,
         metadata=metadata,
+        extras=extras,
     )
+
+
+# Extra key -> (shape with "C" etc. free and "F" the face count, kind, index bound key or None)
+EXTRA_KEYS: dict[str, tuple[tuple[Any, ...], str, str | None]] = {
+    **{f"hands_components{s}": ((None, 45), "float", None) for s in ("l", "r", "")},
+    **{f"hands_mean{s}": ((45,), "float", None) for s in ("l", "r", "")},
+    "lmk_faces_idx": ((None,), "int", "f"),
+    "lmk_bary_coords": (("lmk_faces_idx", 3), "float", None),
+    "dynamic_lmk_faces_idx": ((None, None), "int", "f"),
+    "dynamic_lmk_bary_coords": (("dynamic_lmk_faces_idx", "dynamic_lmk_faces_idx", 3), "float",
+                                None),
+    "vt": ((None, 2), "float", None),
+    "ft": ((None, 3), "int", "vt"),
+}
+_PAIRS = {"lmk_bary_coords": "lmk_faces_idx", "dynamic_lmk_bary_coords": "dynamic_lmk_faces_idx",
+          "ft": "vt", **{f"hands_mean{s}": f"hands_components{s}" for s in ("l", "r", "")}}
+
+
+def _extras(check: _Checker, n_faces: int, dtype: np.dtype) -> dict[str, np.ndarray]:
+    """Validated copies of the optional family arrays present (floats in ``dtype``)."""
+    out: dict[str, np.ndarray] = {}
+    for key, (shape, kind, bound) in EXTRA_KEYS.items():
+        if key not in check.arrays:
+            continue
+        partner = _PAIRS.get(key)
+        if partner and partner not in check.arrays:
+            raise PosecliError(f"{check.source}: key '{key}' needs key '{partner}' beside it")
+        dims = tuple(out[s].shape[i] if isinstance(s, str) else s
+                     for i, s in enumerate(shape))
+        value = check.numeric(key, dims, kind=kind)
+        if bound is not None and value.size:
+            limit = n_faces if bound == "f" else len(out[bound])
+            if value.min() < 0 or value.max() >= limit:
+                raise check.fail(key, f"expected indices in 0..{limit - 1}, found "
+                                      f"{int(value.min())}..{int(value.max())}")
+        out[key] = np.array(value, dtype=dtype if kind == "float" else np.int64)
+    return out
+
+
+def read_parents(arrays: Mapping[str, Any], source: str) -> np.ndarray:
+    """The validated ``parents (J,)`` of arrays in the native layout (``kintree_table`` or
+    ``parents``)."""
+    return _parents(_Checker(arrays, source))
 
 
 def _metadata(check: _Checker) -> dict[str, Any]:
@@ -252,7 +335,8 @@ def _metadata(check: _Checker) -> dict[str, Any]:
 
 
 def model_to_arrays(model: BodyModel) -> dict[str, np.ndarray]:
-    """The native NPZ arrays of ``model`` (lossless round trip through :func:`model_from_arrays`)."""
+    """The native NPZ arrays of ``model`` (a lossless round trip through
+    :func:`model_from_arrays`)."""
     return {
         "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
         "v_template": model.v_template,
@@ -266,4 +350,5 @@ def model_to_arrays(model: BodyModel) -> dict[str, np.ndarray]:
         "shape_names": np.array(model.shape_names, dtype="U") if model.shape_names
         else np.zeros(0, dtype="U1"),
         "metadata": np.array(json.dumps(dict(model.metadata), sort_keys=True)),
+        **{k: np.asarray(v) for k, v in model.extras.items()},
     }
