@@ -292,7 +292,7 @@ def resolve_family_inputs(
     for label, suffix, first in hands:
         sl = slice(first, first + 15)
         if given[suffix] is not None:
-            if np.any(aa[..., sl, :] != 0):
+            if np.any(np.abs(aa[..., sl, :]) > 1e-9):
                 raise PosecliError(f"{names[suffix]}: the {label} hand is also rotated per "
                                    "joint; give each hand either per joint or as PCA "
                                    "coefficients")

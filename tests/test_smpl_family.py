@@ -412,3 +412,30 @@ def test_against_the_smplx_package(files):
     out, _, _ = _run(load_model(path), None, pose_vector=pose)
     _close(out.vertices, res.vertices.numpy(), "smplx MANO vertices")
     _close(out.joints, res.joints.numpy(), "smplx MANO joints")
+
+
+def test_family_tables():
+    from posecli.kinematics import tree_levels
+
+    counts = {"smpl": 24, "smplh": 52, "smplx": 55, "mano": 16}
+    for name, fam in FAMILIES.items():
+        assert len(fam.joint_names) == len(fam.parents) == counts[name]
+        assert len(set(fam.joint_names)) == counts[name]
+        tree_levels(np.array(fam.parents))
+        assert all(p < j for j, p in enumerate(fam.parents))  # smplx walks joints in order
+        assert sum(c for _, _, c in fam.layout) == counts[name]
+        assert len(fam.keypoint_ids) == len(fam.keypoint_names)
+        assert max(fam.keypoint_ids) < fam.num_vertices
+    smplh, smplx = FAMILIES["smplh"], FAMILIES["smplx"]
+    assert smplh.joint_names[37] == "right_index1" and smplh.parents[37] == 21
+    assert smplx.joint_names[25] == "left_index1" and smplx.parents[25] == 20
+    assert smplx.parents[22:25] == (15, 15, 15) and smplx.parents[39] == 38
+    assert FAMILIES["mano"].parents[13] == 0 and FAMILIES["mano"].joint_names[13] == "thumb1"
+
+
+def test_convert_builtin(tmp_path):
+    dst = tmp_path / "tiny.npz"
+    convert_model("tiny", dst)
+    a, b = load_model("tiny"), load_model(dst)
+    np.testing.assert_array_equal(a.forward().vertices, b.forward().vertices)
+    assert b.joint_names == a.joint_names and b.shape_names == a.shape_names
