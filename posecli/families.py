@@ -392,7 +392,7 @@ def describe_family(model: Any) -> dict[str, Any]:
         mean = model.extras.get(f"hands_mean{suffix}")
         key = {"l": "left_hand_pca", "r": "right_hand_pca", "": "hand_pca"}[suffix]
         pca = f"{comps.shape[0]} PCA components ({key})" if comps is not None else "no PCA"
-        info[f"{label}_hand"] = (f"15 joints; {pca}; "
+        info["hand" if label == "hand" else f"{label}_hand"] = (f"15 joints; {pca}; "
                                  + ("mean pose present" if mean is not None
                                     else "no mean pose (flat)"))
     if fam and fam.hands:
