@@ -9,13 +9,12 @@ from __future__ import annotations
 
 import argparse
 import shutil
+import subprocess  # noqa: E402  (after _common puts the project on the path)
 import tempfile
 import time
 from pathlib import Path
 
 from _common import env, motion_file, posecli_cmd, smpl_sized_model, wall
-
-import subprocess  # noqa: E402  (after _common puts the project on the path)
 
 
 def timed(cmd: list[str]) -> float:
