@@ -280,7 +280,11 @@ def solve(skeleton: Skeleton, targets: Targets, pose0: np.ndarray | None = None,
     options = IKOptions() if options is None else options
     n = len(skeleton.parents)
     start = np.zeros((n, 3)) if pose0 is None else np.array(pose0, dtype=np.float64)
-    start = skeleton.clip(start.reshape(n, 3))
+    if start.shape != (n, 3) or not np.all(np.isfinite(start)):
+        raise PosecliError(f"starting pose: expected finite axis-angle of shape ({n}, 3), found "
+                           f"shape {start.shape}" + ("" if start.shape != (n, 3) else
+                                                     " with NaN or infinity"))
+    start = skeleton.clip(start)
     began = time.perf_counter()
     run = {"lm": solve_lm, "ccd": solve_ccd}[options.solver]
     pose, iterations = run(skeleton, targets, start, options)

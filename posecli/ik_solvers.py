@@ -36,9 +36,6 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
     if free.size == 0 or len(targets.positions) == 0:
         return start, 0
     lo, hi = skeleton.lower[free].ravel(), skeleton.upper[free].ravel()
-    # Joints without any limit may be re-expressed with an angle below pi (same rotation) so the
-    # parameters never approach the singular 2 pi shell of the axis-angle map.
-    wrap = np.all(np.isinf(skeleton.lower[free]) & np.isinf(skeleton.upper[free]), axis=1)
     sqrt_w = np.sqrt(targets.weights)[:, None]
 
     def evaluate(pose):
@@ -92,12 +89,11 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
             pose, x, r, err = trial, x_new, r_new, err_new
             if np.all(err <= options.tolerance):
                 break
-            stalled = stalled + 1 if gain <= _STALL * options.tolerance else 0
+            # (a step the fading pull towards the start pays for may move targets away: that
+            # is progress of another kind, not a stall)
+            stalled = stalled + 1 if abs(gain) <= _STALL * options.tolerance else 0
             if stalled >= 3 or np.linalg.norm(step) <= 1e-12 * (1.0 + np.linalg.norm(x)):
                 break  # stationary: the closest reachable pose (for these limits)
-            if _wrap_angles(pose, free, wrap):
-                x = pose[free].ravel()
-                state = _influence_points(pose, skeleton, targets, jacobian=True)
             jr = weighted_jacobian(pose, state)
         else:
             damping *= nu
@@ -108,8 +104,8 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
 
 
 def _damped_step(jr: np.ndarray, gradient: np.ndarray, c: float) -> np.ndarray:
-    """``-(J^T J + c I)^-1 g``. With fewer residuals than parameters (4 targets, 69 rotation
-    parameters) the same vector comes from a system in residual space, by the identity
+    """``-(J^T J + c I)^-1 g``. With fewer residuals than parameters (4 targets: 12 rows, 72
+    columns on SMPL) the same vector comes from a system in residual space, by the identity
     ``(J^T J + c I)^-1 = (I - J^T (J J^T + c I)^-1 J) / c``.
 
     jr : (R, N) float;  gradient : (N,) float;  c > 0  ->  (N,) float
@@ -122,18 +118,6 @@ def _damped_step(jr: np.ndarray, gradient: np.ndarray, c: float) -> np.ndarray:
     big = jr.T @ jr
     big[np.diag_indices(cols)] += c
     return -np.linalg.solve(big, gradient)
-
-
-def _wrap_angles(pose: np.ndarray, free: np.ndarray, wrap: np.ndarray) -> bool:
-    """Re-express rotations of angle above pi as the same rotation with angle below pi."""
-    joints = free[wrap]
-    angles = np.linalg.norm(pose[joints], axis=1)
-    over = angles > np.pi
-    if not np.any(over):
-        return False
-    j = joints[over]
-    pose[j] *= (1.0 - 2.0 * np.pi / angles[over])[:, None]
-    return True
 
 
 def solve_ccd(skeleton: Skeleton, targets: Targets, start: np.ndarray,
@@ -149,6 +133,7 @@ def solve_ccd(skeleton: Skeleton, targets: Targets, start: np.ndarray,
     order = relevant[np.argsort(-skeleton.depth[relevant], kind="stable")]
     limited = np.any(np.isfinite(skeleton.lower) | np.isfinite(skeleton.upper), axis=1)
     steps = [_CcdJoint(j, moves[:, :, j], targets, bool(limited[j])) for j in order]
+
     def cost_of(p):
         err = np.linalg.norm(_positions(p, skeleton, targets) - targets.positions, axis=1)
         return err, float(targets.weights @ err ** 2)

@@ -492,3 +492,15 @@ def test_saved_spec_can_nest_rotations():
     assert doc["pose"] == {"a": {"axis_angle": [0.1, 0.2, 0.3]},
                            "b": {"axis_angle": [0.0, -0.0, 1e-300]}}
     assert "betas" not in doc and doc["transl"] == [0.0, 0.0, 0.0]
+
+
+def test_ccd_reaches_vertex_targets(tiny):
+    sk = skeleton_of(tiny)
+    vertices = [1040, 990, 230]
+    pose = np.random.default_rng(8).normal(scale=0.4, size=(tiny.num_joints, 3))
+    targets = vertex_targets(tiny, vertices).moved_to(tiny.forward(pose).vertices[vertices])
+    result = solve(sk, targets, None, IKOptions(solver="ccd", tolerance=1e-3,
+                                                max_iterations=300))
+    true = tiny.forward(result.pose).vertices[vertices]
+    assert result.converged
+    assert np.all(np.linalg.norm(true - targets.positions, axis=1) <= 1e-3)
