@@ -28,6 +28,7 @@ from .rotations import matrix_to_quat, quat_to_matrix, slerp
 from .spec import (
     Context,
     PoseSpec,
+    apply_family,
     boolean,
     check_keys,
     number,
@@ -104,7 +105,8 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
                    extra_keys: Any = ()) -> Sequence:
     """A document with ``keyframes`` -> the frames it describes."""
     ctx = Context(source)
-    base = parse_pose_spec(doc, model, source, extra_keys=(*TIMELINE_KEYS, *extra_keys))
+    base = parse_pose_spec(doc, model, source, extra_keys=(*TIMELINE_KEYS, *extra_keys),
+                           family=False)
     fps = number(doc.get("fps", DEFAULT_FPS), ctx.child("fps"))
     if fps <= 0:
         raise ctx.child("fps").error(f"expected a positive number, found {fps:g}")
@@ -152,10 +154,12 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
             kt = np.array([t for t, _ in keyed])
             kq = matrix_to_quat(np.stack([r for _, r in keyed]))
             rotations[:, j] = quat_to_matrix(sample_track(kt, kq, out_times, mode=rot_mode))
+    betas = _linear_track(betas, base.betas, out_times, lin_mode)
+    rotations, betas = apply_family(doc, model, ctx, rotations, betas)
     return Sequence(
         times=out_times,
         rotations=rotations,
-        betas=_linear_track(betas, base.betas, out_times, lin_mode),
+        betas=betas,
         transl=_linear_track(transl, base.transl, out_times, lin_mode),
         fps=fps,
         animated=True,

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -18,7 +18,14 @@ import numpy as np
 
 from .animation import Sequence
 from .errors import PosecliError
-from .jobs import OutputPlan, read_input, template_fields, write_frames, write_sequence
+from .jobs import (
+    OutputPlan,
+    document_input,
+    read_input,
+    template_fields,
+    write_frames,
+    write_sequence,
+)
 
 __all__ = [
     "BatchItem", "Report", "Task", "check_template", "items_from_paths", "items_from_stream",
@@ -155,17 +162,13 @@ def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, 
                skip_existing: bool = False, report: Report | None = None) -> Iterator[Task]:
     """Read each input (in the order given) and cut it into tasks; an unreadable input becomes
     a task that carries its error."""
-    from .animation import sequence_from_spec
-
     for index, item in enumerate(items):
         try:
             if item.doc is not None:
-                seq = sequence_from_spec(item.doc, model, item.name)
-                if frames is not None:
-                    seq = seq.select(frames)
+                seq = document_input(item.doc, model, item.name, fps=fps, frames=frames).seq
             else:
-                seq, _ = read_input(item.path, model, fps=fps, frames=frames,
-                                    motion_up=motion_up)
+                seq = read_input(item.path, model, fps=fps, frames=frames,
+                                 motion_up=motion_up).seq
             values = {"stem": item.stem, "index": index, "ext": plan.fmt}
             rig = plan.fmt in ("glb", "gltf") and "frame" not in template_fields(plan.template) \
                 and (seq.animated or plan.skinned)
@@ -223,12 +226,10 @@ def run_task(model, task: Task, plan: OutputPlan) -> tuple[int, int, str | None]
         return 0, 0, None
     try:
         if task.rig:
-            one = OutputPlan(task.targets[0], plan.fmt, plan.options, plan.skinned,
-                             plan.correctives)
-            files = write_sequence(model, task.seq, one)
+            files = write_sequence(model, task.seq, replace(plan, template=task.targets[0]))
         else:
             files = list(task.targets)
-            write_frames(model, task.seq, files, plan.fmt, plan.options)
+            write_frames(model, task.seq, files, plan)
     except PosecliError as exc:
         return 0, 0, f"{task.name}: {exc}"
     except OSError as exc:

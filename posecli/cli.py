@@ -31,6 +31,11 @@ def _run(func):
             return func(*args, **kwargs)
         except PosecliError as exc:
             raise InputError(str(exc)) from None
+        except BrokenPipeError:  # the reader went away (| head): stop quietly
+            import os
+
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+            raise SystemExit(1) from None
         except OSError as exc:
             name = f"{exc.filename}: " if exc.filename else ""
             raise InputError(f"{name}{exc.strerror or exc}") from None
@@ -87,11 +92,19 @@ def cli() -> None:
               help="Only these frames (Python slice rules, after --fps).")
 @click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
               help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up.")
+@click.option("--keypoints", type=click.Choice(["joints", "smplx"]), default="joints",
+              show_default=True, help="What --joints writes: the model's joints, or those plus "
+              "the family's extra keypoints as smplx appends them (SMPL 45, SMPL-X 127 ...).")
+@click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="Up axis of the written meshes and points: z maps (x, y, z) to (x, -z, y) "
+              "for Z-up consumers (OBJ, PLY and points only; glTF is Y-up by definition).")
+@click.option("--save-spec", metavar="FILE", help="Also write the solved pose (after IK) as a "
+              "plain pose spec that reproduces it exactly.")
 @click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
               show_default=True, help="Precision of the computation.")
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, dtype) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -130,12 +143,32 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if output != "-":
         _check_folder(output.format(frame=0) if "frame" in template_fields(output) else output)
 
+    if up == "z" and fmt in ("glb", "gltf"):
+        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+    if save_spec:
+        _check_folder(save_spec)
+
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
-    seq, _ = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    for line in read.report:
+        click.echo(line, err=True)
+    if save_spec:
+        if not read.doc:
+            raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
+        _save_spec(save_spec, read.doc)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph")
-    write_sequence(body, seq, plan, joints_file=joints_file)
+                      correctives=correctives == "morph", up=up, keypoints=keypoints)
+    write_sequence(body, read.seq, plan, joints_file=joints_file)
+
+
+def _save_spec(path: str, doc: dict) -> None:
+    import yaml
+
+    from .io import atomic_write
+
+    text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+    atomic_write(path, ("# solved by posecli; reproduces the pose exactly\n" + text).encode())
 
 
 def _check_points_file(path: str) -> None:
@@ -175,6 +208,8 @@ def _check_folder(path: str) -> None:
               help="Only these frames of every input.")
 @click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
               help="Up axis of motion files; z turns Z-up captures into Y-up.")
+@click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="Up axis of the written meshes: z maps (x, y, z) to (x, -z, y).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes on this machine.")
 @click.option("--scheduler", metavar="tcp://HOST:PORT",
@@ -189,7 +224,7 @@ def _check_folder(path: str) -> None:
               show_default=True, help="Precision of the computation.")
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
-          frame_range, motion_up, jobs, scheduler, keep_going, skip_existing, json_report,
+          frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
           quiet, dtype) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
@@ -237,8 +272,10 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         raise PosecliError(f"{output}: the output folder '{base}' does not exist")
 
     body = load_model(model, dtype=dtype)
+    if up == "z" and fmt in ("glb", "gltf"):
+        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph")
+                      correctives=correctives == "morph", up=up)
     report = b.Report()
     tasks = b.plan_tasks(body, items, plan, base, fps=fps,
                          frames=parse_frames(frame_range) if frame_range else None,
@@ -310,10 +347,12 @@ def info(model, as_json) -> None:
 
     MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`).
     """
+    from .families import describe_family
     from .formats import load_model
 
     body = load_model(model)
     facts = body.describe()
+    facts.update({k: v for k, v in describe_family(body).items() if k not in facts})
     path = Path(model)
     if path.is_file():
         facts["file"] = str(path)
@@ -347,6 +386,25 @@ def _tree_lines(names, parents) -> list[str]:
         lines.append(f"{'  ' * depth}{j:>3} {names[j]}")
         stack.extend((c, depth + 1) for c in reversed(children.get(j, [])))
     return lines
+
+
+@cli.command()
+@click.argument("source")
+@click.argument("target")
+@click.option("--compress", is_flag=True, help="Deflate the arrays (smaller, slower to load).")
+@_run
+def convert(source, target, compress) -> None:
+    """Convert the model SOURCE (any readable model: native or smplx NPZ, SMPL-family pkl, a
+    built-in name) to posecli's native NPZ TARGET, losslessly.
+
+    \b
+    Examples:
+      posecli convert SMPL_NEUTRAL.pkl smpl_neutral.npz
+      posecli convert MANO_RIGHT.pkl mano_right.npz --compress
+    """
+    from .convert import convert_model
+
+    convert_model(source, target, compress=compress)
 
 
 @cli.command()

@@ -8,8 +8,6 @@ keys and ``metadata``, so the converted file poses exactly like the original.
 from __future__ import annotations
 
 import io
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +16,7 @@ from .errors import PosecliError
 from .formats import builtin
 from .formats.native import model_from_arrays, model_to_arrays
 from .formats.smpl import family_arrays, read_source
+from .io import atomic_write
 from .model import BodyModel
 
 __all__ = ["convert_model", "model_npz_bytes"]
@@ -56,18 +55,6 @@ def _read_full(src: str | Path) -> tuple[BodyModel, np.dtype]:
     return model, np.dtype(np.float32 if stored == np.float32 else np.float64)
 
 
-def _write_atomic(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file in the same folder."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as out:
-            out.write(data)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def convert_model(src: str | Path, dst: str | Path, *, compress: bool = False) -> BodyModel:
     """Read ``src`` (any readable model file or a built-in name) and write it to ``dst`` as a
     native NPZ. Returns the model as read (float64)."""
@@ -78,5 +65,5 @@ def convert_model(src: str | Path, dst: str | Path, *, compress: bool = False) -
     if not dst.parent.is_dir():
         raise PosecliError(f"{dst}: the folder {dst.parent} does not exist")
     model, stored = _read_full(src)
-    _write_atomic(dst, model_npz_bytes(model, float_dtype=stored, compress=compress))
+    atomic_write(dst, model_npz_bytes(model, float_dtype=stored, compress=compress))
     return model

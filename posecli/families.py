@@ -20,7 +20,7 @@ from .synthetic import SMPL_JOINT_NAMES, SMPL_PARENTS
 
 __all__ = [
     "FAMILIES", "Family", "describe_family", "detect_family", "family_keypoints", "family_of",
-    "resolve_family_inputs", "shape_layout", "shape_names", "up_axis_convert",
+    "model_shape_layout", "resolve_family_inputs", "shape_layout", "shape_names", "up_axis_convert",
     "up_axis_rotation",
 ]
 
@@ -181,7 +181,7 @@ def shape_names(family: Family | None, num_components: int) -> tuple[str, ...]:
             + tuple(f"unused_{i}" for i in range(start + expr, num_components)))
 
 
-def _layout_of(model: Any) -> tuple[int, int, int]:
+def model_shape_layout(model: Any) -> tuple[int, int, int]:
     meta = model.metadata
     if all(k in meta for k in ("num_shape", "expression_start", "num_expression")):
         return int(meta["num_shape"]), int(meta["expression_start"]), int(meta["num_expression"])
@@ -209,7 +209,7 @@ def _place(batch_arrays: list[tuple[np.ndarray, int]], size: int) -> np.ndarray:
 
 
 def _resolve_betas(model: Any, fam: Family | None, betas: Any, expression: Any) -> np.ndarray:
-    shape, start, n_expr = _layout_of(model)
+    shape, start, n_expr = model_shape_layout(model)
     parts = [(np.zeros((0,)), 0)]
     if betas is not None:
         extra = f" (and {n_expr} expression components, given as 'expression')" if n_expr else ""
@@ -374,7 +374,7 @@ def up_axis_convert(points: np.ndarray, up: str = "z") -> np.ndarray:
 def describe_family(model: Any) -> dict[str, Any]:
     """What ``posecli info`` shows about the model's family and optional parts."""
     fam = family_of(model)
-    shape, start, n_expr = _layout_of(model)
+    shape, start, n_expr = model_shape_layout(model)
     title = fam.title if fam else "none (not an SMPL-family tree)"
     if fam and model.num_vertices != fam.num_vertices:
         title += f" kinematic tree (not the {fam.num_vertices}-vertex {fam.title} mesh)"

@@ -20,40 +20,59 @@ from .errors import PosecliError
 from .model import BodyModel
 
 __all__ = [
-    "OutputPlan", "frames_forward", "read_input", "template_fields", "write_frames",
-    "write_sequence",
+    "Input", "OutputPlan", "document_input", "frames_forward", "read_input", "template_fields",
+    "write_frames", "write_sequence",
 ]
 
 FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
 
 
+@dataclass(frozen=True)
+class Input:
+    """A read input: its frames, the plain document that reproduces them (``{}`` for motion
+    files; IK already solved) and report lines for stderr."""
+
+    seq: Sequence
+    doc: dict
+    report: list
+
+
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
-               frames: slice | None = None, motion_up: str = "y",
-               extra_keys: Any = ()) -> tuple[Sequence, dict]:
-    """Read a pose spec or motion file for ``model`` -> (frames, parsed document or {})."""
+               frames: slice | None = None, motion_up: str = "y") -> Input:
+    """Read a pose spec or motion file for ``model``."""
     from .io import read_text
     from .spec import load_document
 
     if path != "-" and Path(path).suffix.lower() == ".npz":
         from .motion import read_motion
 
-        return read_motion(path, model, fps=fps, frames=frames, up=motion_up), {}
+        return Input(read_motion(path, model, fps=fps, frames=frames, up=motion_up), {}, [])
     if motion_up != "y":
         raise PosecliError(f"{path}: --motion-up applies to motion files (.npz), not to pose "
                            "specs")
     text, source = read_text(path, what="pose spec")
-    doc = load_document(text, source)
+    return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
+
+
+def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | None = None,
+                   frames: slice | None = None) -> Input:
+    """A parsed pose document -> its frames (solving any IK first)."""
+    from .solve import has_ik, solve_document
+
     if fps is not None:
         if "keyframes" not in doc:
             raise PosecliError(f"{source}: --fps needs a timeline ('keyframes') or a motion file")
         doc = {**doc, "fps": fps}
-    seq = sequence_from_spec(doc, model, source, extra_keys=extra_keys)
+    report: list = []
+    if has_ik(doc):
+        doc, report = solve_document(doc, model, source)
+    seq = sequence_from_spec(doc, model, source)
     if frames is not None:
         picked = seq.select(frames)
         if picked.num_frames == 0:
             raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
         seq = picked
-    return seq, doc
+    return Input(seq, doc, report)
 
 
 def template_fields(template: str) -> set[str]:
@@ -68,13 +87,17 @@ def template_fields(template: str) -> set[str]:
 @dataclass(frozen=True)
 class OutputPlan:
     """Where and how to write: ``template`` may hold ``{frame}`` (any format spec, such as
-    ``{frame:04d}``); ``fmt`` is the mesh format; ``options`` go to the exporter."""
+    ``{frame:04d}``); ``fmt`` is the mesh format; ``options`` go to the exporter; ``up`` is the
+    up axis of written meshes and points; ``keypoints`` is what a joints file holds ("joints"
+    or "smplx": the family's extra keypoints too)."""
 
     template: str
     fmt: str
     options: dict = field(default_factory=dict)
     skinned: bool = False
     correctives: bool = True
+    up: str = "y"
+    keypoints: str = "joints"
 
     @property
     def per_frame(self) -> bool:
@@ -104,46 +127,55 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                            "output for one animated file")
     targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
                else [plan.template])
-    joints = write_frames(model, seq, targets, plan.fmt, plan.options)
+    names, points = write_frames(model, seq, targets, plan)
     if joints_file:
-        _write_joints(model, joints, joints_file)
+        _write_joints(names, points, joints_file)
     return [t for t in targets if t != "-"]
 
 
-def write_frames(model: BodyModel, seq: Sequence, targets: list[str], fmt: str,
-                 options: dict) -> np.ndarray:
-    """Pose the frames in chunks and write frame k as a ``fmt`` mesh to ``targets[k]`` ('-' is
-    standard output) -> the posed joints (F, J, 3)."""
+def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: OutputPlan
+                 ) -> tuple[tuple[str, ...], np.ndarray]:
+    """Pose the frames in chunks and write frame k as a ``plan.fmt`` mesh to ``targets[k]``
+    ('-' is standard output) -> the names and posed positions (F, K, 3) of the plan's points."""
     from .exchange import Mesh, serialize
     from .io import write_files, write_stdout
 
-    all_joints = []
+    names: tuple[str, ...] = model.joint_names
+    all_points = []
     for start, out in frames_forward(model, seq):
-        for k in range(out.vertices.shape[0]):
+        vertices, points = out.vertices, out.joints
+        if plan.keypoints == "smplx":
+            from .families import family_keypoints
+
+            names, points = family_keypoints(model, vertices, points)
+        if plan.up != "y":
+            from .families import up_axis_convert
+
+            vertices, points = up_axis_convert(vertices, plan.up), up_axis_convert(points, plan.up)
+        for k in range(vertices.shape[0]):
             target = targets[start + k]
             name = "-" if target == "-" else Path(target).name
-            files = serialize(Mesh(out.vertices[k], model.faces), fmt, name, **options)
+            files = serialize(Mesh(vertices[k], model.faces), plan.fmt, name, **plan.options)
             if target == "-":
                 write_stdout(next(iter(files.values())))
             else:
                 write_files(Path(target).parent, files)
-        all_joints.append(out.joints)
-    return np.concatenate(all_joints)
+        all_points.append(points)
+    return tuple(names), np.concatenate(all_points)
 
 
-def _write_joints(model: BodyModel, joints: np.ndarray, joints_file: str) -> None:
+def _write_joints(names: tuple[str, ...], points: np.ndarray, joints_file: str) -> None:
     from .exchange.points import export_points
     from .io import atomic_write
 
     fmt = Path(joints_file).suffix.lower().lstrip(".")
     if "frame" in template_fields(joints_file):
-        for index, points in enumerate(joints):
-            atomic_write(joints_file.format(frame=index),
-                         export_points(model.joint_names, points, fmt))
-    elif len(joints) == 1:
-        atomic_write(joints_file, export_points(model.joint_names, joints[0], fmt))
+        for index, frame_points in enumerate(points):
+            atomic_write(joints_file.format(frame=index), export_points(names, frame_points, fmt))
+    elif len(points) == 1:
+        atomic_write(joints_file, export_points(names, points[0], fmt))
     else:
-        raise PosecliError(f"{joints_file}: {len(joints)} frames need '{{frame}}' in the joints "
+        raise PosecliError(f"{joints_file}: {len(points)} frames need '{{frame}}' in the joints "
                            "file name")
 
 

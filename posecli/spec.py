@@ -36,6 +36,17 @@ CORE_KEYS = {
 }
 
 
+# Keys of the SMPL family (pose vectors, expression, hand PCA), resolved by posecli.families.
+FAMILY_KEYS = {
+    "pose_vector": "the whole pose in the family's layout (SMPL 72, SMPL+H 156, SMPL-X 165 ...)",
+    "expression": "SMPL-X expression coefficients, zero-padded",
+    "left_hand_pca": "SMPL+H / SMPL-X left hand PCA coefficients",
+    "right_hand_pca": "SMPL+H / SMPL-X right hand PCA coefficients",
+    "hand_pca": "MANO hand PCA coefficients",
+    "flat_hand_mean": "false (default, as smplx) adds the file's mean hand pose",
+}
+
+
 class SpecError(PosecliError):
     """A bad pose spec: the message starts with the file and the key path."""
 
@@ -279,22 +290,50 @@ def parse_betas(doc: Mapping[str, Any], model: BodyModel, ctx: Context) -> np.nd
 
 
 def parse_pose_spec(doc: Mapping[str, Any], model: BodyModel, source: str = "<spec>",
-                    extra_keys: Any = ()) -> PoseSpec:
+                    extra_keys: Any = (), *, family: bool = True) -> PoseSpec:
     """Validate a parsed document against ``model``.
 
-    ``extra_keys`` are further top-level keys the caller parses itself (keyframes, ik ...).
+    ``extra_keys`` are further top-level keys the caller parses itself (keyframes, ik ...);
+    ``family=False`` leaves the family inputs (hand mean, PCA ...) to the caller.
     """
     ctx = Context(source)
-    check_keys(doc, (*CORE_KEYS, *extra_keys), ctx)
+    check_keys(doc, (*CORE_KEYS, *FAMILY_KEYS, *extra_keys), ctx)
     degrees = boolean(doc.get("degrees", False), ctx.child("degrees"))
     if "model" in doc and not isinstance(doc["model"], str):
         raise ctx.child("model").error(f"expected a model name, found {_kind(doc['model'])}")
     transl = (number_list(doc["transl"], ctx.child("transl"), 3) if "transl" in doc
               else np.zeros(3))
-    return PoseSpec(
-        rotations=parse_pose(doc.get("pose"), model, ctx.child("pose"), degrees),
-        betas=parse_betas(doc, model, ctx),
-        transl=transl,
-        source=source,
-        document=doc,
-    )
+    rotations = parse_pose(doc.get("pose"), model, ctx.child("pose"), degrees)
+    betas = parse_betas(doc, model, ctx)
+    if family:
+        rotations, betas = apply_family(doc, model, ctx, rotations, betas)
+    return PoseSpec(rotations=rotations, betas=betas, transl=transl, source=source,
+                    document=doc)
+
+
+def apply_family(doc: Mapping[str, Any], model: BodyModel, ctx: Context, rotations: np.ndarray,
+                 betas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Apply the document's family inputs as smplx does: a pose vector, expression, hand PCA
+    and (unless ``flat_hand_mean: true``) the model's mean hand pose.
+
+    rotations : (..., J, 3, 3);  betas : (..., S)  ->  the same, resolved
+    """
+    given = {k: doc[k] for k in FAMILY_KEYS if k in doc}
+    if not given and not any(k.startswith("hands_mean") for k in model.extras):
+        return rotations, betas  # nothing family-specific: keep the exact matrices
+    from .families import model_shape_layout, resolve_family_inputs
+
+    values = {k: (boolean(v, ctx.child(k)) if k == "flat_hand_mean"
+                  else number_list(v, ctx.child(k))) for k, v in given.items()}
+    num_shape = model_shape_layout(model)[0]
+    if np.any(betas[..., num_shape:] != 0):
+        raise ctx.child("betas").error(f"model '{model.name}' has {num_shape} shape "
+                                       "coefficients; give expression coefficients as "
+                                       "'expression'")
+    try:
+        pose, resolved = resolve_family_inputs(
+            model, pose=rotations if "pose" in doc or "pose_vector" not in doc else None,
+            betas=betas[..., :num_shape], **values)
+    except PosecliError as exc:
+        raise SpecError(f"{ctx.source}: {exc}") from None
+    return rotvec_to_matrix(np.asarray(pose, dtype=np.float64)), np.asarray(resolved, np.float64)
