@@ -69,50 +69,72 @@ NEUTRAL = {"gender": 0.5, "age": 0.5, "muscle": 0.5, "weight": 0.5, "height": 0.
 FEMALE = {**NEUTRAL, "gender": 0.0}
 REGRESSOR_SUPPORT = 400
 
-# name -> (kind, MakeHuman source, at -1 or 0, at +1, meaning). kind: "macro2" two-sided macro
-# slider, "macro1" one-sided, "local2" / "local1" local target pairs (decr, incr).
+# name -> (difference, MakeHuman source, lowest beta, at the low end, at +1, meaning).
+# "central": d = (v(1) - v(0)) / 2 over the whole slider (or (incr - decr) / 2), beta -1 .. 1.
+# "forward": d = v(1) - v(neutral) (or incr), exact at +1; where the lowest beta is negative it
+# stands for the low end of the slider (height: MakeHuman's shortest body is close to -0.5).
+# Sources with a "/" are local targets (decr / incr pairs), the others macro sliders.
 SHAPES: dict[str, tuple] = {
-    "gender": ("macro2", "gender", "female (slider 0)", "male (slider 1)",
+    "gender": ("central", "gender", -1.0, "female (slider 0)", "male (slider 1)",
                "sex characteristics: build, breasts, hips, jaw"),
-    "age": ("macro1", "age", "25 years (slider 0.5)", "90 years (slider 1)",
-            "ageing of an adult, 65 years per unit; negative values are an extrapolation"),
-    "muscle": ("macro2", "muscle", "least muscular (slider 0)", "most muscular (slider 1)",
-               "muscle tone and bulk"),
-    "weight": ("macro2", "weight", "thinnest (slider 0)", "heaviest (slider 1)",
+    "age": ("forward", "age", 0.0, "25 years (slider 0.5)", "90 years (slider 1)",
+            "ageing of an adult, 65 years per unit; negative values extrapolate"),
+    "muscle": ("central", "muscle", -1.0, "least muscular (slider 0)",
+               "most muscular (slider 1)", "muscle tone and bulk"),
+    "weight": ("central", "weight", -1.0, "thinnest (slider 0)", "heaviest (slider 1)",
                "body fat and mass"),
-    "height": ("macro2", "height", "shortest (slider 0)", "tallest (slider 1)",
+    "height": ("forward", "height", -0.5, "about the shortest (slider 0)", "tallest (slider 1)",
                "stature, with the proportions MakeHuman ties to it"),
-    "proportions": ("macro2", "proportions", "uncommon (slider 0)", "ideal (slider 1)",
+    "proportions": ("central", "proportions", -1.0, "uncommon (slider 0)", "ideal (slider 1)",
                     "body proportions between MakeHuman's 'uncommon' and 'ideal'"),
-    "breast_size": ("macro2", "cupsize", "smallest cup (slider 0)", "largest cup (slider 1)",
-                    "breast volume, measured on the female body (gender -1)"),
-    "belly": ("local1", "stomach/stomach-pregnant", "flat (neutral)", "protruding belly",
+    "breast_size": ("forward", "cupsize", 0.0, "average cup (slider 0.5)",
+                    "largest cup (slider 1)",
+                    "breast volume, measured on the female body (gender -1); one-sided"),
+    "belly": ("forward", "stomach/stomach-pregnant", 0.0, "flat (neutral)", "protruding belly",
               "belly protrusion (MakeHuman stomach-pregnant-incr); one-sided"),
-    "waist": ("local2", "torso/measure-waist-circ", "narrower waist", "wider waist",
+    "waist": ("central", "torso/measure-waist-circ", -1.0, "narrower waist", "wider waist",
               "waist circumference"),
-    "hips": ("local2", "torso/measure-hips-circ", "narrower hips", "wider hips",
+    "hips": ("central", "torso/measure-hips-circ", -1.0, "narrower hips", "wider hips",
              "hip circumference"),
-    "buttocks": ("local2", "buttocks/buttocks-volume", "smaller buttocks", "larger buttocks",
-                 "buttock volume"),
-    "shoulders": ("local2", "torso/measure-shoulder-dist", "narrower shoulders",
+    "buttocks": ("central", "buttocks/buttocks-volume", -1.0, "smaller buttocks",
+                 "larger buttocks", "buttock volume"),
+    "shoulders": ("central", "torso/measure-shoulder-dist", -1.0, "narrower shoulders",
                   "broader shoulders", "shoulder breadth"),
 }
 
 
-def _direction(assets: Assets, base: np.ndarray, neutral: np.ndarray, name: str) -> np.ndarray:
-    """One parameter's direction (N, 3) in decimetres, all vertices of the base mesh."""
-    kind, source = SHAPES[name][:2]
+def _ends(assets: Assets, base: np.ndarray, neutral: np.ndarray,
+          source: str) -> tuple[np.ndarray, np.ndarray]:
+    """MakeHuman's bodies at the low and high end of a slider or target pair, (N, 3) dm, each
+    moved onto the neutral body (a breast size measured on the female body is added to the
+    neutral one) so that they compare with ``neutral + beta * direction``."""
     n = base.shape[0]
-    if kind == "local1":
-        return read_target(assets.read(f"targets/{source}-incr.target.gz"), n)
-    if kind == "local2":
-        incr = read_target(assets.read(f"targets/{source}-incr.target.gz"), n)
-        return (incr - read_target(assets.read(f"targets/{source}-decr.target.gz"), n)) / 2
+    if "/" in source:
+        return tuple(neutral + read_target(assets.read(f"targets/{source}-{end}.target.gz"), n)
+                     for end in ("decr", "incr"))
     centre = FEMALE if source == "cupsize" else NEUTRAL
-    high = macro_blend(assets, base, {**centre, source: 1.0})
-    if kind == "macro1":
-        return high - (neutral if centre is NEUTRAL else macro_blend(assets, base, centre))
-    return (high - macro_blend(assets, base, {**centre, source: 0.0})) / 2
+    at = neutral if centre is NEUTRAL else macro_blend(assets, base, centre)
+    return tuple(macro_blend(assets, base, {**centre, source: value}) - at + neutral
+                 for value in (0.0, 1.0))
+
+
+def _direction(assets: Assets, base: np.ndarray, neutral: np.ndarray,
+               name: str) -> tuple[np.ndarray, dict[float, np.ndarray]]:
+    """One parameter's direction (N, 3) in decimetres, all vertices of the base mesh, and
+    {beta: MakeHuman's body} at the ends of its range, where the model reads neutral + beta d."""
+    difference, source, lowest = SHAPES[name][:3]
+    low, high = _ends(assets, base, neutral, source)
+    if difference == "central":
+        return (high - low) / 2, {-1.0: low, 1.0: high}
+    return high - neutral, ({lowest: low, 1.0: high} if lowest < 0 else {1.0: high})
+
+
+def _linearisation_error(neutral: np.ndarray, direction: np.ndarray,
+                         ends: dict[float, np.ndarray], n_body: int) -> dict[str, float]:
+    """Largest vertex distance (cm) between the linear model and MakeHuman's blend at the ends."""
+    return {f"{beta:+g}": round(float(np.linalg.norm(
+        (neutral + beta * direction - exact)[:n_body], axis=1).max()) * DM * 100, 1)
+        for beta, exact in ends.items()}
 
 
 def _joint_vertex_sets(rig: dict, groups: dict) -> list[np.ndarray]:
@@ -197,7 +219,10 @@ def build(wheel: Path) -> bytes:
 
     names = list(SHAPES)
     neutral = macro_blend(assets, base, NEUTRAL)
-    dirs = np.stack([_direction(assets, base, neutral, k) for k in names], axis=-1) * DM
+    evaluated = [_direction(assets, base, neutral, k) for k in names]
+    errors = {k: _linearisation_error(neutral, d, ends, n_body)
+              for k, (d, ends) in zip(names, evaluated, strict=True)}
+    dirs = np.stack([d for d, _ in evaluated], axis=-1) * DM
     rest = neutral * DM
     body = rest[:n_body]
     sole = body[:, 1] < body[:, 1].min() + 0.005
@@ -231,23 +256,23 @@ def build(wheel: Path) -> bytes:
     fit = np.einsum("jv,vcs->jcs", regressor, dirs[:n_body]) - joint_dirs
     rest_fit = regressor @ body - joints
     arrays["metadata"] = np.array(json.dumps(
-        _metadata(assets, arrays, faces, float(max(np.abs(fit).max(), np.abs(rest_fit).max())),
-                  strays), sort_keys=True, ensure_ascii=True))
+        _metadata(assets, arrays, faces, errors, strays,
+                  float(max(np.abs(fit).max(), np.abs(rest_fit).max()))),
+        sort_keys=True, ensure_ascii=True))
     return write_npz(arrays)
 
 
-def _metadata(assets: Assets, arrays: dict, faces: np.ndarray, fit_error: float,
-              strays: int) -> dict:
+def _metadata(assets: Assets, arrays: dict, faces: np.ndarray, errors: dict, strays: int,
+              fit_error: float) -> dict:
     body, dirs = arrays["v_template"].astype(np.float64), arrays["shapedirs"].astype(np.float64)
     rest = body_measurements(body, faces)
     params = []
-    for s, (name, (kind, source, low, high, meaning)) in enumerate(SHAPES.items()):
-        lo = -1.0 if kind.endswith("2") else 0.0
+    for s, (name, (difference, source, lo, low, high, meaning)) in enumerate(SHAPES.items()):
         at = {f"{v:+g}": body_measurements(body + v * dirs[:, :, s], faces) for v in (lo, 1.0)}
         params.append({"name": name, "range": [lo, 1.0], "source": source, "low": low,
-                       "high": high, "meaning": meaning,
-                       "linearisation": "central difference over the slider" if lo < 0
-                       else "forward difference from the neutral", "measured": at})
+                       "high": high, "meaning": meaning, "measured": at,
+                       "linearisation": f"{difference} difference",
+                       "max_deviation_from_makehuman_cm": errors[name]})
     return {
         "name": "makehuman",
         "description": "MakeHuman hm08 base mesh (body only) as a neutral adult, game_engine "

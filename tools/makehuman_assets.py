@@ -150,7 +150,7 @@ def volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("fi,fi->f", t[:, 0], np.cross(t[:, 1], t[:, 2])).sum() / 6)
 
 
-def girth(vertices: np.ndarray, faces: np.ndarray, height: float, reach: float = 0.2) -> float:
+def girth(vertices: np.ndarray, faces: np.ndarray, height: float, reach: float) -> float:
     """Tape-measure girth (m) of the trunk at ``height``: the perimeter of the convex hull of
     the horizontal section, keeping section points within ``reach`` of the body's axis (x = 0)
     so that arms and hands beside the trunk are left out."""
@@ -178,5 +178,7 @@ def body_measurements(vertices: np.ndarray, faces: np.ndarray) -> dict[str, floa
                                                        ("hips", 0.51))}
     out = {"stature_cm": stature * 100, "sole_y_cm": float(y.min()) * 100,
            "volume_l": volume(vertices, faces) * 1000}
-    out.update({f"{k}_girth_cm": girth(vertices, faces, h) * 100 for k, h in at.items()})
+    # Arms hang beside the trunk in the A-pose: keep section points within 0.12 statures of x = 0.
+    out.update({f"{k}_girth_cm": girth(vertices, faces, h, 0.12 * stature) * 100
+                for k, h in at.items()})
     return {k: round(v, 1) for k, v in out.items()}
