@@ -18,17 +18,20 @@ What it builds (see ``posecli/data/MAKEHUMAN.md`` for the user-facing descriptio
   the weighting of ``macro.json`` (each target's weight is the product of its variables'
   piecewise-linear weights).
 * shape space (:data:`SHAPES`): each named parameter is a finite difference of that blend
-  around the neutral adult, every other slider held at neutral (interactions are dropped). A
-  two-sided parameter is the central difference over the whole slider, ``d = (v(1) - v(0)) / 2``,
-  which is also the least-squares line through the blend's path over the slider, so
-  ``beta = -1 .. 1`` spans MakeHuman's slider ``0 .. 1``. A one-sided one is the forward
-  difference ``d = v(end) - v(neutral)``. Each direction is then shifted vertically so that the
-  soles stay on y = 0 to first order. Local targets (``incr`` / ``decr`` pairs) are treated alike.
+  around the neutral adult, every other slider held at neutral (interactions are dropped).
+  "central": ``d = (v(slider 1) - v(slider 0)) / 2``, the least-squares line through the blend's
+  path over the whole slider, so ``beta = -1 .. 1`` spans the slider ``0 .. 1``. "forward":
+  ``d = v(slider 1) - v(neutral)``, exact at ``beta = 1``; used where the two halves of a slider
+  differ too much for one line (age: the lower half turns adults into children; height: the
+  tallest body is 72 cm above the neutral one, the shortest 37 cm below, close to ``beta = -0.5``;
+  breast size; belly). Local targets (``decr`` / ``incr`` pairs) are treated alike. Each
+  direction is then shifted vertically so that the soles stay on y = 0 to first order.
 * joints: the head of each of the rig's 53 bones, from its definition (``MEAN`` of vertices or
   centre of a ``CUBE`` joint cube). The cubes are not part of the mesh, so each joint's regressor
-  row is fitted on the 400 body vertices nearest to it: it reproduces the joint at rest and along
-  every shape direction (hence for every ``betas``) to float precision, sums to 1, and stays close
-  to inverse-distance weights.
+  row is fitted on the 400 body vertices nearest to it: the smallest change to inverse-distance
+  weights that sums to 1 and reproduces the joint at rest and along every shape direction (hence
+  for every ``betas``) to float precision. Such rows are exact but not local averages: they mix
+  positive and negative weights, so they are meant for shaped rest meshes, not posed ones.
 * skinning: ``weights.game_engine.json`` restricted to the body; the few weights that reach a
   joint on the other side of the body (authoring strays below 1 %) are dropped; rows normalised.
 * no pose correctives (P = 0).
@@ -284,11 +287,15 @@ def _metadata(assets: Assets, arrays: dict, faces: np.ndarray, errors: dict, str
         "rest_pose": "A-pose (MakeHuman default), soles on y = 0",
         "rest": rest,
         "shape_parameters": params,
-        "linearisation": "finite differences of MakeHuman's macro blend around the neutral "
-                         "adult (all sliders 0.5), one parameter at a time; see "
-                         "tools/build_makehuman.py",
+        "linearisation": "finite differences of MakeHuman's blend around the neutral adult "
+                         "(all sliders 0.5), one parameter at a time, interactions dropped: "
+                         "central (v(1) - v(0)) / 2 or forward v(1) - v(0.5) per parameter; "
+                         "see tools/build_makehuman.py",
         "joint_regressor": {"support_vertices": REGRESSOR_SUPPORT,
-                            "max_error_m": float(f"{fit_error:.3g}")},
+                            "max_error_m": float(f"{fit_error:.3g}"),
+                            "note": "rows reproduce the rig's joints for every betas exactly "
+                                    "(float64 fit); they mix signs, meant for shaped rest "
+                                    "meshes"},
         "weights": {"source": "weights.game_engine.json", "cross_side_strays_removed": strays},
         "source": {"package": PACKAGE, "version": VERSION, "wheel_sha256": WHEEL_SHA256,
                    "root": assets.root, "assets": dict(sorted(assets.hashes.items())),
@@ -311,6 +318,17 @@ def write_npz(arrays: dict[str, np.ndarray]) -> bytes:
     return buffer.getvalue()
 
 
+def _describe_difference(old: bytes, new: bytes) -> str:
+    """Which entries differ once decompressed (none: only the compressor's output differs)."""
+    with zipfile.ZipFile(io.BytesIO(old)) as a, zipfile.ZipFile(io.BytesIO(new)) as b:
+        names = list(dict.fromkeys(a.namelist() + b.namelist()))
+        differ = [n for n in names if n not in a.namelist() or n not in b.namelist()
+                  or a.read(n) != b.read(n)]
+    if not differ:
+        return "  same arrays: only the compressed bytes differ (another zlib build?)"
+    return "  entries that differ: " + ", ".join(differ)
+
+
 def _download(folder: Path) -> Path:
     subprocess.run([sys.executable, "-m", "pip", "download", f"{PACKAGE}=={VERSION}", "--no-deps",
                     "-d", str(folder)], check=True, stdout=sys.stderr)
@@ -331,6 +349,8 @@ def main(argv: list[str] | None = None) -> int:
         same = args.out.exists() and args.out.read_bytes() == data
         print(f"{args.out}: {'identical to' if same else 'DIFFERS from'} the rebuild "
               f"(sha256 {digest}, {len(data)} bytes)", file=sys.stderr)
+        if not same and args.out.exists():
+            print(_describe_difference(args.out.read_bytes(), data), file=sys.stderr)
         return 0 if same else 1
     args.out.write_bytes(data)
     print(f"wrote {args.out} ({len(data)} bytes, sha256 {digest})", file=sys.stderr)
