@@ -1,11 +1,10 @@
 # Sitting upright on a chair, hands resting on the thighs, for the built-in `makehuman` body.
 #
-#   posecli pose configs/makehuman_sit.yaml -o sit.obj
+#   posecli pose makehuman configs/makehuman_sit.yaml -o sit.obj
 #
-# The pose only bends joints, so the hips stay where they are standing (0.87 m above the floor
-# for the neutral body) and the feet hang about 0.37 m above y = 0: the body sits on an
-# invisible stool. To put the feet on the floor, translate the whole body down by 0.37 m
-# (translation [0, -0.37, 0] in metres) where your pipeline supports it.
+# Bending the legs alone leaves the hips where they are standing (0.87 m above the floor) and
+# the feet in the air, so `transl` below lowers the whole body until the soles touch y = 0; the
+# backs of the thighs then rest at about 0.42 m, an ordinary chair's seat height.
 #
 # Conventions: the body faces +Z, +Y is up, the person's left is +X. A joint's rotation is
 # expressed in its parent's frame (aligned with the world axes at rest) and turns everything
@@ -18,6 +17,10 @@ degrees: true             # all angles in degrees
 shape:
   weight: 0.3
   age: 0.3                # 0.3 of the way from 25 to 90 years: about 45 years
+
+# Global translation in metres, added last (after posing): down by the feet's height above the
+# floor in this pose with this shape.
+transl: [0, -0.359, 0]
 
 pose:
   # Thighs forward to the horizontal (about 81 degrees about -X from the rest pose), knees a

@@ -4,7 +4,7 @@
 # forearms bent forward. This spec turns both arms straight out to the sides, the reference pose
 # most game engines and retargeting tools expect:
 #
-#   posecli pose configs/makehuman_tpose.yaml -o tpose.obj
+#   posecli pose makehuman configs/makehuman_tpose.yaml -o tpose.obj
 #
 # How the numbers were found: each rotation is the smallest one that turns the bone's rest
 # direction (from its joint to the next joint down the chain, on the neutral body) onto the

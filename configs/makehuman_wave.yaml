@@ -1,6 +1,6 @@
 # A friendly wave with the left hand, for the built-in `makehuman` body.
 #
-#   posecli pose configs/makehuman_wave.yaml -o wave.obj
+#   posecli pose makehuman configs/makehuman_wave.yaml -o wave.obj
 #
 # Conventions: the body faces +Z, +Y is up, the person's left is +X. A joint's rotation is
 # expressed in the parent's frame, which at rest is aligned with the world axes; it turns

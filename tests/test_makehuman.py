@@ -200,8 +200,16 @@ def test_joints_follow_the_shape(model):
 
 
 # Example specs ----------------------------------------------------------------------------------
-def _pose_from_spec(model, spec):
-    """Rotations and betas of a spec, for specs that use axis-angle lists and Euler angles."""
+def _pose_from_spec(model, spec, source):
+    """Rotations, betas and translation of a spec: through posecli's spec parser where it is
+    there, else read here (axis-angle lists and Euler angles, which is all these specs use)."""
+    try:
+        from posecli.spec import parse_pose_spec
+    except ImportError:
+        parse_pose_spec = None
+    if parse_pose_spec is not None:
+        parsed = parse_pose_spec(spec, model, source=source)
+        return parsed.rotations, parsed.betas, parsed.transl
     k = np.pi / 180 if spec.get("degrees") else 1.0
     rot = np.tile(np.eye(3), (model.num_joints, 1, 1))
     for name, value in spec.get("pose", {}).items():
@@ -211,7 +219,7 @@ def _pose_from_spec(model, spec):
     betas = np.zeros(model.num_betas)
     for name, value in (spec.get("shape") or {}).items():
         betas[model.shape_names.index(name)] = value
-    return rot, betas
+    return rot, betas, np.asarray(spec.get("transl", [0.0, 0.0, 0.0]), float)
 
 
 def test_example_specs_exist():
@@ -222,8 +230,8 @@ def test_example_specs_exist():
 def test_example_spec_poses(model, path):
     spec = yaml.safe_load(path.read_text())
     assert spec["model"] == "makehuman"
-    rot, betas = _pose_from_spec(model, spec)
-    out = model.forward(pose=rot, betas=betas)
+    rot, betas, transl = _pose_from_spec(model, spec, str(path))
+    out = model.forward(pose=rot, betas=betas, transl=transl)
     assert np.isfinite(out.vertices).all()
     j = {name: out.joints[i] for i, name in enumerate(model.joint_names)}
     if path.stem.endswith("tpose"):
@@ -234,6 +242,7 @@ def test_example_spec_poses(model, path):
     elif path.stem.endswith("wave"):
         assert j["hand_l"][1] > j["head"][1] + 0.1 > j["hand_r"][1]
     elif path.stem.endswith("sit"):
+        assert abs(out.vertices[:, 1].min()) < 0.005  # feet on the floor
         for side in "lr":  # thighs horizontal, knees in front, shins down
             assert abs(j[f"calf_{side}"][1] - j[f"thigh_{side}"][1]) < 0.08
             assert j[f"calf_{side}"][2] - j[f"thigh_{side}"][2] > 0.3
