@@ -363,11 +363,20 @@ def info(model, as_json) -> None:
     if as_json:
         click.echo(json.dumps(facts, indent=1, default=str))
         return
+    documented = facts.pop("shape_parameters", None)
     for key, value in facts.items():
         if key in ("joint_names", "parents", "shape_names"):
             continue
-        click.echo(f"{key}: {value}")
-    if body.shape_names:
+        shown = value if not isinstance(value, (dict, list)) else "(nested; see --json)"
+        click.echo(f"{key}: {shown}")
+    if isinstance(documented, list) and all(isinstance(d, dict) for d in documented):
+        click.echo("shape parameters:")
+        width = max(len(str(d.get("name", ""))) for d in documented)
+        for d in documented:
+            span = d.get("range", ["?", "?"])
+            click.echo(f"  {d.get('name', '?'):<{width}}  [{span[0]:>4}, {span[1]:>4}]  "
+                       f"{d.get('meaning', '')}")
+    elif body.shape_names:
         click.echo(f"shape parameters: {', '.join(body.shape_names[:20])}"
                    + (" ..." if len(body.shape_names) > 20 else ""))
     click.echo("joint tree:")
