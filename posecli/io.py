@@ -11,7 +11,9 @@ from pathlib import Path
 
 from .errors import PosecliError
 
-__all__ = ["atomic_write", "read_text", "write_files", "write_stdout"]
+__all__ = [
+    "atomic_write", "input_error", "read_bytes", "read_text", "write_files", "write_stdout",
+]
 
 
 def _umask() -> int:
@@ -62,19 +64,31 @@ def write_stdout(data: bytes) -> None:
     stream.flush()
 
 
+def input_error(path: str | Path, exc: OSError, what: str = "file") -> PosecliError:
+    """The one-line message for an input that cannot be opened."""
+    if isinstance(exc, FileNotFoundError):
+        return PosecliError(f"{path}: no such {what}")
+    if isinstance(exc, IsADirectoryError):
+        return PosecliError(f"{path}: expected a {what}, found a folder")
+    if isinstance(exc, PermissionError):
+        return PosecliError(f"{path}: permission denied")
+    return PosecliError(f"{path}: cannot be read ({exc.strerror or exc})")
+
+
+def read_bytes(path: str | Path, *, what: str = "file") -> bytes:
+    try:
+        return Path(path).read_bytes()
+    except OSError as exc:
+        raise input_error(path, exc, what) from None
+
+
 def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
     """Text of ``path`` (``-`` reads standard input) and the name to use in messages."""
     if path == "-":
         return sys.stdin.read(), "<stdin>"
-    p = Path(path)
+    data = read_bytes(path, what=what)
     try:
-        return p.read_text(encoding="utf-8"), str(p)
-    except FileNotFoundError:
-        raise PosecliError(f"{p}: no such {what}") from None
-    except IsADirectoryError:
-        raise PosecliError(f"{p}: expected a {what}, found a folder") from None
-    except PermissionError:
-        raise PosecliError(f"{p}: permission denied") from None
+        return data.decode("utf-8"), str(path)
     except UnicodeDecodeError as exc:
-        raise PosecliError(f"{p}: expected UTF-8 text, found undecodable bytes at offset "
+        raise PosecliError(f"{path}: expected UTF-8 text, found undecodable bytes at offset "
                            f"{exc.start}") from None

@@ -45,6 +45,7 @@ from typing import Any
 import numpy as np
 
 from ..errors import PosecliError
+from ..io import input_error
 from ..kinematics import tree_levels
 from ..model import BodyModel
 
@@ -88,12 +89,8 @@ def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
             return arrays
     except PosecliError:
         raise
-    except FileNotFoundError:
-        raise PosecliError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise PosecliError(f"{path}: expected a model file, found a folder") from None
-    except PermissionError:
-        raise PosecliError(f"{path}: permission denied") from None
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        raise input_error(path, exc) from None
     except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
         raise PosecliError(f"{path}: expected an NPZ archive, found a truncated or damaged "
                            f"file ({exc})") from None

@@ -185,18 +185,9 @@ def loads_pickle(data: bytes, source: str) -> Any:
 def load_pickle(path: str | Path) -> Any:
     """Read the pickle file at ``path`` through the restricted unpickler (as
     :func:`loads_pickle`)."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        raise PosecliError(f"{path}: no such file") from None
-    except IsADirectoryError:
-        raise PosecliError(f"{path}: expected a model file, found a folder") from None
-    except PermissionError:
-        raise PosecliError(f"{path}: permission denied") from None
-    except OSError as exc:
-        raise PosecliError(f"{path}: cannot be read ({exc.strerror or exc})") from None
-    return loads_pickle(data, str(path))
+    from ..io import read_bytes
+
+    return loads_pickle(read_bytes(path), str(path))
 
 
 def load_npz_member(path: str | Path, key: str) -> Any:
