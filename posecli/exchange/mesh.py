@@ -25,3 +25,17 @@ class Mesh:
         if self.normals is not None:
             return self
         return Mesh(self.vertices, self.faces, vertex_normals(self.vertices, self.faces))
+
+
+# The faces of consecutive frames are the same array: their serialised block is built once.
+_FACE_BLOCKS: dict = {}
+
+
+def face_block(faces: np.ndarray, key: str, build) -> bytes:
+    """``build(faces)``, cached per ``key`` for the last faces array seen (by identity)."""
+    entry = _FACE_BLOCKS.get(key)
+    if entry is not None and entry[0] is faces:
+        return entry[1]
+    data = build(faces)
+    _FACE_BLOCKS[key] = (faces, data)
+    return data

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import Mesh
+from .mesh import Mesh, face_block
 
 
 def _rows(prefix: str, fmt: str, array: np.ndarray) -> bytes:
@@ -20,12 +20,18 @@ def export_obj(mesh: Mesh, *, normals: bool = False, **_: object) -> bytes:
     ``vn`` lines, then 1-based ``f`` lines (``f a//a ...`` when normals are written)."""
     header = b"# posecli\n"
     v = _rows("v", "%.9g", np.asarray(mesh.vertices, dtype=np.float32).astype(np.float64))
-    faces = np.asarray(mesh.faces, dtype=np.int64) + 1
     if not normals:
-        return header + v + _rows("f", "%d", faces)
+        return header + v + face_block(mesh.faces, "obj", _faces)
     n = _rows("vn", "%.6f", mesh.with_normals().normals.astype(np.float64))
-    doubled = np.repeat(faces, 2, axis=1)
-    return header + v + n + _rows("f", "%d//%d", doubled)
+    return header + v + n + face_block(mesh.faces, "obj-normals", _faces_with_normals)
+
+
+def _faces(faces: np.ndarray) -> bytes:
+    return _rows("f", "%d", np.asarray(faces, dtype=np.int64) + 1)
+
+
+def _faces_with_normals(faces: np.ndarray) -> bytes:
+    return _rows("f", "%d//%d", np.repeat(np.asarray(faces, dtype=np.int64) + 1, 2, axis=1))
 
 
 EXPORTERS = {"obj": export_obj}

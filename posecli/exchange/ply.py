@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .mesh import Mesh
+from .mesh import Mesh, face_block
 
 
 def _header(n_verts: int, n_faces: int, encoding: str, normals: bool) -> bytes:
@@ -21,18 +21,26 @@ def export_ply(mesh: Mesh, *, ascii: bool = False, normals: bool = False, **_: o
     verts = np.asarray(mesh.vertices, dtype=np.float32)
     if normals:
         verts = np.concatenate([verts, mesh.with_normals().normals.astype(np.float32)], axis=1)
-    faces = np.asarray(mesh.faces, dtype=np.int32)
+    n_faces = len(mesh.faces)
     if ascii:
-        head = _header(len(verts), len(faces), "ascii", normals)
+        head = _header(len(verts), n_faces, "ascii", normals)
         vfmt = " ".join(["%.9g"] * verts.shape[1]) + "\n"
         vtext = (vfmt * len(verts)) % tuple(verts.astype(np.float64).ravel().tolist())
-        ftext = ("3 %d %d %d\n" * len(faces)) % tuple(faces.ravel().tolist())
-        return head + vtext.encode("ascii") + ftext.encode("ascii")
-    head = _header(len(verts), len(faces), "binary_little_endian", normals)
-    face_rec = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
-    face_rec["n"] = 3
-    face_rec["i"] = faces
-    return head + verts.astype("<f4").tobytes() + face_rec.tobytes()
+        return head + vtext.encode("ascii") + face_block(mesh.faces, "ply-ascii", _ascii_faces)
+    head = _header(len(verts), n_faces, "binary_little_endian", normals)
+    return head + verts.astype("<f4").tobytes() + face_block(mesh.faces, "ply", _binary_faces)
+
+
+def _ascii_faces(faces: np.ndarray) -> bytes:
+    f = np.asarray(faces, dtype=np.int64)
+    return (("3 %d %d %d\n" * len(f)) % tuple(f.ravel().tolist())).encode("ascii")
+
+
+def _binary_faces(faces: np.ndarray) -> bytes:
+    rec = np.empty(len(faces), dtype=[("n", "u1"), ("i", "<i4", (3,))])
+    rec["n"] = 3
+    rec["i"] = faces
+    return rec.tobytes()
 
 
 EXPORTERS = {"ply": export_ply}
