@@ -11,7 +11,10 @@ import numpy as np
 
 from .errors import PosecliError
 
-__all__ = ["forward_kinematics", "skinning_transforms", "tree_levels", "to_homogeneous"]
+__all__ = [
+    "axis_angle_matrices", "chain_schedule", "compose_chains", "depth_order", "forward_kinematics",
+    "skinning_transforms", "to_homogeneous", "tree_levels",
+]
 
 
 def tree_levels(parents: np.ndarray) -> tuple[np.ndarray, ...]:
@@ -107,3 +110,94 @@ def to_homogeneous(rotations: np.ndarray, translations: np.ndarray) -> np.ndarra
     out[..., :3, 3] = translations
     out[..., 3, 3] = 1
     return out
+
+
+def chain_schedule(parents: np.ndarray) -> tuple[tuple[slice | np.ndarray, np.ndarray], ...]:
+    """Pointer-jumping schedule that composes transforms from the root down in
+    ``ceil(log2(depth + 1))`` vectorised steps instead of one step per depth level.
+
+    Step ``s`` replaces ``G_j`` by ``G_a G_j`` for every joint ``j`` whose ``2^s``-th ancestor
+    ``a`` exists; afterwards each ``G_j`` is the product of the local transforms from the root
+    down to ``j``. When the joints are sorted by depth (see :func:`depth_order`) the joints of
+    every step are a trailing slice, which makes each step two numpy calls. The tree must be
+    valid (see :func:`tree_levels`).
+
+    parents : (J,) int, -1 for the root
+    -> tuple of (joints: slice or (n_s,) int, ancestors: (n_s,) int) per step
+    """
+    parents = np.asarray(parents, dtype=np.int64)
+    n = parents.shape[0]
+    ancestor = np.append(np.where(parents < 0, n, parents), n)  # n: past the root
+    steps = []
+    for _ in range(max(1, n).bit_length() + 1):
+        active = np.flatnonzero(ancestor[:n] != n)
+        if active.size == 0:
+            return tuple(steps)
+        start = int(active[0])
+        contiguous = active[-1] == n - 1 and active.size == n - start
+        steps.append((slice(start, n) if contiguous else active, ancestor[active]))
+        ancestor = ancestor[ancestor]
+    raise PosecliError("the kinematic tree has a cycle")
+
+
+def depth_order(parents: np.ndarray) -> np.ndarray:
+    """Joints sorted by depth, root first (breadth-first): ``(J,) int``, a permutation."""
+    return np.concatenate(tree_levels(parents))
+
+
+def compose_chains(local: np.ndarray, schedule: tuple[tuple[slice | np.ndarray, np.ndarray], ...],
+                   ) -> np.ndarray:
+    """World transforms ``G_j = L_root ... L_parent(j) L_j`` from local ones, in place.
+
+    local : (B, J, 4, 4) float, each joint's transform relative to its parent's frame
+    schedule : from :func:`chain_schedule`  ->  the same array, now holding world transforms
+    """
+    for joints, ancestors in schedule:
+        above = np.take(local, ancestors, axis=1)
+        if isinstance(joints, slice):
+            np.matmul(above, local[:, joints], out=local[:, joints])
+        else:
+            local[:, joints] = above @ local[:, joints]
+    return local
+
+
+def axis_angle_matrices(rotvec: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """Rodrigues' formula in few numpy calls, for the forward pass: the convention of
+    :func:`posecli.rotations.rotvec_to_matrix` (``R(0) = I`` exactly, Taylor series below
+    ``1e-4`` rad), written as ``R = cos t I + b r r^T + a [r]x`` with ``a = sin t / t`` and
+    ``b = (1 - cos t) / t^2 = 2 sin^2(t/2) / t^2`` (no cancellation for small ``t``).
+
+    rotvec : (..., 3) float, radians  ->  (..., 3, 3) float, same dtype (written to ``out``)
+    """
+    r = rotvec.reshape(-1, 3)
+    m = r.shape[0]
+    t2 = np.einsum("ij,ij->i", r, r)  # t2[i] = sum_c r[i, c] r[i, c]
+    theta = np.sqrt(t2)
+    small = theta < _SMALL_ANGLE
+    any_small = bool(small.any())
+    safe = np.where(small, 1.0, theta).astype(r.dtype) if any_small else theta
+    a = np.sin(safe)
+    a /= safe
+    b = np.sin(0.5 * safe)
+    b *= b
+    b *= 2.0 / (safe * safe)
+    if any_small:
+        s2 = t2[small]
+        a[small] = 1.0 - s2 / 6.0 + s2 * s2 / 120.0
+        b[small] = 0.5 - s2 / 24.0 + s2 * s2 / 720.0
+    if out is None:
+        out = np.empty(rotvec.shape + (3,), dtype=rotvec.dtype)
+    flat = out.reshape(m, 9)
+    # flat[i, 3 c + d] = b[i] r[i, c] r[i, d]
+    np.multiply(r[:, :, None], r[:, None, :], out=flat.reshape(m, 3, 3))
+    flat *= b[:, None]
+    flat[:, ::4] += (1.0 - b * t2)[:, None]
+    # The skew part a [r]x, as a product with the constant (3, 9) map from r to [r]x.
+    flat += (a[:, None] * r) @ _SKEW_MAP.astype(r.dtype, copy=False)
+    return out
+
+
+# [r]x flattened row-major: entries 1, 2, 3, 5, 6, 7 are -z, y, z, -x, -y, x.
+_SKEW_MAP = np.zeros((3, 9))
+_SKEW_MAP[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]
+_SMALL_ANGLE = 1e-4

@@ -13,11 +13,11 @@ from typing import Any
 
 import numpy as np
 
-from .blendshapes import blend, pose_feature
+from .blendshapes import blend
 from .errors import PosecliError
-from .kinematics import forward_kinematics, skinning_transforms, to_homogeneous, tree_levels
+from .kinematics import tree_levels
+from .pipeline import ForwardPlan, make_plan, pose_frames
 from .rotations import rotvec_to_matrix
-from .skinning import linear_blend_skinning
 
 __all__ = ["BodyModel", "ModelOutput"]
 
@@ -65,6 +65,8 @@ class BodyModel:
     levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
     J_template: np.ndarray = field(init=False, repr=False)
     J_shapedirs: np.ndarray = field(init=False, repr=False)
+    # The forward pass's own layout of these arrays, derived on the first forward().
+    _plan: ForwardPlan | None = field(init=False, repr=False, default=None)
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -77,7 +79,7 @@ class BodyModel:
         # J_shapedirs[j, c, s] = sum_v J_regressor[j, v] shapedirs[v, c, s]
         v, c, s = self.shapedirs.shape
         folded = self.J_regressor @ self.shapedirs.reshape(v, c * s)
-        put(self, "J_shapedirs", folded.reshape(-1, c, s))
+        put(self, "J_shapedirs", folded.reshape(self.J_regressor.shape[0], c, s))
         for name in ("v_template", "faces", "weights", "parents", "J_regressor", "shapedirs",
                      "posedirs", "J_template", "J_shapedirs"):
             getattr(self, name).flags.writeable = False
@@ -157,38 +159,63 @@ class BodyModel:
         return blend(self.v_template, self.shapedirs, b), blend(self.J_template,
                                                                 self.J_shapedirs, b)
 
-    def forward(self, pose: Any = None, betas: Any = None, transl: Any = None) -> ModelOutput:
+    def forward(self, pose: Any = None, betas: Any = None, transl: Any = None, *,
+                chunk_size: int | None = None) -> ModelOutput:
         """Pose the model: shape blend shapes, joint regression, pose correctives, forward
         kinematics, linear blend skinning, then translation.
 
         pose : (..., J, 3) axis-angle radians, (..., 3 J), or (..., J, 3, 3); None is the rest pose
         betas : (..., <= S) shape coefficients, zero-padded;  transl : (..., 3) metres
         Batch dimensions broadcast; unbatched inputs give unbatched outputs.
+        chunk_size : frames computed at a time (default: sized for the cache); scratch memory
+        is bounded by it, so a long batch needs little more than its outputs.
         """
-        eye = np.eye(3, dtype=self.dtype)
-        rot = (np.broadcast_to(eye, (self.num_joints, 3, 3)) if pose is None
-               else self.pose_to_matrices(pose))
-        b = self.pad_betas(np.zeros(self.num_betas) if betas is None else betas)
-        t = np.zeros(3, dtype=self.dtype) if transl is None else np.asarray(transl, self.dtype)
-        if t.ndim == 0 or t.shape[-1] != 3:
+        if chunk_size is not None and (isinstance(chunk_size, bool) or not
+                                       isinstance(chunk_size, (int, np.integer)) or chunk_size < 1):
+            raise PosecliError(f"chunk_size: expected a positive integer, found {chunk_size!r}")
+        j = self.num_joints
+        p, is_matrix, pose_batch = None, False, ()
+        if pose is not None:
+            p = np.asarray(pose, dtype=self.dtype)
+            if p.ndim >= 3 and p.shape[-3:] == (j, 3, 3):
+                is_matrix, pose_batch = True, p.shape[:-3]
+            elif p.ndim >= 2 and p.shape[-2:] == (j, 3):
+                pose_batch = p.shape[:-2]
+            elif p.ndim >= 1 and j > 1 and p.shape[-1] == 3 * j:
+                pose_batch = p.shape[:-1]
+                p = p.reshape(pose_batch + (j, 3))
+            else:
+                self.pose_to_matrices(p)  # raises the shape error
+        b = None if betas is None else self.pad_betas(betas)
+        t = None if transl is None else np.asarray(transl, dtype=self.dtype)
+        if t is not None and (t.ndim == 0 or t.shape[-1] != 3):
             raise PosecliError(f"transl: expected shape (..., 3), found {t.shape}")
-        batch = np.broadcast_shapes(rot.shape[:-3], b.shape[:-1], t.shape[:-1])
+        shapes = {"pose": pose_batch, "betas": () if b is None else b.shape[:-1],
+                  "transl": () if t is None else t.shape[:-1]}
+        try:
+            batch = np.broadcast_shapes(*shapes.values())
+        except ValueError:
+            found = ", ".join(f"{k} {v}" for k, v in shapes.items())
+            raise PosecliError(f"pose, betas, transl: expected batch shapes that broadcast, "
+                               f"found {found}") from None
+        count = int(np.prod(batch, dtype=np.int64))
 
-        v_shaped = blend(self.v_template, self.shapedirs, b)
-        rest_joints = blend(self.J_template, self.J_shapedirs, b)
-        v_posed = (blend(v_shaped, self.posedirs, pose_feature(rot))
-                   if self.num_pose_correctives else v_shaped)
-        world_r, world_t = forward_kinematics(rot, rest_joints, self.parents, self.levels)
-        a = skinning_transforms(world_r, world_t, np.broadcast_to(rest_joints,
-                                                                  batch + rest_joints.shape[-2:]))
-        vertices = linear_blend_skinning(self.weights, a, v_posed)
-        tv = t[..., None, :]
-        vertices = np.broadcast_to(vertices + tv, batch + vertices.shape[-2:])
-        joints = np.broadcast_to(world_t + tv, batch + world_t.shape[-2:])
-        transforms = to_homogeneous(world_r, world_t + tv)
-        return ModelOutput(vertices=np.ascontiguousarray(vertices),
-                           joints=np.ascontiguousarray(joints),
-                           transforms=np.broadcast_to(transforms, batch + transforms.shape[-3:]))
+        def rows(a: np.ndarray | None, tail: int) -> np.ndarray | None:
+            if a is None:
+                return None
+            return np.broadcast_to(a, batch + a.shape[a.ndim - tail:]).reshape(
+                (count,) + a.shape[a.ndim - tail:])
+
+        if self._plan is None:
+            object.__setattr__(self, "_plan", make_plan(
+                self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self.weights,
+                self.parents))
+        vertices, joints, transforms = pose_frames(
+            self._plan, rows(p, 3 if is_matrix else 2), is_matrix, rows(b, 1), rows(t, 1),
+            count, chunk_size)
+        return ModelOutput(vertices=vertices.reshape(batch + vertices.shape[1:]),
+                           joints=joints.reshape(batch + joints.shape[1:]),
+                           transforms=transforms.reshape(batch + transforms.shape[1:]))
 
     def describe(self) -> dict[str, Any]:
         """Counts and metadata, as ``posecli info`` shows them."""

@@ -1,0 +1,343 @@
+"""Every fast path of the forward pass against the straightforward reference (tests/reference.py):
+kernels one by one, then the whole pass on random models, batch shapes, chunking, dtypes,
+bounded memory and thread safety."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+import threading
+import tracemalloc
+
+import numpy as np
+import pytest
+
+import posecli.pipeline as pipeline
+from posecli.blendshapes import blend, coefficient_basis
+from posecli.errors import PosecliError
+from posecli.formats.native import model_from_arrays
+from posecli.kinematics import (
+    axis_angle_matrices,
+    chain_schedule,
+    compose_chains,
+    depth_order,
+    tree_levels,
+)
+from posecli.model import BodyModel
+from posecli.skinning import apply_blended, blend_transforms
+from posecli.synthetic import random_model_arrays
+
+from reference import forward_batch, rodrigues, world_transforms
+
+TOL = 1e-9  # float64; the contract is 1e-6, the fast paths reach about 1e-14
+
+
+def build(dtype=np.float64, **kwargs) -> BodyModel:
+    return model_from_arrays(random_model_arrays(**kwargs), source="synthetic", dtype=dtype)
+
+
+def dense_weights_model(seed=4) -> BodyModel:
+    """Every vertex influenced by every joint (no top-4 sparsity to lean on)."""
+    arrays = random_model_arrays(40, 7, 3, seed=seed)
+    w = np.random.default_rng(seed).random((40, 7)) + 0.05
+    arrays["weights"] = w / w.sum(axis=1, keepdims=True)
+    return model_from_arrays(arrays, source="synthetic", dtype=np.float64)
+
+
+def loose_weights_model() -> BodyModel:
+    """Weights whose rows sum to 1 only within the reader's tolerance, kept as they are."""
+    m = build(num_vertices=30, num_joints=5, num_betas=2, seed=8)
+    scale = 1 + 5e-5 * np.random.default_rng(0).uniform(-1, 1, size=(30, 1))
+    return BodyModel(v_template=m.v_template, faces=m.faces, weights=m.weights * scale,
+                     parents=m.parents, J_regressor=m.J_regressor, shapedirs=m.shapedirs,
+                     posedirs=m.posedirs, joint_names=m.joint_names, shape_names=m.shape_names)
+
+
+MODELS = {
+    "smpl-tree": lambda: build(num_vertices=60, num_joints=24, num_betas=10),
+    "unsorted-parents": lambda: build(num_vertices=50, num_joints=9, num_betas=4, seed=3),
+    "single-joint": lambda: build(num_vertices=20, num_joints=1, num_betas=2),
+    "chain-50": lambda: build(num_vertices=120, num_joints=50, num_betas=3,
+                              parents=np.arange(-1, 49)),
+    "no-correctives": lambda: build(num_vertices=40, num_joints=6, num_betas=2,
+                                    pose_correctives=False),
+    "no-betas": lambda: build(num_vertices=40, num_joints=6, num_betas=0),
+    "all-joints-influence": dense_weights_model,
+    "weights-not-normalised": loose_weights_model,
+}
+
+
+def inputs(model, batch, seed=1):
+    rng = np.random.default_rng(seed)
+    return (rng.normal(scale=0.8, size=batch + (model.num_joints, 3)),
+            rng.normal(size=batch + (model.num_betas,)), rng.normal(size=batch + (3,)))
+
+
+def check(out, ref, tol=TOL):
+    for got, want in zip((out.vertices, out.joints, out.transforms), ref, strict=True):
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, atol=tol, rtol=0)
+
+
+# Kernels ---------------------------------------------------------------------------------------
+def test_axis_angle_matrices_match_rodrigues():
+    rng = np.random.default_rng(0)
+    r = rng.normal(size=(200, 3))
+    r[:40] *= 10.0 ** rng.uniform(-12, -3, size=(40, 1))  # both sides of the series threshold
+    r[40] = 0.0
+    r[41] = [np.pi, 0, 0]
+    r[42] = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5]) * (np.pi - 1e-7)
+    got = axis_angle_matrices(r)
+    want = np.stack([rodrigues(v) for v in r])
+    np.testing.assert_allclose(got, want, atol=1e-14, rtol=0)
+    np.testing.assert_array_equal(got[40], np.eye(3))
+    out = np.empty((4, 50, 3, 3))
+    assert axis_angle_matrices(r.reshape(4, 50, 3), out=out) is out
+    np.testing.assert_array_equal(out.reshape(200, 3, 3), got)
+
+
+def test_axis_angle_matrices_float32_stays_float32():
+    r = np.random.default_rng(1).normal(size=(30, 3))
+    got = axis_angle_matrices(r.astype(np.float32))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, np.stack([rodrigues(v) for v in r]), atol=2e-6)
+
+
+TREES = {
+    "smpl": np.array([-1, 0, 0, 0, 1, 2, 3, 4, 5, 6, 7, 8, 9, 9, 9, 12, 13, 14, 16, 17, 18, 19,
+                      20, 21]),
+    "chain-50": np.arange(-1, 49),
+    "star": np.array([-1] + [0] * 9),
+    "unsorted": np.array([3, 3, 0, -1, 1, 2, 5]),
+    "single": np.array([-1]),
+}
+
+
+@pytest.mark.parametrize("tree", TREES)
+def test_pointer_jumping_composes_like_the_recursion(tree):
+    parents = TREES[tree]
+    n = len(parents)
+    rng = np.random.default_rng(2)
+    rot = axis_angle_matrices(rng.normal(size=(3, n, 3)))
+    joints = rng.normal(size=(3, n, 3))
+    local = np.zeros((3, n, 4, 4))
+    local[:, :, :3, :3] = rot
+    has_parent = parents >= 0
+    offsets = joints.copy()
+    offsets[:, has_parent] -= joints[:, parents[has_parent]]
+    local[:, :, :3, 3] = offsets
+    local[:, :, 3, 3] = 1
+    got = compose_chains(local, chain_schedule(parents))
+    for b in range(3):
+        np.testing.assert_allclose(got[b], np.stack(world_transforms(rot[b], joints[b], parents)),
+                                   atol=1e-12)
+    depth = max(len(tree_levels(parents)) - 1, 0)
+    assert len(chain_schedule(parents)) == (depth).bit_length()
+
+
+@pytest.mark.parametrize("tree", TREES)
+def test_depth_order_puts_parents_first_and_makes_steps_slices(tree):
+    parents = TREES[tree]
+    order = depth_order(parents)
+    assert sorted(order.tolist()) == list(range(len(parents)))
+    position = np.argsort(order)
+    renumbered = np.where(parents[order] < 0, -1, position[np.maximum(parents[order], 0)])
+    assert all(p < j for j, p in enumerate(renumbered))
+    assert all(isinstance(s, slice) for s, _ in chain_schedule(renumbered))
+
+
+def test_chain_schedule_refuses_a_cycle():
+    with pytest.raises(PosecliError, match="cycle"):
+        chain_schedule(np.array([-1, 2, 1]))
+
+
+def test_coefficient_basis_is_one_product_for_both_blend_shapes():
+    m = build(num_vertices=30, num_joints=4, num_betas=5)
+    rng = np.random.default_rng(3)
+    feature, betas = rng.normal(size=(2, 27)), rng.normal(size=(2, 5))
+    basis = coefficient_basis(m.v_template, m.shapedirs, m.posedirs)
+    got = np.concatenate([feature, np.ones((2, 1)), betas], axis=1) @ basis
+    want = blend(blend(m.v_template, m.shapedirs, betas), m.posedirs, feature)
+    np.testing.assert_allclose(got.reshape(2, 3, 30).transpose(0, 2, 1), want, atol=1e-13)
+
+
+def test_blend_and_apply_match_a_vertex_loop():
+    rng = np.random.default_rng(4)
+    n, v, j = 3, 25, 6
+    a = rng.normal(size=(n, j, 3, 4))
+    w = rng.random((v, j))
+    p = rng.normal(size=(n, v, 3))
+    rows = np.ascontiguousarray(a.transpose(0, 2, 3, 1)).reshape(n, 12, j)
+    blended = blend_transforms(rows, np.ascontiguousarray(w.T), np.empty((n, 12, v)))
+    out = np.empty((n, v, 3))
+    apply_blended(blended, np.ascontiguousarray(p.transpose(0, 2, 1)), out)
+    for b in range(n):
+        for k in range(v):
+            t = sum(w[k, i] * a[b, i] for i in range(j))
+            np.testing.assert_allclose(out[b, k], t[:, :3] @ p[b, k] + t[:, 3], atol=1e-13)
+
+
+# The whole forward pass ---------------------------------------------------------------------------
+@pytest.mark.parametrize("name", MODELS)
+def test_forward_matches_reference(name):
+    model = MODELS[name]()
+    pose, betas, transl = inputs(model, (3,))
+    check(model.forward(pose, betas, transl), forward_batch(model, pose, betas, transl))
+
+
+def test_unsorted_case_really_is_unsorted():
+    parents = MODELS["unsorted-parents"]().parents
+    assert any(p > j for j, p in enumerate(parents))
+    assert parents[0] != -1  # joint 0 is not the root: the pose feature still leaves out joint 0
+
+
+@pytest.mark.parametrize("batch", [(), (1,), (2, 3), (0,)])
+def test_batch_shapes(batch):
+    model = MODELS["unsorted-parents"]()
+    pose, betas, transl = inputs(model, batch)
+    out = model.forward(pose, betas, transl)
+    assert out.vertices.shape == batch + (model.num_vertices, 3)
+    assert out.joints.shape == batch + (model.num_joints, 3)
+    assert out.transforms.shape == batch + (model.num_joints, 4, 4)
+    if 0 not in batch:
+        check(out, forward_batch(model, pose, betas, transl))
+
+
+def test_inputs_broadcast_against_each_other():
+    model = MODELS["smpl-tree"]()
+    rng = np.random.default_rng(5)
+    pose = rng.normal(size=(2, 1, 24, 3))
+    betas = rng.normal(size=(3, 10))
+    transl = rng.normal(size=(2, 3, 3))
+    out = model.forward(pose, betas, transl)
+    assert out.vertices.shape == (2, 3, 60, 3)
+    check(out, forward_batch(model, pose, betas, transl))
+
+
+@pytest.mark.parametrize("which", ["flat", "matrices", "no-pose", "no-betas", "no-transl",
+                                   "short-betas", "nothing"])
+def test_every_input_form(which):
+    model = MODELS["unsorted-parents"]()
+    pose, betas, transl = inputs(model, (4,))
+    ref_pose, ref_betas = pose, betas
+    if which == "flat":
+        pose = pose.reshape(4, -1)
+    elif which == "matrices":
+        pose = ref_pose = np.stack([[rodrigues(r) for r in frame] for frame in pose])
+    elif which == "no-pose":
+        pose = ref_pose = None
+    elif which == "no-betas":
+        betas = ref_betas = None
+    elif which == "no-transl":
+        transl = None
+    elif which == "short-betas":
+        betas = ref_betas = betas[:, :2]
+    elif which == "nothing":
+        pose = betas = transl = ref_pose = ref_betas = None
+    check(model.forward(pose, betas, transl), forward_batch(model, ref_pose, ref_betas, transl))
+
+
+@pytest.mark.parametrize("chunk", [1, 2, 3, 5, 11, 64])
+def test_chunked_equals_unchunked(chunk):
+    model = MODELS["smpl-tree"]()
+    pose, betas, transl = inputs(model, (11,))
+    whole = model.forward(pose, betas, transl)
+    part = model.forward(pose, betas, transl, chunk_size=chunk)
+    for a, b in zip((whole.vertices, whole.joints, whole.transforms),
+                    (part.vertices, part.joints, part.transforms), strict=True):
+        np.testing.assert_allclose(a, b, atol=1e-12, rtol=0)
+    check(part, forward_batch(model, pose, betas, transl))
+
+
+@pytest.mark.parametrize("skin_frames", [1, 2, 3])
+def test_skinning_blocks_inside_a_chunk(monkeypatch, skin_frames):
+    model = MODELS["unsorted-parents"]()
+    per_frame = 12 * model.num_vertices * 8
+    monkeypatch.setattr(pipeline, "_SKIN_BYTES", skin_frames * per_frame)
+    pose, betas, transl = inputs(model, (7,))
+    out = model.forward(pose, betas, transl, chunk_size=5)
+    check(out, forward_batch(model, pose, betas, transl))
+
+
+@pytest.mark.parametrize("name", ["smpl-tree", "unsorted-parents", "weights-not-normalised"])
+def test_float32_path(name):
+    model = MODELS[name]()
+    pose, betas, transl = inputs(model, (3,))
+    out = model.astype(np.float32).forward(pose, betas, transl)
+    assert out.vertices.dtype == out.joints.dtype == out.transforms.dtype == np.float32
+    check(out, forward_batch(model, pose, betas, transl), tol=5e-5)
+
+
+def test_outputs_are_fresh_arrays_and_inputs_untouched():
+    model = MODELS["smpl-tree"]()
+    pose, betas, transl = inputs(model, (2,))
+    keep = pose.copy(), betas.copy(), transl.copy()
+    a = model.forward(pose, betas, transl)
+    b = model.forward(pose, betas, transl)
+    for x, y in ((pose, keep[0]), (betas, keep[1]), (transl, keep[2])):
+        np.testing.assert_array_equal(x, y)
+    assert a.vertices is not b.vertices and not np.shares_memory(a.vertices, b.vertices)
+    assert a.vertices.flags.c_contiguous and a.vertices.flags.writeable
+    np.testing.assert_array_equal(a.transforms[..., 3, :], np.broadcast_to([0, 0, 0, 1],
+                                                                            (2, 24, 4)))
+
+
+def test_concurrent_callers_do_not_share_scratch():
+    model = MODELS["smpl-tree"]()
+    batches = [inputs(model, (9,), seed=s) for s in range(4)]
+    expected = [model.forward(*args).vertices for args in batches]
+    got: dict = {}
+
+    def work(i):
+        for _ in range(20):
+            got[i] = model.forward(*batches[i]).vertices
+
+    threads = [threading.Thread(target=work, args=(i,)) for i in range(4)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join()
+    for i in range(4):
+        np.testing.assert_array_equal(got[i], expected[i])
+
+
+def test_long_batch_memory_stays_near_the_output():
+    # 72 MB of vertices against scratch bounded by the chunk (a few MB).
+    model = build(np.float32, num_vertices=2000, num_joints=8, num_betas=4, seed=9)
+    pose, betas, transl = (a.astype(np.float32) for a in inputs(model, (3000,)))
+    model.forward(pose[:1], betas[:1], transl[:1])  # plan built outside the measurement
+    tracemalloc.start()
+    try:
+        out = model.forward(pose, betas, transl)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 1.5 * out.vertices.nbytes, (peak, out.vertices.nbytes)
+
+
+@pytest.mark.parametrize("bad", [0, -3, 2.5, True, "8", None])
+def test_bad_chunk_size(bad):
+    model = MODELS["single-joint"]()
+    if bad is None:
+        model.forward(chunk_size=bad)
+        return
+    with pytest.raises(PosecliError, match="chunk_size: expected a positive integer"):
+        model.forward(chunk_size=bad)
+
+
+def test_batches_that_do_not_broadcast():
+    model = MODELS["unsorted-parents"]()
+    with pytest.raises(PosecliError, match="batch shapes that broadcast.*pose \\(2,\\).*betas "
+                                           "\\(3,\\)"):
+        model.forward(np.zeros((2, 9, 3)), np.zeros((3, 4)))
+
+
+def test_pose_path_imports_nothing_heavy():
+    code = ("import sys, numpy as np, posecli\n"
+            "m = posecli.load_model('tiny')\n"
+            "m.forward(np.zeros((2, 24, 3)), np.zeros(4), np.zeros(3))\n"
+            "print(sorted(k for k in ('scipy', 'torch', 'trimesh', 'threadpoolctl', 'smplx')"
+            " if k in sys.modules))\n")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            check=True)
+    assert result.stdout.strip() == "[]"
