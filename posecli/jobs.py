@@ -54,17 +54,24 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
     return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
 
 
+def has_ik(doc: dict) -> bool:
+    """Whether a pose document asks for inverse kinematics (top level or in a keyframe)."""
+    keys = doc.get("keyframes")
+    return "ik" in doc or (isinstance(keys, list)
+                           and any(isinstance(k, dict) and "ik" in k for k in keys))
+
+
 def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | None = None,
                    frames: slice | None = None) -> Input:
     """A parsed pose document -> its frames (solving any IK first)."""
-    from .solve import has_ik, solve_document
-
     if fps is not None:
         if "keyframes" not in doc:
             raise PosecliError(f"{source}: --fps needs a timeline ('keyframes') or a motion file")
         doc = {**doc, "fps": fps}
     report: list = []
     if has_ik(doc):
+        from .solve import solve_document
+
         doc, report = solve_document(doc, model, source)
     seq = sequence_from_spec(doc, model, source)
     if frames is not None:

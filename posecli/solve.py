@@ -20,13 +20,7 @@ from .model import BodyModel
 from .rotations import matrix_to_rotvec, rotvec_to_matrix
 from .spec import Context, boolean, number_list, parse_pose, parse_pose_spec
 
-__all__ = ["has_ik", "solve_document"]
-
-
-def has_ik(doc: Mapping[str, Any]) -> bool:
-    keys = doc.get("keyframes")
-    return "ik" in doc or (isinstance(keys, list)
-                           and any(isinstance(k, dict) and "ik" in k for k in keys))
+__all__ = ["solve_document"]
 
 
 def _rows(model: BodyModel, pose: np.ndarray) -> dict[str, dict[str, Any]]:

@@ -23,7 +23,6 @@ from ..errors import PosecliError
 from ..families import detect_family, shape_layout, shape_names
 from ..model import BodyModel
 from . import native
-from .pickle_safe import load_npz_member, load_pickle
 
 __all__ = ["family_arrays", "load_npz", "load_pkl", "read_source"]
 
@@ -42,6 +41,8 @@ def read_source(path: str | Path) -> dict[str, Any]:
     NPZ object arrays come back as unread :class:`native.PickledMember`."""
     path = Path(path)
     if path.suffix.lower() == ".pkl":
+        from .pickle_safe import load_pickle  # only for pickles: off the NPZ path
+
         raw = load_pickle(path)
         if not isinstance(raw, dict):
             raise PosecliError(f"{path}: expected a pickled dict of model arrays, found a "
@@ -54,6 +55,8 @@ def read_source(path: str | Path) -> dict[str, Any]:
 def _plain(value: Any, key: str, source: str) -> Any:
     """A value of a key posecli uses, as a numpy array (pickled NPZ members decoded safely)."""
     if isinstance(value, native.PickledMember):
+        from .pickle_safe import load_npz_member
+
         value = load_npz_member(value.path, value.key)
     if isinstance(value, np.ndarray) and value.dtype.kind == "O" and value.shape == ():
         value = value[()]
