@@ -266,7 +266,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         paths += b.read_list(text, source)
     items = list(b.items_from_paths(paths))
     if "-" in inputs:
-        items += b.items_from_stream(click.get_text_stream("stdin").read())
+        items += b.items_from_stream(sys.stdin.read())
     base = b.check_template(output, many_inputs=len(items) > 1)
     if not Path(base).is_dir():
         raise PosecliError(f"{output}: the output folder '{base}' does not exist")
