@@ -4,6 +4,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -39,7 +40,7 @@ def pose_bytes(runner, tmp_path, spec, ext="ply", frame=None):
     result = runner.invoke(cli, ["pose", "tiny", spec, "-o", template])
     assert result.exit_code == 0, result.output
     path = template.format(frame=frame) if frame is not None else template
-    return open(path, "rb").read()
+    return Path(path).read_bytes()
 
 
 def test_outputs_equal_pose_command(runner, tmp_path, specs):
