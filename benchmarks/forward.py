@@ -6,9 +6,10 @@ SMPL-sized model (6890 vertices, 24 joints, 10 betas, 207 pose correctives).
     PYTHONPATH=. python benchmarks/forward.py --quick    # fewer rounds, under a minute
 
 smplx and torch are optional (benchmarks/requirements.txt); without them the smplx columns are
-left empty. posecli and smplx are timed in alternating rounds, so a load that comes and goes on
-the machine hits both alike; figures are medians over rounds, "x smplx" the median of the
-per-round ratios. When OPENBLAS_CORETYPE or OPENBLAS_L2_SIZE are set, the posecli figures are
+left empty. posecli and smplx are timed in alternating rounds (with a pause between them, see
+``settled``), so a load that comes and goes on the machine hits both alike; figures are medians
+over rounds, "x smplx" the median of the per-round ratios, and the machine's rates the best of
+their rounds. When OPENBLAS_CORETYPE or OPENBLAS_L2_SIZE are set, the posecli figures are
 measured a second time in a child process with both unset.
 """
 
@@ -34,6 +35,7 @@ from posecli.synthetic import random_model_arrays
 BATCHES = (1, 16, 256, 1024, 10_000)
 OPENBLAS_VARS = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")
 THREADS = 2
+PAUSE = 0.4  # seconds between the two libraries' rounds
 
 
 def seconds_per_call(fn, calls: int) -> float:
@@ -43,16 +45,17 @@ def seconds_per_call(fn, calls: int) -> float:
     return (time.perf_counter() - start) / calls
 
 
-def median_rate(fn, work: float, rounds: int, calls: int = 1) -> float:
-    """Median over rounds of ``work / seconds`` (e.g. FLOP/s or bytes/s)."""
+def best_rate(fn, work: float, rounds: int, calls: int = 1) -> float:
+    """Best over rounds of ``work / seconds`` (FLOP/s, bytes/s): what the machine can do, which
+    a passing load elsewhere only lowers."""
     fn()
-    return float(np.median([work / seconds_per_call(fn, calls) for _ in range(rounds)]))
+    return max(work / seconds_per_call(fn, calls) for _ in range(rounds))
 
 
 # The machine ---------------------------------------------------------------------------------
 def matmul_rate(a: np.ndarray, b: np.ndarray, work: float, rounds: int, calls: int = 1) -> float:
     out = np.empty((a.shape[0], b.shape[1]), a.dtype)
-    return median_rate(lambda: np.matmul(a, b, out=out), work, rounds, calls)
+    return best_rate(lambda: np.matmul(a, b, out=out), work, rounds, calls)
 
 
 def machine_rates(quick: bool) -> dict:
@@ -73,7 +76,7 @@ def machine_rates(quick: bool) -> dict:
                                                    rounds, calls=50)
     src = np.ones(32 << 20)  # 256 MB, well past the caches
     dst = np.empty_like(src)
-    out["copy_bandwidth"] = median_rate(lambda: np.copyto(dst, src), 2 * src.nbytes, rounds)
+    out["copy_bandwidth"] = best_rate(lambda: np.copyto(dst, src), 2 * src.nbytes, rounds)
     return out
 
 
@@ -153,6 +156,16 @@ def smplx_call(smpl, pose, betas, transl, chunk: int = 1024):
     return run
 
 
+def settled(fn, calls: int, warm: bool = True) -> float:
+    """Seconds per call after a pause and one untimed call: the other library's idle worker
+    threads spin for a while after its last call (OpenBLAS's and torch's alike) and would
+    otherwise slow whichever runs next."""
+    time.sleep(PAUSE)
+    if warm:
+        fn()
+    return seconds_per_call(fn, calls)
+
+
 def rounds_for(batch: int, quick: bool) -> tuple[int, int]:
     """(rounds, calls per round) for a batch size."""
     if batch == 1:
@@ -170,13 +183,11 @@ def compare(model, smpl, batch: int, quick: bool) -> dict:
     theirs = smplx_call(smpl, pose, betas, transl) if smpl else None
     rounds, calls = rounds_for(batch, quick)
     ours()
-    if theirs:
-        theirs()
     mine, other = [], []
     for _ in range(rounds):
-        mine.append(seconds_per_call(ours, calls))
+        mine.append(settled(ours, calls, warm=batch <= 1024))
         if theirs:
-            other.append(seconds_per_call(theirs, calls))
+            other.append(settled(theirs, calls, warm=batch <= 1024))
     row = {"batch": batch, "posecli": batch / float(np.median(mine)),
            "posecli_best": batch / min(mine)}
     if theirs:

@@ -3,6 +3,11 @@
 A tree is a ``parents (J,)`` integer array with ``-1`` for the root. Parents need not come before
 their children: :func:`tree_levels` orders the joints by depth once, and the kernels walk those
 levels, so every joint of one depth is composed in a single vectorised step.
+
+The forward pass (:mod:`posecli.pipeline`) uses faster variants: :func:`compose_chains` composes
+whole chains by pointer jumping (``log2(depth)`` steps instead of ``depth``, each a slice once
+the joints are renumbered by :func:`depth_order`), and :func:`axis_angle_matrices` is Rodrigues'
+formula in few numpy calls.
 """
 
 from __future__ import annotations
@@ -10,6 +15,13 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import PosecliError
+
+# Below this angle (radians) sin(t)/t and (1 - cos t)/t^2 come from their Taylor series, as in
+# posecli.rotations, so that R(0) = I exactly.
+_SMALL_ANGLE = 1e-4
+# [r]x flattened row-major: entries 1, 2, 3, 5, 6, 7 are -z, y, z, -x, -y, x of r = (x, y, z).
+_SKEW_MAP = np.zeros((3, 9))
+_SKEW_MAP[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]
 
 __all__ = [
     "axis_angle_matrices", "chain_schedule", "compose_chains", "depth_order", "forward_kinematics",
@@ -165,13 +177,15 @@ def axis_angle_matrices(rotvec: np.ndarray, out: np.ndarray | None = None) -> np
     """Rodrigues' formula in few numpy calls, for the forward pass: the convention of
     :func:`posecli.rotations.rotvec_to_matrix` (``R(0) = I`` exactly, Taylor series below
     ``1e-4`` rad), written as ``R = cos t I + b r r^T + a [r]x`` with ``a = sin t / t`` and
-    ``b = (1 - cos t) / t^2 = 2 sin^2(t/2) / t^2`` (no cancellation for small ``t``).
+    ``b = (1 - cos t) / t^2``, computed as ``2 sin^2(t/2) / t^2`` (no cancellation at small
+    ``t``, so float32 keeps the second-order term that ``1 - cos t`` rounds away).
 
-    rotvec : (..., 3) float, radians  ->  (..., 3, 3) float, same dtype (written to ``out``)
+    rotvec : (..., 3) float, radians  ->  (..., 3, 3) float, same dtype
+    out : C-contiguous (..., 3, 3) array to write into, or None for a new one
     """
     r = rotvec.reshape(-1, 3)
     m = r.shape[0]
-    t2 = np.einsum("ij,ij->i", r, r)  # t2[i] = sum_c r[i, c] r[i, c]
+    t2 = np.add.reduce(r * r, axis=1)
     theta = np.sqrt(t2)
     small = theta < _SMALL_ANGLE
     any_small = bool(small.any())
@@ -196,8 +210,3 @@ def axis_angle_matrices(rotvec: np.ndarray, out: np.ndarray | None = None) -> np
     flat += (a[:, None] * r) @ _SKEW_MAP.astype(r.dtype, copy=False)
     return out
 
-
-# [r]x flattened row-major: entries 1, 2, 3, 5, 6, 7 are -z, y, z, -x, -y, x.
-_SKEW_MAP = np.zeros((3, 9))
-_SKEW_MAP[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]
-_SMALL_ANGLE = 1e-4

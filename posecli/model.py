@@ -7,6 +7,7 @@ itself only derives the cached quantities.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Any
@@ -192,19 +193,24 @@ class BodyModel:
             raise PosecliError(f"transl: expected shape (..., 3), found {t.shape}")
         shapes = {"pose": pose_batch, "betas": () if b is None else b.shape[:-1],
                   "transl": () if t is None else t.shape[:-1]}
+        given = {shape for shape, a in zip(shapes.values(), (p, b, t), strict=True)
+                 if a is not None}
         try:
-            batch = np.broadcast_shapes(*shapes.values())
+            batch = given.pop() if len(given) == 1 else np.broadcast_shapes(*shapes.values())
         except ValueError:
             found = ", ".join(f"{k} {v}" for k, v in shapes.items())
             raise PosecliError(f"pose, betas, transl: expected batch shapes that broadcast, "
                                f"found {found}") from None
-        count = int(np.prod(batch, dtype=np.int64))
+        count = math.prod(batch)
 
         def rows(a: np.ndarray | None, tail: int) -> np.ndarray | None:
+            """``a`` as (count, ...) frames: a view when it has the whole batch already."""
             if a is None:
                 return None
-            return np.broadcast_to(a, batch + a.shape[a.ndim - tail:]).reshape(
-                (count,) + a.shape[a.ndim - tail:])
+            trailing = a.shape[a.ndim - tail:]
+            if a.shape[:a.ndim - tail] != batch:
+                a = np.broadcast_to(a, batch + trailing)
+            return a.reshape((count,) + trailing)
 
         if self._plan is None:
             object.__setattr__(self, "_plan", make_plan(
