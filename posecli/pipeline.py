@@ -4,8 +4,9 @@
 want: blend shapes and pose correctives stacked into one ``(P + 1 + S, 3 V)`` matrix, the joint
 regressor folded into the shape space (joints and parent offsets), weights transposed to
 ``(J, V)``, and a pointer-jumping schedule for the tree. :func:`pose_frames` then poses ``N``
-frames ``chunk`` at a time through buffers allocated once per thread, writing straight into the
-output arrays, so memory beyond the outputs is bounded by the chunk, not by ``N``.
+frames ``chunk`` at a time through preallocated buffers (kept between calls for small batches),
+writing straight into the output arrays, so memory beyond the outputs is bounded by the chunk,
+not by ``N``.
 
 Per chunk of ``n`` frames (``q`` runs over ``[feature, 1, betas]``):
 
@@ -15,6 +16,8 @@ Per chunk of ``n`` frames (``q`` runs over ``[feature, 1, betas]``):
 4. local transforms ``[R_j | J_j - J_parent]``, composed in ``log2(depth)`` batched steps;
 5. ``A_j = G_j [I | -J_j]`` and ``T_v = sum_j w_vj A_j`` as one GEMM for all joints and frames;
 6. ``v = T_v [v_posed; 1]`` by whole-row operations on the coordinates.
+
+Steps 2, 5 and 6 run over vertex tiles when a chunk's per-vertex scratch exceeds its budget.
 """
 
 from __future__ import annotations
@@ -30,12 +33,15 @@ from .skinning import apply_blended, blend_transforms
 
 __all__ = ["ForwardPlan", "default_chunk", "make_plan", "pose_frames"]
 
-# A chunk's posed rest meshes (3 V values a frame) take about this many bytes: enough frames
-# for an efficient pose-corrective GEMM, few enough to stay in the last-level cache.
-_CHUNK_BYTES = 8 << 20
-# Frames whose blended transforms (12 V values a frame) are made and applied together: a block
-# small enough to stay in the cores' L2 between the skinning GEMM and the per-vertex step.
-_SKIN_BYTES = 11 << 18
+# Frames per chunk: the rows of the GEMMs (more rows, better GEMMs; 128 measured best for an
+# SMPL-sized model on 2 cores, against 32 to 256).
+_CHUNK_FRAMES = 128
+# Bytes of per-vertex scratch (posed rest mesh and blended transforms, 15 values a vertex and
+# frame) for one tile of a chunk: this bounds the scratch memory. Tiles small enough for L2
+# measured slower than whole meshes (more, smaller BLAS calls), so the budget is generous.
+_TILE_BYTES = 64 << 20
+# Workspaces up to this size are kept between calls (per thread); larger ones are per call.
+_KEEP_BYTES = 8 << 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -70,13 +76,13 @@ class ForwardPlan:
         return self.basis.dtype
 
     def workspace(self, n: int) -> _Workspace:
-        """Scratch buffers for chunks of up to ``n`` frames, kept per thread for the default
-        chunk size (so concurrent callers never share them)."""
+        """Scratch buffers for chunks of up to ``n`` frames; small ones are kept per thread (so
+        concurrent callers never share them), large ones live for one call."""
         cached = getattr(self._local, "workspace", None)
-        if cached is not None and cached.size >= n:
+        if cached is not None and cached.size >= n and cached.cells >= _cells(self, n):
             return cached
         ws = _Workspace(self, n)
-        if n <= default_chunk(self):
+        if ws.nbytes <= _KEEP_BYTES:
             self._local.workspace = ws
         return ws
 
@@ -91,14 +97,24 @@ class _Workspace:
         self.size = n
         self.coeffs = np.zeros((n, p + 1 + s), dtype=dt)
         self.coeffs[:, p] = 1
-        self.posed = np.empty((n, 3 * v), dtype=dt)
+        # Flat, viewed per tile as (frames, 3, width) and (frames, 12, width); frames * width
+        # never exceeds the budget or 16 vertices a frame (see tile_width).
+        self.cells = cells = _cells(plan, n)
+        self.posed = np.empty(3 * cells, dtype=dt)
+        self.blended = np.empty(12 * cells, dtype=dt)
         self.rot = np.empty((n, j, 3, 3), dtype=dt)
         self.unbind = np.zeros((n, j, 4, 4), dtype=dt)
         self.unbind[:] = np.eye(4, dtype=dt)
         self.skin = np.empty((n, j, 4, 4), dtype=dt)
         self.world = np.empty((n, j, 4, 4), dtype=dt) if plan.order is not None else None
         self.rows = np.zeros((n, 3, 4, j + 1), dtype=dt)
-        self.blended = np.empty((skin_block(plan, n), 12, v), dtype=dt)
+        self.nbytes = sum(a.nbytes for a in vars(self).values() if isinstance(a, np.ndarray))
+
+
+def _cells(plan: ForwardPlan, n: int) -> int:
+    """Vertex-frame cells of per-vertex scratch that chunks of up to ``n`` frames need."""
+    budget = _TILE_BYTES // (15 * plan.dtype.itemsize)
+    return max(min(budget, n * plan.num_vertices), 16 * n)
 
 
 def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarray,
@@ -139,13 +155,15 @@ def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarra
 
 
 def default_chunk(plan: ForwardPlan) -> int:
-    """Frames per chunk: as many as fit the scratch budget, at least one."""
-    return max(1, _CHUNK_BYTES // (3 * plan.num_vertices * plan.dtype.itemsize))
+    """Frames per chunk when the caller names none."""
+    return _CHUNK_FRAMES
 
 
-def skin_block(plan: ForwardPlan, chunk: int) -> int:
-    """Frames blended and skinned together within a chunk."""
-    return max(1, min(chunk, _SKIN_BYTES // (12 * plan.num_vertices * plan.dtype.itemsize)))
+def tile_width(plan: ForwardPlan, frames: int) -> int:
+    """Vertices per tile for a chunk of ``frames``: all of them when they fit the budget, else a
+    multiple of 16 (at least 16)."""
+    width = _TILE_BYTES // (15 * frames * plan.dtype.itemsize)
+    return plan.num_vertices if width >= plan.num_vertices else max(16, width - width % 16)
 
 
 def pose_frames(
@@ -176,38 +194,67 @@ def pose_frames(
 
 
 def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, joints, transforms):
-    p, s, n_j = plan.num_correctives, plan.num_betas, plan.num_joints
+    lo, hi, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
     coeffs = ws.coeffs[:n]
-    # Steps 1-2: coefficients and one product for blend shapes and pose correctives; the rows of
-    # the basis that would multiply zeros (no pose, no betas) are left out.
-    if pose is None:
-        rot, lo = np.eye(3, dtype=plan.dtype), p
-    else:
-        rot = pose if pose_is_matrix else axis_angle_matrices(pose, out=ws.rot[:n])
-        if p:  # the feature follows the model's joint numbers, joint 0 left out
-            np.subtract(rot[:, 1:].reshape(n, p), plan.eye_tile, out=coeffs[:, :p])
-        if plan.order is not None:
-            rot = np.take(rot, plan.order, axis=1)
-        lo = 0
+    rows = _skeleton(plan, ws, n, rot, coeffs[:, plan.num_correctives:hi], transl, joints,
+                     transforms)
+    # Steps 2, 5 and 6, tile by tile: the posed rest mesh (blend shapes and correctives in one
+    # product), the blended transforms and the moved vertices, straight into the output.
+    n_v = plan.num_vertices
+    tile = tile_width(plan, n)
+    coeffs, basis = coeffs[:, lo:hi], plan.basis[lo:hi]
+    weights_t = plan.weights_t[:rows.shape[2]]
+    for v0 in range(0, n_v, tile):
+        v1 = min(v0 + tile, n_v)
+        posed = ws.posed[:3 * n * (v1 - v0)].reshape(n, 3, v1 - v0)
+        if v1 - v0 == n_v:
+            np.matmul(coeffs, basis, out=posed.reshape(n, 3 * n_v))
+        else:
+            for c in range(3):
+                np.matmul(coeffs, basis[:, c * n_v + v0:c * n_v + v1], out=posed[:, c])
+        blended = ws.blended[:12 * n * (v1 - v0)].reshape(n, 12, v1 - v0)
+        blend_transforms(rows, weights_t[:, v0:v1], blended)
+        apply_blended(blended, posed, vertices[:, v0:v1])
+
+
+def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
+    """Step 1: ``coeffs = [vec(R_j - I), 1, betas]`` in ``ws.coeffs``; returns the range of
+    columns ``lo:hi`` that can be non-zero (no pose, no betas: left out) and the rotations in
+    the plan's joint order."""
+    p, s = plan.num_correctives, plan.num_betas
+    coeffs = ws.coeffs[:n]
     hi = p + 1
     if betas is not None and s:
         coeffs[:, p + 1:] = betas
         hi += s
-    posed = ws.posed[:n]
-    np.matmul(coeffs[:, lo:hi], plan.basis[lo:hi], out=posed)
-    # Step 3: rest joints and parent offsets from the folded regressor.
-    rest_off = np.matmul(coeffs[:, p:hi], plan.joint_basis[:hi - p])
+    if pose is None:
+        return p, hi, np.eye(3, dtype=plan.dtype)
+    rot = pose if pose_is_matrix else axis_angle_matrices(pose, out=ws.rot[:n])
+    if p:  # the feature follows the model's joint numbers, joint 0 left out
+        np.subtract(rot[:, 1:].reshape(n, p), plan.eye_tile, out=coeffs[:, :p])
+    if plan.order is not None:
+        rot = np.take(rot, plan.order, axis=1)
+    return 0, hi, rot
+
+
+def _skeleton(plan, ws, n, rot, shape_coeffs, transl, joints, transforms):
+    """Steps 3-4 and the skinning transforms from ``shape_coeffs = [1, betas]``; writes joints
+    and transforms, returns the rows ``(n, 12, K)`` of the skinning product (K = J, or J + 1
+    with a translation)."""
+    n_j = plan.num_joints
+    # Rest joints and parent offsets from the folded regressor.
+    rest_off = np.matmul(shape_coeffs, plan.joint_basis[:shape_coeffs.shape[1]])
     rest = rest_off[:, :3 * n_j].reshape(n, n_j, 3)
-    # Step 4: local transforms, composed in place (in the output array when no renumbering).
+    # Local transforms, composed in place (in the output array when no renumbering).
     world = transforms if plan.order is None else ws.world[:n]
     world[:, :, :3, :3] = rot
     world[:, :, :3, 3] = rest_off[:, 3 * n_j:].reshape(n, n_j, 3)
     world[:, :, 3, :3] = 0
     world[:, :, 3, 3] = 1
     compose_chains(world, plan.schedule)
-    # Step 5: A_j = G_j [I | -J_j], entries as rows, blended per vertex. The translation rides
-    # on an extra joint of weight 1 for every vertex ([0 | transl]), so it is added inside the
-    # product, after the weights (which need not sum to exactly 1).
+    # A_j = G_j [I | -J_j], its entries as rows. The translation rides on an extra joint of
+    # weight 1 for every vertex ([0 | transl]), so it is added inside the skinning product,
+    # after the weights (which need not sum to exactly 1).
     unbind = ws.unbind[:n]
     np.negative(rest, out=unbind[:, :, :3, 3])
     skin = np.matmul(world, unbind, out=ws.skin[:n])
@@ -221,12 +268,4 @@ def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, join
     if plan.order is not None:
         np.take(world, plan.inverse, axis=1, out=transforms)
     joints[...] = transforms[:, :, :3, 3]
-    # Step 6: a few frames at a time, blend the transforms and move every vertex by its own,
-    # straight into the output.
-    rows = rows.reshape(n, 12, n_j + 1)[..., :k]
-    posed = posed.reshape(n, 3, -1)
-    step = ws.blended.shape[0]
-    for i0 in range(0, n, step):
-        i1 = min(i0 + step, n)
-        blended = blend_transforms(rows[i0:i1], plan.weights_t[:k], ws.blended[:i1 - i0])
-        apply_blended(blended, posed[i0:i1], vertices[i0:i1])
+    return rows.reshape(n, 12, n_j + 1)[..., :k]

@@ -249,14 +249,20 @@ def test_chunked_equals_unchunked(chunk):
     check(part, forward_batch(model, pose, betas, transl))
 
 
-@pytest.mark.parametrize("skin_frames", [1, 2, 3])
-def test_skinning_blocks_inside_a_chunk(monkeypatch, skin_frames):
-    model = MODELS["unsorted-parents"]()
-    per_frame = 12 * model.num_vertices * 8
-    monkeypatch.setattr(pipeline, "_SKIN_BYTES", skin_frames * per_frame)
-    pose, betas, transl = inputs(model, (7,))
-    out = model.forward(pose, betas, transl, chunk_size=5)
-    check(out, forward_batch(model, pose, betas, transl))
+@pytest.mark.parametrize("width", [16, 32, 48])
+def test_vertex_tiles_inside_a_chunk(monkeypatch, width):
+    model = MODELS["unsorted-parents"]()  # 50 vertices: the last tile is a partial one
+    chunk = 5
+    monkeypatch.setattr(pipeline, "_TILE_BYTES", 15 * chunk * 8 * width)
+    assert pipeline.tile_width(model.astype(np.float64)._plan or pipeline.make_plan(
+        model.v_template, model.shapedirs, model.posedirs, model.J_regressor, model.weights,
+        model.parents), chunk) == width
+    for which in ("all", "no-pose", "no-betas"):
+        pose, betas, transl = inputs(model, (7,))
+        pose = None if which == "no-pose" else pose
+        betas = None if which == "no-betas" else betas
+        out = model.forward(pose, betas, transl, chunk_size=chunk)
+        check(out, forward_batch(model, pose, betas, transl))
 
 
 @pytest.mark.parametrize("name", ["smpl-tree", "unsorted-parents", "weights-not-normalised"])
