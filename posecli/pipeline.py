@@ -92,7 +92,7 @@ class _Workspace:
     are written once here."""
 
     def __init__(self, plan: ForwardPlan, n: int) -> None:
-        v, j, s, p = plan.num_vertices, plan.num_joints, plan.num_betas, plan.num_correctives
+        j, s, p = plan.num_joints, plan.num_betas, plan.num_correctives
         dt = plan.dtype
         self.size = n
         self.coeffs = np.zeros((n, p + 1 + s), dtype=dt)
