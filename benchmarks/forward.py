@@ -62,7 +62,7 @@ def machine_rates(quick: bool) -> dict:
     """Measured float32 and float64 GEMM rates, copy bandwidth, and the streaming rate of the
     batch-1 pose-corrective product itself (its own matrix, read once per call)."""
     rng = np.random.default_rng(0)
-    rounds = 3 if quick else 7
+    rounds = 5 if quick else 9
     n = 2048 if quick else 4096
     out = {}
     for dt in (np.float32, np.float64):
@@ -169,7 +169,7 @@ def settled(fn, calls: int, warm: bool = True) -> float:
 def rounds_for(batch: int, quick: bool) -> tuple[int, int]:
     """(rounds, calls per round) for a batch size."""
     if batch == 1:
-        return (5, 20) if quick else (15, 40)
+        return (5, 50) if quick else (15, 100)
     if batch <= 256:
         return (3, 3) if quick else (9, 5)
     if batch <= 1024:
