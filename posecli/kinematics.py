@@ -7,7 +7,7 @@ levels, so every joint of one depth is composed in a single vectorised step.
 The forward pass (:mod:`posecli.pipeline`) uses faster variants: :func:`compose_chains` composes
 whole chains by pointer jumping (``log2(depth)`` steps instead of ``depth``, each a slice once
 the joints are renumbered by :func:`depth_order`), and :func:`axis_angle_matrices` is Rodrigues'
-formula in few numpy calls.
+formula in few numpy calls (through the quaternion).
 """
 
 from __future__ import annotations
@@ -16,12 +16,9 @@ import numpy as np
 
 from .errors import PosecliError
 
-# Below this angle (radians) sin(t)/t and (1 - cos t)/t^2 come from their Taylor series, as in
+# Below this angle (radians) sin(t/2)/t comes from its Taylor series, as the ratios do in
 # posecli.rotations, so that R(0) = I exactly.
 _SMALL_ANGLE = 1e-4
-# [r]x flattened row-major: entries 1, 2, 3, 5, 6, 7 are -z, y, z, -x, -y, x of r = (x, y, z).
-_SKEW_MAP = np.zeros((3, 9))
-_SKEW_MAP[[2, 1, 2, 0, 1, 0], [1, 2, 3, 5, 6, 7]] = [-1, 1, 1, -1, -1, 1]
 
 __all__ = [
     "axis_angle_matrices", "chain_schedule", "compose_chains", "depth_order", "forward_kinematics",
@@ -174,11 +171,13 @@ def compose_chains(local: np.ndarray, schedule: tuple[tuple[slice | np.ndarray, 
 
 
 def axis_angle_matrices(rotvec: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """Rodrigues' formula in few numpy calls, for the forward pass: the convention of
-    :func:`posecli.rotations.rotvec_to_matrix` (``R(0) = I`` exactly, Taylor series below
-    ``1e-4`` rad), written as ``R = cos t I + b r r^T + a [r]x`` with ``a = sin t / t`` and
-    ``b = (1 - cos t) / t^2``, computed as ``2 sin^2(t/2) / t^2`` (no cancellation at small
-    ``t``, so float32 keeps the second-order term that ``1 - cos t`` rounds away).
+    """Axis-angle to rotation matrices in few numpy calls, for the forward pass; the convention
+    of :func:`posecli.rotations.rotvec_to_matrix` (right-handed, ``R(0) = I`` exactly, a Taylor
+    series below ``1e-4`` rad).
+
+    Goes through the unit quaternion ``q = (cos(t/2), sin(t/2) r / t)``: every entry of ``R`` is
+    a quadratic form in ``q``, so ``R`` is one small product of ``q q^T`` with a constant matrix
+    of 0s and 1s (no ``1 - cos t`` cancellation either).
 
     rotvec : (..., 3) float, radians  ->  (..., 3, 3) float, same dtype
     out : C-contiguous (..., 3, 3) array to write into, or None for a new one
@@ -190,23 +189,44 @@ def axis_angle_matrices(rotvec: np.ndarray, out: np.ndarray | None = None) -> np
     small = theta < _SMALL_ANGLE
     any_small = bool(small.any())
     safe = np.where(small, 1.0, theta).astype(r.dtype) if any_small else theta
-    a = np.sin(safe)
-    a /= safe
-    b = np.sin(0.5 * safe)
-    b *= b
-    b *= 2.0 / (safe * safe)
+    half = 0.5 * safe
+    q = np.empty((m, 4), dtype=r.dtype)
+    np.cos(half, out=q[:, 0])
+    s = np.sin(half)
+    s /= safe  # sin(t/2) / t
     if any_small:
         s2 = t2[small]
-        a[small] = 1.0 - s2 / 6.0 + s2 * s2 / 120.0
-        b[small] = 0.5 - s2 / 24.0 + s2 * s2 / 720.0
+        s[small] = 0.5 - s2 / 48.0 + s2 * s2 / 3840.0
+        q[small, 0] = np.cos(0.5 * theta[small])
+    np.multiply(r, s[:, None], out=q[:, 1:])
     if out is None:
         out = np.empty(rotvec.shape + (3,), dtype=rotvec.dtype)
-    flat = out.reshape(m, 9)
-    # flat[i, 3 c + d] = b[i] r[i, c] r[i, d]
-    np.multiply(r[:, :, None], r[:, None, :], out=flat.reshape(m, 3, 3))
-    flat *= b[:, None]
-    flat[:, ::4] += (1.0 - b * t2)[:, None]
-    # The skew part a [r]x, as a product with the constant (3, 9) map from r to [r]x.
-    flat += (a[:, None] * r) @ _SKEW_MAP.astype(r.dtype, copy=False)
+    # out[i, 3 a + b] = sum_{k, l} q[i, k] q[i, l] _QUAT_MAP[4 k + l, 3 a + b]
+    products = q[:, :, None] * q[:, None, :]
+    np.matmul(products.reshape(m, 16), _QUAT_MAP.astype(r.dtype, copy=False),
+              out=out.reshape(m, 9))
     return out
 
+
+def _quaternion_map() -> np.ndarray:
+    """(16, 9): ``vec(R) = vec(q q^T) @ map`` for a unit quaternion ``q = (w, x, y, z)``, from
+    ``R = (w^2 - |v|^2) I + 2 v v^T + 2 w [v]x`` with ``v = (x, y, z)``."""
+    w, x, y, z = range(4)
+    terms = {
+        (0, 0): [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)],
+        (1, 1): [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)],
+        (2, 2): [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)],
+        (0, 1): [(1, x, y), (-1, w, z)], (1, 0): [(1, x, y), (1, w, z)],
+        (0, 2): [(1, x, z), (1, w, y)], (2, 0): [(1, x, z), (-1, w, y)],
+        (1, 2): [(1, y, z), (-1, w, x)], (2, 1): [(1, y, z), (1, w, x)],
+    }
+    out = np.zeros((4, 4, 3, 3))
+    for (i, j), entry in terms.items():
+        for sign, a, b in entry:  # 2 q_a q_b as q_a q_b + q_b q_a
+            out[a, b, i, j] += sign
+            if a != b:
+                out[b, a, i, j] += sign
+    return out.reshape(16, 9)
+
+
+_QUAT_MAP = _quaternion_map()

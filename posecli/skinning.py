@@ -52,6 +52,7 @@ def apply_blended(blended: np.ndarray, points: np.ndarray, out: np.ndarray) -> N
     b, _, n = blended.shape
     t = blended.reshape(b, 3, 4, n)
     t[:, :, :3, :] *= points[:, None, :, :]
-    t[:, :, 0] += t[:, :, 1]
-    t[:, :, 2] += t[:, :, 3]
+    # Pairwise: (T_c0 x + T_c1 y) + (T_c2 z + T_c3), both pairs in one call.
+    pairs = blended.reshape(b, 3, 2, 2, n)
+    pairs[:, :, :, 0] += pairs[:, :, :, 1]
     np.add(t[:, :, 0], t[:, :, 2], out=out.transpose(0, 2, 1))
