@@ -40,6 +40,9 @@ _CHUNK_FRAMES = 128
 # frame) for one tile of a chunk: this bounds the scratch memory. Tiles small enough for L2
 # measured slower than whole meshes (more, smaller BLAS calls), so the budget is generous.
 _TILE_BYTES = 64 << 20
+# Below this fraction of joints turned (in any frame of a chunk), only their correctives are
+# read, one product per run of consecutive joints.
+_SPARSE_POSE = 0.5
 # Workspaces up to this size are kept between calls (per thread); larger ones are per call.
 _KEEP_BYTES = 8 << 20
 
@@ -194,33 +197,45 @@ def pose_frames(
 
 
 def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, joints, transforms):
-    lo, hi, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
+    ranges, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
     coeffs = ws.coeffs[:n]
-    rows = _skeleton(plan, ws, n, rot, coeffs[:, plan.num_correctives:hi], transl, joints,
-                     transforms)
+    rows = _skeleton(plan, ws, n, rot, coeffs[:, plan.num_correctives:ranges[-1][1]], transl,
+                     joints, transforms)
     # Steps 2, 5 and 6, tile by tile: the posed rest mesh (blend shapes and correctives in one
     # product), the blended transforms and the moved vertices, straight into the output.
     n_v = plan.num_vertices
     tile = tile_width(plan, n)
-    coeffs, basis = coeffs[:, lo:hi], plan.basis[lo:hi]
     weights_t = plan.weights_t[:rows.shape[2]]
     for v0 in range(0, n_v, tile):
         v1 = min(v0 + tile, n_v)
         posed = ws.posed[:3 * n * (v1 - v0)].reshape(n, 3, v1 - v0)
         if v1 - v0 == n_v:
-            np.matmul(coeffs, basis, out=posed.reshape(n, 3 * n_v))
+            _product(coeffs, plan.basis, ranges, slice(None), posed.reshape(n, 3 * n_v))
         else:
             for c in range(3):
-                np.matmul(coeffs, basis[:, c * n_v + v0:c * n_v + v1], out=posed[:, c])
+                _product(coeffs, plan.basis, ranges, slice(c * n_v + v0, c * n_v + v1),
+                         posed[:, c])
         blended = ws.blended[:12 * n * (v1 - v0)].reshape(n, 12, v1 - v0)
         blend_transforms(rows, weights_t[:, v0:v1], blended)
         apply_blended(blended, posed, vertices[:, v0:v1])
 
 
+def _product(coeffs, basis, ranges, columns, out):
+    """``out = sum over row ranges r of coeffs[:, r] @ basis[r, columns]``."""
+    (r0, r1), *others = ranges
+    np.matmul(coeffs[:, r0:r1], basis[r0:r1, columns], out=out)
+    for r0, r1 in others:
+        out += coeffs[:, r0:r1] @ basis[r0:r1, columns]
+
+
 def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
-    """Step 1: ``coeffs = [vec(R_j - I), 1, betas]`` in ``ws.coeffs``; returns the range of
-    columns ``lo:hi`` that can be non-zero (no pose, no betas: left out) and the rotations in
-    the plan's joint order."""
+    """Step 1: ``coeffs = [vec(R_j - I), 1, betas]`` in ``ws.coeffs``; returns the ranges of
+    columns that can be non-zero, and the rotations in the plan's joint order.
+
+    Columns that are zero for every frame of the chunk are left out of the product, which is
+    exact: no betas, no pose, or joints at rest (a pose spec usually turns a few joints), whose
+    correctives then need not be read at all.
+    """
     p, s = plan.num_correctives, plan.num_betas
     coeffs = ws.coeffs[:n]
     hi = p + 1
@@ -228,13 +243,33 @@ def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
         coeffs[:, p + 1:] = betas
         hi += s
     if pose is None:
-        return p, hi, np.eye(3, dtype=plan.dtype)
+        return [(p, hi)], np.eye(3, dtype=plan.dtype)
     rot = pose if pose_is_matrix else axis_angle_matrices(pose, out=ws.rot[:n])
+    ranges = [(0, hi)]
     if p:  # the feature follows the model's joint numbers, joint 0 left out
-        np.subtract(rot[:, 1:].reshape(n, p), plan.eye_tile, out=coeffs[:, :p])
+        feature = coeffs[:, :p]
+        np.subtract(rot[:, 1:].reshape(n, p), plan.eye_tile, out=feature)
+        moving = np.flatnonzero(np.any(feature.reshape(n, p // 9, 9) != 0, axis=(0, 2)))
+        if moving.size <= _SPARSE_POSE * (p // 9):
+            ranges = _runs(moving, p, hi)
     if plan.order is not None:
         rot = np.take(rot, plan.order, axis=1)
-    return 0, hi, rot
+    return ranges, rot
+
+
+def _runs(moving: np.ndarray, p: int, hi: int) -> list[tuple[int, int]]:
+    """Column ranges of the moving joints' 9-blocks, then of ``[1, betas]`` (``p:hi``)."""
+    ranges: list[tuple[int, int]] = []
+    for j in moving.tolist():
+        if ranges and ranges[-1][1] == 9 * j:
+            ranges[-1] = (ranges[-1][0], 9 * j + 9)
+        else:
+            ranges.append((9 * j, 9 * j + 9))
+    if ranges and ranges[-1][1] == p:
+        ranges[-1] = (ranges[-1][0], hi)
+    else:
+        ranges.append((p, hi))
+    return ranges
 
 
 def _skeleton(plan, ws, n, rot, shape_coeffs, transl, joints, transforms):

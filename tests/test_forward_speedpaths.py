@@ -237,6 +237,46 @@ def test_every_input_form(which):
     check(model.forward(pose, betas, transl), forward_batch(model, ref_pose, ref_betas, transl))
 
 
+@pytest.mark.parametrize("moving", [[], [3], [2, 3, 7], [5, 23], [1, 2, 3, 4, 5, 6, 22, 23]])
+@pytest.mark.parametrize("with_betas", [True, False])
+def test_joints_at_rest_are_left_out_exactly(moving, with_betas):
+    model = MODELS["smpl-tree"]()
+    pose, betas, transl = inputs(model, (3,))
+    keep = np.zeros((3, 24, 1))
+    for frame, j in enumerate(moving):  # each frame turns its own joints, plus the root
+        keep[frame % 3, j] = 1
+    keep[:, 0] = 1
+    pose = pose * keep
+    betas = betas if with_betas else None
+    out = model.forward(pose, betas, transl)
+    check(out, forward_batch(model, pose, betas, transl))
+    np.testing.assert_allclose(out.vertices, model.forward(pose, betas, transl,
+                                                           chunk_size=1).vertices, atol=1e-12)
+
+
+@pytest.mark.parametrize(("moving", "ranges"), [
+    ([], [(54, 60)]),
+    ([1], [(9, 18), (54, 60)]),
+    ([0, 1, 2, 5], [(0, 27), (45, 60)]),
+    ([5], [(45, 60)]),
+])
+def test_runs_of_moving_joints(moving, ranges):
+    assert pipeline._runs(np.array(moving, dtype=int), 54, 60) == ranges
+
+
+def test_rest_joints_really_skip_their_correctives(monkeypatch):
+    model = MODELS["smpl-tree"]()
+    seen = []
+    product = pipeline._product
+    monkeypatch.setattr(pipeline, "_product", lambda c, b, r, *a: seen.append(r) or product(
+        c, b, r, *a))
+    pose = np.zeros((2, 24, 3))
+    pose[0, 4] = [0.3, 0, 0]
+    pose[1, 5] = [0, 0.2, 0]
+    model.forward(pose, np.ones(10))
+    assert seen == [[(27, 45), (207, 218)]]  # joints 4 and 5: feature blocks 3 and 4
+
+
 @pytest.mark.parametrize("chunk", [1, 2, 3, 5, 11, 64])
 def test_chunked_equals_unchunked(chunk):
     model = MODELS["smpl-tree"]()
