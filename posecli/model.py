@@ -168,12 +168,27 @@ class BodyModel:
         pose : (..., J, 3) axis-angle radians, (..., 3 J), or (..., J, 3, 3); None is the rest pose
         betas : (..., <= S) shape coefficients, zero-padded;  transl : (..., 3) metres
         Batch dimensions broadcast; unbatched inputs give unbatched outputs.
-        chunk_size : frames computed at a time (default: sized for the cache); scratch memory
-        is bounded by it, so a long batch needs little more than its outputs.
+        chunk_size : frames computed at a time (default 128); the scratch memory is bounded by
+        it, so a long batch needs little more than its outputs.
         """
         if chunk_size is not None and (isinstance(chunk_size, bool) or not
                                        isinstance(chunk_size, (int, np.integer)) or chunk_size < 1):
             raise PosecliError(f"chunk_size: expected a positive integer, found {chunk_size!r}")
+        batch, pose_rows, is_matrix, betas_rows, transl_rows = self._frames(pose, betas, transl)
+        if self._plan is None:
+            object.__setattr__(self, "_plan", make_plan(
+                self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self.weights,
+                self.parents))
+        vertices, joints, transforms = pose_frames(
+            self._plan, pose_rows, is_matrix, betas_rows, transl_rows, math.prod(batch),
+            chunk_size)
+        return ModelOutput(vertices=vertices.reshape(batch + vertices.shape[1:]),
+                           joints=joints.reshape(batch + joints.shape[1:]),
+                           transforms=transforms.reshape(batch + transforms.shape[1:]))
+
+    def _frames(self, pose: Any, betas: Any, transl: Any) -> tuple:
+        """Checked inputs as frames: ``(batch, pose (N, J, 3) or (N, J, 3, 3) or None,
+        is_matrix, betas (N, S) or None, transl (N, 3) or None)``, views where possible."""
         j = self.num_joints
         p, is_matrix, pose_batch = None, False, ()
         if pose is not None:
@@ -204,7 +219,6 @@ class BodyModel:
         count = math.prod(batch)
 
         def rows(a: np.ndarray | None, tail: int) -> np.ndarray | None:
-            """``a`` as (count, ...) frames: a view when it has the whole batch already."""
             if a is None:
                 return None
             trailing = a.shape[a.ndim - tail:]
@@ -212,16 +226,7 @@ class BodyModel:
                 a = np.broadcast_to(a, batch + trailing)
             return a.reshape((count,) + trailing)
 
-        if self._plan is None:
-            object.__setattr__(self, "_plan", make_plan(
-                self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self.weights,
-                self.parents))
-        vertices, joints, transforms = pose_frames(
-            self._plan, rows(p, 3 if is_matrix else 2), is_matrix, rows(b, 1), rows(t, 1),
-            count, chunk_size)
-        return ModelOutput(vertices=vertices.reshape(batch + vertices.shape[1:]),
-                           joints=joints.reshape(batch + joints.shape[1:]),
-                           transforms=transforms.reshape(batch + transforms.shape[1:]))
+        return batch, rows(p, 3 if is_matrix else 2), is_matrix, rows(b, 1), rows(t, 1)
 
     def describe(self) -> dict[str, Any]:
         """Counts and metadata, as ``posecli info`` shows them."""
