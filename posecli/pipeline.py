@@ -43,6 +43,8 @@ _TILE_BYTES = 64 << 20
 # Below this fraction of joints turned (in any frame of a chunk), only their correctives are
 # read, one product per run of consecutive joints.
 _SPARSE_POSE = 0.5
+# Bytes of blended transforms made and used in one go within a tile (a few frames' worth).
+_BLOCK_BYTES = 3 << 20
 # Workspaces up to this size are kept between calls (per thread); larger ones are per call.
 _KEEP_BYTES = 8 << 20
 
@@ -215,9 +217,14 @@ def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, join
             for c in range(3):
                 _product(coeffs, plan.basis, ranges, slice(c * n_v + v0, c * n_v + v1),
                          posed[:, c])
-        blended = ws.blended[:12 * n * (v1 - v0)].reshape(n, 12, v1 - v0)
-        blend_transforms(rows, weights_t[:, v0:v1], blended)
-        apply_blended(blended, posed, vertices[:, v0:v1])
+        # Blend and apply a block of frames at a time, so the blended transforms are read back
+        # while still in cache.
+        step = max(1, _BLOCK_BYTES // (12 * (v1 - v0) * plan.dtype.itemsize))
+        for b0 in range(0, n, step):
+            b1 = min(b0 + step, n)
+            blended = ws.blended[:12 * (b1 - b0) * (v1 - v0)].reshape(b1 - b0, 12, v1 - v0)
+            blend_transforms(rows[b0:b1], weights_t[:, v0:v1], blended)
+            apply_blended(blended, posed[b0:b1], vertices[b0:b1, v0:v1])
 
 
 def _product(coeffs, basis, ranges, columns, out):
