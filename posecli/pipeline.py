@@ -3,7 +3,8 @@
 :func:`make_plan` derives, once per model, the arrays the pass needs in the layout its products
 want: blend shapes and pose correctives stacked into one ``(P + 1 + S, 3 V)`` matrix, the joint
 regressor folded into the shape space (joints and parent offsets), weights transposed to
-``(J, V)``, and a pointer-jumping schedule for the tree. :func:`pose_frames` then poses ``N``
+``(J + 1, V)`` (a row of ones carries the translation), and a pointer-jumping schedule for the
+tree. :func:`pose_frames` then poses ``N``
 frames ``chunk`` at a time through preallocated buffers (kept between calls for small batches),
 writing straight into the output arrays, so memory beyond the outputs is bounded by the chunk,
 not by ``N``.
@@ -46,7 +47,7 @@ _SPARSE_POSE = 0.5
 # Bytes of blended transforms made and used in one go within a tile (a few frames' worth).
 _BLOCK_BYTES = 3 << 20
 # Workspaces up to this size are kept between calls (per thread); larger ones are per call.
-_KEEP_BYTES = 8 << 20
+_KEEP_BYTES = 16 << 20
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,7 +107,9 @@ class _Workspace:
         # never exceeds the budget or 16 vertices a frame (see tile_width).
         self.cells = cells = _cells(plan, n)
         self.posed = np.empty(3 * cells, dtype=dt)
-        self.blended = np.empty(12 * cells, dtype=dt)
+        # A block of frames of one tile (see _pose_chunk), at least one frame of a whole mesh.
+        block = max(_BLOCK_BYTES // dt.itemsize, 12 * plan.num_vertices)
+        self.blended = np.empty(min(12 * cells, block), dtype=dt)
         self.rot = np.empty((n, j, 3, 3), dtype=dt)
         self.unbind = np.zeros((n, j, 4, 4), dtype=dt)
         self.unbind[:] = np.eye(4, dtype=dt)

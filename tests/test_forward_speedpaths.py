@@ -289,11 +289,13 @@ def test_chunked_equals_unchunked(chunk):
     check(part, forward_batch(model, pose, betas, transl))
 
 
-@pytest.mark.parametrize("width", [16, 32, 48])
-def test_vertex_tiles_inside_a_chunk(monkeypatch, width):
+@pytest.mark.parametrize("width", [16, 32, 48, 50])
+@pytest.mark.parametrize("block", [1, 2, 5])
+def test_vertex_tiles_and_frame_blocks_inside_a_chunk(monkeypatch, width, block):
     model = MODELS["unsorted-parents"]()  # 50 vertices: the last tile is a partial one
     chunk = 5
     monkeypatch.setattr(pipeline, "_TILE_BYTES", 15 * chunk * 8 * width)
+    monkeypatch.setattr(pipeline, "_BLOCK_BYTES", 12 * 8 * min(width, 50) * block)
     assert pipeline.tile_width(model.astype(np.float64)._plan or pipeline.make_plan(
         model.v_template, model.shapedirs, model.posedirs, model.J_regressor, model.weights,
         model.parents), chunk) == width
