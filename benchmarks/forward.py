@@ -286,9 +286,10 @@ def main(argv=None) -> int:
     print(f"  before: {pressure()}")
     res = run(args.quick, with_smplx=not args.no_smplx)
     if res["smplx"]:
-        import smplx
+        from importlib.metadata import version
+
         import torch
-        print(f"  smplx {getattr(smplx, '__version__', '?')}, torch {torch.__version__}, "
+        print(f"  smplx {version('smplx')}, torch {torch.__version__}, "
               f"{torch.get_num_threads()} threads")
     report(res, "Figures (environment as given)")
     if any(v is not None for v in env.values()):
