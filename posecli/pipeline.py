@@ -259,9 +259,9 @@ def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
     if p:  # the feature follows the model's joint numbers, joint 0 left out
         feature = coeffs[:, :p]
         np.subtract(rot[:, 1:].reshape(n, p), plan.eye_tile, out=feature)
-        moving = np.flatnonzero(np.any(feature.reshape(n, p // 9, 9) != 0, axis=(0, 2)))
-        if moving.size <= _SPARSE_POSE * (p // 9):
-            ranges = _runs(moving, p, hi)
+        moving = np.any(feature.reshape(n, p // 9, 9), axis=(0, 2))
+        if np.count_nonzero(moving) <= _SPARSE_POSE * (p // 9):
+            ranges = _runs(np.flatnonzero(moving), p, hi)
     if plan.order is not None:
         rot = np.take(rot, plan.order, axis=1)
     return ranges, rot
