@@ -2,8 +2,8 @@
 itself can do (its measured GEMM rate and memory bandwidth), all in one run, on one synthetic
 SMPL-sized model (6890 vertices, 24 joints, 10 betas, 207 pose correctives).
 
-    PYTHONPATH=. python benchmarks/forward.py            # full run, a few minutes
-    PYTHONPATH=. python benchmarks/forward.py --quick    # fewer rounds, under a minute
+    PYTHONPATH=. python benchmarks/forward.py            # full run, about 6 minutes
+    PYTHONPATH=. python benchmarks/forward.py --quick    # fewer rounds, about 90 s
 
 smplx and torch are optional (benchmarks/requirements.txt); without them the smplx columns are
 left empty. posecli and smplx are timed in alternating rounds (with a pause between them, see
@@ -269,7 +269,7 @@ def report(res: dict, title: str) -> None:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--quick", action="store_true", help="fewer rounds (under a minute)")
+    ap.add_argument("--quick", action="store_true", help="fewer rounds (about 90 s)")
     ap.add_argument("--no-smplx", action="store_true", help="posecli and the machine only")
     ap.add_argument("--json", help="also write the figures to this file")
     ap.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
