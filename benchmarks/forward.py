@@ -2,8 +2,8 @@
 itself can do (its measured GEMM rate and memory bandwidth), all in one run, on one synthetic
 SMPL-sized model (6890 vertices, 24 joints, 10 betas, 207 pose correctives).
 
-    PYTHONPATH=. python benchmarks/forward.py            # full run, about 6 minutes
-    PYTHONPATH=. python benchmarks/forward.py --quick    # fewer rounds, about 90 s
+    python benchmarks/forward.py            # full run, about 6 minutes
+    python benchmarks/forward.py --quick    # fewer rounds, about 90 s
 
 smplx and torch are optional (benchmarks/requirements.txt); without them the smplx columns are
 left empty. posecli and smplx are timed in alternating rounds (with a pause between them, see
@@ -28,6 +28,7 @@ import time
 import tracemalloc
 
 import numpy as np
+from _common import ROOT  # noqa: F401  (puts the project on the path)
 
 from posecli.formats.native import model_from_arrays
 from posecli.synthetic import random_model_arrays

@@ -8,7 +8,7 @@ evaluating the forward pass of the joints again with one parameter nudged (one e
 parameter plus one for forward differences, two per parameter for central ones), the way an
 optimisation-based IK that treats the body model as a black box does.
 
-    PYTHONPATH=. python benchmarks/ik.py [--frames 10] [--repeat 3]
+    python benchmarks/ik.py [--frames 10] [--repeat 3]
 """
 
 from __future__ import annotations
@@ -18,6 +18,7 @@ import statistics
 import time
 
 import numpy as np
+from _common import ROOT  # noqa: F401  (puts the project on the path)
 
 from posecli.formats.native import model_from_arrays
 from posecli.ik import IKOptions, Skeleton, Targets, effector_jacobian, effector_positions

@@ -29,7 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .blendshapes import coefficient_basis
-from .kinematics import axis_angle_matrices, chain_schedule, compose_chains, depth_order
+from .kinematics import chain_schedule, compose_chains, depth_order
+from .rotations import rotvec_to_matrix
 from .skinning import apply_blended, blend_transforms
 
 __all__ = ["ForwardPlan", "default_chunk", "make_plan", "pose_frames"]
@@ -254,7 +255,7 @@ def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
         hi += s
     if pose is None:
         return [(p, hi)], np.eye(3, dtype=plan.dtype)
-    rot = pose if pose_is_matrix else axis_angle_matrices(pose, out=ws.rot[:n])
+    rot = pose if pose_is_matrix else rotvec_to_matrix(pose, out=ws.rot[:n])
     ranges = [(0, hi)]
     if p:  # the feature follows the model's joint numbers, joint 0 left out
         feature = coeffs[:, :p]

@@ -63,21 +63,66 @@ def _sinc_and_cosc(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return a, b
 
 
-def rotvec_to_matrix(rotvec: np.ndarray) -> np.ndarray:
-    """Rodrigues' formula ``R = I + sin(t) K + (1 - cos t) K^2`` with ``K = [r / t]x``, ``t = |r|``.
+def rotvec_to_matrix(rotvec: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray:
+    """Rodrigues' formula ``R = I + sin(t) K + (1 - cos t) K^2``, ``K = [r / t]x``, ``t = |r|``,
+    evaluated in few numpy calls; ``R(0) = I`` exactly and a Taylor series below ``1e-4`` rad.
 
-    Written as ``I + (sin t / t) [r]x + ((1 - cos t) / t^2) [r]x^2`` so no axis is normalised and
-    small angles use a series: ``R(0) = I`` exactly and R is smooth through 0.
+    Goes through the unit quaternion ``q = (cos(t/2), sin(t/2) r / t)``: every entry of ``R`` is
+    a quadratic form in ``q``, so ``R`` is one small product of ``q q^T`` with a constant matrix
+    of 0s and 1s (no ``1 - cos t`` cancellation either).
 
     rotvec : (..., 3) float, radians  ->  (..., 3, 3) float, same dtype
+    out : C-contiguous (..., 3, 3) array to write into, or None for a new one
     """
     rotvec = np.asarray(rotvec)
-    theta = np.linalg.norm(rotvec, axis=-1)
-    a, b = _sinc_and_cosc(theta)
-    k = skew(rotvec)
-    kk = k @ k
-    eye = np.eye(3, dtype=rotvec.dtype)
-    return (eye + a[..., None, None] * k + b[..., None, None] * kk).astype(rotvec.dtype, copy=False)
+    r = rotvec.reshape(-1, 3)
+    m = r.shape[0]
+    t2 = np.add.reduce(r * r, axis=1)
+    theta = np.sqrt(t2)
+    small = theta < _SMALL_ANGLE
+    any_small = bool(small.any())
+    safe = np.where(small, 1.0, theta).astype(r.dtype) if any_small else theta
+    half = 0.5 * safe
+    q = np.empty((m, 4), dtype=r.dtype)
+    np.cos(half, out=q[:, 0])
+    s = np.sin(half)
+    s /= safe  # sin(t/2) / t
+    if any_small:
+        s2 = t2[small]
+        s[small] = 0.5 - s2 / 48.0 + s2 * s2 / 3840.0
+        q[small, 0] = np.cos(0.5 * theta[small])
+    np.multiply(r, s[:, None], out=q[:, 1:])
+    if out is None:
+        out = np.empty(rotvec.shape + (3,), dtype=rotvec.dtype)
+    # out[i, 3 a + b] = sum_{k, l} q[i, k] q[i, l] _QUAT_MAP[4 k + l, 3 a + b]
+    products = q[:, :, None] * q[:, None, :]
+    np.matmul(products.reshape(m, 16), _QUAT_MAP.astype(r.dtype, copy=False),
+              out=out.reshape(m, 9))
+    return out
+
+
+def _quaternion_map() -> np.ndarray:
+    """(16, 9): ``vec(R) = vec(q q^T) @ map`` for a unit quaternion ``q = (w, x, y, z)``, from
+    ``R = (w^2 - |v|^2) I + 2 v v^T + 2 w [v]x`` with ``v = (x, y, z)``."""
+    w, x, y, z = range(4)
+    terms = {
+        (0, 0): [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)],
+        (1, 1): [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)],
+        (2, 2): [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)],
+        (0, 1): [(1, x, y), (-1, w, z)], (1, 0): [(1, x, y), (1, w, z)],
+        (0, 2): [(1, x, z), (1, w, y)], (2, 0): [(1, x, z), (-1, w, y)],
+        (1, 2): [(1, y, z), (-1, w, x)], (2, 1): [(1, y, z), (1, w, x)],
+    }
+    out = np.zeros((4, 4, 3, 3))
+    for (i, j), entry in terms.items():
+        for sign, a, b in entry:  # 2 q_a q_b as q_a q_b + q_b q_a
+            out[a, b, i, j] += sign
+            if a != b:
+                out[b, a, i, j] += sign
+    return out.reshape(16, 9)
+
+
+_QUAT_MAP = _quaternion_map()
 
 
 def quat_to_matrix(quat: np.ndarray, *, scalar_first: bool = False) -> np.ndarray:

@@ -17,13 +17,13 @@ from posecli.blendshapes import blend, coefficient_basis
 from posecli.errors import PosecliError
 from posecli.formats.native import model_from_arrays
 from posecli.kinematics import (
-    axis_angle_matrices,
     chain_schedule,
     compose_chains,
     depth_order,
     tree_levels,
 )
 from posecli.model import BodyModel
+from posecli.rotations import rotvec_to_matrix
 from posecli.skinning import apply_blended, blend_transforms
 from posecli.synthetic import random_model_arrays
 
@@ -80,25 +80,25 @@ def check(out, ref, tol=TOL):
 
 
 # Kernels ---------------------------------------------------------------------------------------
-def test_axis_angle_matrices_match_rodrigues():
+def test_rotvec_to_matrix_matches_plain_rodrigues():
     rng = np.random.default_rng(0)
     r = rng.normal(size=(200, 3))
     r[:40] *= 10.0 ** rng.uniform(-12, -3, size=(40, 1))  # both sides of the series threshold
     r[40] = 0.0
     r[41] = [np.pi, 0, 0]
     r[42] = np.array([1.0, -2.0, 0.5]) / np.linalg.norm([1.0, -2.0, 0.5]) * (np.pi - 1e-7)
-    got = axis_angle_matrices(r)
+    got = rotvec_to_matrix(r)
     want = np.stack([rodrigues(v) for v in r])
     np.testing.assert_allclose(got, want, atol=1e-14, rtol=0)
     np.testing.assert_array_equal(got[40], np.eye(3))
     out = np.empty((4, 50, 3, 3))
-    assert axis_angle_matrices(r.reshape(4, 50, 3), out=out) is out
+    assert rotvec_to_matrix(r.reshape(4, 50, 3), out=out) is out
     np.testing.assert_array_equal(out.reshape(200, 3, 3), got)
 
 
-def test_axis_angle_matrices_float32_stays_float32():
+def test_rotvec_to_matrix_float32_stays_float32():
     r = np.random.default_rng(1).normal(size=(30, 3))
-    got = axis_angle_matrices(r.astype(np.float32))
+    got = rotvec_to_matrix(r.astype(np.float32))
     assert got.dtype == np.float32
     np.testing.assert_allclose(got, np.stack([rodrigues(v) for v in r]), atol=2e-6)
 
@@ -118,7 +118,7 @@ def test_pointer_jumping_composes_like_the_recursion(tree):
     parents = TREES[tree]
     n = len(parents)
     rng = np.random.default_rng(2)
-    rot = axis_angle_matrices(rng.normal(size=(3, n, 3)))
+    rot = rotvec_to_matrix(rng.normal(size=(3, n, 3)))
     joints = rng.normal(size=(3, n, 3))
     local = np.zeros((3, n, 4, 4))
     local[:, :, :3, :3] = rot
