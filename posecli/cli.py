@@ -60,9 +60,10 @@ def cli() -> None:
     \b
     Examples:
       posecli models
-      posecli info tiny
-      posecli pose tiny configs/tiny_wave.yaml -o wave.obj
+      posecli info makehuman
+      posecli pose makehuman configs/makehuman_wave.yaml -o wave.obj
       cat pose.yaml | posecli pose model.npz - -o - --format ply > posed.ply
+      posecli batch model.npz poses/*.yaml -o 'out/{stem}.ply' --jobs 2
     """
 
 
