@@ -275,18 +275,21 @@ _WORKER: dict[str, Any] = {}
 
 def _model_for(model_arg: str, dtype: str):
     key = f"{model_arg}|{dtype}"
-    if key not in _WORKER:
+    if _WORKER.get("key") != key:
         from .formats import load_model
 
-        _WORKER.clear()
-        _WORKER[key] = load_model(model_arg, dtype=dtype)
-    return _WORKER[key]
+        _WORKER["key"], _WORKER["model"] = key, load_model(model_arg, dtype=dtype)
+    return _WORKER["model"]
 
 
 def _init_worker(model_arg: str, dtype: str) -> None:
     import signal
 
+    from threadpoolctl import threadpool_limits
+
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
+    # One BLAS thread per worker process: N workers on N cores, not N times the BLAS pool.
+    _WORKER["limits"] = threadpool_limits(limits=1)
     _model_for(model_arg, dtype)
 
 
