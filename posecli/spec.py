@@ -66,13 +66,6 @@ class PoseSpec:
     source: str = "<spec>"
     document: Mapping[str, Any] = field(default_factory=dict, repr=False)
 
-    @property
-    def axis_angle(self) -> np.ndarray:
-        """(J, 3) float64 axis-angle of :attr:`rotations`, radians."""
-        from .rotations import matrix_to_rotvec
-
-        return matrix_to_rotvec(self.rotations)
-
 
 class Context:
     """Where a value sits: the file and the key path, for error messages."""
