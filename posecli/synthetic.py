@@ -171,8 +171,8 @@ def random_model_arrays(
     v_template = rng.normal(scale=0.3, size=(num_vertices, 3))
     k = min(4, num_joints)
     w = np.zeros((num_vertices, num_joints))
-    for v_idx, js in enumerate(np.argsort(rng.random((num_vertices, num_joints)), axis=1)[:, :k]):
-        w[v_idx, js] = rng.random(k) + 0.1
+    chosen = np.argsort(rng.random((num_vertices, num_joints)), axis=1)[:, :k]
+    np.put_along_axis(w, chosen, rng.random((num_vertices, k)) + 0.1, axis=1)
     w /= w.sum(axis=1, keepdims=True)
     regressor = np.zeros((num_joints, num_vertices))
     for j in range(num_joints):
