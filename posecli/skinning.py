@@ -23,16 +23,16 @@ def blend_transforms(rows: np.ndarray, weights_t: np.ndarray, out: np.ndarray) -
 
 def apply_blended(blended: np.ndarray, points: np.ndarray, out: np.ndarray) -> None:
     """``out[b, v, c] = sum_d T[b, c, d, v] p[b, d, v] + T[b, c, 3, v]``: each vertex moved by its
-    own blended 3x4 transform, as a few whole-array operations on coordinate rows (no per-vertex
-    3x4 products). ``blended`` is overwritten.
+    own blended 3x4 transform, as two whole-array operations on coordinate rows (no per-vertex
+    3x4 products).
 
     blended : (B, 12, V) float from :func:`blend_transforms`;  points : (B, 3, V) float
     out : (B, V, 3) float, may be a strided view (the caller's output array)
     """
     b, _, n = blended.shape
     t = blended.reshape(b, 3, 4, n)
-    t[:, :, :3, :] *= points[:, None, :, :]
-    # Pairwise: (T_c0 x + T_c1 y) + (T_c2 z + T_c3), both pairs in one call.
-    pairs = blended.reshape(b, 3, 2, 2, n)
-    pairs[:, :, :, 0] += pairs[:, :, :, 1]
-    np.add(t[:, :, 0], t[:, :, 2], out=out.transpose(0, 2, 1))
+    # rot[b, c, v] = sum_d T[b, c, d, v] p[b, d, v], contiguous, so that the strided write to
+    # ``out`` is a single pass.
+    rot = np.empty((b, 3, n), dtype=np.result_type(blended, points))
+    np.einsum("bcdv,bdv->bcv", t[:, :, :3], points, out=rot)
+    np.add(rot, t[:, :, 3], out=out.transpose(0, 2, 1))
