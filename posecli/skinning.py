@@ -6,6 +6,11 @@ import numpy as np
 
 __all__ = ["apply_blended", "blend_transforms"]
 
+# Products with at most this many rows are cut into column tiles of at most this many
+# multiply-adds (below where OpenBLAS starts threads, about 1e6).
+_FEW_ROWS = 24
+_SMALL_PRODUCT = 640_000
+
 
 def blend_transforms(rows: np.ndarray, weights_t: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Per-vertex blended transforms ``T_v = sum_j w_vj A_j`` for a chunk of poses, as one GEMM
@@ -17,7 +22,14 @@ def blend_transforms(rows: np.ndarray, weights_t: np.ndarray, out: np.ndarray) -
     out : (B, 12, V) float, written and returned
     """
     b, r, j = rows.shape
-    np.matmul(rows.reshape(b * r, j), weights_t, out=out.reshape(b * r, -1))
+    a, o = rows.reshape(b * r, j), out.reshape(b * r, -1)
+    n = weights_t.shape[1]
+    # For a frame or two the product is small enough that handing it to several BLAS threads
+    # costs more than it saves (measured 2.5x slower for one SMPL-sized frame); column tiles
+    # under the threading threshold run it on one core instead.
+    width = n if b * r > _FEW_ROWS else max(16, _SMALL_PRODUCT // max(1, b * r * j) // 16 * 16)
+    for v0 in range(0, n, width):
+        np.matmul(a, weights_t[:, v0:v0 + width], out=o[:, v0:v0 + width])
     return out
 
 
