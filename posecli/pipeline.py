@@ -45,8 +45,10 @@ _TILE_BYTES = 64 << 20
 # Below this fraction of joints turned (in any frame of a chunk), only their correctives are
 # read, one product per run of consecutive joints.
 _SPARSE_POSE = 0.5
-# Bytes of blended transforms made and used in one go within a tile (a few frames' worth).
-_BLOCK_BYTES = 3 << 20
+# Bytes of blended transforms made and used in one go within a tile (two dozen SMPL frames):
+# more rows make a better blend product, which outweighs leaving L2 (8 MB measured 4-7% faster
+# than 3 MB at batch 256 and 1024 on 2 cores, 32 MB slower).
+_BLOCK_BYTES = 8 << 20
 # Workspaces up to this size are kept between calls (per thread); larger ones are per call.
 _KEEP_BYTES = 16 << 20
 
