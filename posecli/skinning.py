@@ -6,6 +6,11 @@ import numpy as np
 
 __all__ = ["apply_blended", "blend_transforms"]
 
+# Products with at most this many rows are cut into column tiles of at most this many
+# multiply-adds (below where OpenBLAS starts threads, about 1e6).
+_FEW_ROWS = 24
+_SMALL_PRODUCT = 640_000
+
 
 def blend_transforms(rows: np.ndarray, weights_t: np.ndarray, out: np.ndarray) -> np.ndarray:
     """Per-vertex blended transforms ``T_v = sum_j w_vj A_j`` for a chunk of poses, as one GEMM
@@ -17,22 +22,29 @@ def blend_transforms(rows: np.ndarray, weights_t: np.ndarray, out: np.ndarray) -
     out : (B, 12, V) float, written and returned
     """
     b, r, j = rows.shape
-    np.matmul(rows.reshape(b * r, j), weights_t, out=out.reshape(b * r, -1))
+    a, o = rows.reshape(b * r, j), out.reshape(b * r, -1)
+    n = weights_t.shape[1]
+    # For a frame or two the product is small enough that handing it to several BLAS threads
+    # costs more than it saves (measured 2.5x slower for one SMPL-sized frame); column tiles
+    # under the threading threshold run it on one core instead.
+    width = n if b * r > _FEW_ROWS else max(16, _SMALL_PRODUCT // max(1, b * r * j) // 16 * 16)
+    for v0 in range(0, n, width):
+        np.matmul(a, weights_t[:, v0:v0 + width], out=o[:, v0:v0 + width])
     return out
 
 
 def apply_blended(blended: np.ndarray, points: np.ndarray, out: np.ndarray) -> None:
     """``out[b, v, c] = sum_d T[b, c, d, v] p[b, d, v] + T[b, c, 3, v]``: each vertex moved by its
-    own blended 3x4 transform, as a few whole-array operations on coordinate rows (no per-vertex
-    3x4 products). ``blended`` is overwritten.
+    own blended 3x4 transform, as two whole-array operations on coordinate rows (no per-vertex
+    3x4 products).
 
     blended : (B, 12, V) float from :func:`blend_transforms`;  points : (B, 3, V) float
     out : (B, V, 3) float, may be a strided view (the caller's output array)
     """
     b, _, n = blended.shape
     t = blended.reshape(b, 3, 4, n)
-    t[:, :, :3, :] *= points[:, None, :, :]
-    # Pairwise: (T_c0 x + T_c1 y) + (T_c2 z + T_c3), both pairs in one call.
-    pairs = blended.reshape(b, 3, 2, 2, n)
-    pairs[:, :, :, 0] += pairs[:, :, :, 1]
-    np.add(t[:, :, 0], t[:, :, 2], out=out.transpose(0, 2, 1))
+    # rot[b, c, v] = sum_d T[b, c, d, v] p[b, d, v], contiguous, so that the strided write to
+    # ``out`` is a single pass.
+    rot = np.empty((b, 3, n), dtype=np.result_type(blended, points))
+    np.einsum("bcdv,bdv->bcv", t[:, :, :3], points, out=rot)
+    np.add(rot, t[:, :, 3], out=out.transpose(0, 2, 1))
