@@ -34,7 +34,7 @@ from .spec import (
     number,
     number_list,
     parse_betas,
-    parse_pose,
+    parse_joint_rotations,
     parse_pose_spec,
 )
 
@@ -134,10 +134,7 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
                                         f"{times[-1]:g}")
         times.append(time)
         degrees = boolean(key.get("degrees", default_degrees), c.child("degrees"))
-        pose = key.get("pose") or {}
-        rot = parse_pose(pose, model, c.child("pose"), degrees)
-        poses.append({model.joint_names.index(str(n)): rot[model.joint_names.index(str(n))]
-                      for n in pose})
+        poses.append(parse_joint_rotations(key.get("pose"), model, c.child("pose"), degrees))
         if "transl" in key:
             transl.append((time, number_list(key["transl"], c.child("transl"), 3)))
         if "betas" in key or "shape" in key:

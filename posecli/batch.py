@@ -162,6 +162,7 @@ def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, 
                skip_existing: bool = False, report: Report | None = None) -> Iterator[Task]:
     """Read each input (in the order given) and cut it into tasks; an unreadable input becomes
     a task that carries its error."""
+    per_frame = "frame" in template_fields(plan.template)
     for index, item in enumerate(items):
         try:
             if item.doc is not None:
@@ -170,12 +171,11 @@ def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, 
                 seq = read_input(item.path, model, fps=fps, frames=frames,
                                  motion_up=motion_up).seq
             values = {"stem": item.stem, "index": index, "ext": plan.fmt}
-            rig = plan.fmt in ("glb", "gltf") and "frame" not in template_fields(plan.template) \
-                and (seq.animated or plan.skinned)
-            if rig or seq.num_frames == 1 and "frame" not in template_fields(plan.template):
+            rig = plan.fmt in ("glb", "gltf") and not per_frame and (seq.animated or plan.skinned)
+            if rig or seq.num_frames == 1 and not per_frame:
                 targets = [resolve(plan.template, base, frame=0, **values)]
                 count = 1
-            elif "frame" not in template_fields(plan.template):
+            elif not per_frame:
                 raise PosecliError(f"{item.name}: {seq.num_frames} frames need '{{frame}}' in "
                                    "the output template")
             else:

@@ -246,7 +246,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     from .exchange import format_of
     from .formats import load_model
     from .io import atomic_write, read_text
-    from .jobs import OutputPlan
+    from .jobs import OutputPlan, template_fields
     from .motion import parse_frames
 
     if "-" in inputs and from_list == "-":
@@ -255,7 +255,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         raise click.UsageError("give INPUTS, --from-list FILE, or '-' for documents on stdin")
     if scheduler and jobs > 1:
         raise click.UsageError("--jobs and --scheduler exclude each other")
-    if "ext" in _fields(output) and not fmt:
+    if "ext" in template_fields(output) and not fmt:
         raise click.UsageError("--format is required when the template has {ext}")
     fmt = format_of(output.replace("{ext}", fmt or ""), fmt)
     if skinned and fmt not in ("glb", "gltf"):
@@ -301,12 +301,6 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         click.echo(report.summary(), err=True)
     if report.failures:
         raise click.exceptions.Exit(1)
-
-
-def _fields(template: str) -> set[str]:
-    from .jobs import template_fields
-
-    return template_fields(template)
 
 
 class _Progress:

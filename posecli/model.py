@@ -136,19 +136,25 @@ class BodyModel:
             b = np.pad(b, pad)
         return b
 
-    def pose_to_matrices(self, pose: Any) -> np.ndarray:
-        """Joint rotations from ``(..., J, 3)`` axis-angle, a flat ``(..., 3 J)`` pose vector or
-        ``(..., J, 3, 3)`` matrices (chosen when the last three dimensions are ``(J, 3, 3)``)."""
+    def _pose_layout(self, pose: Any) -> tuple[np.ndarray, bool, tuple[int, ...]]:
+        """``pose`` as ``(..., J, 3)`` axis-angle or ``(..., J, 3, 3)`` matrices (chosen when the
+        last three dimensions are ``(J, 3, 3)``; a flat ``(..., 3 J)`` vector is reshaped)
+        -> (array in the model dtype, is_matrix, batch shape)."""
         p = np.asarray(pose, dtype=self.dtype)
         j = self.num_joints
         if p.ndim >= 3 and p.shape[-3:] == (j, 3, 3):
-            return p
+            return p, True, p.shape[:-3]
         if p.ndim >= 2 and p.shape[-2:] == (j, 3):
-            return rotvec_to_matrix(p)
+            return p, False, p.shape[:-2]
         if p.ndim >= 1 and j > 1 and p.shape[-1] == 3 * j:
-            return rotvec_to_matrix(p.reshape(p.shape[:-1] + (j, 3)))
+            return p.reshape(p.shape[:-1] + (j, 3)), False, p.shape[:-1]
         raise PosecliError(f"pose: expected (..., {j}, 3) axis-angle, (..., {3 * j}) or "
                            f"(..., {j}, 3, 3) matrices, found shape {p.shape}")
+
+    def pose_to_matrices(self, pose: Any) -> np.ndarray:
+        """Joint rotations ``(..., J, 3, 3)`` from any pose layout :meth:`forward` takes."""
+        p, is_matrix, _ = self._pose_layout(pose)
+        return p if is_matrix else rotvec_to_matrix(p)
 
     # Pipeline ----------------------------------------------------------------------------
     def shape(self, betas: Any = None) -> tuple[np.ndarray, np.ndarray]:
@@ -189,19 +195,7 @@ class BodyModel:
     def _frames(self, pose: Any, betas: Any, transl: Any) -> tuple:
         """Checked inputs as frames: ``(batch, pose (N, J, 3) or (N, J, 3, 3) or None,
         is_matrix, betas (N, S) or None, transl (N, 3) or None)``, views where possible."""
-        j = self.num_joints
-        p, is_matrix, pose_batch = None, False, ()
-        if pose is not None:
-            p = np.asarray(pose, dtype=self.dtype)
-            if p.ndim >= 3 and p.shape[-3:] == (j, 3, 3):
-                is_matrix, pose_batch = True, p.shape[:-3]
-            elif p.ndim >= 2 and p.shape[-2:] == (j, 3):
-                pose_batch = p.shape[:-2]
-            elif p.ndim >= 1 and j > 1 and p.shape[-1] == 3 * j:
-                pose_batch = p.shape[:-1]
-                p = p.reshape(pose_batch + (j, 3))
-            else:
-                self.pose_to_matrices(p)  # raises the shape error
+        p, is_matrix, pose_batch = (None, False, ()) if pose is None else self._pose_layout(pose)
         b = None if betas is None else self.pad_betas(betas)
         t = None if transl is None else np.asarray(transl, dtype=self.dtype)
         if t is not None and (t.ndim == 0 or t.shape[-1] != 3):

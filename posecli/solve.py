@@ -18,7 +18,7 @@ from .errors import PosecliError
 from .ik_spec import format_report, parse_ik
 from .model import BodyModel
 from .rotations import matrix_to_rotvec, rotvec_to_matrix
-from .spec import Context, boolean, number_list, parse_pose, parse_pose_spec
+from .spec import Context, boolean, number_list, parse_joint_rotations, parse_pose_spec
 
 __all__ = ["solve_document"]
 
@@ -69,11 +69,9 @@ def _solve_keyframes(doc, model, source, extra_keys):
         c = ctx.child(i)
         degrees = boolean(key.get("degrees", default_degrees), c.child("degrees"))
         start = rotvec_to_matrix(current)
-        own = key.get("pose") or {}
-        named = parse_pose(own, model, c.child("pose"), degrees)
-        for name in own:
-            j = model.joint_names.index(str(name))
-            start[j] = named[j]
+        for j, rot in parse_joint_rotations(key.get("pose"), model, c.child("pose"),
+                                            degrees).items():
+            start[j] = rot
         transl = (number_list(key["transl"], c.child("transl"), 3) if "transl" in key
                   else base.transl)
         problem = _problem(key["ik"], model, base.betas, transl, f"keyframes[{i}].ik", source)

@@ -242,16 +242,25 @@ def joint_index(name: Any, model: BodyModel, ctx: Context) -> int:
                         f"{suggest(name, model.joint_names)}") from None
 
 
+def parse_joint_rotations(value: Any, model: BodyModel, ctx: Context,
+                          degrees: bool) -> dict[int, np.ndarray]:
+    """``pose:`` mapping -> {joint index: (3, 3) rotation} for the joints it names."""
+    if value is None:
+        return {}
+    if not isinstance(value, dict):
+        raise ctx.error(f"expected a mapping of joint names to rotations, found {_kind(value)}")
+    named = {}
+    for name, rot in value.items():
+        sub = ctx.child(name)
+        named[joint_index(name, model, sub)] = parse_rotation(rot, sub, degrees)
+    return named
+
+
 def parse_pose(value: Any, model: BodyModel, ctx: Context, degrees: bool) -> np.ndarray:
     """``pose:`` mapping -> (J, 3, 3) rotations, identity for joints not named."""
     rotations = np.broadcast_to(np.eye(3), (model.num_joints, 3, 3)).copy()
-    if value is None:
-        return rotations
-    if not isinstance(value, dict):
-        raise ctx.error(f"expected a mapping of joint names to rotations, found {_kind(value)}")
-    for name, rot in value.items():
-        sub = ctx.child(name)
-        rotations[joint_index(name, model, sub)] = parse_rotation(rot, sub, degrees)
+    for j, rot in parse_joint_rotations(value, model, ctx, degrees).items():
+        rotations[j] = rot
     return rotations
 
 

@@ -24,23 +24,16 @@ if (DATA / "makehuman.npz").exists():
 
 @lru_cache(maxsize=8)
 def _load(name: str, dtype: str) -> BodyModel:
-    from .native import load_native, model_from_arrays
+    from .native import model_from_arrays, read_npz
 
     filename = BUILTINS[name][1]
     if filename is None:
         from ..synthetic import humanoid_arrays
 
-        return model_from_arrays(humanoid_arrays(), source=f"built-in:{name}", dtype=dtype,
-                                 name=name)
-    model = load_native(DATA / filename, dtype=dtype)
-    return BodyModel(**{**_fields(model), "name": name})
-
-
-def _fields(model: BodyModel) -> dict[str, Any]:
-    return {n: getattr(model, n) for n in ("v_template", "faces", "weights", "parents",
-                                            "J_regressor", "shapedirs", "posedirs",
-                                            "joint_names", "shape_names", "metadata",
-                                            "extras")}
+        arrays = humanoid_arrays()
+    else:
+        arrays = read_npz(DATA / filename)
+    return model_from_arrays(arrays, source=f"built-in:{name}", dtype=dtype, name=name)
 
 
 def load(name: str, *, dtype: Any = np.float32) -> BodyModel:
