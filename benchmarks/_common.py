@@ -14,7 +14,8 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from posecli.synthetic import SMPL_JOINT_NAMES, random_model_arrays  # noqa: E402
+from posecli.model.smpl_tables import SMPL_JOINT_NAMES  # noqa: E402
+from posecli.model.synthetic import random_model_arrays  # noqa: E402
 
 
 def smpl_sized_model(path: Path, *, seed: int = 0) -> Path:

@@ -30,8 +30,8 @@ import tracemalloc
 import numpy as np
 from _common import ROOT  # noqa: F401  (puts the project on the path)
 
-from posecli.formats.native import model_from_arrays
-from posecli.synthetic import random_model_arrays
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_from_arrays
 
 BATCHES = (1, 16, 256, 1024, 10_000)
 OPENBLAS_VARS = ("OPENBLAS_CORETYPE", "OPENBLAS_L2_SIZE")

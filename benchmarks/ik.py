@@ -20,10 +20,11 @@ import time
 import numpy as np
 from _common import ROOT  # noqa: F401  (puts the project on the path)
 
-from posecli.formats.native import model_from_arrays
-from posecli.ik import IKOptions, Skeleton, Targets, effector_jacobian, effector_positions
-from posecli.ik_solvers import solve_lm
-from posecli.synthetic import SMPL_JOINT_NAMES, random_model_arrays
+from posecli.ik.core import IKOptions, Skeleton, Targets, effector_jacobian, effector_positions
+from posecli.ik.solvers import solve_lm
+from posecli.model.smpl_tables import SMPL_JOINT_NAMES
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_from_arrays
 
 ENDS = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")
 

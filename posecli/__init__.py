@@ -6,9 +6,9 @@
 >>> out.vertices.shape  # (V, 3)
 """
 
-from .errors import PosecliError
-from .formats import load_model
-from .model import BodyModel, ModelOutput
+from posecli.errors import PosecliError
+from posecli.model.body import BodyModel, ModelOutput
+from posecli.readers import load_model
 
 __version__ = "0.1.0"
 

@@ -8,7 +8,7 @@ import sys
 from collections.abc import Mapping
 from pathlib import Path
 
-from .errors import PosecliError
+from posecli.errors import PosecliError
 
 __all__ = [
     "atomic_write", "input_error", "read_bytes", "read_text", "write_files", "write_stdout",

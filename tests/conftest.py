@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 from click.testing import CliRunner
 
-from posecli.formats.native import model_from_arrays
-from posecli.synthetic import random_model_arrays
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_from_arrays
 
 
 def make_model(num_vertices=60, num_joints=5, num_betas=3, *, dtype=np.float64, seed=0,

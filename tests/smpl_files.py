@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from posecli.families import FAMILIES
+from posecli.model.families import FAMILIES
 
 _ROOT = 4294967295
 FACES = {"smpl": 13776, "smplh": 13776, "smplx": 20908, "mano": 1538}

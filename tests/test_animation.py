@@ -2,12 +2,14 @@ import numpy as np
 import pytest
 
 import posecli
-from posecli.animation import frame_times, sample_track, sequence_from_spec
-from posecli.cli import cli
+from posecli.cli.app import cli
 from posecli.errors import PosecliError
-from posecli.motion import Z_UP_TO_Y_UP, parse_frames, read_motion
-from posecli.rotations import matrix_to_rotvec, rotvec_to_matrix, rotvec_to_quat
-from posecli.spec import load_document
+from posecli.kernels.axes import Z_UP_TO_Y_UP
+from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix, rotvec_to_quat
+from posecli.motion.sequence import frame_times, parse_frames, sample_track
+from posecli.motion.spec import load_document
+from posecli.motion.timeline import sequence_from_spec
+from posecli.readers.amass import read_motion
 
 
 @pytest.fixture(scope="module")
@@ -78,7 +80,7 @@ def test_slerp_track_shortest_arc():
     q1 = rotvec_to_quat([0, 0, -3.0])  # 0.28 rad away across pi, not 6 rad
     out = sample_track(np.array([0.0, 1.0]), np.stack([q0, q1]), np.array([0.5]), mode="slerp")
     angle = np.linalg.norm(matrix_to_rotvec(rotvec_to_matrix([0, 0, 3.0]).T @
-                                            posecli.rotations.quat_to_matrix(out[0])))
+                                            posecli.kernels.rotations.quat_to_matrix(out[0])))
     np.testing.assert_allclose(angle, np.pi - 3.0, atol=1e-12)
 
 

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 import posecli
-from posecli.cli import cli
+from posecli.cli.app import cli
 
 SPECS = {
     "wave": "pose: {left_shoulder: [0, 0, 1.2], left_elbow: [0, 0, 0.8]}\n",
@@ -192,7 +192,7 @@ def test_interrupted_run_resumed_with_skip_existing(tmp_path):
     assert [p.name for p in files] == [f"f_{k:05d}.ply" for k in range(3000)]  # no .part left
     assert all(p.stat().st_size == size for p in files)
     model = posecli.load_model("tiny")
-    from posecli.motion import read_motion
+    from posecli.readers.amass import read_motion
 
     seq = read_motion(tmp_path / "m.npz", model)
     expected = model.forward(pose=seq.rotations[2999].astype(np.float32)).vertices

@@ -9,8 +9,8 @@ import pytest
 import trimesh
 
 import posecli
-from posecli.cli import cli
-from posecli.synthetic import random_model_arrays
+from posecli.cli.app import cli
+from posecli.model.synthetic import random_model_arrays
 
 WAVE = """\
 degrees: true
@@ -31,7 +31,7 @@ def wave(tmp_path):
 
 
 def expected_vertices(model="tiny", text=WAVE, dtype=np.float32):
-    from posecli.spec import load_document, parse_pose_spec
+    from posecli.motion.spec import load_document, parse_pose_spec
 
     body = posecli.load_model(model, dtype=dtype)
     spec = parse_pose_spec(load_document(text, "x"), body, "x")
@@ -96,7 +96,7 @@ def test_joints_file(runner, tmp_path, wave, ext):
 
 def test_smpl_sized_model_obj_matches_api(runner, tmp_path):
     arrays = random_model_arrays(6890, 24, 10, seed=11)
-    arrays["joint_names"] = np.array(posecli.synthetic.SMPL_JOINT_NAMES)
+    arrays["joint_names"] = np.array(posecli.model.smpl_tables.SMPL_JOINT_NAMES)
     model_path = tmp_path / "smplish.npz"
     np.savez(model_path, **arrays)
     spec = tmp_path / "p.yaml"

@@ -9,8 +9,8 @@ import yaml
 from smpl_files import family_arrays, write_npz, write_pkl
 
 import posecli
-from posecli.cli import cli
-from posecli.families import up_axis_convert
+from posecli.cli.app import cli
+from posecli.kernels.axes import up_axis_convert
 
 
 @pytest.fixture(scope="module")
@@ -90,7 +90,7 @@ def test_family_spec_keys(runner, tmp_path, smplx_npz):
     out = tmp_path / "m.ply"
     result = runner.invoke(cli, ["pose", str(smplx_npz), str(spec), "-o", str(out)])
     assert result.exit_code == 0, result.output
-    from posecli.families import resolve_family_inputs
+    from posecli.model.families import resolve_family_inputs
 
     model = posecli.load_model(smplx_npz)
     pose = np.zeros((55, 3))

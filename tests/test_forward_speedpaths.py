@@ -12,20 +12,15 @@ import tracemalloc
 import numpy as np
 import pytest
 
-import posecli.pipeline as pipeline
-from posecli.blendshapes import blend, coefficient_basis
+import posecli.kernels.forward as pipeline
 from posecli.errors import PosecliError
-from posecli.formats.native import model_from_arrays
-from posecli.kinematics import (
-    chain_schedule,
-    compose_chains,
-    depth_order,
-    tree_levels,
-)
-from posecli.model import BodyModel
-from posecli.rotations import rotvec_to_matrix
-from posecli.skinning import apply_blended, blend_transforms
-from posecli.synthetic import random_model_arrays
+from posecli.kernels.blendshapes import blend, coefficient_basis
+from posecli.kernels.kinematics import chain_schedule, compose_chains, depth_order, tree_levels
+from posecli.kernels.rotations import rotvec_to_matrix
+from posecli.kernels.skinning import apply_blended, blend_transforms
+from posecli.model.body import BodyModel
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_from_arrays
 
 from reference import forward_batch, rodrigues, world_transforms
 

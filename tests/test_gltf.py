@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 
 from posecli import PosecliError, load_model
-from posecli.exchange import EXPORTERS, FORMATS, MULTI_FILE, Mesh
-from posecli.exchange.gltf import export_glb, export_gltf
-from posecli.synthetic import random_pose
+from posecli.model.synthetic import random_pose
+from posecli.writers import EXPORTERS, FORMATS, MULTI_FILE, Mesh
+from posecli.writers.gltf import export_glb, export_gltf
 
 import _gltf
 from _gltf import accessor_array, assert_valid, parse_glb, validate

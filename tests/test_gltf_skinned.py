@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from posecli import PosecliError, load_model
-from posecli.exchange.gltf_skin import corrective_targets, joint_influences, skinned_gltf
-from posecli.formats import model_from_arrays
-from posecli.rotations import rotvec_to_matrix
-from posecli.synthetic import random_model_arrays, random_pose
+from posecli.kernels.rotations import rotvec_to_matrix
+from posecli.model.synthetic import random_model_arrays, random_pose
+from posecli.readers import model_from_arrays
+from posecli.writers.gltf_skin import corrective_targets, joint_influences, skinned_gltf
 
 from _gltf import accessor_array, assert_valid, evaluate, parse_glb
 
@@ -72,7 +72,7 @@ def _assert_morph_weights_bounded(doc, payload):
 
 
 def _without_correctives(model):
-    from posecli.formats import model_to_arrays
+    from posecli.readers import model_to_arrays
 
     arrays = model_to_arrays(model)
     arrays["posedirs"] = np.zeros((model.num_vertices, 3, 0))

@@ -9,22 +9,21 @@ import yaml
 
 from posecli import load_model
 from posecli.errors import PosecliError
-from posecli.formats.native import model_from_arrays
-from posecli.ik import (
+from posecli.ik.core import (
     IKOptions,
     Skeleton,
     Targets,
     effector_jacobian,
     effector_positions,
     left_jacobian,
-    solve,
-    solve_sequence,
 )
-from posecli.ik_limits import HUMAN_RANGES_DEG, human_limits
-from posecli.ik_solvers import best_rotation
-from posecli.ik_spec import format_report, parse_ik, solve_keyframes, solved_pose_spec
-from posecli.rotations import rotvec_to_matrix
-from posecli.synthetic import random_model_arrays
+from posecli.ik.limits import HUMAN_RANGES_DEG, human_limits
+from posecli.ik.solve import solve, solve_sequence
+from posecli.ik.solvers import best_rotation
+from posecli.ik.spec import format_report, parse_ik, solve_keyframes, solved_pose_spec
+from posecli.kernels.rotations import rotvec_to_matrix
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_from_arrays
 
 ENDS = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")
 

@@ -18,9 +18,9 @@ import pytest
 import yaml
 
 import posecli
-from posecli.formats import builtin
-from posecli.formats.native import load_native
-from posecli.rotations import euler_to_matrix, rotvec_to_matrix
+from posecli.kernels.rotations import euler_to_matrix, rotvec_to_matrix
+from posecli.readers import builtin
+from posecli.readers.native import load_native
 
 ROOT = Path(__file__).resolve().parent.parent
 NPZ = ROOT / "posecli" / "data" / "makehuman.npz"
@@ -204,7 +204,7 @@ def _pose_from_spec(model, spec, source):
     """Rotations, betas and translation of a spec: through posecli's spec parser where it is
     there, else read here (axis-angle lists and Euler angles, which is all these specs use)."""
     try:
-        from posecli.spec import parse_pose_spec
+        from posecli.motion.spec import parse_pose_spec
     except ImportError:
         parse_pose_spec = None
     if parse_pose_spec is not None:

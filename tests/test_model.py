@@ -3,9 +3,9 @@ import pytest
 
 import posecli
 from posecli.errors import PosecliError
-from posecli.formats.native import model_from_arrays
-from posecli.rotations import rotvec_to_matrix
-from posecli.synthetic import random_model_arrays
+from posecli.kernels.rotations import rotvec_to_matrix
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_from_arrays
 
 from plain import forward as plain_forward
 

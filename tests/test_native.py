@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from posecli.errors import PosecliError
-from posecli.formats import load_model
-from posecli.formats.native import load_native, model_from_arrays, model_to_arrays
-from posecli.synthetic import random_model_arrays
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers import load_model
+from posecli.readers.native import load_native, model_from_arrays, model_to_arrays
 
 
 def base():

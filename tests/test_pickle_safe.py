@@ -16,7 +16,7 @@ import pytest
 import smpl_files as sf
 
 from posecli import PosecliError, load_model
-from posecli.formats.pickle_safe import load_npz_member, load_pickle, loads_pickle
+from posecli.readers.pickle_safe import load_npz_member, load_pickle, loads_pickle
 
 
 def _loads(data: bytes):

@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from posecli import rotations as rot
+from posecli.kernels import rotations as rot
 
 RNG = np.random.default_rng(42)
 

@@ -15,16 +15,15 @@ import smpl_files as sf
 import smplx_reference as ref
 
 from posecli import PosecliError, load_model
-from posecli.convert import convert_model
-from posecli.families import (
+from posecli.kernels.axes import up_axis_convert, up_axis_rotation
+from posecli.model.families import (
     FAMILIES,
     describe_family,
     family_keypoints,
     family_of,
     resolve_family_inputs,
-    up_axis_convert,
-    up_axis_rotation,
 )
+from posecli.run.convert import convert_model
 
 TOL = 1e-5
 
@@ -267,7 +266,7 @@ def test_matrices_and_batches_resolve_like_axis_angle(files):
     model = load_model(files["smplh"][0])
     rng = np.random.default_rng(15)
     aa = 0.5 * rng.standard_normal((2, 3, 52, 3))
-    from posecli.rotations import rotvec_to_matrix
+    from posecli.kernels.rotations import rotvec_to_matrix
     p1, b1 = resolve_family_inputs(model, pose=aa, betas=rng.standard_normal((3, 4)))
     p2, _ = resolve_family_inputs(model, pose=rotvec_to_matrix(aa))
     assert p1.shape == (2, 3, 52, 3) and b1.shape == (3, 16)
@@ -364,7 +363,7 @@ def test_against_the_smplx_package(files):
     torch, smplx = _smplx()
     from smplx.utils import Struct
 
-    from posecli.formats.smpl import read_source
+    from posecli.readers.smpl import read_source
 
     rng = np.random.default_rng(16)
 
@@ -415,7 +414,7 @@ def test_against_the_smplx_package(files):
 
 
 def test_family_tables():
-    from posecli.kinematics import tree_levels
+    from posecli.kernels.kinematics import tree_levels
 
     counts = {"smpl": 24, "smplh": 52, "smplx": 55, "mano": 16}
     for name, fam in FAMILIES.items():

@@ -2,8 +2,8 @@ import numpy as np
 import pytest
 
 import posecli
-from posecli.rotations import euler_to_matrix, quat_to_matrix, rotvec_to_matrix
-from posecli.spec import SpecError, load_document, parse_pose_spec
+from posecli.kernels.rotations import euler_to_matrix, quat_to_matrix, rotvec_to_matrix
+from posecli.motion.spec import SpecError, load_document, parse_pose_spec
 
 
 @pytest.fixture(scope="module")

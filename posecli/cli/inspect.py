@@ -1,0 +1,102 @@
+"""``posecli info``, ``models`` and ``convert``: look at models and change their files.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import click
+
+from posecli.cli.app import _run, cli
+
+__all__ = ["convert", "info", "models"]
+
+
+@cli.command()
+@click.argument("model")
+@click.option("--json", "as_json", is_flag=True, help="Print a JSON object instead of text.")
+@_run
+def info(model, as_json) -> None:
+    """Describe MODEL: counts, dtype, joint tree, shape parameters, metadata.
+
+    MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`).
+    """
+    from posecli.model.families import describe_family
+    from posecli.readers import load_model
+
+    body = load_model(model)
+    facts = body.describe()
+    facts.update({k: v for k, v in describe_family(body).items() if k not in facts})
+    path = Path(model)
+    if path.is_file():
+        facts["file"] = str(path)
+        facts["file_size"] = path.stat().st_size
+    facts["joint_names"] = list(body.joint_names)
+    facts["parents"] = body.parents.tolist()
+    facts["shape_names"] = list(body.shape_names)
+    if as_json:
+        click.echo(json.dumps(facts, indent=1, default=str))
+        return
+    documented = facts.pop("shape_parameters", None)
+    for key, value in facts.items():
+        if key in ("joint_names", "parents", "shape_names"):
+            continue
+        shown = value if not isinstance(value, (dict, list)) else "(nested; see --json)"
+        click.echo(f"{key}: {shown}")
+    if isinstance(documented, list) and all(isinstance(d, dict) for d in documented):
+        click.echo("shape parameters:")
+        width = max(len(str(d.get("name", ""))) for d in documented)
+        for d in documented:
+            span = d.get("range", ["?", "?"])
+            click.echo(f"  {d.get('name', '?'):<{width}}  [{span[0]:>4}, {span[1]:>4}]  "
+                       f"{d.get('meaning', '')}")
+    elif body.shape_names:
+        click.echo(f"shape parameters: {', '.join(body.shape_names[:20])}"
+                   + (" ..." if len(body.shape_names) > 20 else ""))
+    click.echo("joint tree:")
+    for line in _tree_lines(body.joint_names, body.parents):
+        click.echo(f"  {line}")
+
+
+def _tree_lines(names, parents) -> list[str]:
+    children: dict[int, list[int]] = {}
+    for j, p in enumerate(parents):
+        children.setdefault(int(p), []).append(j)
+    lines: list[str] = []
+    stack = [(j, 0) for j in reversed(children.get(-1, []))]
+    while stack:
+        j, depth = stack.pop()
+        lines.append(f"{'  ' * depth}{j:>3} {names[j]}")
+        stack.extend((c, depth + 1) for c in reversed(children.get(j, [])))
+    return lines
+
+
+@cli.command()
+@click.argument("source")
+@click.argument("target")
+@click.option("--compress", is_flag=True, help="Deflate the arrays (smaller, slower to load).")
+@_run
+def convert(source, target, compress) -> None:
+    """Convert the model SOURCE (any readable model: native or smplx NPZ, SMPL-family pkl, a
+    built-in name) to posecli's native NPZ TARGET, losslessly.
+
+    \b
+    Examples:
+      posecli convert SMPL_NEUTRAL.pkl smpl_neutral.npz
+      posecli convert MANO_RIGHT.pkl mano_right.npz --compress
+    """
+    from posecli.run.convert import convert_model
+
+    convert_model(source, target, compress=compress)
+
+
+@cli.command()
+@_run
+def models() -> None:
+    """List the built-in models, one per line: name, then description."""
+    from posecli.readers.builtin import BUILTINS
+
+    width = max(len(n) for n in BUILTINS)
+    for name, (description, _) in BUILTINS.items():
+        click.echo(f"{name:<{width}}  {description}")

@@ -1,0 +1,136 @@
+"""``posecli pose``: one model, one input, its outputs.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+
+from posecli.cli.app import _formats, _run, cli
+from posecli.errors import PosecliError
+
+__all__ = ["pose"]
+
+
+@cli.command()
+@click.argument("model")
+@click.argument("spec")
+@click.option("-o", "--output", required=True, metavar="FILE",
+              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
+              "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
+              ".glb/.gltf for one animated file.")
+@click.option("-f", "--format", "fmt", type=click.Choice(_formats(), case_sensitive=False),
+              help="Mesh format (default: from the output's extension; needed with -o -).")
+@click.option("--ascii", is_flag=True, help="Write PLY as ASCII instead of binary.")
+@click.option("--normals", is_flag=True, help="Write vertex normals in OBJ and PLY "
+              "(glTF always has them).")
+@click.option("--joints", "joints_file", metavar="FILE",
+              help="Also write the posed joints with their names (.json, .npy or .csv; "
+              "'{frame}' in the name for one file per frame).")
+@click.option("--skinned", is_flag=True, help="Write a single pose as a skinned glTF (a rig "
+              "that can be re-posed) instead of a static mesh.")
+@click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
+              show_default=True, help="Pose correctives in a skinned glTF: as morph targets, "
+              "or left out.")
+@click.option("--fps", type=float, help="Frames per second of the output (resamples a motion "
+              "file with slerp; overrides a timeline's fps).")
+@click.option("--frames", "frame_range", metavar="START:STOP:STEP",
+              help="Only these frames (Python slice rules, after --fps).")
+@click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up.")
+@click.option("--keypoints", type=click.Choice(["joints", "smplx"]), default="joints",
+              show_default=True, help="What --joints writes: the model's joints, or those plus "
+              "the family's extra keypoints as smplx appends them (SMPL 45, SMPL-X 127 ...).")
+@click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
+              help="Up axis of the written meshes and points: z maps (x, y, z) to (x, -z, y) "
+              "for Z-up consumers (OBJ, PLY and points only; glTF is Y-up by definition).")
+@click.option("--save-spec", metavar="FILE", help="Also write the solved pose (after IK) as a "
+              "plain pose spec that reproduces it exactly.")
+@click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
+              show_default=True, help="Precision of the computation.")
+@_run
+def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
+         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
+    """Pose MODEL with SPEC and write the mesh.
+
+    SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
+    style) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name of a
+    built-in model (see `posecli models`).
+
+    \b
+    Examples:
+      posecli pose tiny configs/wave.yaml -o wave.obj
+      posecli pose model.npz pose.yaml -o posed.glb --joints joints.json
+      posecli pose model.npz - -o - --format ply < pose.yaml > posed.ply
+      posecli pose tiny configs/walk.yaml -o 'walk/frame_{frame:04d}.ply'
+      posecli pose tiny configs/walk.yaml -o walk.glb
+      posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
+    """
+    from posecli.motion.sequence import parse_frames
+    from posecli.readers import load_model
+    from posecli.run.inputs import read_input
+    from posecli.run.outputs import OutputPlan, template_fields, write_sequence
+    from posecli.writers import format_of
+
+    if output == "-" and not fmt:
+        raise click.UsageError("--format is required when the output is '-' (standard output)")
+    if output == "-" and "frame" in template_fields(output):
+        raise click.UsageError("a frame template cannot be standard output")
+    fmt = format_of(output, fmt)
+    if output == "-" and fmt == "gltf":
+        raise click.UsageError("a .gltf is several files: use --format glb for standard output")
+    if skinned and fmt not in ("glb", "gltf"):
+        raise click.UsageError("--skinned writes glTF: use a .glb or .gltf output")
+    unknown = template_fields(output) - {"frame"}
+    if unknown:
+        raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
+                           "expected {frame}")
+    if joints_file:
+        _check_points_file(joints_file)
+    if output != "-":
+        _check_folder(output.format(frame=0) if "frame" in template_fields(output) else output)
+
+    if up == "z" and fmt in ("glb", "gltf"):
+        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+    if save_spec:
+        _check_folder(save_spec)
+
+    body = load_model(model, dtype=dtype)
+    frames = parse_frames(frame_range) if frame_range else None
+    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    for line in read.report:
+        click.echo(line, err=True)
+    if save_spec:
+        if not read.doc:
+            raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
+        _save_spec(save_spec, read.doc)
+    plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
+                      correctives=correctives == "morph", up=up, keypoints=keypoints)
+    write_sequence(body, read.seq, plan, joints_file=joints_file)
+
+
+def _save_spec(path: str, doc: dict) -> None:
+    import yaml
+
+    from posecli.io import atomic_write
+
+    text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
+    atomic_write(path, ("# solved by posecli; reproduces the pose exactly\n" + text).encode())
+
+
+def _check_points_file(path: str) -> None:
+    from posecli.writers.points import POINT_FORMATS
+
+    suffix = Path(path).suffix.lower()
+    if suffix.lstrip(".") not in POINT_FORMATS:
+        raise PosecliError(f"{path}: unknown joints format: expected "
+                           f"{', '.join('.' + f for f in POINT_FORMATS)}, found "
+                           f"'{suffix or 'no extension'}'")
+    _check_folder(path.format(frame=0) if "{frame" in path else path)
+
+
+def _check_folder(path: str) -> None:
+    folder = Path(path).parent
+    if not folder.is_dir():
+        raise PosecliError(f"{path}: the output folder '{folder}' does not exist")

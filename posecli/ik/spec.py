@@ -1,0 +1,297 @@
+"""The ``ik:`` mapping of a pose spec: validation into an :class:`IKProblem`, the report lines,
+and the plain pose spec that reproduces a solution.
+
+```yaml
+ik:
+  solver: lm                    # lm (default) or ccd
+  targets:                      # label -> [x, y, z] or a mapping; metres, world frame
+    left_wrist: [0.45, 1.30, 0.25]
+    right_ankle: {position: [0.1, 0.08, 0.0], weight: 2.0}
+    fingertip: {vertex: 3021, position: [0.5, 1.3, 0.3]}
+  fixed: [pelvis]               # joints that keep their starting rotation
+  limits: human                 # human, none, or {joint: {min: [3], max: [3], degrees: true}}
+  max_iterations: 100
+  tolerance: 1.0e-4             # metres
+  regularization: 1.0e-3        # pull towards the starting pose (LM), fades as it converges
+```
+Errors are PosecliError naming the key path (``ik.targets.left_wristt: unknown joint; did you
+mean left_wrist?``); the caller prefixes the file name.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
+from typing import Any
+
+import numpy as np
+
+from posecli.errors import PosecliError
+from posecli.ik.core import SOLVERS, IKOptions, IKResult, Skeleton, Targets
+from posecli.ik.limits import human_limits
+from posecli.ik.solve import solve
+from posecli.model.body import BodyModel
+
+__all__ = ["IKProblem", "format_report", "parse_ik", "solve_keyframes", "solved_pose_spec"]
+
+_KEYS = ("solver", "targets", "fixed", "limits", "max_iterations", "tolerance", "regularization")
+_TARGET_KEYS = ("position", "weight", "vertex", "joint")
+_UNSET = object()  # ``limits`` not given: human where the model has the names, else none
+
+
+@dataclass(frozen=True, eq=False)
+class IKProblem:
+    """A validated ``ik:`` mapping bound to a model, betas and transl.
+
+    skeleton, targets : the arrays :func:`posecli.ik.solve` takes (targets in the model frame)
+    options : solver settings;  labels : one name per target for the report
+    limits : "human", "none" or "custom";  transl : (3,) metres, added back to reached positions
+    """
+
+    skeleton: Skeleton
+    targets: Targets
+    options: IKOptions
+    labels: tuple[str, ...]
+    limits: str
+    transl: np.ndarray
+
+    def solve(self, pose0: np.ndarray | None = None) -> IKResult:
+        """Solve from ``pose0 (J, 3)`` (None: rest); reached positions are world positions."""
+        result = solve(self.skeleton, self.targets, pose0, self.options)
+        return _to_world(result, self.transl)
+
+
+def _to_world(result: IKResult, transl: np.ndarray) -> IKResult:
+    return replace(result, positions=result.positions + transl)
+
+
+def solve_keyframes(problems: Sequence[IKProblem],
+                    pose0: np.ndarray | None = None) -> list[IKResult]:
+    """Solve one problem per keyframe, each warm-started (and regularised) from the previous
+    solution; -> one result per problem."""
+    results, pose = [], pose0
+    for problem in problems:
+        results.append(problem.solve(pose))
+        pose = results[-1].pose
+    return results
+
+
+def _fail(path: str, message: str) -> PosecliError:
+    return PosecliError(f"{path}: {message}")
+
+
+def _kind(value: Any) -> str:
+    return "null" if value is None else type(value).__name__
+
+
+def _joint(name: Any, names: Sequence[str], path: str) -> int:
+    if not isinstance(name, str):
+        raise _fail(path, f"expected a joint name, found {_kind(name)} {name!r}")
+    if name in names:
+        return names.index(name)
+    close = difflib.get_close_matches(name, names, n=3)
+    hint = f"did you mean {', '.join(close)}?" if close else f"joints: {', '.join(names[:8])} ..."
+    raise _fail(path, f"unknown joint; {hint}")
+
+
+def _number(value: Any, path: str, *, positive: bool = False, minimum: float | None = None
+            ) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _fail(path, f"expected a finite number, found {_kind(value)} {value!r}")
+    if positive and value <= 0:
+        raise _fail(path, f"expected a number > 0, found {value!r}")
+    if minimum is not None and value < minimum:
+        raise _fail(path, f"expected a number >= {minimum:g}, found {value!r}")
+    return float(value)
+
+
+def _vector(value: Any, path: str) -> np.ndarray:
+    if not isinstance(value, (list, tuple)) or len(value) != 3:
+        found = f"{len(value)} values" if isinstance(value, (list, tuple)) else _kind(value)
+        raise _fail(path, f"expected [x, y, z] in metres, found {found}")
+    return np.array([_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
+
+
+def _check_keys(mapping: Mapping, allowed: Sequence[str], path: str) -> None:
+    for key in mapping:
+        if key not in allowed:
+            close = difflib.get_close_matches(str(key), allowed, n=1)
+            hint = f"did you mean {close[0]}?" if close else f"expected one of {', '.join(allowed)}"
+            raise _fail(f"{path}.{key}", f"unknown key; {hint}")
+
+
+def parse_ik(ik: Any, model: BodyModel, *, betas: Any = None, transl: Any = None,
+             path: str = "ik") -> IKProblem:
+    """Validate the ``ik:`` mapping (from ``yaml.safe_load``) against ``model``.
+
+    betas : (<= S,) shape coefficients the pose uses (rest joints and vertices depend on them)
+    transl : (3,) metres, the pose's translation: targets are world positions, so the solver
+    aims at ``target - transl``
+    """
+    if not isinstance(ik, Mapping):
+        raise _fail(path, f"expected a mapping, found {_kind(ik)}")
+    _check_keys(ik, _KEYS, path)
+    names = list(model.joint_names)
+    solver = ik.get("solver", "lm")
+    if solver not in SOLVERS:
+        raise _fail(f"{path}.solver", f"expected one of {', '.join(SOLVERS)}, found {solver!r}")
+    iterations = ik.get("max_iterations", 100)
+    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
+        raise _fail(f"{path}.max_iterations", f"expected an integer >= 1, found {iterations!r}")
+    options = IKOptions(
+        solver=solver, max_iterations=iterations,
+        tolerance=_number(ik.get("tolerance", 1e-4), f"{path}.tolerance", positive=True),
+        regularization=_number(ik.get("regularization", 1e-3), f"{path}.regularization",
+                               minimum=0.0))
+
+    v_shaped, rest = (np.asarray(a, dtype=np.float64) for a in model.shape(betas))
+    shift = np.zeros(3) if transl is None else np.asarray(transl, dtype=np.float64).reshape(3)
+    targets, labels = _targets(ik.get("targets"), model, names, v_shaped, rest, shift,
+                               f"{path}.targets")
+
+    free = np.ones(len(names), dtype=bool)
+    fixed = ik.get("fixed", [])
+    if not isinstance(fixed, list):
+        raise _fail(f"{path}.fixed", f"expected a list of joint names, found {_kind(fixed)}")
+    for i, name in enumerate(fixed):
+        free[_joint(name, names, f"{path}.fixed[{i}]")] = False
+
+    limits = ik.get("limits", _UNSET)
+    lower, upper, kind = _limits(limits, model, names, f"{path}.limits")
+    skeleton = Skeleton(model.parents, model.levels, rest, free, lower, upper)
+    return IKProblem(skeleton, targets, options, tuple(labels), kind, shift)
+
+
+def _targets(raw, model, names, v_shaped, rest, shift, path):
+    if not isinstance(raw, Mapping) or not raw:
+        found = "an empty mapping" if isinstance(raw, Mapping) else _kind(raw)
+        raise _fail(path, f"expected a mapping of targets (joint: [x, y, z]), found {found}")
+    rows, labels = [], []
+    for label, value in raw.items():
+        where = f"{path}.{label}"
+        if isinstance(value, Mapping):
+            _check_keys(value, _TARGET_KEYS, where)
+            if "position" not in value:
+                raise _fail(where, "missing key 'position' ([x, y, z] in metres)")
+            position = _vector(value["position"], f"{where}.position")
+            weight = _number(value.get("weight", 1.0), f"{where}.weight", positive=True)
+        else:
+            value, position, weight = {}, _vector(value, where), 1.0
+        if "vertex" in value and "joint" in value:
+            raise _fail(where, "expected either 'vertex' or 'joint', found both")
+        if "vertex" in value:
+            v = value["vertex"]
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < model.num_vertices:
+                raise _fail(f"{where}.vertex", f"expected a vertex index in 0..."
+                                               f"{model.num_vertices - 1}, found {v!r}")
+            rows.append(("vertex", v, position - shift, weight))
+            labels.append(f"{label} (vertex {v})")
+        else:
+            key = f"{where}.joint" if "joint" in value else where
+            j = _joint(value.get("joint", label), names, key)
+            rows.append(("joint", j, position - shift, weight))
+            labels.append(str(label) if "joint" not in value else f"{label} ({names[j]})")
+    return _effectors(rows, model, v_shaped, rest), labels
+
+
+def _effectors(rows, model, v_shaped, rest) -> Targets:
+    """Targets arrays: joints as single influences, vertices with their skinning weights."""
+    weights = np.asarray(model.weights, dtype=np.float64)
+    influences = [np.flatnonzero(weights[i]) if kind == "vertex" else np.array([i])
+                  for kind, i, _, _ in rows]
+    k = max(len(idx) for idx in influences)
+    t = len(rows)
+    joints, blend = np.zeros((t, k), dtype=np.int64), np.zeros((t, k))
+    points = np.zeros((t, 3))
+    correctives = np.zeros((t, 3, model.num_pose_correctives))
+    for row, ((kind, i, _, _), idx) in enumerate(zip(rows, influences, strict=True)):
+        joints[row, : len(idx)] = idx
+        if kind == "vertex":
+            blend[row, : len(idx)] = weights[i, idx]
+            points[row] = v_shaped[i]
+            correctives[row] = model.posedirs[i]
+        else:
+            blend[row, 0] = 1.0
+            points[row] = rest[i]
+    return Targets(positions=np.array([r[2] for r in rows]), weights=np.array([r[3] for r in rows]),
+                   joints=joints, blend=blend, points=points, correctives=correctives)
+
+
+def _limits(raw, model, names, path):
+    n = len(names)
+    lower, upper = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
+    if raw is _UNSET:
+        table = human_limits(names)
+        raw = "human" if table is not None else "none"
+    if raw is None or raw == "none":
+        return lower, upper, "none"
+    if raw == "human":
+        table = human_limits(names)
+        if table is None:
+            raise _fail(path, f"no built-in human limits for model '{model.name}': its joint names "
+                              "are not the SMPL family's; give per-joint ranges or 'none'")
+        for name, (lo, hi) in table.items():
+            lower[names.index(name)], upper[names.index(name)] = lo, hi
+        return lower, upper, "human"
+    if not isinstance(raw, Mapping):
+        raise _fail(path, f"expected human, none or a mapping joint -> {{min, max}}, found "
+                          f"{_kind(raw)} {raw!r}")
+    for name, value in raw.items():
+        where = f"{path}.{name}"
+        j = _joint(name, names, where)
+        if not isinstance(value, Mapping):
+            raise _fail(where, f"expected {{min: [x, y, z], max: [x, y, z]}}, found {_kind(value)}")
+        _check_keys(value, ("min", "max", "degrees"), where)
+        degrees = value.get("degrees", False)
+        if not isinstance(degrees, bool):
+            raise _fail(f"{where}.degrees", f"expected true or false, found {degrees!r}")
+        scale = math.pi / 180.0 if degrees else 1.0
+        for key, out, default in (("min", lower, -np.inf), ("max", upper, np.inf)):
+            bound = value.get(key, [None] * 3)
+            if not isinstance(bound, list) or len(bound) != 3:
+                raise _fail(f"{where}.{key}", f"expected 3 axis-angle components (null for no "
+                                              f"bound), found {bound!r}")
+            out[j] = [default if b is None else scale * _number(b, f"{where}.{key}[{i}]")
+                      for i, b in enumerate(bound)]
+        if np.any(lower[j] > upper[j]):
+            raise _fail(where, f"expected min <= max per component, found min {value.get('min')}"
+                               f" and max {value.get('max')}")
+    return lower, upper, "custom"
+
+
+def format_report(problem: IKProblem, result: IKResult, *, prefix: str = "ik") -> list[str]:
+    """Lines for stderr: one summary line, then each target's remaining error."""
+    tol = problem.options.tolerance
+    missed = int(np.sum(result.errors > tol))
+    status = (f"all targets within {tol:g} m" if not missed else
+              f"{missed} of {len(result.errors)} not reached within {tol:g} m (closest found)")
+    lines = [f"{prefix}: {result.solver}, {len(result.errors)} targets, {result.iterations} "
+             f"iterations, {result.seconds * 1e3:.1f} ms, limits {problem.limits}: {status}"]
+    width = max(len(label) for label in problem.labels)
+    for label, err in zip(problem.labels, result.errors, strict=True):
+        note = "" if err <= tol else "  not reached"
+        lines.append(f"{prefix}:   {label:<{width}}  error {err:.2e} m{note}")
+    return lines
+
+
+def solved_pose_spec(joint_names: Sequence[str], pose: np.ndarray, betas: Any = None,
+                     transl: Any = None, *, rotation_key: str | None = None) -> dict[str, Any]:
+    """A plain pose-spec document for a solved pose: every joint's axis-angle in radians as
+    Python floats (``yaml.safe_dump`` writes their shortest repr, which reads back to the same
+    float64), so loading the spec reproduces the solved pose bit for bit.
+
+    pose : (J, 3) axis-angle, radians;  betas : (S',) or None;  transl : (3,) or None (zeros)
+    rotation_key : None writes ``joint: [x, y, z]``; a key such as ``"axis_angle"`` writes
+    ``joint: {axis_angle: [x, y, z]}``
+    """
+    pose = np.asarray(pose, dtype=np.float64).reshape(len(joint_names), 3)
+    doc: dict[str, Any] = {}
+    if betas is not None:
+        doc["betas"] = [float(b) for b in np.asarray(betas, dtype=np.float64).ravel()]
+    doc["transl"] = [float(t) for t in (np.zeros(3) if transl is None else
+                                        np.asarray(transl, dtype=np.float64).ravel())]
+    rows = {name: [float(c) for c in row] for name, row in zip(joint_names, pose, strict=True)}
+    doc["pose"] = rows if rotation_key is None else {n: {rotation_key: r} for n, r in rows.items()}
+    return doc

@@ -1,0 +1,1 @@
+"""Pose specs, keyframe timelines and frame sequences: documents -> frames to pose."""

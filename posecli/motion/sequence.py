@@ -1,0 +1,120 @@
+"""Frame sequences: what every input (spec, timeline, motion file) becomes before posing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from posecli.errors import PosecliError
+from posecli.kernels.axes import Z_UP_TO_Y_UP
+from posecli.kernels.rotations import matrix_to_quat, quat_to_matrix, slerp
+from posecli.model.body import BodyModel
+from posecli.motion.spec import (
+    PoseSpec,
+)
+
+__all__ = ["Sequence", "frame_times", "sample_track"]
+
+
+@dataclass(frozen=True)
+class Sequence:
+    """Frames to pose: F frames (F = 1 for a single pose).
+
+    times : (F,) seconds;  rotations : (F, J, 3, 3);  betas : (F, S);  transl : (F, 3) metres
+    fps : frames per second (None for a single pose);  animated : whether this is a timeline
+    """
+
+    times: np.ndarray
+    rotations: np.ndarray
+    betas: np.ndarray
+    transl: np.ndarray
+    fps: float | None = None
+    animated: bool = False
+
+    @property
+    def num_frames(self) -> int:
+        return self.times.shape[0]
+
+    @classmethod
+    def single(cls, spec: PoseSpec) -> Sequence:
+        return cls(times=np.zeros(1), rotations=spec.rotations[None], betas=spec.betas[None],
+                   transl=spec.transl[None])
+
+    def select(self, index: Any) -> Sequence:
+        """The frames at ``index`` (a slice or an index array)."""
+        return Sequence(self.times[index], self.rotations[index], self.betas[index],
+                        self.transl[index], self.fps, self.animated)
+
+
+def frame_times(end: float, fps: float) -> np.ndarray:
+    """``k / fps`` for ``k = 0 .. floor(end fps)`` (a time within 1e-9 s of a frame counts)."""
+    count = int(np.floor(end * fps + 1e-9)) + 1
+    return np.arange(count) / fps
+
+
+def sample_track(key_times: np.ndarray, key_values: np.ndarray, times: np.ndarray, *,
+                 mode: str) -> np.ndarray:
+    """Interpolate one track at ``times``, holding its first and last keys outside them.
+
+    key_times : (K,) increasing;  key_values : (K, D) (quaternions when mode is "slerp")
+    times : (F,);  mode : "slerp", "linear" or "step"  ->  (F, D)
+    """
+    if len(key_times) == 1:
+        return np.repeat(key_values, len(times), axis=0)
+    t = np.clip(times, key_times[0], key_times[-1])
+    if mode == "step":
+        return key_values[np.searchsorted(key_times, t, side="right") - 1]
+    hi = np.clip(np.searchsorted(key_times, t, side="right"), 1, len(key_times) - 1)
+    lo = hi - 1
+    u = (t - key_times[lo]) / (key_times[hi] - key_times[lo])
+    if mode == "slerp":
+        return slerp(key_values[lo], key_values[hi], u)
+    return key_values[lo] + u[:, None] * (key_values[hi] - key_values[lo])
+
+
+def parse_frames(text: str) -> slice:
+    """``START:STOP:STEP`` (each part optional, Python slice rules) -> slice."""
+    parts = text.split(":")
+    try:
+        if len(parts) > 3:
+            raise ValueError
+        values = [int(p) if p.strip() else None for p in parts]
+    except ValueError:
+        raise PosecliError(f"--frames: expected START:STOP:STEP with integers, found "
+                           f"{text!r}") from None
+    if len(values) == 1:  # a single frame number
+        start = values[0]
+        return slice(start, None if start == -1 else start + 1)
+    if len(values) == 3 and values[2] is not None and values[2] <= 0:
+        raise PosecliError(f"--frames: expected a positive STEP, found {values[2]}")
+    return slice(*values)
+
+
+def resample(seq: Sequence, fps: float) -> Sequence:
+    """The sequence at ``fps``: rotations slerped, translation and shape linear."""
+    if fps <= 0:
+        raise PosecliError(f"--fps: expected a positive number, found {fps:g}")
+    times = frame_times(seq.times[-1], fps)
+    quats = matrix_to_quat(seq.rotations)  # (F, J, 4)
+    rot = np.stack([quat_to_matrix(sample_track(seq.times, quats[:, j], times, mode="slerp"))
+                    for j in range(quats.shape[1])], axis=1)
+    return Sequence(times, rot, sample_track(seq.times, seq.betas, times, mode="linear"),
+                    sample_track(seq.times, seq.transl, times, mode="linear"), fps, True)
+
+
+def z_up_to_y_up(seq: Sequence, model: BodyModel) -> Sequence:
+    """Turn a Z-up capture into posecli's Y-up world.
+
+    The root turns about its own joint, so with ``C`` the change of axes the new root rotation
+    is ``C R_root`` and the new translation ``C (J_root + t) - J_root``.
+    """
+    root = model.levels[0][0]
+    _, rest = model.shape(seq.betas.astype(model.dtype))
+    j_root = rest[:, root].astype(np.float64)
+    rot = seq.rotations.copy()
+    rot[:, root] = Z_UP_TO_Y_UP @ rot[:, root]
+    transl = (j_root + seq.transl) @ Z_UP_TO_Y_UP.T - j_root
+    return Sequence(seq.times, rot, seq.betas, transl, seq.fps, seq.animated)

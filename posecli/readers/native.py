@@ -1,0 +1,351 @@
+"""posecli's native model file: an NPZ in the SMPL family's layout, read without pickle.
+
+Keys (SMPL-family names; everything but ``v_template``, ``f``, ``weights`` and a tree optional):
+
+==================  ============  ==================================================
+``v_template``      (V, 3) float  rest mesh, metres
+``f``               (F, 3) int    triangles, counter-clockwise seen from outside
+``weights``         (V, J) float  skinning weights, non-negative, rows sum to 1
+``kintree_table``   (2, J) int    row 0 parents (root -1 or 4294967295), row 1 joint ids
+``parents``         (J,) int      instead of ``kintree_table``
+``J_regressor``     (J, V) float  dense; or CSR as ``J_regressor_data``, ``_indices``,
+                                  ``_indptr`` and ``_shape``; or fixed ``J`` (J, 3)
+``shapedirs``       (V, 3, S)     shape blend shapes (S may be 0)
+``posedirs``        (V, 3, P)     pose correctives, P = 9 (J - 1)
+``joint_names``     (J,) str      default ``joint_0 ...``
+``shape_names``     (S,) str      default ``beta_0 ...``
+``format_version``  () int        1
+``metadata``        () str        JSON object: units, up axis, source, licence, and for
+                                  the SMPL family ``family``, ``num_shape``,
+                                  ``expression_start``, ``num_expression``
+==================  ============  ==================================================
+
+Optional extras a model family carries, kept in :attr:`BodyModel.extras`:
+
+=============================  ==============  ================================================
+``hands_components{l,r,}``     (C, 45) float   hand pose PCA basis (left, right, or MANO's one)
+``hands_mean{l,r,}``           (45,) float     mean hand pose, axis-angle of 15 joints
+``lmk_faces_idx``              (L,) int        faces holding the face landmarks (SMPL-X)
+``lmk_bary_coords``            (L, 3) float    barycentric coordinates in those faces
+``dynamic_lmk_faces_idx``      (A, L2) int     contour landmark faces per head-turn angle
+``dynamic_lmk_bary_coords``    (A, L2, 3)      their barycentric coordinates
+``vt`` / ``ft``                (T, 2) / (F, 3) texture coordinates and their faces
+=============================  ==============  ================================================
+"""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posecli.errors import PosecliError
+from posecli.io import input_error
+from posecli.kernels.kinematics import tree_levels
+from posecli.model.body import BodyModel
+
+FORMAT_VERSION = 1
+_WEIGHT_SUM_TOLERANCE = 1e-4
+_ROOT_UINT32 = 4294967295
+_FLOAT32_MAX = float(np.finfo(np.float32).max)
+
+
+@dataclass(frozen=True)
+class PickledMember:
+    """An object array of an NPZ file, left unread (it is a pickle): decode it only through
+    :func:`posecli.readers.pickle_safe.load_npz_member`, and only when it is needed."""
+
+    path: Path
+    key: str
+
+
+def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
+    """All arrays of an NPZ file, loaded with ``allow_pickle=False``. Object arrays are an
+    error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as head:
+            magic = head.read(4)
+        if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+            found = ("a pickle (a .pkl file with the wrong extension?)" if magic[:1] == b"\x80"
+                     else "an empty file" if not magic else "a file that is not a ZIP archive")
+            raise PosecliError(f"{path}: expected an NPZ archive, found {found}")
+        with np.load(path, allow_pickle=False) as data:
+            arrays: dict[str, Any] = {}
+            for key in data.files:
+                try:
+                    arrays[key] = data[key]
+                except ValueError as exc:  # object arrays need pickle
+                    if keep_objects:
+                        arrays[key] = PickledMember(path, key)
+                        continue
+                    raise PosecliError(f"{path}: key '{key}': expected a numeric or string "
+                                       f"array, found an object array ({exc})") from None
+            return arrays
+    except PosecliError:
+        raise
+    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
+        raise input_error(path, exc) from None
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
+        raise PosecliError(f"{path}: expected an NPZ archive, found a truncated or damaged "
+                           f"file ({exc})") from None
+
+
+def load_native(path: str | Path, *, dtype: Any = np.float32) -> BodyModel:
+    """Read and validate a native (or smplx-style) NPZ model."""
+    path = Path(path)
+    return model_from_arrays(read_npz(path), source=str(path), dtype=dtype, name=path.stem)
+
+
+class _Checker:
+    """Validation helpers that prefix every message with the file and key."""
+
+    def __init__(self, arrays: Mapping[str, Any], source: str) -> None:
+        self.arrays = arrays
+        self.source = source
+
+    def fail(self, key: str, message: str) -> PosecliError:
+        return PosecliError(f"{self.source}: key '{key}': {message}")
+
+    def get(self, key: str, required: bool = True) -> np.ndarray | None:
+        if key not in self.arrays:
+            if required:
+                raise PosecliError(f"{self.source}: missing key '{key}' (keys found: "
+                                   f"{', '.join(sorted(self.arrays)) or 'none'})")
+            return None
+        value = np.asarray(self.arrays[key])
+        if value.dtype == object:
+            raise self.fail(key, "expected a numeric array, found an object array")
+        return value
+
+    def numeric(self, key: str, shape: tuple, required: bool = True, kind: str = "float"):
+        value = self.get(key, required)
+        if value is None:
+            return None
+        allowed = "fiu" if kind == "float" else "iu"
+        if value.dtype.kind not in allowed:
+            raise self.fail(key, f"expected a {kind} array, found dtype {value.dtype}")
+        if value.ndim != len(shape) or any(s is not None and s != n
+                                           for s, n in zip(shape, value.shape, strict=True)):
+            want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
+            raise self.fail(key, f"expected shape {want}, found {value.shape}")
+        if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+            raise self.fail(key, "expected finite values, found NaN or infinity")
+        if value.dtype.kind == "f" and value.size and np.abs(value).max() > _FLOAT32_MAX:
+            raise self.fail(key, f"expected values within float32 range, found "
+                                 f"{np.abs(value).max():.3g} (a corrupted file?)")
+        return value
+
+    def names(self, key: str, count: int, default_prefix: str) -> tuple[str, ...]:
+        value = self.get(key, required=False)
+        if value is None:
+            return tuple(f"{default_prefix}{i}" for i in range(count))
+        if value.dtype.kind not in "US" or value.shape != (count,):
+            raise self.fail(key, f"expected {count} strings, found {value.dtype} array of "
+                                 f"shape {value.shape}")
+        names = tuple(str(n.decode() if isinstance(n, bytes) else n) for n in value.tolist())
+        if len(set(names)) != count:
+            dup = sorted({n for n in names if names.count(n) > 1})
+            raise self.fail(key, f"expected unique names, found duplicates {dup[:5]}")
+        return names
+
+
+def _parents(check: _Checker) -> np.ndarray:
+    if "kintree_table" in check.arrays:
+        table = check.numeric("kintree_table", (2, None), kind="int")
+        parents = table[0].astype(np.int64)
+        parents[table[0] == _ROOT_UINT32] = -1
+        ids = table[1].astype(np.int64)
+        if not np.array_equal(np.sort(ids), np.arange(len(ids))):
+            raise check.fail("kintree_table", f"expected row 1 to hold joint ids 0..{len(ids)-1}"
+                                              f", found {ids.tolist()[:10]}")
+        out = np.empty_like(parents)
+        out[ids] = parents
+        parents = out
+    else:
+        parents = check.numeric("parents", (None,), kind="int").astype(np.int64)
+        parents[parents == _ROOT_UINT32] = -1
+    try:
+        tree_levels(parents)
+    except PosecliError as exc:
+        key = "kintree_table" if "kintree_table" in check.arrays else "parents"
+        raise check.fail(key, str(exc)) from None
+    return parents
+
+
+def _regressor(check: _Checker, v_template: np.ndarray, n_joints: int) -> np.ndarray:
+    n_verts = v_template.shape[0]
+    if "J_regressor" in check.arrays:
+        return check.numeric("J_regressor", (n_joints, n_verts))
+    if "J_regressor_data" in check.arrays:
+        data = check.numeric("J_regressor_data", (None,))
+        indices = check.numeric("J_regressor_indices", (data.shape[0],), kind="int")
+        indptr = check.numeric("J_regressor_indptr", (n_joints + 1,), kind="int")
+        shape = check.numeric("J_regressor_shape", (2,), kind="int")
+        if tuple(shape.tolist()) != (n_joints, n_verts):
+            raise check.fail("J_regressor_shape", f"expected ({n_joints}, {n_verts}), found "
+                                                  f"{tuple(shape.tolist())}")
+        if indices.size and (indices.min() < 0 or indices.max() >= n_verts):
+            raise check.fail("J_regressor_indices", f"expected vertex indices below {n_verts}")
+        if np.any(np.diff(indptr) < 0) or indptr[0] != 0 or indptr[-1] != data.shape[0]:
+            raise check.fail("J_regressor_indptr", "expected a non-decreasing CSR row pointer "
+                                                   f"from 0 to {data.shape[0]}")
+        dense = np.zeros((n_joints, n_verts), dtype=np.float64)
+        rows = np.repeat(np.arange(n_joints), np.diff(indptr))
+        np.add.at(dense, (rows, indices), data)
+        return dense
+    if "J" in check.arrays:
+        # Fixed joints: a regressor that reproduces them exactly is not available in general, so
+        # joints stay where they are under shape changes (documented limitation of such files).
+        raise check.fail("J", "fixed joints without a J_regressor are not supported yet; add "
+                              "'J_regressor' (J, V)")
+    raise PosecliError(f"{check.source}: missing key 'J_regressor' (or its CSR parts "
+                       "'J_regressor_data', '_indices', '_indptr', '_shape')")
+
+
+def model_from_arrays(
+    arrays: Mapping[str, Any], *, source: str, dtype: Any = np.float32, name: str = "model",
+) -> BodyModel:
+    """Validate arrays in the native layout and build a :class:`BodyModel` in ``dtype``."""
+    check = _Checker(arrays, source)
+    v_template = check.numeric("v_template", (None, 3))
+    n_verts = v_template.shape[0]
+    if n_verts == 0:
+        raise check.fail("v_template", "expected at least one vertex, found none")
+    faces = check.numeric("f", (None, 3), kind="int")
+    if faces.size and (faces.min() < 0 or faces.max() >= n_verts):
+        bad = faces[(faces < 0) | (faces >= n_verts)][0]
+        raise check.fail("f", f"expected vertex indices in 0..{n_verts - 1}, found {int(bad)}")
+    parents = _parents(check)
+    n_joints = parents.shape[0]
+    weights = check.numeric("weights", (n_verts, n_joints))
+    if np.any(weights < 0):
+        v = int(np.argwhere(weights < 0)[0, 0])
+        raise check.fail("weights", f"expected non-negative weights, found {weights[v].min():g}"
+                                    f" at vertex {v}")
+    sums = weights.sum(axis=1, dtype=np.float64)
+    off = np.abs(sums - 1) > _WEIGHT_SUM_TOLERANCE
+    if np.any(off):
+        v = int(np.flatnonzero(off)[0])
+        raise check.fail("weights", f"expected each vertex's weights to sum to 1, found "
+                                    f"{sums[v]:.6g} at vertex {v} ({int(off.sum())} vertices)")
+    regressor = _regressor(check, v_template, n_joints)
+    shapedirs = check.numeric("shapedirs", (n_verts, 3, None), required=False)
+    if shapedirs is None:
+        shapedirs = np.zeros((n_verts, 3, 0))
+    posedirs = check.numeric("posedirs", (n_verts, 3, None), required=False)
+    if posedirs is None:
+        posedirs = np.zeros((n_verts, 3, 0))
+    elif posedirs.shape[2] not in (0, 9 * (n_joints - 1)):
+        raise check.fail("posedirs", f"expected shape ({n_verts}, 3, {9 * (n_joints - 1)}) for "
+                                     f"{n_joints} joints, found {posedirs.shape}")
+    metadata = _metadata(check)
+    dtype = np.dtype(dtype)
+    if dtype not in (np.float32, np.float64):
+        raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
+    extras = _extras(check, len(faces), dtype)
+    return BodyModel(
+        v_template=np.ascontiguousarray(v_template, dtype=dtype),
+        faces=np.ascontiguousarray(faces, dtype=np.int64),
+        weights=np.ascontiguousarray(weights, dtype=dtype),  # as stored, like the reference
+        parents=parents,
+        J_regressor=np.ascontiguousarray(regressor, dtype=dtype),
+        shapedirs=np.ascontiguousarray(shapedirs, dtype=dtype),
+        posedirs=np.ascontiguousarray(posedirs, dtype=dtype),
+        joint_names=check.names("joint_names", n_joints, "joint_"),
+        shape_names=check.names("shape_names", shapedirs.shape[2], "beta_"),
+        name=name,
+        metadata=metadata,
+        extras=extras,
+    )
+
+
+# Extra key -> (shape with "C" etc. free and "F" the face count, kind, index bound key or None)
+EXTRA_KEYS: dict[str, tuple[tuple[Any, ...], str, str | None]] = {
+    **{f"hands_components{s}": ((None, 45), "float", None) for s in ("l", "r", "")},
+    **{f"hands_mean{s}": ((45,), "float", None) for s in ("l", "r", "")},
+    "lmk_faces_idx": ((None,), "int", "f"),
+    "lmk_bary_coords": (("lmk_faces_idx", 3), "float", None),
+    "dynamic_lmk_faces_idx": ((None, None), "int", "f"),
+    "dynamic_lmk_bary_coords": (("dynamic_lmk_faces_idx", "dynamic_lmk_faces_idx", 3), "float",
+                                None),
+    "vt": ((None, 2), "float", None),
+    "ft": ((None, 3), "int", "vt"),
+}
+_PAIRS = {"lmk_bary_coords": "lmk_faces_idx", "dynamic_lmk_bary_coords": "dynamic_lmk_faces_idx",
+          "ft": "vt", **{f"hands_mean{s}": f"hands_components{s}" for s in ("l", "r", "")}}
+
+
+def _extras(check: _Checker, n_faces: int, dtype: np.dtype) -> dict[str, np.ndarray]:
+    """Validated copies of the optional family arrays present (floats in ``dtype``)."""
+    out: dict[str, np.ndarray] = {}
+    for key, (shape, kind, bound) in EXTRA_KEYS.items():
+        if key not in check.arrays:
+            continue
+        partner = _PAIRS.get(key)
+        if partner and partner not in check.arrays:
+            raise PosecliError(f"{check.source}: key '{key}' needs key '{partner}' beside it")
+        dims = tuple(out[s].shape[i] if isinstance(s, str) else s
+                     for i, s in enumerate(shape))
+        value = check.numeric(key, dims, kind=kind)
+        if bound is not None and value.size:
+            limit = n_faces if bound == "f" else len(out[bound])
+            if value.min() < 0 or value.max() >= limit:
+                raise check.fail(key, f"expected indices in 0..{limit - 1}, found "
+                                      f"{int(value.min())}..{int(value.max())}")
+        out[key] = np.array(value, dtype=dtype if kind == "float" else np.int64)
+    return out
+
+
+def read_parents(arrays: Mapping[str, Any], source: str) -> np.ndarray:
+    """The validated ``parents (J,)`` of arrays in the native layout (``kintree_table`` or
+    ``parents``)."""
+    return _parents(_Checker(arrays, source))
+
+
+def _metadata(check: _Checker) -> dict[str, Any]:
+    meta: dict[str, Any] = {"units": "m", "up_axis": "y"}
+    raw = check.get("metadata", required=False)
+    if raw is not None:
+        if raw.dtype.kind not in "US" or raw.ndim != 0:
+            raise check.fail("metadata", f"expected a JSON string, found {raw.dtype} array of "
+                                         f"shape {raw.shape}")
+        try:
+            parsed = json.loads(str(raw.item()))
+        except json.JSONDecodeError as exc:
+            raise check.fail("metadata", f"expected a JSON object, found invalid JSON ({exc})"
+                             ) from None
+        if not isinstance(parsed, dict):
+            raise check.fail("metadata", f"expected a JSON object, found {type(parsed).__name__}")
+        meta.update(parsed)
+    version = check.get("format_version", required=False)
+    if version is not None:
+        if version.ndim != 0 or version.dtype.kind not in "iu" or int(version) > FORMAT_VERSION:
+            raise check.fail("format_version", f"expected an integer <= {FORMAT_VERSION}, found "
+                                               f"{version!r}")
+    return meta
+
+
+def model_to_arrays(model: BodyModel) -> dict[str, np.ndarray]:
+    """The native NPZ arrays of ``model`` (a lossless round trip through
+    :func:`model_from_arrays`)."""
+    return {
+        "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
+        "v_template": model.v_template,
+        "f": model.faces.astype(np.int32 if model.num_vertices < 2**31 else np.int64),
+        "weights": model.weights,
+        "parents": model.parents,
+        "J_regressor": model.J_regressor,
+        "shapedirs": model.shapedirs,
+        "posedirs": model.posedirs,
+        "joint_names": np.array(model.joint_names, dtype=str),
+        "shape_names": np.array(model.shape_names, dtype="U") if model.shape_names
+        else np.zeros(0, dtype="U1"),
+        "metadata": np.array(json.dumps(dict(model.metadata), sort_keys=True)),
+        **{k: np.asarray(v) for k, v in model.extras.items()},
+    }
