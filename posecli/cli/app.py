@@ -41,12 +41,6 @@ def _run(func):
     return wrapper
 
 
-def _formats() -> list[str]:
-    from posecli.writers import FORMATS
-
-    return list(FORMATS)
-
-
 MODEL_HELP = "MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`)."
 
 

@@ -9,7 +9,8 @@ from pathlib import Path
 
 import click
 
-from posecli.cli.app import _formats, _run, cli
+from posecli.cli.app import _run, cli
+from posecli.cli.options import input_options, mesh_options, model_options
 from posecli.errors import PosecliError
 
 __all__ = ["batch"]
@@ -21,22 +22,8 @@ __all__ = ["batch"]
 @click.option("-o", "--output", required=True, metavar="TEMPLATE",
               help="Output template with {stem} (input file name without extension), {index} "
               "(input number), {frame} and {ext} fields, e.g. 'out/{stem}_{frame:05d}.ply'.")
-@click.option("-f", "--format", "fmt", type=click.Choice(_formats(), case_sensitive=False),
-              help="Mesh format (default: from the template's extension; needed with {ext}).")
 @click.option("--from-list", "from_list", metavar="FILE",
               help="Read input paths from FILE, one per line ('-': standard input).")
-@click.option("--ascii", is_flag=True, help="Write PLY as ASCII instead of binary.")
-@click.option("--normals", is_flag=True, help="Write vertex normals in OBJ and PLY.")
-@click.option("--skinned", is_flag=True, help="Single poses as skinned glTF rigs.")
-@click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
-              show_default=True, help="Pose correctives in skinned glTF.")
-@click.option("--fps", type=float, help="Resample motion files and timelines to this rate.")
-@click.option("--frames", "frame_range", metavar="START:STOP:STEP",
-              help="Only these frames of every input.")
-@click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
-              help="Up axis of motion files; z turns Z-up captures into Y-up.")
-@click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
-              help="Up axis of the written meshes: z maps (x, y, z) to (x, -z, y).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes on this machine.")
 @click.option("--scheduler", metavar="tcp://HOST:PORT",
@@ -47,8 +34,9 @@ __all__ = ["batch"]
               "(resume an interrupted run).")
 @click.option("--json-report", metavar="FILE", help="Write the run's summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
-@click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
-              show_default=True, help="Precision of the computation.")
+@mesh_options
+@input_options
+@model_options
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,

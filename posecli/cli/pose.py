@@ -7,7 +7,8 @@ from pathlib import Path
 
 import click
 
-from posecli.cli.app import _formats, _run, cli
+from posecli.cli.app import _run, cli
+from posecli.cli.options import input_options, mesh_options, model_options
 from posecli.errors import PosecliError
 
 __all__ = ["pose"]
@@ -20,35 +21,17 @@ __all__ = ["pose"]
               help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
               "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
               ".glb/.gltf for one animated file.")
-@click.option("-f", "--format", "fmt", type=click.Choice(_formats(), case_sensitive=False),
-              help="Mesh format (default: from the output's extension; needed with -o -).")
-@click.option("--ascii", is_flag=True, help="Write PLY as ASCII instead of binary.")
-@click.option("--normals", is_flag=True, help="Write vertex normals in OBJ and PLY "
-              "(glTF always has them).")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame).")
-@click.option("--skinned", is_flag=True, help="Write a single pose as a skinned glTF (a rig "
-              "that can be re-posed) instead of a static mesh.")
-@click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
-              show_default=True, help="Pose correctives in a skinned glTF: as morph targets, "
-              "or left out.")
-@click.option("--fps", type=float, help="Frames per second of the output (resamples a motion "
-              "file with slerp; overrides a timeline's fps).")
-@click.option("--frames", "frame_range", metavar="START:STOP:STEP",
-              help="Only these frames (Python slice rules, after --fps).")
-@click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
-              help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up.")
 @click.option("--keypoints", type=click.Choice(["joints", "smplx"]), default="joints",
               show_default=True, help="What --joints writes: the model's joints, or those plus "
               "the family's extra keypoints as smplx appends them (SMPL 45, SMPL-X 127 ...).")
-@click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
-              help="Up axis of the written meshes and points: z maps (x, y, z) to (x, -z, y) "
-              "for Z-up consumers (OBJ, PLY and points only; glTF is Y-up by definition).")
 @click.option("--save-spec", metavar="FILE", help="Also write the solved pose (after IK) as a "
               "plain pose spec that reproduces it exactly.")
-@click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
-              show_default=True, help="Precision of the computation.")
+@mesh_options
+@input_options
+@model_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
          frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
