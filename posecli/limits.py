@@ -1,0 +1,59 @@
+"""Limits on what one input may make posecli read or allocate, checked before allocating.
+
+Every hostile input class (a header that claims terabytes, a zip bomb, a YAML alias bomb, a
+timeline whose fps implies billions of frames, ``/dev/zero`` as a spec) meets one of these
+bounds and gets a one-line error instead of a hang or an out-of-memory kill. The defaults are
+far above real data (AMASS clips have up to ~100,000 frames; SMPL-X has 10,475 vertices and 55
+joints); raise one for a big job with the environment variable ``POSECLI_MAX_<NAME>`` (for
+example ``POSECLI_MAX_FRAMES=50000000``).
+"""
+
+from __future__ import annotations
+
+import os
+
+from posecli.errors import PosecliError
+
+__all__ = ["DEFAULTS", "check", "limit"]
+
+GIB = 1 << 30
+MIB = 1 << 20
+
+# name -> (default, what it bounds)
+DEFAULTS: dict[str, tuple[int, str]] = {
+    "FILE_BYTES": (4 * GIB, "bytes of one model or motion file"),
+    "TEXT_BYTES": (64 * MIB, "bytes of one pose spec, document stream or file list"),
+    "ARRAY_BYTES": (4 * GIB, "bytes of one array once read (declared shape times item size)"),
+    "DECOMPRESSED_BYTES": (8 * GIB, "bytes a compressed NPZ may inflate to, in all"),
+    "FRAMES": (10_000_000, "frames of one timeline or motion"),
+    "VERTICES": (5_000_000, "vertices of one model"),
+    "JOINTS": (10_000, "joints of one model or skeleton"),
+    "NESTING": (100, "depth of nested lists and mappings in a document"),
+    "YAML_NODES": (1_000_000, "nodes of one YAML or JSON document, aliases expanded"),
+    "INTEGER_DIGITS": (50, "digits of an integer in a document"),
+}
+
+
+def limit(name: str) -> int:
+    """The bound ``name`` (a key of :data:`DEFAULTS`), from ``POSECLI_MAX_<NAME>`` if set."""
+    default, _ = DEFAULTS[name]
+    raw = os.environ.get(f"POSECLI_MAX_{name}")
+    if raw is None:
+        return default
+    try:
+        value = int(raw.replace("_", ""))
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer, found {raw[:40]!r}")
+    return value
+
+
+def check(name: str, value: int, what: str) -> None:
+    """Raise one line if ``value`` exceeds the bound ``name``; ``what`` starts the message
+    (``"model.npz: key 'weights'"``)."""
+    bound = limit(name)
+    if value > bound:
+        _, meaning = DEFAULTS[name]
+        raise PosecliError(f"{what}: {value:,} exceeds the limit of {bound:,} {meaning} (set "
+                           f"POSECLI_MAX_{name} to raise it)")
