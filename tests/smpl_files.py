@@ -19,11 +19,10 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from posecli.model.families import FAMILIES
+from smplx_tables import FAMILY
 
 _ROOT = 4294967295
-FACES = {"smpl": 13776, "smplh": 13776, "smplx": 20908, "mano": 1538}
+FACES = {name: facts[1] for name, facts in FAMILY.items()}
 
 
 @dataclass(frozen=True)
@@ -187,9 +186,9 @@ def csc_matrix(dense: np.ndarray) -> NewObj:
 
 def family_arrays(family: str, *, num_betas: int, seed: int = 0) -> dict[str, Any]:
     """Random arrays of one family's model with the official keys, dtypes and shapes."""
-    fam = FAMILIES[family]
+    v, _, names, parents, hands = FAMILY[family]
     rng = np.random.default_rng(seed)
-    v, j = fam.num_vertices, len(fam.parents)
+    j = len(parents)
     top = np.argpartition(rng.random((v, j)), 4, axis=1)[:, :4]
     weights = np.zeros((v, j))
     np.put_along_axis(weights, top, rng.random((v, 4)) + 0.1, axis=1)
@@ -200,7 +199,7 @@ def family_arrays(family: str, *, num_betas: int, seed: int = 0) -> dict[str, An
         row[idx] = rng.random(8) + 0.1
     regressor /= regressor.sum(axis=1, keepdims=True)
     v_template = rng.normal(scale=0.3, size=(v, 3))
-    kintree = np.array([fam.parents, np.arange(j)], dtype=np.int64)
+    kintree = np.array([parents, np.arange(j)], dtype=np.int64)
     kintree[0, 0] = _ROOT
     arrays: dict[str, Any] = {
         "v_template": v_template,
@@ -216,7 +215,7 @@ def family_arrays(family: str, *, num_betas: int, seed: int = 0) -> dict[str, An
         "bs_style": "lbs",
         "bs_type": "lrotmin",
     }
-    for _, suffix, _ in fam.hands:
+    for suffix in hands:
         arrays[f"hands_components{suffix}"] = rng.normal(scale=0.3, size=(45, 45))
         arrays[f"hands_mean{suffix}"] = rng.normal(scale=0.3, size=45)
         arrays[f"hands_coeffs{suffix}"] = rng.normal(size=(12, 45))
@@ -229,7 +228,7 @@ def family_arrays(family: str, *, num_betas: int, seed: int = 0) -> dict[str, An
         arrays["dynamic_lmk_bary_coords"] = dyn / dyn.sum(axis=2, keepdims=True)
         arrays["vt"] = rng.random((11313, 2))
         arrays["ft"] = rng.integers(0, 11313, size=(FACES[family], 3)).astype(np.uint32)
-        arrays["joint2num"] = np.array({n: i for i, n in enumerate(fam.joint_names)},
+        arrays["joint2num"] = np.array({n: i for i, n in enumerate(names)},
                                        dtype=object)
         arrays["part2num"] = np.array({"body": 0, "face": 1}, dtype=object)
     return arrays
