@@ -12,6 +12,7 @@ import hashlib
 from pathlib import Path
 
 import numpy as np
+
 import smpl_files as sf
 
 GOLDEN = Path(__file__).resolve().parent / "data" / "smplx_golden.npz"

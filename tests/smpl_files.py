@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from smplx_tables import FAMILY
 
 _ROOT = 4294967295

@@ -190,7 +190,12 @@ def test_cli_frame_files_match_forward(runner, tmp_path):
     for k, name in enumerate(names):
         mesh = trimesh.load(tmp_path / name, process=False)
         np.testing.assert_allclose(mesh.vertices, expected[k], atol=0)
-    assert (tmp_path / "j_2.json").exists()
+    import json
+
+    points = json.loads((tmp_path / "j_2.json").read_text())["points"]
+    joints = model.forward(pose=seq.rotations.astype(np.float32), betas=seq.betas,
+                           transl=seq.transl).joints[2]
+    np.testing.assert_allclose([points[n] for n in model.joint_names], joints, atol=1e-6)
 
 
 def test_cli_sequence_without_template_is_an_error(runner, tmp_path):

@@ -155,7 +155,10 @@ def test_template_checks(runner, tmp_path, specs):
     assert r.exit_code == 2 and "--format is required" in r.stderr
     r = runner.invoke(cli, ["batch", "tiny", *specs, "-f", "obj", "-o",
                             str(tmp_path / "out" / "{stem}_{frame}.{ext}")])
-    assert r.exit_code == 0 and (tmp_path / "out" / "wave_0.obj").exists()
+    assert r.exit_code == 0, r.output
+    wave = next(s for s in specs if s.endswith("wave.yaml"))
+    r = runner.invoke(cli, ["pose", "tiny", wave, "-o", str(tmp_path / "pose.obj")])
+    assert (tmp_path / "out" / "wave_0.obj").read_bytes() == (tmp_path / "pose.obj").read_bytes()
     r = runner.invoke(cli, ["batch", "tiny", "-o", str(tmp_path / "out" / "{stem}.ply")])
     assert r.exit_code == 2
 

@@ -6,11 +6,12 @@ import json
 import numpy as np
 import pytest
 import yaml
-from smpl_files import family_arrays, write_npz, write_pkl
 
 import posecli
 from posecli.cli.app import cli
 from posecli.kernels.axes import up_axis_convert
+
+from smpl_files import family_arrays, write_npz, write_pkl
 
 
 @pytest.fixture(scope="module")

@@ -5,12 +5,13 @@ with the same inputs."""
 
 from __future__ import annotations
 
-import golden_cases as gc
 import numpy as np
 import pytest
 
 from posecli import load_model
 from posecli.model.families import family_keypoints, resolve_family_inputs
+
+import golden_cases as gc
 
 TOL = 1e-5  # float32 on both sides
 

@@ -18,9 +18,11 @@ import pytest
 import yaml
 
 import posecli
-from posecli.kernels.rotations import euler_to_matrix, rotvec_to_matrix
+from posecli.motion.spec import parse_pose_spec
 from posecli.readers import builtin
 from posecli.readers.native import load_native
+
+from reference import forward as reference_forward
 
 ROOT = Path(__file__).resolve().parent.parent
 NPZ = ROOT / "posecli" / "data" / "makehuman.npz"
@@ -149,13 +151,15 @@ def test_upperarm_l_moves_the_left_hand_and_nothing_below_the_pelvis(model):
                                    rest.joints[names.index(other)], atol=1e-12)
 
 
-def test_posed_batch_is_finite(model):
+def test_posed_batch_matches_the_reference(model):
     rng = np.random.default_rng(7)
     pose = rng.normal(0, 0.4, (4, model.num_joints, 3))
     betas = rng.uniform(-1, 1, (4, model.num_betas))
     out = posecli.load_model("makehuman").forward(pose=pose, betas=betas)
-    assert np.isfinite(out.vertices).all() and np.isfinite(out.joints).all()
     assert out.vertices.shape == (4, model.num_vertices, 3)
+    v, j, _ = reference_forward(model.astype(np.float64), pose[2], betas[2])
+    np.testing.assert_allclose(out.vertices[2], v, atol=2e-5)
+    np.testing.assert_allclose(out.joints[2], j, atol=2e-5)
 
 
 # Shape space ------------------------------------------------------------------------------------
@@ -201,25 +205,8 @@ def test_joints_follow_the_shape(model):
 
 # Example specs ----------------------------------------------------------------------------------
 def _pose_from_spec(model, spec, source):
-    """Rotations, betas and translation of a spec: through posecli's spec parser where it is
-    there, else read here (axis-angle lists and Euler angles, which is all these specs use)."""
-    try:
-        from posecli.motion.spec import parse_pose_spec
-    except ImportError:
-        parse_pose_spec = None
-    if parse_pose_spec is not None:
-        parsed = parse_pose_spec(spec, model, source=source)
-        return parsed.rotations, parsed.betas, parsed.transl
-    k = np.pi / 180 if spec.get("degrees") else 1.0
-    rot = np.tile(np.eye(3), (model.num_joints, 1, 1))
-    for name, value in spec.get("pose", {}).items():
-        j = model.joint_names.index(name)
-        rot[j] = (rotvec_to_matrix(np.asarray(value, float) * k) if isinstance(value, list)
-                  else euler_to_matrix(np.asarray(value["euler"], float) * k, value["order"]))
-    betas = np.zeros(model.num_betas)
-    for name, value in (spec.get("shape") or {}).items():
-        betas[model.shape_names.index(name)] = value
-    return rot, betas, np.asarray(spec.get("transl", [0.0, 0.0, 0.0]), float)
+    parsed = parse_pose_spec(spec, model, source=source)
+    return parsed.rotations, parsed.betas, parsed.transl
 
 
 def test_example_specs_exist():

@@ -7,7 +7,7 @@ from posecli.kernels.rotations import rotvec_to_matrix
 from posecli.model.synthetic import random_model_arrays
 from posecli.readers.native import model_from_arrays
 
-from plain import forward as plain_forward
+from reference import forward as reference_forward
 
 
 def build(arrays, dtype=np.float64):
@@ -25,7 +25,7 @@ CASES = {
 
 
 @pytest.mark.parametrize("case", CASES)
-def test_matches_plain_implementation(case):
+def test_matches_reference_implementation(case):
     arrays = random_model_arrays(**CASES[case])
     if case == "unsorted-parents":
         parents = arrays["parents"]
@@ -38,7 +38,7 @@ def test_matches_plain_implementation(case):
         betas = rng.normal(size=model.num_betas)
         transl = rng.normal(size=3)
         out = model.forward(pose=pose, betas=betas, transl=transl)
-        v, j = plain_forward(arrays, [rotvec_to_matrix(p) for p in pose], betas, transl)
+        v, j, _ = reference_forward(model.astype(np.float64), pose, betas, transl)
         np.testing.assert_allclose(out.vertices, v, atol=1e-6, rtol=0)
         np.testing.assert_allclose(out.joints, j, atol=1e-6, rtol=0)
         np.testing.assert_allclose(out.transforms[:, :3, 3], j, atol=1e-6, rtol=0)

@@ -8,6 +8,8 @@ from posecli.model.synthetic import random_model_arrays
 from posecli.readers import load_model
 from posecli.readers.native import load_native, model_from_arrays, model_to_arrays
 
+from reference import forward as reference_forward
+
 
 def base():
     return random_model_arrays(30, 4, 2, seed=1)
@@ -168,4 +170,6 @@ def test_optional_parts_missing():
     assert model.num_betas == 0 and model.num_pose_correctives == 0
     assert model.joint_names == ("joint_0", "joint_1", "joint_2", "joint_3")
     out = model.forward(pose=np.full((4, 3), 0.2))
-    assert np.isfinite(out.vertices).all()
+    v, j, _ = reference_forward(model.astype(np.float64), np.full((4, 3), 0.2))
+    np.testing.assert_allclose(out.vertices, v, atol=1e-5)
+    np.testing.assert_allclose(out.joints, j, atol=1e-5)

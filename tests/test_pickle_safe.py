@@ -13,10 +13,11 @@ import types
 
 import numpy as np
 import pytest
-import smpl_files as sf
 
 from posecli import PosecliError, load_model
 from posecli.readers.pickle_safe import load_npz_member, load_pickle, loads_pickle
+
+import smpl_files as sf
 
 
 def _loads(data: bytes):

@@ -10,12 +10,13 @@ import sys
 
 import numpy as np
 import pytest
-import smplx_tables as published
 
 import posecli
 from posecli.model.families import FAMILIES
 from posecli.motion.spec import load_document, parse_pose_spec
 from posecli.readers.amass import read_motion
+
+import smplx_tables as published
 
 S = float(np.sqrt(0.5))
 

@@ -11,8 +11,6 @@ import json
 
 import numpy as np
 import pytest
-import smpl_files as sf
-import smplx_reference as ref
 
 from posecli import PosecliError, load_model
 from posecli.kernels.axes import up_axis_convert, up_axis_rotation
@@ -24,6 +22,9 @@ from posecli.model.families import (
     resolve_family_inputs,
 )
 from posecli.run.convert import convert_model
+
+import smpl_files as sf
+import smplx_reference as ref
 
 TOL = 1e-5
 
