@@ -25,6 +25,8 @@ from posecli.kernels.rotations import rotvec_to_matrix
 from posecli.model.synthetic import random_model_arrays
 from posecli.readers.native import model_from_arrays
 
+from reference import rodrigues, world_transforms
+
 ENDS = ("left_wrist", "right_wrist", "left_ankle", "right_ankle")
 
 
@@ -308,12 +310,34 @@ def test_sequence_warm_starts_from_previous_solution(tiny):
     assert max(steps) < 0.5
 
 
-def test_ranges_mirror_left_to_right():
-    for name, (x, (y0, y1), (z0, z1)) in HUMAN_RANGES_DEG.items():
-        if name.startswith("left_"):
-            assert HUMAN_RANGES_DEG[name.replace("left_", "right_")] == (x, (-y1, -y0),
-                                                                        (-z1, -z0))
-        assert all(a <= 0 <= b for a, b in HUMAN_RANGES_DEG[name])  # the rest pose is allowed
+def test_ranges_mirror_left_to_right(tiny):
+    """Posing a left joint at any bound of its range and mirroring the body (x -> -x, left and
+    right swapped) gives a pose the right joint reaches at one of its own bounds."""
+    names = list(tiny.joint_names)
+    swap = [names.index(n.replace("left_", "@").replace("right_", "left_").replace("@", "right_"))
+            for n in names]
+    _, rest = tiny.shape()
+    rest = np.asarray(rest, np.float64)
+    flip = np.array([-1.0, 1.0, 1.0])
+    rest = (rest + rest[swap] * flip) / 2  # exactly symmetric
+
+    def joints(name, axis, angle):
+        rot = np.stack([np.eye(3)] * len(names))
+        rv = np.zeros(3)
+        rv[axis] = np.radians(angle)
+        rot[names.index(name)] = rodrigues(rv)
+        return np.stack([g[:3, 3] for g in world_transforms(rot, rest, tiny.parents)])
+
+    for name, ranges in HUMAN_RANGES_DEG.items():
+        assert all(a <= 0 <= b for a, b in ranges)  # the rest pose is allowed
+        if not name.startswith("left_"):
+            continue
+        right = name.replace("left_", "right_")
+        for axis in range(3):
+            for bound in ranges[axis]:
+                mirrored = joints(name, axis, bound)[swap] * flip
+                assert any(np.allclose(joints(right, axis, b), mirrored, atol=1e-9)
+                           for b in HUMAN_RANGES_DEG[right][axis]), (name, axis, bound)
 
 
 # The ik: spec --------------------------------------------------------------------------------

@@ -1,5 +1,8 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from hypothesis.extra.numpy import arrays
 from scipy.spatial.transform import Rotation
 
 from posecli.kernels import rotations as rot
@@ -151,3 +154,53 @@ class TestSlerp:
     def test_identical_inputs(self):
         q = rot.rotvec_to_quat([0.3, 0, 0])
         np.testing.assert_allclose(rot.slerp(q, q, 0.37), q, atol=1e-15)
+
+
+# Property tests over generated inputs (hypothesis) --------------------------------------------
+
+FINITE = st.floats(-1.0, 1.0, allow_nan=False, width=64)
+UNIT_AXES = arrays(np.float64, 3, elements=FINITE).filter(lambda a: np.linalg.norm(a) > 1e-3)
+ANGLES = st.one_of(st.floats(0.0, np.pi - 1e-6), st.sampled_from([0.0, 1e-12, 1e-8, 1e-4]))
+
+
+def _rotvec(axis, angle):
+    return axis / np.linalg.norm(axis) * angle
+
+
+@settings(max_examples=300, deadline=None)
+@given(UNIT_AXES, ANGLES)
+def test_property_rotvec_round_trip(axis, angle):
+    r = _rotvec(axis, angle)
+    m = rot.rotvec_to_matrix(r)
+    np.testing.assert_allclose(m @ m.T, np.eye(3), atol=1e-14)
+    assert np.linalg.det(m) == pytest.approx(1.0, abs=1e-14)
+    np.testing.assert_allclose(rot.matrix_to_rotvec(m), r, atol=1e-10)
+    # the axis is fixed, and the formula R = I + sin t K + (1 - cos t) K^2 holds
+    np.testing.assert_allclose(m @ r, r, atol=1e-14)
+    if angle > 0:
+        k = rot.skew(r / angle)
+        want = np.eye(3) + np.sin(angle) * k + (1 - np.cos(angle)) * k @ k
+        np.testing.assert_allclose(m, want, atol=1e-14)
+
+
+@settings(max_examples=300, deadline=None)
+@given(UNIT_AXES, ANGLES)
+def test_property_quaternion_double_cover(axis, angle):
+    r = _rotvec(axis, angle)
+    q = rot.rotvec_to_quat(r)
+    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-14)
+    np.testing.assert_allclose(rot.quat_to_matrix(q), rot.quat_to_matrix(-q), atol=1e-15)
+    np.testing.assert_allclose(rot.quat_to_matrix(q), rot.rotvec_to_matrix(r), atol=1e-14)
+    np.testing.assert_allclose(rot.quat_to_rotvec(-q), r, atol=1e-10)
+
+
+@settings(max_examples=200, deadline=None)
+@given(arrays(np.float64, 3, elements=st.floats(-3.0, 3.0)),
+       st.sampled_from(["XYZ", "ZXY", "yzx", "zyx", "XZY", "xzy"]))
+def test_property_euler_is_the_product_of_axis_rotations(angles, order):
+    basis = {"x": [1, 0, 0], "y": [0, 1, 0], "z": [0, 0, 1]}
+    mats = [rot.rotvec_to_matrix(np.array(basis[c.lower()], float) * a)
+            for c, a in zip(order, angles, strict=True)]
+    # intrinsic (upper case): R = R1 R2 R3; extrinsic (lower case): R = R3 R2 R1
+    want = mats[0] @ mats[1] @ mats[2] if order.isupper() else mats[2] @ mats[1] @ mats[0]
+    np.testing.assert_allclose(rot.euler_to_matrix(angles, order), want, atol=1e-13)
