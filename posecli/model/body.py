@@ -37,7 +37,7 @@ class ModelOutput:
     transforms: np.ndarray
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(frozen=True, eq=False, repr=False)
 class BodyModel:
     """A parametric body: template, blend shapes, regressor, weights and kinematic tree.
 
@@ -84,6 +84,11 @@ class BodyModel:
         for name in ("v_template", "faces", "weights", "parents", "J_regressor", "shapedirs",
                      "posedirs", "J_template", "J_shapedirs"):
             getattr(self, name).flags.writeable = False
+
+    def __repr__(self) -> str:
+        return (f"BodyModel({self.name!r}, vertices={self.num_vertices}, faces={self.num_faces}, "
+                f"joints={self.num_joints}, betas={self.num_betas}, "
+                f"pose_correctives={self.num_pose_correctives}, dtype={self.dtype})")
 
     # Sizes -------------------------------------------------------------------------------
     @property

@@ -17,17 +17,17 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.kernels.rotations import matrix_to_rotvec
 from posecli.model.smpl_tables import (
-    _BODY,
-    _EXTRA_NAMES,
-    _HAND,
-    _MANO_TIP_IDS,
-    _MANO_TIP_NAMES,
-    _SMPLH_EXTRA_IDS,
-    _SMPLX_EXTRA_IDS,
+    BODY_JOINTS,
+    HAND_JOINTS,
+    KEYPOINT_NAMES,
+    MANO_TIP_IDS,
+    MANO_TIP_NAMES,
     SMPL_JOINT_NAMES,
     SMPL_PARENTS,
+    SMPLH_KEYPOINT_IDS,
+    SMPLX_KEYPOINT_IDS,
     SMPLX_LANDMARK_NAMES,
-    _hand_parents,
+    hand_parents,
 )
 
 __all__ = [
@@ -64,27 +64,28 @@ class Family:
 FAMILIES: dict[str, Family] = {f.name: f for f in (
     Family("smpl", "SMPL", SMPL_JOINT_NAMES, SMPL_PARENTS, 6890,
            (("global_orient", 0, 1), ("body_pose", 1, 23)), (),
-           _SMPLH_EXTRA_IDS, _EXTRA_NAMES, ()),
+           SMPLH_KEYPOINT_IDS, KEYPOINT_NAMES, ()),
     Family("smplh", "SMPL+H",
-           _BODY + tuple(f"left_{n}" for n in _HAND) + tuple(f"right_{n}" for n in _HAND),
-           SMPL_PARENTS[:22] + tuple(_hand_parents(20, 22) + _hand_parents(21, 37)), 6890,
+           BODY_JOINTS + tuple(f"left_{n}" for n in HAND_JOINTS)
+           + tuple(f"right_{n}" for n in HAND_JOINTS),
+           SMPL_PARENTS[:22] + tuple(hand_parents(20, 22) + hand_parents(21, 37)), 6890,
            (("global_orient", 0, 1), ("body_pose", 1, 21), ("left_hand_pose", 22, 15),
             ("right_hand_pose", 37, 15)),
-           (("left", "l", 22), ("right", "r", 37)), _SMPLH_EXTRA_IDS, _EXTRA_NAMES,
+           (("left", "l", 22), ("right", "r", 37)), SMPLH_KEYPOINT_IDS, KEYPOINT_NAMES,
            ("hands_componentsl", "hands_componentsr")),
     Family("smplx", "SMPL-X",
-           _BODY + ("jaw", "left_eye_smplhf", "right_eye_smplhf")
-           + tuple(f"left_{n}" for n in _HAND) + tuple(f"right_{n}" for n in _HAND),
-           SMPL_PARENTS[:22] + (15, 15, 15) + tuple(_hand_parents(20, 25)
-                                                    + _hand_parents(21, 40)), 10475,
+           BODY_JOINTS + ("jaw", "left_eye_smplhf", "right_eye_smplhf")
+           + tuple(f"left_{n}" for n in HAND_JOINTS) + tuple(f"right_{n}" for n in HAND_JOINTS),
+           SMPL_PARENTS[:22] + (15, 15, 15) + tuple(hand_parents(20, 25)
+                                                    + hand_parents(21, 40)), 10475,
            (("global_orient", 0, 1), ("body_pose", 1, 21), ("jaw_pose", 22, 1),
             ("leye_pose", 23, 1), ("reye_pose", 24, 1), ("left_hand_pose", 25, 15),
             ("right_hand_pose", 40, 15)),
-           (("left", "l", 25), ("right", "r", 40)), _SMPLX_EXTRA_IDS, _EXTRA_NAMES,
+           (("left", "l", 25), ("right", "r", 40)), SMPLX_KEYPOINT_IDS, KEYPOINT_NAMES,
            ("lmk_faces_idx", "lmk_bary_coords")),
-    Family("mano", "MANO", ("wrist",) + _HAND, (-1,) + tuple(_hand_parents(0, 1)), 778,
+    Family("mano", "MANO", ("wrist",) + HAND_JOINTS, (-1,) + tuple(hand_parents(0, 1)), 778,
            (("global_orient", 0, 1), ("hand_pose", 1, 15)), (("hand", "", 1),),
-           _MANO_TIP_IDS, _MANO_TIP_NAMES, ("hands_components",)),
+           MANO_TIP_IDS, MANO_TIP_NAMES, ("hands_components",)),
 )}
 _SMPLX_SHAPE, _SMPLX_EXPRESSION = 300, 100
 
