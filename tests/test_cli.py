@@ -162,9 +162,9 @@ BAD_RUNS = [
      "betas: [1, 2, 3, 4, 5, 6]", 1, "has 4 shape parameters, found 6"),
     ("bad quaternion", lambda d, s: ["pose", "tiny", s, "-o", str(d / "o.obj")],
      "pose: {neck: {quat_xyzw: [0, 0, 0, 2]}}", 1, "expected a unit quaternion"),
-    ("output folder missing",
-     lambda d, s: ["pose", "tiny", s, "-o", str(d / "no" / "o.obj")], WAVE, 1,
-     "the output folder"),
+    ("a file where the output folder would be",  # a missing folder is created instead
+     lambda d, s: ["pose", "tiny", s, "-o", str(d / "spec.yaml" / "o.obj")], WAVE, 1,
+     "a file stands where a folder is expected"),
     ("unknown extension", lambda d, s: ["pose", "tiny", s, "-o", str(d / "o.stl")], WAVE, 1,
      "unknown output format"),
     ("bad joints extension",

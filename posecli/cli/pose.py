@@ -50,6 +50,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o walk.glb
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
     """
+    from posecli.io import check_output
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
     from posecli.run.inputs import read_input
@@ -69,28 +70,30 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if unknown:
         raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
                            "expected {frame}")
+    if up == "z" and fmt in ("glb", "gltf"):
+        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+    # What can be told about the outputs before anything is read (the rest once the frames are
+    # known, still before the first write); missing folders are created only when writing.
     if joints_file:
         _check_points_file(joints_file)
     if output != "-":
-        _check_folder(output.format(frame=0) if "frame" in template_fields(output) else output)
-
-    if up == "z" and fmt in ("glb", "gltf"):
-        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+        check_output(output.format(frame=0) if "frame" in template_fields(output) else output)
     if save_spec:
-        _check_folder(save_spec)
+        check_output(save_spec)
 
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
     read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
     for line in read.report:
         click.echo(line, err=True)
-    if save_spec:
-        if not read.doc:
-            raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
-        _save_spec(save_spec, read.doc)
+    if save_spec and not read.doc:
+        raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, keypoints=keypoints)
-    write_sequence(body, read.seq, plan, joints_file=joints_file)
+    write_sequence(body, read.seq, plan, joints_file=joints_file,
+                   source="<stdin>" if spec == "-" else spec)
+    if save_spec:
+        _save_spec(save_spec, read.doc)
 
 
 def _save_spec(path: str, doc: dict) -> None:
@@ -110,10 +113,7 @@ def _check_points_file(path: str) -> None:
         raise PosecliError(f"{path}: unknown joints format: expected "
                            f"{', '.join('.' + f for f in POINT_FORMATS)}, found "
                            f"'{suffix or 'no extension'}'")
-    _check_folder(path.format(frame=0) if "{frame" in path else path)
+    from posecli.io import check_output
+    from posecli.run.outputs import template_fields
 
-
-def _check_folder(path: str) -> None:
-    folder = Path(path).parent
-    if not folder.is_dir():
-        raise PosecliError(f"{path}: the output folder '{folder}' does not exist")
+    check_output(path.format(frame=0) if "frame" in template_fields(path) else path)

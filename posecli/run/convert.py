@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 
 from posecli.errors import PosecliError
-from posecli.io import atomic_write
+from posecli.io import atomic_write, check_output
 from posecli.model.body import BodyModel
 from posecli.readers import builtin
 from posecli.readers.native import model_from_arrays, model_to_arrays
@@ -55,15 +55,25 @@ def _read_full(src: str | Path) -> tuple[BodyModel, np.dtype]:
     return model, np.dtype(np.float32 if stored == np.float32 else np.float64)
 
 
+def _is_stream(path: Path) -> bool:
+    """Whether ``path`` is a character device or a FIFO (written to as it stands)."""
+    import stat
+
+    try:
+        mode = path.stat().st_mode
+    except OSError:
+        return False
+    return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
+
+
 def convert_model(src: str | Path, dst: str | Path, *, compress: bool = False) -> BodyModel:
     """Read ``src`` (any readable model file or a built-in name) and write it to ``dst`` as a
     native NPZ. Returns the model as read (float64)."""
     dst = Path(dst)
-    if dst.suffix.lower() != ".npz":
+    if dst.suffix.lower() != ".npz" and not _is_stream(dst):
         raise PosecliError(f"{dst}: expected an output path ending in .npz, found "
                            f"'{dst.suffix or 'no extension'}'")
-    if not dst.parent.is_dir():
-        raise PosecliError(f"{dst}: the folder {dst.parent} does not exist")
+    check_output(dst)  # missing folders are created when writing
     model, stored = _read_full(src)
     atomic_write(dst, model_npz_bytes(model, float_dtype=stored, compress=compress))
     return model

@@ -7,6 +7,7 @@ An input is a pose spec (YAML/JSON; a timeline when it has ``keyframes``) or a m
 
 from __future__ import annotations
 
+import os
 import string
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -19,8 +20,8 @@ from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
 
-__all__ = [ "OutputPlan", "frames_forward", "template_fields",
-    "write_frames", "write_sequence",
+__all__ = [ "OutputPlan", "check_distinct", "check_sequence", "frames_forward",
+    "output_files", "template_fields", "write_frames", "write_sequence",
 ]
 
 FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
@@ -63,74 +64,166 @@ def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
     """Pose the frames ``chunk`` at a time -> (index of the chunk's first frame, output)."""
     for start in range(0, seq.num_frames, chunk):
         part = seq.select(slice(start, start + chunk))
-        yield start, model.forward(pose=part.rotations.astype(model.dtype),
-                                   betas=part.betas, transl=part.transl)
+        with np.errstate(over="ignore", invalid="ignore"):  # found by _check_posed, one line
+            out = model.forward(pose=part.rotations.astype(model.dtype), betas=part.betas,
+                                transl=part.transl)
+        yield start, out
+
+
+def check_sequence(model: BodyModel, seq: Sequence, source: str) -> None:
+    """Refuse frames whose numbers do not fit the model's float type (1e39 is inf in float32),
+    before anything is posed or written."""
+    top = float(np.finfo(np.float32).max)  # what PLY, glTF and OBJ's digits hold
+    for key, values in (("transl", seq.transl), ("betas", seq.betas),
+                        ("pose", seq.rotations)):
+        values = np.asarray(values, dtype=np.float64)
+        bad = ~np.isfinite(values) | (np.abs(values) > top)
+        if bad.any():
+            at = np.unravel_index(int(np.argmax(bad)), values.shape)
+            raise PosecliError(f"{source}: {key}: expected finite numbers within "
+                               f"+-{top:.4g} (outputs are float32), found {values[at]:g} at frame "
+                               f"{at[0]}")
+
+
+def _check_posed(source: str, start: int, vertices: np.ndarray, points: np.ndarray) -> None:
+    """Refuse posed numbers that are not finite in float32, before they are serialised."""
+    top = float(np.finfo(np.float32).max)
+    for what, values in (("vertices", vertices), ("joints", points)):
+        with np.errstate(invalid="ignore"):
+            ok = np.isfinite(values) & (np.abs(values) <= top)
+        finite = ok.reshape(values.shape[0], -1).all(axis=1)
+        if not finite.all():
+            k = int(np.argmin(finite))
+            found = values[k][~ok[k]].flat[0]
+            raise PosecliError(f"{source}: frame {start + k}: expected finite posed {what}, "
+                               f"found {found} (transl, betas or pose too large)")
+
+
+def check_distinct(targets: list[str], source: str) -> None:
+    """Refuse two frames of one input landing on the same file (links and '..' resolved)."""
+    seen: dict[str, int] = {}
+    for k, target in enumerate(targets):
+        if target == "-":
+            continue
+        real = os.path.realpath(target)
+        if real in seen:
+            raise PosecliError(f"{source}: frames {seen[real]} and {k} would both be written "
+                               f"to '{target}'")
+        seen[real] = k
+
+
+def output_files(target: str, fmt: str) -> list[str]:
+    """The files one mesh output ``target`` consists of (a .gltf has its .bin beside it)."""
+    if fmt != "gltf" or target == "-":
+        return [target]
+    folder, name = os.path.split(target)
+    stem = name[: -len(".gltf")] if name.lower().endswith(".gltf") else name
+    return [target, os.path.join(folder, stem + ".bin")]
 
 
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
-                   joints_file: str | None = None) -> list[str]:
-    """Pose every frame and write the outputs the plan asks for; returns the files written."""
+                   joints_file: str | None = None, source: str | None = None) -> list[str]:
+    """Pose every frame and write the outputs the plan asks for; returns the files written.
+    Everything that can be checked (numbers, frame names, joints names, output kinds) is
+    checked before the first file is written; a failure later removes what this call wrote."""
+    from posecli.io import check_output
+
+    source = source or plan.template
+    check_sequence(model, seq, source)
     if plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned):
-        return _write_rig(model, seq, plan)
+        for name in output_files(plan.template, plan.fmt):
+            check_output(name)
+        return _write_rig(model, seq, plan, source)
     if seq.num_frames > 1 and not plan.per_frame:
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
     targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
                else [plan.template])
-    names, points = write_frames(model, seq, targets, plan)
-    if joints_file:
-        _write_joints(names, points, joints_file)
+    joints = _joints_targets(joints_file, seq.num_frames) if joints_file else []
+    check_distinct(targets, source)
+    check_distinct(joints, source)
+    for name in [f for t in targets for f in output_files(t, plan.fmt)] + joints:
+        check_output(name)
+    written: list[str] = []
+    try:
+        names, points = write_frames(model, seq, targets, plan, source=source,
+                                     written=written)
+        if joints:
+            _write_joints(names, points, joints, written)
+    except BaseException:
+        from posecli.io import remove_outputs
+
+        remove_outputs(written)
+        raise
     return [t for t in targets if t != "-"]
 
 
-def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: OutputPlan
+def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: OutputPlan, *,
+                 source: str | None = None, written: list | None = None
                  ) -> tuple[tuple[str, ...], np.ndarray]:
     """Pose the frames in chunks and write frame k as a ``plan.fmt`` mesh to ``targets[k]``
-    ('-' is standard output) -> the names and posed positions (F, K, 3) of the plan's points."""
-    from posecli.io import write_files, write_stdout
+    ('-' is standard output) -> the names and posed positions (F, K, 3) of the plan's points.
+    Posed numbers are checked before they are serialised; on a failure the files this call
+    wrote are removed (they are also appended to ``written`` as they are written)."""
+    from posecli.io import remove_outputs, write_files, write_stdout
     from posecli.writers import Mesh, serialize
 
+    source = source or plan.template
+    done: list = [] if written is None else written
+    mark = len(done)
     names: tuple[str, ...] = model.joint_names
     all_points = []
-    for start, out in frames_forward(model, seq):
-        vertices, points = out.vertices, out.joints
-        if plan.keypoints == "smplx":
-            from posecli.model.families import family_keypoints
+    try:
+        for start, out in frames_forward(model, seq):
+            vertices, points = out.vertices, out.joints
+            if plan.keypoints == "smplx":
+                from posecli.model.families import family_keypoints
 
-            names, points = family_keypoints(model, vertices, points)
-        if plan.up != "y":
-            from posecli.kernels.axes import up_axis_convert
+                names, points = family_keypoints(model, vertices, points)
+            if plan.up != "y":
+                from posecli.kernels.axes import up_axis_convert
 
-            vertices, points = up_axis_convert(vertices, plan.up), up_axis_convert(points, plan.up)
-        for k in range(vertices.shape[0]):
-            target = targets[start + k]
-            name = "-" if target == "-" else Path(target).name
-            files = serialize(Mesh(vertices[k], model.faces), plan.fmt, name, **plan.options)
-            if target == "-":
-                write_stdout(next(iter(files.values())))
-            else:
-                write_files(Path(target).parent, files)
-        all_points.append(points)
+                vertices = up_axis_convert(vertices, plan.up)
+                points = up_axis_convert(points, plan.up)
+            _check_posed(source, start, vertices, points)
+            for k in range(vertices.shape[0]):
+                target = targets[start + k]
+                name = "-" if target == "-" else Path(target).name
+                files = serialize(Mesh(vertices[k], model.faces), plan.fmt, name,
+                                  **plan.options)
+                if target == "-":
+                    write_stdout(next(iter(files.values())))
+                else:
+                    done.extend(write_files(Path(target).parent, files))
+            all_points.append(points)
+    except BaseException:
+        remove_outputs(done[mark:])
+        raise
     return tuple(names), np.concatenate(all_points)
 
 
-def _write_joints(names: tuple[str, ...], points: np.ndarray, joints_file: str) -> None:
+def _joints_targets(joints_file: str, frames: int) -> list[str]:
+    if "frame" in template_fields(joints_file):
+        return [joints_file.format(frame=index) for index in range(frames)]
+    if frames == 1:
+        return [joints_file]
+    raise PosecliError(f"{joints_file}: {frames} frames need '{{frame}}' in the joints "
+                       "file name")
+
+
+def _write_joints(names: tuple[str, ...], points: np.ndarray, targets: list[str],
+                  written: list) -> None:
     from posecli.io import atomic_write
     from posecli.writers.points import export_points
 
-    fmt = Path(joints_file).suffix.lower().lstrip(".")
-    if "frame" in template_fields(joints_file):
-        for index, frame_points in enumerate(points):
-            atomic_write(joints_file.format(frame=index), export_points(names, frame_points, fmt))
-    elif len(points) == 1:
-        atomic_write(joints_file, export_points(names, points[0], fmt))
-    else:
-        raise PosecliError(f"{joints_file}: {len(points)} frames need '{{frame}}' in the joints "
-                           "file name")
+    for target, frame_points in zip(targets, points, strict=True):
+        fmt = Path(target).suffix.lower().lstrip(".")
+        atomic_write(target, export_points(names, frame_points, fmt))
+        written.append(target)
 
 
-def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan) -> list[str]:
+def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -> list[str]:
     """One skinned (and, for a timeline, animated) glTF of the whole sequence."""
     from posecli.io import write_files, write_stdout
     from posecli.writers.gltf_skin import skinned_gltf
@@ -139,6 +232,11 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan) -> list[str]:
     if seq.num_frames > 1 and not np.allclose(seq.betas, betas):
         raise PosecliError(f"{plan.template}: an animated glTF has one body shape, but the "
                            "shape changes over the frames; write frame files instead")
+    with np.errstate(over="ignore", invalid="ignore"):
+        v_shaped, joints = (np.asarray(a, dtype=np.float64) for a in model.shape(betas))
+        root = joints[None, :, :] + np.asarray(seq.transl, dtype=np.float64)[:, None, :]
+    _check_posed(source, 0, v_shaped[None], root[:1])
+    _check_posed(source, 0, root, root)
     name = "-" if plan.template == "-" else Path(plan.template).name
     stem = name[: -len(plan.fmt) - 1] if name.lower().endswith("." + plan.fmt) else name
     data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
