@@ -127,7 +127,8 @@ def test_first_bad_input_stops(runner, tmp_path, specs):
     assert result.exit_code == 1
     assert result.stderr.startswith("posecli: error: ") and "did you mean left_elbow" in \
         result.stderr
-    assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["wave.ply"]
+    # every input is read before the first write: the bad one stops the run with nothing written
+    assert not (tmp_path / "out").exists() or not any((tmp_path / "out").iterdir())
 
 
 def test_keep_going_lists_failures(runner, tmp_path, specs):

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import json
 import sys
-from pathlib import Path
 
 import click
 
@@ -56,7 +55,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     """
     import time
 
-    from posecli.io import atomic_write, read_text
+    from posecli.io import atomic_write, check_output, read_text
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
     from posecli.run import batch as b
@@ -84,8 +83,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if "-" in inputs:
         items += b.items_from_stream(sys.stdin.read())
     base = b.check_template(output, many_inputs=len(items) > 1)
-    if not Path(base).is_dir():
-        raise PosecliError(f"{output}: the output folder '{base}' does not exist")
+    if json_report:
+        check_output(json_report)
 
     body = load_model(model, dtype=dtype)
     if up == "z" and fmt in ("glb", "gltf"):
@@ -93,9 +92,17 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up)
     report = b.Report()
-    tasks = b.plan_tasks(body, items, plan, base, fps=fps,
-                         frames=parse_frames(frame_range) if frame_range else None,
-                         motion_up=motion_up, skip_existing=skip_existing, report=report)
+    # Every input is read and every output planned before the first file is written: a bad
+    # input stops the run here (unless --keep-going), two outputs on one file always do.
+    reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
+               "motion_up": motion_up}
+    planned = b.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
+                            report=report, **reading)
+    bad = next((p for p in planned if p.error is not None), None)
+    if bad is not None and not keep_going:
+        raise PosecliError(bad.error)
+    ledger = b.Ledger(fmt)
+    tasks = ledger.track(b.tasks_from_plan(body, planned, plan, base, **reading))
     if scheduler:
         results = x.run_dask(scheduler, model, dtype, tasks, plan)
     elif jobs > 1:
@@ -104,7 +111,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         results = x.run_serial(body, tasks, plan)
     started = time.perf_counter()
     with _Progress(len(items), enabled=not quiet) as progress:
-        b.run_tasks(results, report, keep_going=keep_going, progress=progress.update)
+        b.run_tasks(results, report, keep_going=keep_going, progress=progress.update,
+                    ledger=ledger)
     report.seconds = time.perf_counter() - started
     if json_report:
         atomic_write(json_report, (json.dumps(report.as_dict(), indent=1) + "\n").encode())

@@ -22,8 +22,9 @@ from posecli.run.inputs import document_input, read_input
 from posecli.run.outputs import OutputPlan, template_fields, write_frames, write_sequence
 
 __all__ = [
-    "BatchItem", "Report", "Task", "check_template", "items_from_paths", "items_from_stream",
-    "plan_tasks", "read_list", "run_tasks",
+    "BatchItem", "Ledger", "Planned", "Report", "Task", "check_template", "items_from_paths",
+    "items_from_stream", "plan_inputs", "plan_tasks", "read_list", "run_tasks",
+    "tasks_from_plan",
 ]
 
 TEMPLATE_FIELDS = {"stem", "index", "frame", "ext"}
@@ -139,115 +140,298 @@ def check_template(template: str, many_inputs: bool) -> Path:
     return base
 
 
-def resolve(template: str, base: Path, **values: Any) -> str:
+def resolve(template: str, base: Path, *, folders: dict | None = None, **values: Any) -> str:
     """Fill the template; refuse a result outside ``base`` (a field from an input name may
-    hold '..' or an absolute path)."""
+    hold '..' or an absolute path; a symbolic link in the folder may point elsewhere).
+    ``folders`` caches the resolved folders of one run."""
     path = template.format(**values)
     root = os.path.abspath(base)
     full = os.path.abspath(path)
     if os.path.commonpath([root, full]) != root or full == root:
         raise PosecliError(f"{path}: refused: the output would land outside '{base}' "
                            f"(from template {template!r})")
+    real = _real(path, folders)
+    real_root = _real_folder(str(base), folders)
+    if os.path.commonpath([real_root, real]) != real_root or real == real_root:
+        raise PosecliError(f"{path}: refused: a symbolic link leads the output outside "
+                           f"'{base}' (to '{real}')")
     return path
+
+
+def _real_folder(folder: str, cache: dict | None) -> str:
+    if cache is None:
+        return os.path.realpath(folder)
+    if folder not in cache:
+        cache[folder] = os.path.realpath(folder)
+    return cache[folder]
+
+
+def _real(path: str, cache: dict | None) -> str:
+    """Where a write to ``path`` lands: its folder resolved, and the path itself if a link."""
+    if os.path.islink(path):
+        return os.path.realpath(path)
+    folder, name = os.path.split(path)
+    return os.path.join(_real_folder(folder or ".", cache), name)
+
+
+@dataclass
+class Planned:
+    """One input, planned: how many outputs it has, which of them to write (``keep``: frame
+    numbers, None for all), its frames if small enough to keep, or the error that stops it."""
+
+    index: int
+    item: BatchItem
+    count: int = 0
+    rig: bool = False
+    keep: np.ndarray | None = None
+    seq: Sequence | None = None
+    error: str | None = None
+
+
+SEQ_CACHE_BYTES = 256 << 20  # frames kept from planning to posing; beyond, inputs are re-read
+
+
+def _read(item: BatchItem, model, fps, frames, motion_up) -> Sequence:
+    if item.doc is not None:
+        return document_input(item.doc, model, item.name, fps=fps, frames=frames).seq
+    return read_input(item.path, model, fps=fps, frames=frames, motion_up=motion_up).seq
+
+
+def _targets(item: BatchItem, index: int, seq: Sequence, plan: OutputPlan, base: Path,
+             folders: dict) -> tuple[list[str], bool]:
+    """The output paths of one input's frames, and whether it is one rig file."""
+    per_frame = "frame" in template_fields(plan.template)
+    values = {"stem": item.stem, "index": index, "ext": plan.fmt}
+    rig = plan.fmt in ("glb", "gltf") and not per_frame and (seq.animated or plan.skinned)
+    if rig or seq.num_frames == 1 and not per_frame:
+        return [resolve(plan.template, base, folders=folders, frame=0, **values)], rig
+    if not per_frame:
+        raise PosecliError(f"{item.name}: {seq.num_frames} frames need '{{frame}}' in "
+                           "the output template")
+    return [resolve(plan.template, base, folders=folders, frame=k, **values)
+            for k in range(seq.num_frames)], rig
+
+
+def plan_inputs(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
+                fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
+                skip_existing: bool = False, report: Report | None = None) -> list[Planned]:
+    """Read every input and plan all its outputs before anything is written: an input that
+    cannot be read or whose outputs cannot be written becomes a :class:`Planned` with its
+    error; two outputs landing on one file (links and '..' resolved) refuse the whole run,
+    naming both inputs. Memory: the paths of the outputs, and the frames of the first inputs
+    up to ``SEQ_CACHE_BYTES``."""
+    from posecli.io import check_output
+    from posecli.run.outputs import check_sequence, output_files
+
+    owners: dict[str, tuple[int, int]] = {}  # resolved output -> (input, frame)
+    folders: dict[str, str] = {}
+    planned: list[Planned] = []
+    names: list[str] = []
+    cached = 0
+    for index, item in enumerate(items):
+        names.append(item.name)
+        try:
+            seq = _read(item, model, fps, frames, motion_up)
+            check_sequence(model, seq, item.name)
+            targets, rig = _targets(item, index, seq, plan, base, folders)
+            for k, target in enumerate(targets):
+                for name in output_files(target, plan.fmt):
+                    check_output(name)
+                    real = _real(name, folders)
+                    other = owners.setdefault(real, (index, k))
+                    if other != (index, k):
+                        raise _Collision(_collision(names, other, (index, k), target))
+        except PosecliError as exc:
+            if isinstance(exc, _Collision):
+                raise PosecliError(str(exc)) from None
+            planned.append(Planned(index, item, error=str(exc)))
+            continue
+        entry = Planned(index, item, len(targets), rig)
+        if skip_existing:
+            _remove_stale_parts(targets)
+            keep = [k for k, t in enumerate(targets) if not os.path.exists(t)]
+            if report is not None:
+                report.skipped += len(targets) - len(keep)
+            if len(keep) < len(targets):
+                entry.keep = np.array(keep, dtype=np.int64)
+        size = seq.rotations.nbytes + seq.betas.nbytes + seq.transl.nbytes
+        if cached + size <= SEQ_CACHE_BYTES:
+            entry.seq, cached = seq, cached + size
+        planned.append(entry)
+    return planned
+
+
+class _Collision(PosecliError):
+    """Two outputs on one file: the whole run is refused, not only one input."""
+
+
+def _collision(names: list[str], first: tuple[int, int], second: tuple[int, int],
+               target: str) -> str:
+    if first[0] == second[0]:
+        return (f"{names[first[0]]}: frames {first[1]} and {second[1]} would both be written to "
+                f"'{target}'; refused before writing anything")
+    return (f"{names[second[0]]}: its output '{target}' is also the output of "
+            f"{names[first[0]]}; refused before writing anything (put {{index}} in the "
+            "template to tell them apart)")
+
+
+def tasks_from_plan(model, planned: Iterable[Planned], plan: OutputPlan, base: Path, *,
+                    fps: float | None = None, frames: slice | None = None,
+                    motion_up: str = "y") -> Iterator[Task]:
+    """Cut the planned inputs into tasks (re-reading an input whose frames were not kept)."""
+    folders: dict[str, str] = {}
+    for entry in planned:
+        index, item = entry.index, entry.item
+        if entry.error is not None:
+            yield Task(index, item.name, error=entry.error)
+            continue
+        seq, entry.seq = entry.seq, None
+        try:
+            if seq is None:
+                seq = _read(item, model, fps, frames, motion_up)
+            targets, _ = _targets(item, index, seq, plan, base, folders)
+            if len(targets) != entry.count:
+                raise PosecliError(f"{item.name}: changed while the run was planned "
+                                   f"({entry.count} outputs planned, {len(targets)} now)")
+        except PosecliError as exc:
+            yield Task(index, item.name, error=str(exc))
+            continue
+        keep = range(entry.count) if entry.keep is None else entry.keep
+        if entry.rig:
+            if len(keep):
+                yield Task(index, item.name, seq, tuple(targets), rig=True)
+            else:
+                yield Task(index, item.name)
+            continue
+        for start in range(0, len(keep), TASK_FRAMES):
+            chosen = np.asarray(keep[start:start + TASK_FRAMES])
+            yield Task(index, item.name, seq.select(chosen), tuple(targets[k] for k in chosen))
+        if not len(keep):
+            yield Task(index, item.name)  # nothing left to do, still counted as an input
 
 
 def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
                fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
                skip_existing: bool = False, report: Report | None = None) -> Iterator[Task]:
-    """Read each input (in the order given) and cut it into tasks; an unreadable input becomes
-    a task that carries its error."""
-    per_frame = "frame" in template_fields(plan.template)
-    for index, item in enumerate(items):
-        try:
-            if item.doc is not None:
-                seq = document_input(item.doc, model, item.name, fps=fps, frames=frames).seq
-            else:
-                seq = read_input(item.path, model, fps=fps, frames=frames,
-                                 motion_up=motion_up).seq
-            values = {"stem": item.stem, "index": index, "ext": plan.fmt}
-            rig = plan.fmt in ("glb", "gltf") and not per_frame and (seq.animated or plan.skinned)
-            if rig or seq.num_frames == 1 and not per_frame:
-                targets = [resolve(plan.template, base, frame=0, **values)]
-                count = 1
-            elif not per_frame:
-                raise PosecliError(f"{item.name}: {seq.num_frames} frames need '{{frame}}' in "
-                                   "the output template")
-            else:
-                targets = [resolve(plan.template, base, frame=k, **values)
-                           for k in range(seq.num_frames)]
-                count = len(targets)
-        except PosecliError as exc:
-            yield Task(index, item.name, error=str(exc))
-            continue
-        if skip_existing:
-            _remove_stale_parts(targets)
-        keep = [k for k in range(count) if not (skip_existing and os.path.exists(targets[k]))]
-        if report is not None:
-            report.skipped += count - len(keep)
-        if rig:
-            if keep:
-                yield Task(index, item.name, seq, tuple(targets), rig=True)
-            continue
-        for start in range(0, len(keep), TASK_FRAMES):
-            chosen = np.array(keep[start:start + TASK_FRAMES])
-            yield Task(index, item.name, seq.select(chosen),
-                       tuple(targets[k] for k in chosen))
-        if not keep:
-            yield Task(index, item.name)  # nothing left to do, still counted as an input
+    """:func:`plan_inputs` then :func:`tasks_from_plan`: the tasks of a whole batch."""
+    planned = plan_inputs(model, items, plan, base, fps=fps, frames=frames, motion_up=motion_up,
+                          skip_existing=skip_existing, report=report)
+    yield from tasks_from_plan(model, planned, plan, base, fps=fps, frames=frames,
+                               motion_up=motion_up)
 
 
 def _remove_stale_parts(targets: list[str]) -> None:
-    """Delete temporary files a killed run left beside these targets (``.NAME.XXXX.part``)."""
+    """Delete temporary files beside these targets whose writer is provably gone (a killed
+    run); a live run's, or another host's, stay (see :func:`posecli.io.remove_abandoned_parts`).
+    """
+    from posecli.io import remove_abandoned_parts
+
     by_folder: dict[str, set[str]] = {}
     for target in targets:
-        by_folder.setdefault(os.path.dirname(target) or ".", set()).add(os.path.basename(target))
+        real = os.path.realpath(target)
+        by_folder.setdefault(os.path.dirname(real), set()).add(os.path.basename(real))
     for folder, names in by_folder.items():
-        try:
-            entries = list(os.scandir(folder))
-        except OSError:
-            continue
-        for entry in entries:
-            n = entry.name
-            if n.startswith(".") and n.endswith(".part") and n[1:].rsplit(".", 2)[0] in names:
-                Path(entry.path).unlink(missing_ok=True)
+        remove_abandoned_parts(folder, names)
 
 
 def run_task(model, task: Task, plan: OutputPlan) -> tuple[int, int, str | None]:
-    """Pose and write one task -> (frames posed, files written, error or None)."""
+    """Pose and write one task -> (frames posed, files written, error or None). A failed task
+    leaves none of its files."""
     if task.error is not None:
         return 0, 0, task.error
     if task.seq is None:
         return 0, 0, None
     try:
         if task.rig:
-            files = write_sequence(model, task.seq, replace(plan, template=task.targets[0]))
+            files = write_sequence(model, task.seq, replace(plan, template=task.targets[0]),
+                                   source=task.name)
         else:
             files = list(task.targets)
-            write_frames(model, task.seq, files, plan)
+            write_frames(model, task.seq, files, plan, source=task.name)
     except PosecliError as exc:
-        return 0, 0, f"{task.name}: {exc}"
+        return 0, 0, str(exc) if str(exc).startswith(task.name) else f"{task.name}: {exc}"
     except OSError as exc:
         return 0, 0, f"{task.name}: {exc.filename or ''}: {exc.strerror or exc}"
     return task.seq.num_frames, len(files), None
 
 
+class Ledger:
+    """What was handed to an executor and not yet reported, so a stopped or failed input's
+    files can be removed: ``track`` wraps the tasks; :func:`run_tasks` settles it."""
+
+    def __init__(self, fmt: str) -> None:
+        from collections import deque
+
+        self.fmt = fmt
+        self.pending: deque = deque()  # (input index, targets, last task of its input)
+
+    def track(self, tasks: Iterable[Task]) -> Iterator[Task]:
+        previous = None
+        for task in tasks:
+            if previous is not None:
+                self.pending.append((previous.index, previous.targets,
+                                     previous.index != task.index))
+                yield previous
+            previous = task
+        if previous is not None:
+            self.pending.append((previous.index, previous.targets, True))
+            yield previous
+
+    def files(self, targets: Iterable[str]) -> list[str]:
+        from posecli.run.outputs import output_files
+
+        return [f for t in targets for f in output_files(t, self.fmt)]
+
+
 def run_tasks(results: Iterable[tuple[Task, tuple[int, int, str | None]]], report: Report, *,
-              keep_going: bool, progress=None) -> Report:
+              keep_going: bool, progress=None, ledger: Ledger | None = None) -> Report:
     """Gather task results in input order into ``report``; stop at the first failure unless
-    ``keep_going``."""
+    ``keep_going``. With a ``ledger``, an input that fails (or is cut short by a stop) leaves
+    none of the files it wrote in this run (files skipped as existing are never touched)."""
+    from posecli.io import remove_outputs
+
     last_index = -1
-    for task, (frames, files, error) in results:
+    current: list[str] = []  # files written so far by the input being reported
+    counted = [0, 0]  # and its frames and files in the report
+    failed = -1
+    stopped = False
+    for task, result in results:
+        frames, files, error = result[:3]
+        entry = ledger.pending.popleft() if ledger is not None and ledger.pending else None
         if task.index != last_index:
             report.inputs += 1
-            last_index = task.index
+            last_index, current, counted = task.index, [], [0, 0]
+        if ledger is not None and task.index == failed:
+            remove_outputs(ledger.files(task.targets) if error is None else [])
+            continue
+        if ledger is not None and error is None:
+            current.extend(ledger.files(task.targets))
         report.frames += frames
         report.files += files
+        counted = [counted[0] + frames, counted[1] + files]
         if progress is not None:
             progress(task, frames)
         if error is not None:
             report.failures.append((task.name, error))
+            if ledger is not None:  # none of a failed input's files stay
+                remove_outputs(current)
+                report.frames -= counted[0]
+                report.files -= counted[1]
+                failed, current, counted = task.index, [], [0, 0]
             if not keep_going:
+                stopped = True
                 break
+        elif entry is not None and entry[2]:
+            current, counted = [], [0, 0]  # the input is complete
+    if stopped and ledger is not None:
+        close = getattr(results, "close", None)
+        if close is not None:
+            close()  # the executor lets the tasks in flight finish writing
+        # Results come in input order, so every input after the failed one is cut short: its
+        # tasks handed out and not reported are all it wrote (inputs before it are finished
+        # work and stay).
+        remove_outputs(f for _, targets, _ in ledger.pending for f in ledger.files(targets))
+        ledger.pending.clear()
     return report
 
 
