@@ -70,33 +70,40 @@ def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
         yield start, out
 
 
+# Written coordinates stay within this many metres: float32 holds them with room for the
+# normals' cross products (edges squared), so no output carries inf or nan.
+COORDINATE_BOUND = 1e18
+
+
 def check_sequence(model: BodyModel, seq: Sequence, source: str) -> None:
-    """Refuse frames whose numbers do not fit the model's float type (1e39 is inf in float32),
-    before anything is posed or written."""
+    """Refuse frames whose numbers cannot make a finite output (1e39 is inf in float32, a
+    translation beyond :data:`COORDINATE_BOUND`), before anything is posed or written."""
     top = float(np.finfo(np.float32).max)  # what PLY, glTF and OBJ's digits hold
-    for key, values in (("transl", seq.transl), ("betas", seq.betas),
-                        ("pose", seq.rotations)):
+    for key, values, bound, unit in (("transl", seq.transl, COORDINATE_BOUND, " m"),
+                                     ("betas", seq.betas, top, ""),
+                                     ("pose", seq.rotations, top, "")):
         values = np.asarray(values, dtype=np.float64)
-        bad = ~np.isfinite(values) | (np.abs(values) > top)
+        with np.errstate(invalid="ignore"):
+            bad = ~np.isfinite(values) | (np.abs(values) > bound)
         if bad.any():
             at = np.unravel_index(int(np.argmax(bad)), values.shape)
             raise PosecliError(f"{source}: {key}: expected finite numbers within "
-                               f"+-{top:.4g} (outputs are float32), found {values[at]:g} at frame "
-                               f"{at[0]}")
+                               f"+-{bound:.4g}{unit}, found {values[at]:g} at frame {at[0]}")
 
 
 def _check_posed(source: str, start: int, vertices: np.ndarray, points: np.ndarray) -> None:
-    """Refuse posed numbers that are not finite in float32, before they are serialised."""
-    top = float(np.finfo(np.float32).max)
+    """Refuse posed coordinates that are not finite or beyond :data:`COORDINATE_BOUND`,
+    before they are serialised."""
     for what, values in (("vertices", vertices), ("joints", points)):
         with np.errstate(invalid="ignore"):
-            ok = np.isfinite(values) & (np.abs(values) <= top)
+            ok = np.isfinite(values) & (np.abs(values) <= COORDINATE_BOUND)
         finite = ok.reshape(values.shape[0], -1).all(axis=1)
         if not finite.all():
             k = int(np.argmin(finite))
             found = values[k][~ok[k]].flat[0]
-            raise PosecliError(f"{source}: frame {start + k}: expected finite posed {what}, "
-                               f"found {found} (transl, betas or pose too large)")
+            raise PosecliError(f"{source}: frame {start + k}: expected posed {what} within "
+                               f"+-{COORDINATE_BOUND:g} m, found {found:g} (transl, betas or "
+                               "pose too large)")
 
 
 def check_distinct(targets: list[str], source: str) -> None:
