@@ -182,7 +182,7 @@ def _prepare(path: str | Path, data: bytes) -> _Pending:
     try:
         _lock(fd)
         if st is not None:  # keep the mode of the file it replaces, as editors do
-            os.fchmod(fd, stat.S_IMODE(st.st_mode))
+            os.fchmod(fd, stat.S_IMODE(st.st_mode) & 0o777)
         _write_all(fd, data, text)
     except BaseException:
         _abort(pending)

@@ -20,7 +20,8 @@ __all__ = ["batch"]
 @click.argument("inputs", nargs=-1)
 @click.option("-o", "--output", required=True, metavar="TEMPLATE",
               help="Output template with {stem} (input file name without extension), {index} "
-              "(input number), {frame} and {ext} fields, e.g. 'out/{stem}_{frame:05d}.ply'.")
+              "(input number), {frame} and {ext} fields, e.g. 'out/{stem}_{frame:05d}.ply'. "
+              "Missing folders are created; two outputs on one file refuse the run.")
 @click.option("--from-list", "from_list", metavar="FILE",
               help="Read input paths from FILE, one per line ('-': standard input).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,

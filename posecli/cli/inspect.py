@@ -79,7 +79,8 @@ def _tree_lines(names, parents) -> list[str]:
 @_run
 def convert(source, target, compress) -> None:
     """Convert the model SOURCE (any readable model: native or smplx NPZ, SMPL-family pkl, a
-    built-in name) to posecli's native NPZ TARGET, losslessly.
+    built-in name) to posecli's native NPZ TARGET, losslessly. TARGET's missing folders are
+    created; a character device or FIFO is written to as it stands.
 
     \b
     Examples:

@@ -20,7 +20,8 @@ __all__ = ["pose"]
 @click.option("-o", "--output", required=True, metavar="FILE",
               help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
               "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
-              ".glb/.gltf for one animated file.")
+              ".glb/.gltf for one animated file. Missing folders are created; a device or "
+              "FIFO is written to, a link written through.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame).")
