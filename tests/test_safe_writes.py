@@ -308,10 +308,10 @@ def test_keep_going_input_failing_while_written(runner, tmp_path, specs, monkeyp
 
     check = outputs._check_posed
 
-    def failing(source, start, vertices, points):
+    def failing(source, start, vertices, points, *rest):
         if source.endswith("long.yaml") and len(vertices) in (44, 45):  # the second task
             raise outputs.PosecliError(f"{source}: frame {start}: disk on fire")
-        check(source, start, vertices, points)
+        check(source, start, vertices, points, *rest)
 
     monkeypatch.setattr(outputs, "_check_posed", failing)
     out = tmp_path / "out"
@@ -334,10 +334,10 @@ def test_first_failure_while_written_stops_and_cleans(runner, tmp_path, specs, m
 
     check = outputs._check_posed
 
-    def failing(source, start, vertices, points):
+    def failing(source, start, vertices, points, *rest):
         if source.endswith("long.yaml") and len(vertices) in (44, 45):  # the second task
             raise outputs.PosecliError(f"{source}: frame {start}: disk on fire")
-        check(source, start, vertices, points)
+        check(source, start, vertices, points, *rest)
 
     monkeypatch.setattr(outputs, "_check_posed", failing)
     result = runner.invoke(cli, ["batch", "tiny", specs["wave"], specs["long"], specs["sit"],
@@ -376,8 +376,9 @@ def test_posed_overflow_refused(runner, tmp_path, args):
     spec = tmp_path / "big.yaml"
     spec.write_text("betas: [3.0e+38, 3.0e+38, 3.0e+38, 3.0e+38]\n")
     args = [str(tmp_path / a) if a.startswith("x.") else a for a in args]
-    run_refused(runner, tmp_path, ["pose", "tiny", str(spec), *args],
-                "expected posed vertices within +-1e+18 m")
+    result = run_refused(runner, tmp_path, ["pose", "tiny", str(spec), *args],
+                         "within +-1e+18 m, found")
+    assert result.stderr.startswith(f"posecli: error: {spec}: ")
 
 
 def test_large_finite_numbers_written_finite(runner, tmp_path):

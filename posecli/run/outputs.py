@@ -91,9 +91,10 @@ def check_sequence(model: BodyModel, seq: Sequence, source: str) -> None:
                                f"+-{bound:.4g}{unit}, found {values[at]:g} at frame {at[0]}")
 
 
-def _check_posed(source: str, start: int, vertices: np.ndarray, points: np.ndarray) -> None:
+def _check_posed(source: str, start: int, vertices: np.ndarray, points: np.ndarray,
+                 targets: list[str] | None = None) -> None:
     """Refuse posed coordinates that are not finite or beyond :data:`COORDINATE_BOUND`,
-    before they are serialised."""
+    before they are serialised (``targets``: the chunk's outputs, named in the message)."""
     for what, values in (("vertices", vertices), ("joints", points)):
         with np.errstate(invalid="ignore"):
             ok = np.isfinite(values) & (np.abs(values) <= COORDINATE_BOUND)
@@ -101,7 +102,9 @@ def _check_posed(source: str, start: int, vertices: np.ndarray, points: np.ndarr
         if not finite.all():
             k = int(np.argmin(finite))
             found = values[k][~ok[k]].flat[0]
-            raise PosecliError(f"{source}: frame {start + k}: expected posed {what} within "
+            where = (f"frame {start + k}" if not targets or targets[k] == "-"
+                     else f"output {targets[k]}")
+            raise PosecliError(f"{source}: {where}: expected posed {what} within "
                                f"+-{COORDINATE_BOUND:g} m, found {found:g} (transl, betas or "
                                "pose too large)")
 
@@ -193,7 +196,8 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
 
                 vertices = up_axis_convert(vertices, plan.up)
                 points = up_axis_convert(points, plan.up)
-            _check_posed(source, start, vertices, points)
+            chunk = targets[start:start + vertices.shape[0]]
+            _check_posed(source, start, vertices, points, chunk)
             for k in range(vertices.shape[0]):
                 target = targets[start + k]
                 name = "-" if target == "-" else Path(target).name
