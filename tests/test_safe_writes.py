@@ -158,10 +158,9 @@ def test_full_device_is_one_line(runner, tmp_path, specs, writer):
     name, argv_of = _writers(specs, tmp_path)[writer]
     node = tmp_path / name
     os.mknod(node, stat.S_IFCHR | 0o666, os.makedev(1, 7))  # like /dev/full
-    if writer in ("joints", "save-spec", "json-report"):
-        result = runner.invoke(cli, argv_of(str(node)))  # the mesh before it is written
-        refused(result, "No space left on device")
-    else:
+    if writer == "json-report":  # written at the end: the batch's finished files stay
+        refused(runner.invoke(cli, argv_of(str(node))), "No space left on device")
+    else:  # with --joints and --save-spec the mesh written before is removed again
         run_refused(runner, tmp_path, argv_of(str(node)), "No space left on device")
     assert stat.S_ISCHR(os.lstat(node).st_mode)
 

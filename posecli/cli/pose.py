@@ -91,19 +91,17 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, keypoints=keypoints)
+    extra = {save_spec: _spec_bytes(read.doc)} if save_spec else None
     write_sequence(body, read.seq, plan, joints_file=joints_file,
-                   source="<stdin>" if spec == "-" else spec)
-    if save_spec:
-        _save_spec(save_spec, read.doc)
+                   source="<stdin>" if spec == "-" else spec, extra=extra)
 
 
-def _save_spec(path: str, doc: dict) -> None:
+def _spec_bytes(doc: dict) -> bytes:
+    """The --save-spec file: the solved document as a plain pose spec."""
     import yaml
 
-    from posecli.io import atomic_write
-
     text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
-    atomic_write(path, ("# solved by posecli; reproduces the pose exactly\n" + text).encode())
+    return ("# solved by posecli; reproduces the pose exactly\n" + text).encode()
 
 
 def _check_points_file(path: str) -> None:

@@ -132,38 +132,41 @@ def output_files(target: str, fmt: str) -> list[str]:
 
 
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
-                   joints_file: str | None = None, source: str | None = None) -> list[str]:
-    """Pose every frame and write the outputs the plan asks for; returns the files written.
-    Everything that can be checked (numbers, frame names, joints names, output kinds) is
-    checked before the first file is written; a failure later removes what this call wrote."""
-    from posecli.io import check_output
+                   joints_file: str | None = None, source: str | None = None,
+                   extra: dict[str, bytes] | None = None) -> list[str]:
+    """Pose every frame and write the outputs the plan asks for (and the ``extra`` files,
+    ``{path: bytes}``, first); returns the mesh files written. Everything that can be checked
+    (numbers, frame names, joints names, output kinds) is checked before the first file is
+    written; a failure later removes what this call wrote."""
+    from posecli.io import atomic_write, check_output, remove_outputs
 
     source = source or plan.template
     check_sequence(model, seq, source)
-    if plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned):
-        for name in output_files(plan.template, plan.fmt):
-            check_output(name)
-        return _write_rig(model, seq, plan, source)
-    if seq.num_frames > 1 and not plan.per_frame:
+    rig = plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned)
+    if seq.num_frames > 1 and not plan.per_frame and not rig:
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
     targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
                else [plan.template])
-    joints = _joints_targets(joints_file, seq.num_frames) if joints_file else []
+    joints = _joints_targets(joints_file, seq.num_frames) if joints_file and not rig else []
     check_distinct(targets, source)
     check_distinct(joints, source)
-    for name in [f for t in targets for f in output_files(t, plan.fmt)] + joints:
+    extra = extra or {}
+    for name in [f for t in targets for f in output_files(t, plan.fmt)] + joints + [*extra]:
         check_output(name)
     written: list[str] = []
     try:
+        for path, data in extra.items():
+            atomic_write(path, data)
+            written.append(path)
+        if rig:
+            return _write_rig(model, seq, plan, source)
         names, points = write_frames(model, seq, targets, plan, source=source,
                                      written=written)
         if joints:
             _write_joints(names, points, joints, written)
     except BaseException:
-        from posecli.io import remove_outputs
-
         remove_outputs(written)
         raise
     return [t for t in targets if t != "-"]
