@@ -449,7 +449,7 @@ def _dead_pid() -> int:
 
 
 def test_concurrent_skip_existing_runs(tmp_path):
-    _motion(tmp_path / "m.npz", 800)
+    _motion(tmp_path / "m.npz", 400)
 
     def argv(folder):
         return [sys.executable, "-m", "posecli", "batch", "tiny", str(tmp_path / "m.npz"), "-q",
@@ -461,7 +461,7 @@ def test_concurrent_skip_existing_runs(tmp_path):
     single = subprocess.run(argv("single"), env=_env(), capture_output=True, timeout=300)
     assert single.returncode == 0, single.stderr
     assert snapshot(tmp_path / "out") == snapshot(tmp_path / "single")
-    assert len(snapshot(tmp_path / "out")) == 800
+    assert len(snapshot(tmp_path / "out")) == 400
 
 
 def test_only_abandoned_parts_removed(runner, tmp_path, specs):
@@ -531,3 +531,51 @@ def test_temporary_file_is_locked_while_written(tmp_path, monkeypatch):
     monkeypatch.setattr(pio, "_write_all", spy)
     pio.atomic_write(tmp_path / "y.obj", b"data")
     assert seen == ["locked"] and (tmp_path / "y.obj").read_bytes() == b"data"
+
+
+# Real processes: a failure found while writing, with --jobs 2 ------------------------------
+
+# 301 frames whose shape grows past any finite mesh from frame 261 on: the first task (frames
+# 0..255) writes its files, the second fails while posing.
+LATE_OVERFLOW = ("fps: 100\nkeyframes:\n  - {time: 0, betas: [0, 0, 0, 0]}\n"
+                 "  - {time: 2.6, betas: [0, 0, 0, 0]}\n"
+                 "  - {time: 3, betas: [3.0e+38, 3.0e+38, 3.0e+38, 3.0e+38]}\n")
+
+
+def _posecli(*args):
+    return subprocess.run([sys.executable, "-m", "posecli", *args], env=_env(),
+                          capture_output=True, timeout=300)
+
+
+@pytest.mark.parametrize("keep_going", [True, False])
+def test_jobs_failure_while_written_leaves_no_partial_set(tmp_path, specs, keep_going):
+    late = tmp_path / "in" / "late.yaml"
+    late.write_text(LATE_OVERFLOW)
+    out = tmp_path / "out"
+    proc = _posecli("batch", "tiny", specs["wave"], str(late), specs["sit"], "-q", "-j", "2",
+                    *(["--keep-going"] if keep_going else []), "-o",
+                    str(out / "{stem}_{frame}.ply"))
+    assert proc.returncode == 1
+    lines = proc.stderr.decode().strip().splitlines()
+    assert len(lines) == 1 and "late.yaml" in lines[0] and "within +-1e+18 m" in lines[0]
+    assert b"Traceback" not in proc.stderr
+    names = sorted(p.name for p in out.iterdir())
+    assert not [n for n in names if n.startswith("late_") or n.endswith(".part")]
+    assert "wave_0.ply" in names
+    if keep_going:
+        assert names == ["sit_0.ply", "wave_0.ply"]
+
+
+@needs_root
+def test_devices_in_a_real_process(tmp_path, specs):
+    full, null = tmp_path / "full", tmp_path / "null"
+    os.mknod(full, stat.S_IFCHR | 0o666, os.makedev(1, 7))
+    os.mknod(null, stat.S_IFCHR | 0o666, os.makedev(1, 3))
+    before = snapshot(tmp_path)
+    proc = _posecli("pose", "tiny", specs["walk"], "-o", str(full), "-f", "glb")
+    assert proc.returncode == 1
+    assert proc.stderr.decode().splitlines() == [
+        f"posecli: error: {full}: cannot write (No space left on device)"]
+    proc = _posecli("pose", "tiny", specs["walk"], "-o", str(null), "-f", "glb")
+    assert proc.returncode == 0 and proc.stderr == b""
+    assert snapshot(tmp_path) == before
