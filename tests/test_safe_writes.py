@@ -449,19 +449,30 @@ def _dead_pid() -> int:
 
 
 def test_concurrent_skip_existing_runs(tmp_path):
-    _motion(tmp_path / "m.npz", 400)
+    """The second run starts while the first is writing (its temporary files are there to be
+    seen): both finish, and the folder is what one run writes."""
+    import time
+
+    frames = 1000
+    _motion(tmp_path / "m.npz", frames)
 
     def argv(folder):
         return [sys.executable, "-m", "posecli", "batch", "tiny", str(tmp_path / "m.npz"), "-q",
                 "--skip-existing", "-o", str(tmp_path / folder / "f_{frame:05d}.ply")]
 
-    runs = [subprocess.Popen(argv("out"), env=_env(), stderr=subprocess.PIPE) for _ in range(2)]
-    errors = [proc.communicate(timeout=300)[1] for proc in runs]
-    assert [proc.returncode for proc in runs] == [0, 0], errors
+    out = tmp_path / "out"
+    first = subprocess.Popen(argv("out"), env=_env(), stderr=subprocess.PIPE)
+    deadline = time.monotonic() + 120
+    while first.poll() is None and time.monotonic() < deadline and (
+            not out.is_dir() or len(os.listdir(out)) < 20):
+        time.sleep(0.01)
+    second = subprocess.Popen(argv("out"), env=_env(), stderr=subprocess.PIPE)
+    errors = [proc.communicate(timeout=300)[1] for proc in (first, second)]
+    assert [first.returncode, second.returncode] == [0, 0], errors
     single = subprocess.run(argv("single"), env=_env(), capture_output=True, timeout=300)
     assert single.returncode == 0, single.stderr
-    assert snapshot(tmp_path / "out") == snapshot(tmp_path / "single")
-    assert len(snapshot(tmp_path / "out")) == 400
+    assert snapshot(out) == snapshot(tmp_path / "single")
+    assert len(snapshot(out)) == frames
 
 
 def test_only_abandoned_parts_removed(runner, tmp_path, specs):
