@@ -118,7 +118,7 @@ def test_float64_option(runner, tmp_path, wave):
 
 def test_info_models_version_help(runner):
     result = ok(runner.invoke(cli, ["info", "tiny"]))
-    assert "vertices: 1200" in result.output and "joint tree:" in result.output
+    assert "vertices: 2957" in result.output and "joint tree:" in result.output
     facts = json.loads(ok(runner.invoke(cli, ["info", "tiny", "--json"])).output)
     assert facts["joints"] == 24 and facts["joint_names"][0] == "pelvis"
     lines = ok(runner.invoke(cli, ["models"])).output.splitlines()

@@ -1,5 +1,5 @@
 """Models generated in code: random models of any size (tests, benchmarks) and ``tiny``, a small
-stick-figure humanoid with SMPL's 24 joint names that ships with posecli as the fast test body.
+closed humanoid surface with SMPL's 24 joint names that ships with posecli as the fast test body.
 
 Both return arrays in the native layout (see :mod:`posecli.readers.native`).
 """
@@ -16,124 +16,189 @@ __all__ = [ "humanoid_arrays", "random_model_arrays", "random_pose",
 ]
 
 
-# Rest joint positions of the tiny humanoid (metres, +Y up, facing +Z, feet on y = 0), close to
-# SMPL's neutral body so that specs written for SMPL look similar on it.
+# Rest joint positions of the tiny humanoid (metres, +Y up, facing +Z, its left is +X, soles on
+# y = 0, arms out in a T), close to SMPL's neutral body so that specs written for SMPL fit it.
 _TINY_JOINTS = np.array([
     [0.00, 0.93, 0.00], [0.08, 0.85, 0.00], [-0.08, 0.85, 0.00], [0.00, 1.04, -0.01],
-    [0.10, 0.48, 0.01], [-0.10, 0.48, 0.01], [0.00, 1.17, 0.00], [0.10, 0.08, -0.03],
-    [-0.10, 0.08, -0.03], [0.00, 1.23, 0.01], [0.11, 0.02, 0.09], [-0.11, 0.02, 0.09],
+    [0.10, 0.48, 0.01], [-0.10, 0.48, 0.01], [0.00, 1.17, 0.00], [0.10, 0.09, -0.03],
+    [-0.10, 0.09, -0.03], [0.00, 1.23, 0.01], [0.11, 0.03, 0.09], [-0.11, 0.03, 0.09],
     [0.00, 1.45, -0.01], [0.07, 1.37, 0.00], [-0.07, 1.37, 0.00], [0.00, 1.54, 0.03],
     [0.17, 1.40, -0.01], [-0.17, 1.40, -0.01], [0.43, 1.39, -0.03], [-0.43, 1.39, -0.03],
     [0.68, 1.39, -0.02], [-0.68, 1.39, -0.02], [0.76, 1.39, -0.02], [-0.76, 1.39, -0.02],
 ])
-_TINY_RADII = np.array([0.11, 0.075, 0.075, 0.11, 0.05, 0.05, 0.12, 0.04, 0.04, 0.12, 0.03,
-                        0.03, 0.05, 0.05, 0.05, 0.10, 0.045, 0.045, 0.035, 0.035, 0.03, 0.03,
-                        0.02, 0.02])
-# Each joint's segment runs to the joint named here, or by the offset given (end of a chain).
-_SEGMENT_END = {0: 3, 1: 4, 2: 5, 3: 6, 4: 7, 5: 8, 6: 9, 7: 10, 8: 11, 9: 12, 12: 15, 13: 16,
-                14: 17, 16: 18, 17: 19, 18: 20, 19: 21, 20: 22, 21: 23}
-_SEGMENT_TIP = {10: [0.0, 0.0, 0.07], 11: [0.0, 0.0, 0.07], 15: [0.0, 0.2, 0.0],
-                22: [0.08, 0.0, 0.0], 23: [-0.08, 0.0, 0.0]}
+# The body as round cones (start, end, start radius, end radius) owned by a joint, for the left
+# side and the middle; the right side is the mirror image (x -> -x, the joint's mirror).
+_LEFT_PARTS = [
+    (0, (-0.07, 0.90, 0.0), (0.07, 0.90, 0.0), 0.105, 0.105),     # pelvis: hips, buttocks
+    (0, (0.0, 0.90, 0.0), (0.0, 1.00, -0.005), 0.10, 0.10),
+    (1, (0.085, 0.85, 0.0), (0.10, 0.48, 0.01), 0.075, 0.052),    # thigh
+    (4, (0.10, 0.48, 0.01), (0.10, 0.09, -0.03), 0.05, 0.037),    # shin
+    (7, (0.10, 0.045, -0.05), (0.11, 0.036, 0.09), 0.045, 0.036),  # heel to ball of the foot
+    (10, (0.11, 0.036, 0.09), (0.115, 0.032, 0.15), 0.036, 0.032),  # toes
+    (3, (-0.05, 1.05, -0.005), (0.05, 1.05, -0.005), 0.10, 0.10),  # waist
+    (3, (0.0, 1.00, -0.005), (0.0, 1.14, 0.0), 0.10, 0.10),
+    (6, (0.0, 1.14, 0.0), (0.0, 1.24, 0.005), 0.105, 0.105),      # ribs
+    (9, (-0.08, 1.30, 0.0), (0.08, 1.30, 0.0), 0.105, 0.105),     # chest
+    (12, (0.0, 1.40, -0.01), (0.0, 1.54, 0.01), 0.048, 0.045),    # neck
+    (15, (0.0, 1.61, 0.02), (0.0, 1.68, 0.01), 0.09, 0.088),      # head
+    (13, (0.04, 1.37, -0.01), (0.17, 1.40, -0.01), 0.06, 0.05),   # shoulder
+    (16, (0.17, 1.40, -0.01), (0.43, 1.39, -0.03), 0.046, 0.037),  # upper arm
+    (18, (0.43, 1.39, -0.03), (0.68, 1.39, -0.02), 0.036, 0.031),  # forearm
+    (20, (0.68, 1.39, -0.02), (0.76, 1.39, -0.02), 0.033, 0.032),  # palm
+    (22, (0.76, 1.39, -0.02), (0.84, 1.39, -0.02), 0.032, 0.027),  # fingers
+]
+_BLEND = 0.012     # metres: smoothness of the union of the parts (log-sum-exp smooth minimum)
+_SPACING = 0.028   # metres: the meshing grid
 
 
-def _segment(j: int) -> tuple[np.ndarray, float]:
-    """End point and end radius of joint j's segment."""
-    if j in _SEGMENT_END:
-        return _TINY_JOINTS[_SEGMENT_END[j]], _TINY_RADII[_SEGMENT_END[j]]
-    return _TINY_JOINTS[j] + np.asarray(_SEGMENT_TIP[j]), 0.8 * _TINY_RADII[j]
+def _mirror_joint(j: int) -> int:
+    name = SMPL_JOINT_NAMES[j]
+    if name.startswith("left_"):
+        return SMPL_JOINT_NAMES.index("right_" + name[5:])
+    return j
 
 
-def _tube(start, end, r0, r1, rings, sides):
-    """Closed tube from start to end: side vertices ring by ring, then the two cap centres.
-
-    -> vertices (rings * sides + 2, 3), faces (F, 3) local indices, the unit axis, and each
-    vertex's position along the axis in [0, 1]
-    """
-    axis = end - start
-    d = axis / np.linalg.norm(axis)
-    helper = np.array([1.0, 0, 0]) if abs(d[0]) < 0.9 else np.array([0, 0, 1.0])
-    u = np.cross(d, helper)
-    u /= np.linalg.norm(u)
-    w = np.cross(d, u)
-    s = np.linspace(0, 1, rings)
-    phi = np.linspace(0, 2 * np.pi, sides, endpoint=False)
-    ring = np.cos(phi)[:, None] * u + np.sin(phi)[:, None] * w  # (sides, 3)
-    radius = r0 + (r1 - r0) * s
-    side = (start + s[:, None, None] * axis + radius[:, None, None] * ring).reshape(-1, 3)
-    grid = np.arange(rings * sides).reshape(rings, sides)
-    a, b = grid[:-1], grid[1:]
-    an, bn = np.roll(a, -1, axis=1), np.roll(b, -1, axis=1)
-    quads = np.stack([a, an, bn, b], axis=-1).reshape(-1, 4)
-    c0, c1 = rings * sides, rings * sides + 1
-    faces = np.concatenate([
-        quads[:, [0, 2, 1]], quads[:, [0, 3, 2]],
-        np.stack([np.full(sides, c0), grid[0], np.roll(grid[0], -1)], axis=-1),
-        np.stack([np.full(sides, c1), np.roll(grid[-1], -1), grid[-1]], axis=-1),
-    ])
-    verts = np.concatenate([side, [start, end]])
-    along = np.concatenate([np.repeat(s, sides), [0.0, 1.0]])
-    return verts, faces, d, along
+def _parts() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """All round cones: owner joint (N,), start (N, 3), end (N, 3), radii (N,), (N,)."""
+    rows = []
+    for j, a, b, ra, rb in _LEFT_PARTS:
+        rows.append((j, a, b, ra, rb))
+        if _mirror_joint(j) != j:
+            flip = np.array([-1.0, 1.0, 1.0])
+            rows.append((_mirror_joint(j), np.multiply(a, flip), np.multiply(b, flip), ra, rb))
+    owner, a, b, ra, rb = zip(*rows, strict=True)
+    return (np.array(owner), np.array(a, dtype=np.float64), np.array(b, dtype=np.float64),
+            np.array(ra), np.array(rb))
 
 
-def humanoid_arrays(rings: int = 6, sides: int = 8) -> dict[str, np.ndarray]:
-    """The ``tiny`` built-in body: one closed tube per bone, two-joint weights blended over the
-    bone's first third, a regressor averaging each joint's first ring, four named shape
-    parameters and pose correctives that bulge the skin where a joint bends."""
+def _cone_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, ra: float, rb: float
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Distance from points p (..., 3) to the axis of a round cone, and the cone's radius at
+    the nearest axis point (a field close to the signed distance, exact for a capsule)."""
+    ab = b - a
+    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
+    axis = np.linalg.norm(p - a - t[..., None] * ab, axis=-1)
+    return axis, ra + t * (rb - ra)
+
+
+def _tiny_surface() -> tuple[np.ndarray, np.ndarray]:
+    """The smooth union of the parts, meshed: vertices (V, 3), faces (F, 3)."""
+    from posecli.kernels.isosurface import marching_cubes
+
+    _, a, b, ra, rb = _parts()
+    reach = np.maximum(ra, rb)[:, None] + 4 * _BLEND
+    lo = np.minimum(a, b) - reach
+    hi = np.maximum(a, b) + reach
+    origin = lo.min(axis=0) - _SPACING
+    shape = np.ceil((hi.max(axis=0) + _SPACING - origin) / _SPACING).astype(int) + 1
+    axes = [origin[i] + _SPACING * np.arange(shape[i]) for i in range(3)]
+    total = np.zeros(tuple(shape))  # sum over the parts of exp(-distance / blend)
+    for k in range(len(a)):  # each part on the grid points of its bounding box
+        i0 = np.searchsorted(axes[0], lo[k, 0]), np.searchsorted(axes[0], hi[k, 0])
+        j0 = np.searchsorted(axes[1], lo[k, 1]), np.searchsorted(axes[1], hi[k, 1])
+        k0 = np.searchsorted(axes[2], lo[k, 2]), np.searchsorted(axes[2], hi[k, 2])
+        grid = np.stack(np.meshgrid(axes[0][slice(*i0)], axes[1][slice(*j0)],
+                                    axes[2][slice(*k0)], indexing="ij"), axis=-1)
+        dist, radius = _cone_distance(grid, a[k], b[k], ra[k], rb[k])
+        total[slice(*i0), slice(*j0), slice(*k0)] += np.exp(-(dist - radius) / _BLEND)
+    field = -_BLEND * np.log(np.maximum(total, 1e-30))
+    vertices, faces = marching_cubes(field, origin, np.full(3, _SPACING))
+    return vertices, faces.astype(np.int32)
+
+
+def _tiny_weights(vertices: np.ndarray, n_joints: int, power: float = 6.0,
+                  keep: int = 4) -> np.ndarray:
+    """Skinning weights from each vertex's distance to each joint's parts, in units of the
+    part's radius there: w ~ q^-power over the ``keep`` nearest joints, rows summing to 1."""
+    owner, a, b, ra, rb = _parts()
+    q = np.full((len(vertices), n_joints), np.inf)
+    for k in range(len(a)):
+        dist, radius = _cone_distance(vertices, a[k], b[k], ra[k], rb[k])
+        q[:, owner[k]] = np.minimum(q[:, owner[k]], np.maximum(dist / radius, 0.2))
+    w = q ** -power
+    cut = np.sort(w, axis=1)[:, -keep][:, None]
+    w = np.where(w >= cut, w, 0.0)
+    w /= w.sum(axis=1, keepdims=True)
+    w = np.where(w < 1e-3, 0.0, w)
+    return w / w.sum(axis=1, keepdims=True)
+
+
+def _tiny_regressor(vertices: np.ndarray, joints: np.ndarray, parents: np.ndarray
+                    ) -> np.ndarray:
+    """(J, V) non-negative rows summing to 1: each joint from the ring of vertices around it
+    (a slab across its bone, near the joint), nudged to reproduce the joint closely."""
+    owner, a, b, ra, rb = _parts()
+    regressor = np.zeros((len(joints), len(vertices)))
+    for j, p in enumerate(joints):
+        mine = np.flatnonzero(owner == j)
+        d = b[mine[0]] - a[mine[0]]
+        if j in (0, 3, 9) or np.abs(d[0]) > np.abs(d[1]) and j in (13, 14):
+            d = np.array([0.0, 1.0, 0.0])  # trunk joints: a horizontal slice
+        d /= np.linalg.norm(d)
+        rel = vertices - p
+        along = rel @ d
+        across = np.linalg.norm(rel - along[:, None] * d, axis=1)
+        radius = max(ra[mine[0]], 0.04)
+        ring = np.flatnonzero((np.abs(along) < 0.6 * _SPACING + 0.01) & (across < 2.0 * radius))
+        w = np.full(len(ring), 1.0 / len(ring))
+        for _ in range(3):  # the smallest change that puts the mean on the joint, kept >= 0
+            A = np.vstack([vertices[ring].T, np.ones(len(ring))])
+            w = w + A.T @ np.linalg.solve(A @ A.T + 1e-12 * np.eye(4),
+                                          np.append(p, 1.0) - A @ w)
+            w = np.maximum(w, 0.0)
+            w /= w.sum()
+        regressor[j, ring] = w
+    return regressor
+
+
+def humanoid_arrays() -> dict[str, np.ndarray]:
+    """The ``tiny`` built-in body: one closed, outward-wound surface (a smooth union of round
+    cones along the bones, meshed by marching cubes), soles on y = 0; weights from the distance
+    to each bone's parts, a regressor from the ring of vertices around each joint, four named
+    shape parameters and pose correctives that bulge the skin where a joint bends."""
+    from posecli.kernels.geometry import vertex_normals
+
     parents = np.array(SMPL_PARENTS)
     n_joints = len(parents)
-    verts, faces, weights, bone, axes, first_ring = [], [], [], [], [], {}
-    count = 0
-    for j in range(n_joints):
-        end, r1 = _segment(j)
-        v, f, d, along = _tube(_TINY_JOINTS[j], end, _TINY_RADII[j], r1, rings, sides)
-        first_ring[j] = count + np.arange(sides)
-        w = np.zeros((len(v), n_joints))
-        p = parents[j]
-        if p < 0:
-            w[:, j] = 1.0
-        else:  # half parent at the joint, all own from a third of the way along
-            w[:, j] = 0.5 + 0.5 * np.clip(along / 0.35, 0, 1)
-            w[:, p] = 1 - w[:, j]
-        verts.append(v)
-        faces.append(f + count)
-        weights.append(w)
-        bone.append(np.full(len(v), j))
-        axes.append(np.broadcast_to(d, v.shape))
-        count += len(v)
-    v_template = np.concatenate(verts)
-    f = np.concatenate(faces).astype(np.int32)
-    w = np.concatenate(weights)
-    bone = np.concatenate(bone)
-    axis = np.concatenate(axes)
+    v_template, f = _tiny_surface()
+    floor = v_template[:, 1].min()
+    v_template[:, 1] -= floor
+    joints = _TINY_JOINTS.copy()
+    w = _tiny_weights(v_template + [0.0, floor, 0.0], n_joints)
+    regressor = _tiny_regressor(v_template, joints, parents)
     n_verts = len(v_template)
+    normal = vertex_normals(v_template, f)
 
-    # Rings are centred on their joints, so the regressor reproduces _TINY_JOINTS exactly.
-    regressor = np.zeros((n_joints, n_verts))
-    for j in range(n_joints):
-        regressor[j, first_ring[j]] = 1.0 / sides
-
-    # Shape space: height (+10 cm at the head per unit), girth (+20 % radius per unit), arm span
-    # (+10 % of the arm's length per unit), leg length (+5 cm at the hips per unit).
-    radial = v_template - _TINY_JOINTS[bone]
-    radial -= np.sum(radial * axis, axis=1, keepdims=True) * axis
+    # Shape space: height (+10 cm at the head per unit, soles fixed), girth (+20 % of the
+    # distance from the bones per unit, soles fixed), arm span (+10 % of the arm's length per
+    # unit), leg length (+5 cm at the hips per unit).
+    owner, a, b, _, _ = _parts()
+    radial = np.zeros_like(v_template)
+    for k in range(len(a)):  # weighted over the joints: smooth across them
+        ab = b[k] - a[k]
+        rel = v_template + [0.0, floor, 0.0] - a[k]
+        t = np.clip((rel @ ab) / (ab @ ab), 0.0, 1.0)
+        share = w[:, owner[k]] / np.count_nonzero(owner == owner[k])
+        radial += share[:, None] * (rel - t[:, None] * ab)
+    radial[:, 1] *= np.clip(v_template[:, 1] / 0.1, 0.0, 1.0)
     height = np.zeros_like(v_template)
-    height[:, 1] = v_template[:, 1] / _TINY_JOINTS[15, 1] * 0.10
-    arm = np.isin(bone, [16, 17, 18, 19, 20, 21, 22, 23])
+    height[:, 1] = v_template[:, 1] / joints[15, 1] * 0.10
+    arm = w[:, [16, 17, 18, 19, 20, 21, 22, 23]].sum(axis=1) + 0.5 * w[:, [13, 14]].sum(axis=1)
     arm_span = np.zeros_like(v_template)
-    arm_span[arm, 0] = np.sign(v_template[arm, 0]) * (np.abs(v_template[arm, 0]) - 0.17) * 0.1
-    hip = _TINY_JOINTS[0, 1]
+    arm_span[:, 0] = np.sign(v_template[:, 0]) * np.maximum(np.abs(v_template[:, 0]) - 0.17,
+                                                            0.0) * 0.1 * arm
+    hip = joints[0, 1]
     leg = np.zeros_like(v_template)
     leg[:, 1] = np.minimum(v_template[:, 1], hip) / hip * 0.05
     shapedirs = np.stack([height, 0.2 * radial, arm_span, leg], axis=-1)
 
     # Pose correctives: bending joint j by angle t gives trace(R_j - I) = 2 (cos t - 1) < 0; push
-    # the skin of the blend region outward by up to 1 cm per unit of it, a crude volume keeper.
+    # the skin shared by the joint and its parent outward, 1 cm at a right angle.
     posedirs = np.zeros((n_verts, 3, 9 * (n_joints - 1)))
-    normal = radial / np.maximum(np.linalg.norm(radial, axis=1, keepdims=True), 1e-9)
     for j in range(1, n_joints):
-        region = 4 * w[:, j] * (1 - w[:, j]) * (bone == j)
+        region = 4 * w[:, j] * w[:, parents[j]]
         for diag in (0, 4, 8):
-            posedirs[:, :, 9 * (j - 1) + diag] = -0.01 * region[:, None] * normal
+            posedirs[:, :, 9 * (j - 1) + diag] = -0.005 * region[:, None] * normal
 
     meta = {"description": "tiny synthetic humanoid with SMPL's 24 joint names, made in code",
             "units": "m", "up_axis": "y"}
