@@ -1,7 +1,7 @@
 # Every way a pose spec can write a rotation, on SMPL joint names. Each is relative to the
 # joint's parent, right-handed, acting on column vectors.
 betas: [0.5, -1.0]          # shape coefficients; fewer than the model has are zero-padded
-transl: [0.0, 0.0, 0.0]     # metres, added last
+transl: [0.0, 0.01, 0.0]    # metres, added last (here: the bent knee's foot on y = 0)
 degrees: false              # default unit of this file's angles (per rotation: `degrees: true`)
 pose:
   pelvis: [0.0, 0.3, 0.0]                                  # bare list: axis-angle, radians

@@ -1,6 +1,6 @@
 # Sitting on a chair, for models with SMPL's joint names. Thighs forward, shins down.
 degrees: true
-transl: [0.0, -0.45, 0.0]   # metres: lower the body onto the seat
+transl: [0.0, -0.383, 0.0]  # metres: lower the body onto the seat, soles on the floor (y = 0)
 pose:
   left_hip: [-90, 0, 5]     # about -X lifts the thigh forward (+Z)
   right_hip: [-90, 0, -5]

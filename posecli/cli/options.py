@@ -35,7 +35,7 @@ mesh_options = option_group(
     click.option("-f", "--format", "fmt", type=click.Choice(_formats(), case_sensitive=False),
                  help="Output format (default: from the output's extension; needed with "
                  "-o - and with {ext})."),
-    click.option("--ascii", is_flag=True, help="Write PLY as ASCII instead of binary."),
+    click.option("--ascii", is_flag=True, help="Write PLY and STL as ASCII instead of binary."),
     click.option("--normals", is_flag=True, help="Write vertex normals in OBJ and PLY "
                  "(glTF always has them)."),
     click.option("--skinned", is_flag=True, help="Write single poses as skinned glTF rigs "

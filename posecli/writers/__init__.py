@@ -13,28 +13,46 @@ from posecli.writers.gltf import MULTI_FILE as _GLTF_MULTI
 from posecli.writers.mesh import Mesh
 from posecli.writers.obj import EXPORTERS as _OBJ
 from posecli.writers.ply import EXPORTERS as _PLY
+from posecli.writers.trimesh_formats import EXPORTERS as _TRIMESH
 
 # format name -> exporter returning the bytes of one file
-EXPORTERS = {**_OBJ, **_PLY, **_GLTF}
+EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_TRIMESH}
 # format name -> exporter returning {file name: bytes}, main file first
 MULTI_FILE: dict = {**_GLTF_MULTI}
 FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE}))
+# formats written by an optional dependency: checked before any work is done
+NEEDS_TRIMESH = frozenset(_TRIMESH)
 
-__all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "Mesh"]
+__all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "NEEDS_TRIMESH", "Mesh", "format_of", "serialize"]
 
 
 def format_of(path: str, explicit: str | None = None) -> str:
-    """The format named by ``explicit`` or by the extension of ``path``."""
+    """The format named by ``explicit`` or by the extension of ``path``; an explicit format that
+    contradicts a known format extension is an error (``-`` and names without a known format
+    extension take any format)."""
     from posecli.errors import PosecliError
 
+    name = path.rsplit("/", 1)[-1]
+    suffix = name.rsplit(".", 1)[-1].lower() if "." in name else ""
     if explicit:
-        return explicit.lower()
-    suffix = path.rsplit(".", 1)[-1].lower() if "." in path.rsplit("/", 1)[-1] else ""
+        explicit = explicit.lower()
+        if suffix in FORMATS and suffix != explicit:
+            raise PosecliError(f"{path}: expected an extension matching --format {explicit} "
+                               f"('.{explicit}'), found '.{suffix}'")
+        return _available(explicit, path)
     if suffix not in FORMATS:
         found = f"'.{suffix}'" if suffix else "no extension"
         raise PosecliError(f"{path}: unknown output format: expected an extension among "
                            f"{', '.join('.' + f for f in FORMATS)}, found {found}")
-    return suffix
+    return _available(suffix, path)
+
+
+def _available(fmt: str, path: str) -> str:
+    if fmt in NEEDS_TRIMESH:
+        from posecli.writers.trimesh_formats import check_available
+
+        check_available(fmt, path)
+    return fmt
 
 
 def serialize(mesh: Mesh, fmt: str, name: str, **options) -> dict[str, bytes]:
