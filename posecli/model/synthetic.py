@@ -71,14 +71,15 @@ def _parts() -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray
             np.array(ra), np.array(rb))
 
 
-def _cone_distance(p: np.ndarray, a: np.ndarray, b: np.ndarray, ra: float, rb: float
-                   ) -> tuple[np.ndarray, np.ndarray]:
-    """Distance from points p (..., 3) to the axis of a round cone, and the cone's radius at
-    the nearest axis point (a field close to the signed distance, exact for a capsule)."""
+def _part_offsets(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Offsets (N, P, 3) from each part's axis (its nearest axis point) to points (N, 3), and
+    each part's radius (N, P) there: |offset| - radius is close to the signed distance."""
+    _, a, b, ra, rb = _parts()
     ab = b - a
-    t = np.clip(((p - a) @ ab) / (ab @ ab), 0.0, 1.0)
-    axis = np.linalg.norm(p - a - t[..., None] * ab, axis=-1)
-    return axis, ra + t * (rb - ra)
+    rel = points[:, None, :] - a  # (N, P, 3)
+    # t[n, p] = clip(rel[n, p] . ab[p] / |ab[p]|^2)
+    t = np.clip(np.einsum("npi,pi->np", rel, ab) / np.einsum("pi,pi->p", ab, ab), 0.0, 1.0)
+    return rel - t[..., None] * ab, ra + t * (rb - ra)
 
 
 def _tiny_surface() -> tuple[np.ndarray, np.ndarray]:
@@ -94,28 +95,43 @@ def _tiny_surface() -> tuple[np.ndarray, np.ndarray]:
     axes = [origin[i] + _SPACING * np.arange(shape[i]) for i in range(3)]
     total = np.zeros(tuple(shape))  # sum over the parts of exp(-distance / blend)
     for k in range(len(a)):  # each part on the grid points of its bounding box
-        i0 = np.searchsorted(axes[0], lo[k, 0]), np.searchsorted(axes[0], hi[k, 0])
-        j0 = np.searchsorted(axes[1], lo[k, 1]), np.searchsorted(axes[1], hi[k, 1])
-        k0 = np.searchsorted(axes[2], lo[k, 2]), np.searchsorted(axes[2], hi[k, 2])
-        grid = np.stack(np.meshgrid(axes[0][slice(*i0)], axes[1][slice(*j0)],
-                                    axes[2][slice(*k0)], indexing="ij"), axis=-1)
-        dist, radius = _cone_distance(grid, a[k], b[k], ra[k], rb[k])
-        total[slice(*i0), slice(*j0), slice(*k0)] += np.exp(-(dist - radius) / _BLEND)
+        box = tuple(slice(np.searchsorted(axes[i], lo[k, i]), np.searchsorted(axes[i], hi[k, i]))
+                    for i in range(3))
+        # rel = p - a separably per axis; |rel - t ab|^2 = |rel|^2 - 2 t rel.ab + t^2 |ab|^2
+        rx, ry, rz = (axes[i][box[i]] - a[k, i] for i in range(3))
+        rx, ry, rz = rx[:, None, None], ry[None, :, None], rz[None, None, :]
+        ab = b[k] - a[k]
+        length2 = ab @ ab
+        dot = rx * ab[0] + ry * ab[1] + rz * ab[2]
+        t = np.clip(dot / length2, 0.0, 1.0)
+        dist = np.sqrt(np.maximum(rx * rx + ry * ry + rz * rz - t * (2 * dot - t * length2), 0))
+        total[box] += np.exp(-(dist - ra[k] - t * (rb[k] - ra[k])) / _BLEND)
     field = -_BLEND * np.log(np.maximum(total, 1e-30))
     vertices, faces = marching_cubes(field, origin, np.full(3, _SPACING))
     return vertices, faces.astype(np.int32)
 
 
-def _tiny_weights(vertices: np.ndarray, n_joints: int, power: float = 6.0,
-                  keep: int = 4) -> np.ndarray:
+def _tiny_weights(vertices: np.ndarray, faces: np.ndarray, n_joints: int, power: float = 4.0,
+                  keep: int = 4, smoothing: int = 2) -> np.ndarray:
     """Skinning weights from each vertex's distance to each joint's parts, in units of the
-    part's radius there: w ~ q^-power over the ``keep`` nearest joints, rows summing to 1."""
-    owner, a, b, ra, rb = _parts()
+    part's radius there: w ~ q^-power, then moved 2/3 of the way to the mean of the mesh
+    neighbours ``smoothing`` times (smooth across joints and creases), the ``keep`` largest per vertex, rows summing
+    to 1."""
+    owner = _parts()[0]
+    offset, radius = _part_offsets(vertices)
+    q_part = np.maximum(np.linalg.norm(offset, axis=-1) / radius, 0.2)
     q = np.full((len(vertices), n_joints), np.inf)
-    for k in range(len(a)):
-        dist, radius = _cone_distance(vertices, a[k], b[k], ra[k], rb[k])
-        q[:, owner[k]] = np.minimum(q[:, owner[k]], np.maximum(dist / radius, 0.2))
+    for j in np.unique(owner):
+        q[:, j] = q_part[:, owner == j].min(axis=1)
     w = q ** -power
+    w /= w.sum(axis=1, keepdims=True)
+    edges = np.concatenate([faces[:, [0, 1]], faces[:, [1, 2]], faces[:, [2, 0]]])
+    n, j = w.shape
+    degree = np.bincount(edges[:, 0], minlength=n)[:, None]
+    slot = (edges[:, 0][:, None] * j + np.arange(j)).ravel()  # (vertex, joint) of each term
+    for _ in range(smoothing):  # on a closed mesh each neighbour is one directed edge
+        total = np.bincount(slot, weights=w[edges[:, 1]].ravel(), minlength=n * j)
+        w = (w + 2 * total.reshape(n, j) / degree) / 3
     cut = np.sort(w, axis=1)[:, -keep][:, None]
     w = np.where(w >= cut, w, 0.0)
     w /= w.sum(axis=1, keepdims=True)
@@ -123,8 +139,7 @@ def _tiny_weights(vertices: np.ndarray, n_joints: int, power: float = 6.0,
     return w / w.sum(axis=1, keepdims=True)
 
 
-def _tiny_regressor(vertices: np.ndarray, joints: np.ndarray, parents: np.ndarray
-                    ) -> np.ndarray:
+def _tiny_regressor(vertices: np.ndarray, joints: np.ndarray) -> np.ndarray:
     """(J, V) non-negative rows summing to 1: each joint from the ring of vertices around it
     (a slab across its bone, near the joint), nudged to reproduce the joint closely."""
     owner, a, b, ra, rb = _parts()
@@ -132,8 +147,8 @@ def _tiny_regressor(vertices: np.ndarray, joints: np.ndarray, parents: np.ndarra
     for j, p in enumerate(joints):
         mine = np.flatnonzero(owner == j)
         d = b[mine[0]] - a[mine[0]]
-        if j in (0, 3, 9) or np.abs(d[0]) > np.abs(d[1]) and j in (13, 14):
-            d = np.array([0.0, 1.0, 0.0])  # trunk joints: a horizontal slice
+        if j in (0, 3, 9, 13, 14):
+            d = np.array([0.0, 1.0, 0.0])  # trunk and collars: a horizontal slice
         d /= np.linalg.norm(d)
         rel = vertices - p
         along = rel @ d
@@ -164,22 +179,17 @@ def humanoid_arrays() -> dict[str, np.ndarray]:
     floor = v_template[:, 1].min()
     v_template[:, 1] -= floor
     joints = _TINY_JOINTS.copy()
-    w = _tiny_weights(v_template + [0.0, floor, 0.0], n_joints)
-    regressor = _tiny_regressor(v_template, joints, parents)
+    w = _tiny_weights(v_template + [0.0, floor, 0.0], f, n_joints)
+    regressor = _tiny_regressor(v_template, joints)
     n_verts = len(v_template)
     normal = vertex_normals(v_template, f)
 
     # Shape space: height (+10 cm at the head per unit, soles fixed), girth (+20 % of the
     # distance from the bones per unit, soles fixed), arm span (+10 % of the arm's length per
     # unit), leg length (+5 cm at the hips per unit).
-    owner, a, b, _, _ = _parts()
-    radial = np.zeros_like(v_template)
-    for k in range(len(a)):  # weighted over the joints: smooth across them
-        ab = b[k] - a[k]
-        rel = v_template + [0.0, floor, 0.0] - a[k]
-        t = np.clip((rel @ ab) / (ab @ ab), 0.0, 1.0)
-        share = w[:, owner[k]] / np.count_nonzero(owner == owner[k])
-        radial += share[:, None] * (rel - t[:, None] * ab)
+    owner = _parts()[0]
+    share = w[:, owner] / np.bincount(owner)[owner]  # weighted over the joints: smooth
+    radial = np.einsum("vp,vpi->vi", share, _part_offsets(v_template + [0.0, floor, 0.0])[0])
     radial[:, 1] *= np.clip(v_template[:, 1] / 0.1, 0.0, 1.0)
     height = np.zeros_like(v_template)
     height[:, 1] = v_template[:, 1] / joints[15, 1] * 0.10
@@ -194,7 +204,7 @@ def humanoid_arrays() -> dict[str, np.ndarray]:
 
     # Pose correctives: bending joint j by angle t gives trace(R_j - I) = 2 (cos t - 1) < 0; push
     # the skin shared by the joint and its parent outward, 1 cm at a right angle.
-    posedirs = np.zeros((n_verts, 3, 9 * (n_joints - 1)))
+    posedirs = np.zeros((n_verts, 3, 9 * (n_joints - 1)), dtype=np.float32)
     for j in range(1, n_joints):
         region = 4 * w[:, j] * w[:, parents[j]]
         for diag in (0, 4, 8):
