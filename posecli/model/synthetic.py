@@ -115,8 +115,8 @@ def _tiny_weights(vertices: np.ndarray, faces: np.ndarray, n_joints: int, power:
                   keep: int = 4, smoothing: int = 2) -> np.ndarray:
     """Skinning weights from each vertex's distance to each joint's parts, in units of the
     part's radius there: w ~ q^-power, then moved 2/3 of the way to the mean of the mesh
-    neighbours ``smoothing`` times (smooth across joints and creases), the ``keep`` largest per vertex, rows summing
-    to 1."""
+    neighbours ``smoothing`` times (smooth across joints and creases), the ``keep`` largest
+    per vertex, rows summing to 1."""
     owner = _parts()[0]
     offset, radius = _part_offsets(vertices)
     q_part = np.maximum(np.linalg.norm(offset, axis=-1) / radius, 0.2)
