@@ -198,7 +198,9 @@ def test_interrupted_run_resumed_with_skip_existing(tmp_path):
     expected = model.forward(pose=seq.rotations[2999].astype(np.float32)).vertices
     import trimesh
 
-    np.testing.assert_array_equal(trimesh.load(files[-1], process=False).vertices, expected)
+    # posed in a chunk of frames, not alone: the GEMM may round the last bit differently
+    np.testing.assert_allclose(trimesh.load(files[-1], process=False).vertices, expected,
+                               rtol=0, atol=1e-6)
 
 
 def test_dask_cluster_matches_jobs_1(tmp_path, specs):

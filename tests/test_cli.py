@@ -165,7 +165,7 @@ BAD_RUNS = [
     ("output folder missing",
      lambda d, s: ["pose", "tiny", s, "-o", str(d / "no" / "o.obj")], WAVE, 1,
      "the output folder"),
-    ("unknown extension", lambda d, s: ["pose", "tiny", s, "-o", str(d / "o.stl")], WAVE, 1,
+    ("unknown extension", lambda d, s: ["pose", "tiny", s, "-o", str(d / "o.xyz")], WAVE, 1,
      "unknown output format"),
     ("bad joints extension",
      lambda d, s: ["pose", "tiny", s, "-o", str(d / "o.obj"), "--joints", str(d / "j.txt")],
