@@ -14,8 +14,8 @@ DATA = Path(__file__).resolve().parent.parent / "data"
 
 # name -> (one-line description, native NPZ file in DATA or None when generated in code)
 BUILTINS: dict[str, tuple[str, str | None]] = {
-    "tiny": ("synthetic stick-figure humanoid, SMPL's 24 joint names, 4 named shape "
-             "parameters, pose correctives (made in code, for tests and examples)", None),
+    "tiny": ("small synthetic humanoid (one closed surface), SMPL's 24 joint names, 4 named "
+             "shape parameters, pose correctives (made in code, for tests and examples)", None),
 }
 if (DATA / "makehuman.npz").exists():
     BUILTINS = {"makehuman": ("MakeHuman base mesh (CC0) with the game_engine rig",
