@@ -45,14 +45,15 @@ def _table() -> list[tuple[np.ndarray, int]]:
     """Per sign pattern (bit c set: corner c inside): triangles as (T, 3) slots, where a slot
     below 12 is a cube edge and 12 + k is the centroid of the k-th loop listed beside them
     (each loop a list of cube edges)."""
-    faces = _faces()
+    faces = []  # (corners, the edge from each corner to the next)
+    for corners in _faces():
+        pairs = [(corners[i], corners[(i + 1) % 4]) for i in range(4)]
+        faces.append((corners, [_EDGE_OF[min(p), max(p)] for p in pairs]))
     table = []
     for config in range(256):
         inside = [bool(config >> c & 1) for c in range(8)]
         succ, ambiguous = {}, False
-        for corners in faces:
-            edges = [_EDGE_OF[tuple(sorted((corners[i], corners[(i + 1) % 4])))]
-                     for i in range(4)]
+        for corners, edges in faces:
             cross = [i for i in range(4) if inside[corners[i]] != inside[corners[(i + 1) % 4]]]
             ambiguous |= len(cross) == 4
             for i in cross:
@@ -130,7 +131,9 @@ def marching_cubes(values: np.ndarray, origin: np.ndarray, spacing: np.ndarray
     table = _table()
     faces, count = [], len(lower)
     order = np.argsort(config, kind="stable")
-    configs, starts = np.unique(config[order], return_index=True)
+    ordered = config[order]
+    starts = np.flatnonzero(np.r_[True, ordered[1:] != ordered[:-1]])
+    configs = ordered[starts]
     for cfg, lo, hi in zip(configs, starts, [*starts[1:], len(order)], strict=True):
         tris, centroids = table[cfg]
         cubes = order[lo:hi]

@@ -121,7 +121,7 @@ def _tiny_weights(vertices: np.ndarray, faces: np.ndarray, n_joints: int, power:
     offset, radius = _part_offsets(vertices)
     q_part = np.maximum(np.linalg.norm(offset, axis=-1) / radius, 0.2)
     q = np.full((len(vertices), n_joints), np.inf)
-    for j in np.unique(owner):
+    for j in set(owner.tolist()):
         q[:, j] = q_part[:, owner == j].min(axis=1)
     w = q ** -power
     w /= w.sum(axis=1, keepdims=True)
