@@ -4,6 +4,7 @@ so a failed or interrupted run never leaves a partial or corrupt output behind."
 from __future__ import annotations
 
 import os
+import stat
 import sys
 from collections.abc import Mapping
 from pathlib import Path
@@ -78,11 +79,88 @@ def input_error(path: str | Path, exc: OSError, what: str = "file") -> PosecliEr
     return PosecliError(f"{path}: cannot be read ({exc.strerror or exc})")
 
 
-def read_bytes(path: str | Path, *, what: str = "file") -> bytes:
-    try:
-        return Path(path).read_bytes()
-    except OSError as exc:
-        raise input_error(path, exc, what) from None
+class BoundedReader:
+    """A binary input that never reads past a bound: a regular file's size is checked against
+    the bound when it is opened; other files (pipes, FIFOs, devices such as ``/dev/zero``) are
+    read up to the bound and refused beyond it. ``read(n)`` never allocates more than what is
+    left under the bound, whatever ``n`` a file's header asks for."""
+
+    def __init__(self, path: str | Path, *, what: str = "file", bound: str = "FILE_BYTES"):
+        from posecli import limits
+
+        self.path, self.bound = str(path), bound
+        self.cap = limits.limit(bound)
+        flags = os.O_RDONLY | getattr(os, "O_CLOEXEC", 0) | getattr(os, "O_NONBLOCK", 0)
+        try:
+            # O_NONBLOCK: opening a FIFO nobody writes to returns at once (and reads as empty)
+            # instead of waiting forever; it is cleared again for the reads.
+            self.fd = os.open(path, flags)
+        except OSError as exc:
+            raise input_error(path, exc, what) from None
+        try:
+            info = os.fstat(self.fd)
+            if stat.S_ISDIR(info.st_mode):
+                raise PosecliError(f"{path}: expected a {what}, found a folder")
+            if hasattr(os, "set_blocking"):
+                os.set_blocking(self.fd, True)
+            self.regular = stat.S_ISREG(info.st_mode)
+            self.size = info.st_size if self.regular else None
+            if self.regular:
+                limits.check(bound, info.st_size, f"{path}: file size")
+        except BaseException:
+            os.close(self.fd)
+            raise
+        self.pos = 0
+
+    def _refuse(self) -> PosecliError:
+        from posecli import limits
+
+        meaning = limits.DEFAULTS[self.bound][1]
+        return PosecliError(f"{self.path}: more than {self.cap:,} bytes, the limit of {meaning} "
+                            f"(set POSECLI_MAX_{self.bound} to raise it)")
+
+    def read(self, n: int = -1) -> bytes:
+        """Up to ``n`` bytes (all that is left with ``n < 0``); an error past the bound."""
+        left = self.cap - self.pos
+        if self.regular:  # a regular file holds no more than its size (+1 to notice growth)
+            left = min(left, max(self.size - self.pos, 0) + 1)
+        want = left + 1 if n is None or n < 0 or n > left else n
+        chunks = []
+        got = 0
+        try:
+            while got < want:
+                chunk = os.read(self.fd, min(want - got, 1 << 24))
+                if not chunk:
+                    break
+                chunks.append(chunk)
+                got += len(chunk)
+        except OSError as exc:
+            raise input_error(self.path, exc) from None
+        self.pos += got
+        if self.pos > self.cap:
+            raise self._refuse()
+        return b"".join(chunks)
+
+    def close(self) -> None:
+        if self.fd >= 0:
+            os.close(self.fd)
+            self.fd = -1
+
+    def __enter__(self) -> BoundedReader:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def read_bytes(path: str | Path, *, what: str = "file", bound: str = "FILE_BYTES") -> bytes:
+    """All bytes of ``path``, refused with one line beyond the limit ``bound`` (a name in
+    :mod:`posecli.limits`) and never read unbounded (``/dev/zero``, FIFOs)."""
+    with BoundedReader(path, what=what, bound=bound) as reader:
+        try:
+            return reader.read()
+        except MemoryError:
+            raise PosecliError(f"{path}: too big to hold in memory") from None
 
 
 def read_text(path: str, *, what: str = "file") -> tuple[str, str]:

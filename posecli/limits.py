@@ -31,6 +31,9 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "NESTING": (100, "depth of nested lists and mappings in a document"),
     "YAML_NODES": (1_000_000, "nodes of one YAML or JSON document, aliases expanded"),
     "INTEGER_DIGITS": (50, "digits of an integer in a document"),
+    "ARCHIVE_MEMBERS": (100_000, "members of one NPZ archive"),
+    "PICKLE_OBJECTS": (1_000_000, "opcodes and memo references of one pickle"),
+    "PICKLE_BYTES": (8 * GIB, "bytes of the arrays one pickle rebuilds, each reference counted"),
 }
 
 

@@ -99,9 +99,11 @@ def detect_family(parents: np.ndarray, keys: Any = (), *, declared: str | None =
     parents = tuple(int(p) for p in np.asarray(parents).tolist())
     found = next((f for f in FAMILIES.values() if f.parents == parents), None)
     if declared is not None:
-        if declared not in FAMILIES:
+        if not isinstance(declared, str) or declared not in FAMILIES:
+            found = (repr(declared[:40]) + ("..." if len(declared) > 40 else "")
+                     if isinstance(declared, str) else f"a {type(declared).__name__}")
             raise PosecliError(f"{source}: metadata 'family': expected one of "
-                               f"{', '.join(FAMILIES)}, found {declared!r}")
+                               f"{', '.join(FAMILIES)}, found {found}")
         if found is not FAMILIES[declared]:
             want = FAMILIES[declared]
             raise PosecliError(f"{source}: metadata says {want.title}, but the kinematic tree "
@@ -123,7 +125,7 @@ def detect_family(parents: np.ndarray, keys: Any = (), *, declared: str | None =
 def family_of(model: Any) -> Family | None:
     """The model's family: from its metadata, else from its kinematic tree."""
     name = model.metadata.get("family")
-    if name in FAMILIES:
+    if isinstance(name, str) and name in FAMILIES:
         return FAMILIES[name]
     return detect_family(model.parents)
 

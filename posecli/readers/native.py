@@ -36,64 +36,26 @@ Optional extras a model family carries, kept in :attr:`BodyModel.extras`:
 from __future__ import annotations
 
 import json
-import zipfile
+import re
 from collections.abc import Mapping
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from posecli import limits
 from posecli.errors import PosecliError
-from posecli.io import input_error
 from posecli.kernels.kinematics import tree_levels
 from posecli.model.body import BodyModel
+from posecli.readers.npz import PickledMember, read_npz, shown
+
+__all__ = ["PickledMember", "load_native", "model_from_arrays", "model_to_arrays", "read_npz",
+           "read_parents", "shown"]
 
 FORMAT_VERSION = 1
 _WEIGHT_SUM_TOLERANCE = 1e-4
 _ROOT_UINT32 = 4294967295
 _FLOAT32_MAX = float(np.finfo(np.float32).max)
-
-
-@dataclass(frozen=True)
-class PickledMember:
-    """An object array of an NPZ file, left unread (it is a pickle): decode it only through
-    :func:`posecli.readers.pickle_safe.load_npz_member`, and only when it is needed."""
-
-    path: Path
-    key: str
-
-
-def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
-    """All arrays of an NPZ file, loaded with ``allow_pickle=False``. Object arrays are an
-    error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
-    path = Path(path)
-    try:
-        with open(path, "rb") as head:
-            magic = head.read(4)
-        if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
-            found = ("a pickle (a .pkl file with the wrong extension?)" if magic[:1] == b"\x80"
-                     else "an empty file" if not magic else "a file that is not a ZIP archive")
-            raise PosecliError(f"{path}: expected an NPZ archive, found {found}")
-        with np.load(path, allow_pickle=False) as data:
-            arrays: dict[str, Any] = {}
-            for key in data.files:
-                try:
-                    arrays[key] = data[key]
-                except ValueError as exc:  # object arrays need pickle
-                    if keep_objects:
-                        arrays[key] = PickledMember(path, key)
-                        continue
-                    raise PosecliError(f"{path}: key '{key}': expected a numeric or string "
-                                       f"array, found an object array ({exc})") from None
-            return arrays
-    except PosecliError:
-        raise
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        raise input_error(path, exc) from None
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError) as exc:
-        raise PosecliError(f"{path}: expected an NPZ archive, found a truncated or damaged "
-                           f"file ({exc})") from None
 
 
 def load_native(path: str | Path, *, dtype: Any = np.float32) -> BodyModel:
@@ -110,13 +72,13 @@ class _Checker:
         self.source = source
 
     def fail(self, key: str, message: str) -> PosecliError:
-        return PosecliError(f"{self.source}: key '{key}': {message}")
+        return PosecliError(f"{self.source}: key '{shown(key)}': {message}")
 
     def get(self, key: str, required: bool = True) -> np.ndarray | None:
         if key not in self.arrays:
             if required:
                 raise PosecliError(f"{self.source}: missing key '{key}' (keys found: "
-                                   f"{', '.join(sorted(self.arrays)) or 'none'})")
+                                   f"{listed(self.arrays)})")
             return None
         value = np.asarray(self.arrays[key])
         if value.dtype == object:
@@ -148,28 +110,49 @@ class _Checker:
         if value.dtype.kind not in "US" or value.shape != (count,):
             raise self.fail(key, f"expected {count} strings, found {value.dtype} array of "
                                  f"shape {value.shape}")
-        names = tuple(str(n.decode() if isinstance(n, bytes) else n) for n in value.tolist())
+        try:
+            names = tuple(str(n.decode() if isinstance(n, bytes) else n)
+                          for n in value.tolist())
+        except UnicodeDecodeError:
+            raise self.fail(key, "expected UTF-8 names, found undecodable bytes") from None
         if len(set(names)) != count:
-            dup = sorted({n for n in names if names.count(n) > 1})
-            raise self.fail(key, f"expected unique names, found duplicates {dup[:5]}")
+            counts: dict[str, int] = {}
+            for n in names:
+                counts[n] = counts.get(n, 0) + 1
+            dup = sorted(n for n, c in counts.items() if c > 1)
+            raise self.fail(key, f"expected unique names, found duplicates "
+                                 f"{', '.join(repr(shown(n, 30)) for n in dup[:5])}")
         return names
+
+
+def _parent_values(raw: np.ndarray, key: str, check: _Checker) -> np.ndarray:
+    """Parents as int64, -1 for the root (stored as -1 or as 4294967295, uint32's -1); any other
+    value outside 0..J-1 is refused (before a cast could wrap it around)."""
+    count = raw.shape[0]
+    limits.check("JOINTS", count, f"{check.source}: key '{key}'")
+    values = [int(p) for p in raw.tolist()]
+    for j, p in enumerate(values):
+        if p == _ROOT_UINT32:
+            values[j] = p = -1
+        if not -1 <= p < count:
+            raise check.fail(key, f"joint {j} has parent {shown(p, 24)}, expected an index "
+                                  f"below {count} (or -1 for the root)")
+    return np.array(values, dtype=np.int64)
 
 
 def _parents(check: _Checker) -> np.ndarray:
     if "kintree_table" in check.arrays:
         table = check.numeric("kintree_table", (2, None), kind="int")
-        parents = table[0].astype(np.int64)
-        parents[table[0] == _ROOT_UINT32] = -1
-        ids = table[1].astype(np.int64)
-        if not np.array_equal(np.sort(ids), np.arange(len(ids))):
+        parents = _parent_values(table[0], "kintree_table", check)
+        ids = [int(i) for i in table[1].tolist()]
+        if sorted(ids) != list(range(len(ids))):
             raise check.fail("kintree_table", f"expected row 1 to hold joint ids 0..{len(ids)-1}"
-                                              f", found {ids.tolist()[:10]}")
+                                              f", found {shown(ids[:10])}")
         out = np.empty_like(parents)
-        out[ids] = parents
+        out[np.array(ids, dtype=np.int64)] = parents
         parents = out
     else:
-        parents = check.numeric("parents", (None,), kind="int").astype(np.int64)
-        parents[parents == _ROOT_UINT32] = -1
+        parents = _parent_values(check.numeric("parents", (None,), kind="int"), "parents", check)
     try:
         tree_levels(parents)
     except PosecliError as exc:
@@ -195,6 +178,8 @@ def _regressor(check: _Checker, v_template: np.ndarray, n_joints: int) -> np.nda
         if np.any(np.diff(indptr) < 0) or indptr[0] != 0 or indptr[-1] != data.shape[0]:
             raise check.fail("J_regressor_indptr", "expected a non-decreasing CSR row pointer "
                                                    f"from 0 to {data.shape[0]}")
+        limits.check("ARRAY_BYTES", n_joints * n_verts * 8,
+                     f"{check.source}: key 'J_regressor_shape': the dense regressor")
         dense = np.zeros((n_joints, n_verts), dtype=np.float64)
         rows = np.repeat(np.arange(n_joints), np.diff(indptr))
         np.add.at(dense, (rows, indices), data)
@@ -215,6 +200,7 @@ def model_from_arrays(
     check = _Checker(arrays, source)
     v_template = check.numeric("v_template", (None, 3))
     n_verts = v_template.shape[0]
+    limits.check("VERTICES", n_verts, f"{check.source}: key 'v_template'")
     if n_verts == 0:
         raise check.fail("v_template", "expected at least one vertex, found none")
     faces = check.numeric("f", (None, 3), kind="int")
@@ -315,20 +301,83 @@ def _metadata(check: _Checker) -> dict[str, Any]:
         if raw.dtype.kind not in "US" or raw.ndim != 0:
             raise check.fail("metadata", f"expected a JSON string, found {raw.dtype} array of "
                                          f"shape {raw.shape}")
-        try:
-            parsed = json.loads(str(raw.item()))
-        except json.JSONDecodeError as exc:
-            raise check.fail("metadata", f"expected a JSON object, found invalid JSON ({exc})"
-                             ) from None
-        if not isinstance(parsed, dict):
-            raise check.fail("metadata", f"expected a JSON object, found {type(parsed).__name__}")
-        meta.update(parsed)
+        item = raw.item()
+        meta.update(parse_metadata(item.decode("latin-1") if isinstance(item, bytes) else item,
+                                   check.source))
+        shape_parameters(meta, check)
     version = check.get("format_version", required=False)
     if version is not None:
         if version.ndim != 0 or version.dtype.kind not in "iu" or int(version) > FORMAT_VERSION:
             raise check.fail("format_version", f"expected an integer <= {FORMAT_VERSION}, found "
-                                               f"{version!r}")
+                                               f"{shown(version)}")
     return meta
+
+
+_STRING = re.compile(r'"(?:[^"\\]|\\.)*"', re.DOTALL)
+
+
+def parse_metadata(text: str, source: str) -> dict[str, Any]:
+    """The JSON object of a model's ``metadata``, its nesting depth checked (``NESTING``) before
+    it is parsed, so a deeply nested document gives one line, not a RecursionError."""
+    where = f"{source}: key 'metadata'"
+    bare = _STRING.sub("", str(text))
+    if "[" in bare or "{" in bare:
+        steps = np.frombuffer(bare.encode("utf-8", "replace"), dtype=np.uint8)
+        # depth after each character: +1 for [ and {, -1 for ] and }
+        delta = (np.isin(steps, (91, 123)).astype(np.int64)
+                 - np.isin(steps, (93, 125)).astype(np.int64))
+        limits.check("NESTING", int(np.cumsum(delta).max()), f"{where}: JSON nesting depth")
+    try:
+        parsed = json.loads(text)
+    except (ValueError, RecursionError) as exc:
+        raise PosecliError(f"{where}: expected a JSON object, found invalid JSON "
+                           f"({shown(exc, 80)})") from None
+    if not isinstance(parsed, dict):
+        raise PosecliError(f"{where}: expected a JSON object, found {type(parsed).__name__}")
+    family = parsed.get("family")
+    if family is not None and not isinstance(family, str):
+        raise PosecliError(f"{where}: 'family': expected a name (a string), found "
+                           f"{type(family).__name__}")
+    for name in ("num_shape", "expression_start", "num_expression"):
+        value = parsed.get(name)
+        if value is not None and (not isinstance(value, int) or isinstance(value, bool)
+                                  or value < 0):
+            raise PosecliError(f"{where}: '{name}': expected a non-negative integer, found "
+                               f"{shown(json.dumps(value), 40)}")
+    return parsed
+
+
+def shape_parameters(meta: Mapping[str, Any], check: _Checker) -> None:
+    """Check the documented ``shape_parameters`` table of a model's metadata, if it has one: one
+    object per shape component, each with a ``name`` string, ``range`` two numbers and a
+    ``meaning`` string where given."""
+    table = meta.get("shape_parameters")
+    if table is None:
+        return
+    count = check.arrays["shapedirs"].shape[-1] if "shapedirs" in check.arrays else 0
+    where = "metadata 'shape_parameters'"
+    if not isinstance(table, list) or len(table) != count or not table:
+        found = (f"{len(table)} entries" if isinstance(table, list) else type(table).__name__)
+        raise check.fail("metadata", f"{where}: expected a list of {count} entries (one per "
+                                     f"shape component), found {found}")
+    for i, entry in enumerate(table):
+        ok = (isinstance(entry, dict) and isinstance(entry.get("name"), str)
+              and isinstance(entry.get("meaning", ""), str))
+        span = entry.get("range", [0, 0]) if isinstance(entry, dict) else None
+        ok = ok and isinstance(span, list) and len(span) == 2 and all(
+            isinstance(x, (int, float)) and not isinstance(x, bool) for x in span)
+        if not ok:
+            raise check.fail("metadata", f"{where}[{i}]: expected an object with 'name' (a "
+                                         "string), 'range' (two numbers) and 'meaning' (a "
+                                         f"string), found {shown(json.dumps(entry), 40)}")
+
+
+def listed(keys: Any, count: int = 12) -> str:
+    """Some of ``keys``, fit for a one-line message."""
+    names = sorted(str(k) for k in keys)
+    text = ", ".join(shown(k, 30) for k in names[:count])
+    more = f" and {len(names) - count} more" if len(names) > count else ""
+    return (text + more) or "none"
 
 
 def model_to_arrays(model: BodyModel) -> dict[str, np.ndarray]:

@@ -23,6 +23,7 @@ from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.model.families import detect_family, shape_layout, shape_names
 from posecli.readers import native
+from posecli.readers.npz import shown
 
 __all__ = ["family_arrays", "load_npz", "load_pkl", "read_source"]
 
@@ -65,10 +66,10 @@ def _plain(value: Any, key: str, source: str) -> Any:
     try:
         arr = np.asarray(value)
     except (ValueError, TypeError):
-        raise PosecliError(f"{source}: key '{key}': expected an array, found a "
+        raise PosecliError(f"{source}: key '{shown(key)}': expected an array, found a "
                            f"{type(value).__name__}") from None
     if arr.dtype.kind == "O":
-        raise PosecliError(f"{source}: key '{key}': expected a numeric array, found "
+        raise PosecliError(f"{source}: key '{shown(key)}': expected a numeric array, found "
                            f"{type(value).__name__} of objects")
     return arr
 
@@ -83,15 +84,10 @@ def _existing_metadata(raw: dict[str, Any], source: str) -> dict[str, Any]:
     if "metadata" not in raw:
         return {}
     text = _plain(raw["metadata"], "metadata", source)
-    try:
-        meta = json.loads(str(text.item() if text.ndim == 0 else text))
-    except (json.JSONDecodeError, ValueError):
-        raise PosecliError(f"{source}: key 'metadata': expected a JSON object, found invalid "
-                           "JSON") from None
-    if not isinstance(meta, dict):
-        raise PosecliError(f"{source}: key 'metadata': expected a JSON object, found "
-                           f"{type(meta).__name__}")
-    return meta
+    if text.dtype.kind not in "US" or text.ndim != 0:
+        raise PosecliError(f"{source}: key 'metadata': expected a JSON string, found "
+                           f"{text.dtype} array of shape {shown(text.shape)}")
+    return native.parse_metadata(_text(text), source)
 
 
 def family_arrays(raw: dict[str, Any], *, source: str, fmt: str = "npz") -> dict[str, Any]:
@@ -102,7 +98,7 @@ def family_arrays(raw: dict[str, Any], *, source: str, fmt: str = "npz") -> dict
         if key in raw and _text(_plain(raw[key], key, source)) != want:
             found = _text(_plain(raw[key], key, source))
             raise PosecliError(f"{source}: key '{key}': expected '{want}' "
-                               f"({_EXPECTED_MEANING[key]}), found '{found}'")
+                               f"({_EXPECTED_MEANING[key]}), found '{shown(found)}'")
     arrays = {k: _plain(raw[k], k, source) for k in _CORE if k in raw}
     arrays.update({k: _plain(raw[k], k, source) for k in native.EXTRA_KEYS if k in raw})
     shapedirs = arrays.get("shapedirs")

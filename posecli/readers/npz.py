@@ -1,0 +1,211 @@
+"""Reading NPZ archives within bounds, whatever their headers claim.
+
+An NPZ is a ZIP archive of ``.npy`` members. Every size in it is a claim: the archive's member
+count, each member's declared uncompressed size, the shape in each ``.npy`` header, the
+deflate stream's real length. This reader checks each claim against :mod:`posecli.limits`
+before it allocates anything, and counts the bytes it inflates, so a lying header, a zip bomb or
+``/dev/zero`` gets one line instead of a hang or an out-of-memory kill:
+
+1. the file is opened through :class:`posecli.io.BoundedReader` (size checked; pipes and
+   devices read up to ``FILE_BYTES``);
+2. the member count in the end-of-archive record is checked (``ARCHIVE_MEMBERS``) before
+   ``zipfile`` lists the members;
+3. every ``.npy`` header is read first (shape, dtype); the declared bytes of each array
+   (``ARRAY_BYTES``), of all arrays (``DECOMPRESSED_BYTES``) and the sizes the keys imply
+   (vertices, joints, frames) are checked before any array data is read;
+4. array data is inflated in chunks, never more than the header declares; a member that holds
+   fewer or more bytes than its header declares is refused.
+
+Object arrays (pickles) are left unread, as :class:`PickledMember`, or refused.
+"""
+
+from __future__ import annotations
+
+import io
+import math
+import os
+import struct
+import warnings
+import zipfile
+import zlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from posecli import limits
+from posecli.errors import PosecliError
+from posecli.io import BoundedReader
+
+__all__ = ["PickledMember", "read_npz", "shown"]
+
+# dtype kinds an array member may have: bool, integers, floats, complex, bytes, text
+_KINDS = "biufcSU"
+_CHUNK = 1 << 24
+# key -> {axis: bound}: the sizes a member's declared shape implies, checked before reading.
+DIMENSION_BOUNDS: dict[str, dict[int, str]] = {
+    "v_template": {0: "VERTICES"},
+    "weights": {0: "VERTICES", 1: "JOINTS"},
+    "shapedirs": {0: "VERTICES"},
+    "posedirs": {0: "VERTICES"},
+    "J_regressor": {0: "JOINTS", 1: "VERTICES"},
+    "kintree_table": {1: "JOINTS"},
+    "parents": {0: "JOINTS"},
+    "joint_names": {0: "JOINTS"},
+    "poses": {0: "FRAMES"},
+    "trans": {0: "FRAMES"},
+}
+
+
+def shown(value: Any, width: int = 60) -> str:
+    """``value`` as text fit for a one-line message: control and non-printable characters
+    escaped as ``repr`` does, cut to about ``width`` characters."""
+    text = value.decode("latin-1") if isinstance(value, bytes) else str(value)
+    cut = len(text) > width
+    escaped = repr(text[:width])[1:-1]
+    if len(escaped) > width + 8:
+        escaped = escaped[:width]
+        cut = True
+    return escaped + ("..." if cut else "")
+
+
+@dataclass(frozen=True)
+class PickledMember:
+    """An object array of an NPZ file, left unread (it is a pickle): decode it only through
+    :func:`posecli.readers.pickle_safe.load_npz_member`, and only when it is needed."""
+
+    path: Path
+    key: str
+
+
+def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
+    """All arrays of an NPZ file, read without pickle and within the limits. Object arrays are
+    an error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
+    path = Path(path)
+    with BoundedReader(path) as reader:
+        magic = reader.read(4)
+        if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
+            found = ("a pickle (a .pkl file with the wrong extension?)" if magic[:1] == b"\x80"
+                     else "an empty file" if not magic else "a file that is not a ZIP archive")
+            raise PosecliError(f"{path}: expected an NPZ archive, found {found}")
+        if reader.regular:
+            handle: Any = os.fdopen(os.dup(reader.fd), "rb")
+        else:
+            try:
+                handle = io.BytesIO(magic + reader.read())
+            except MemoryError:
+                raise PosecliError(f"{path}: too big to hold in memory") from None
+    with handle:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("error")
+                return _read_archive(handle, path, keep_objects)
+        except PosecliError:
+            raise
+        except MemoryError:
+            raise PosecliError(f"{path}: refused: the archive asks for more memory than is "
+                               "available") from None
+        except (zipfile.BadZipFile, EOFError, OSError, ValueError, zlib.error, struct.error,
+                NotImplementedError, RuntimeError, OverflowError, KeyError, Warning) as exc:
+            raise PosecliError(f"{path}: expected an NPZ archive, found a truncated or damaged "
+                               f"file ({shown(exc, 80)})") from None
+
+
+def _members(handle: Any, path: Path) -> zipfile.ZipFile:
+    end = getattr(zipfile, "_EndRecData", None)
+    if end is not None:  # the member count, before zipfile builds a record per member
+        record = end(handle)
+        if record is None:
+            raise PosecliError(f"{path}: expected an NPZ archive, found a ZIP file without its "
+                               "end record (truncated?)")
+        limits.check("ARCHIVE_MEMBERS", int(record[4]), f"{path}: members")
+        handle.seek(0)
+    return zipfile.ZipFile(handle)
+
+
+def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    try:
+        version = np.lib.format.read_magic(member)
+        if version == (1, 0):
+            return np.lib.format.read_array_header_1_0(member)
+        if version == (2, 0):
+            return np.lib.format.read_array_header_2_0(member)
+    except (ValueError, TypeError, SyntaxError, EOFError, struct.error) as exc:
+        raise PosecliError(f"{source}: expected a .npy array, found a malformed header "
+                           f"({shown(exc, 80)})") from None
+    raise PosecliError(f"{source}: unsupported .npy format version {version[0]}.{version[1]}")
+
+
+def _read_archive(handle: Any, path: Path, keep_objects: bool) -> dict[str, Any]:
+    with _members(handle, path) as archive:
+        infos = archive.infolist()
+        limits.check("ARCHIVE_MEMBERS", len(infos), f"{path}: members")
+        plans = []
+        seen: set[str] = set()
+        total = 0
+        for info in infos:
+            key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+            source = f"{path}: key '{shown(key)}'"
+            if not info.filename.endswith(".npy"):
+                raise PosecliError(f"{source}: expected a .npy member, found another file")
+            if key in seen:
+                raise PosecliError(f"{source}: expected each key once, found it twice")
+            seen.add(key)
+            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+                raise PosecliError(f"{source}: expected a stored or deflated member, found "
+                                   f"compression method {info.compress_type}")
+            limits.check("ARRAY_BYTES", info.file_size, f"{source}: declared size")
+            with archive.open(info) as member:
+                shape, fortran, dtype = _header(member, source)
+            if dtype.hasobject:
+                if not keep_objects:
+                    raise PosecliError(f"{source}: expected a numeric or string array, found "
+                                       "an object array (a pickle, not read)")
+                plans.append((info, key, None))
+                continue
+            if dtype.kind not in _KINDS or dtype.itemsize == 0:
+                raise PosecliError(f"{source}: expected a numeric or string array, found "
+                                   f"dtype {shown(dtype.str)}")
+            for axis, bound in DIMENSION_BOUNDS.get(key, {}).items():
+                if len(shape) > axis:
+                    limits.check(bound, shape[axis], f"{source}: shape {shown(shape)}")
+            nbytes = math.prod(shape) * dtype.itemsize
+            limits.check("ARRAY_BYTES", nbytes, f"{source}: shape {shown(shape)}")
+            if nbytes > info.file_size:
+                raise PosecliError(f"{source}: the header declares shape {shown(shape)} "
+                                   f"({nbytes:,} bytes), the member holds {info.file_size:,}")
+            total += nbytes
+            limits.check("DECOMPRESSED_BYTES", total, f"{path}: arrays in all")
+            plans.append((info, key, (shape, fortran, dtype, nbytes)))
+        # Every claim checked: now the data, one member at a time.
+        arrays: dict[str, Any] = {}
+        for info, key, layout in plans:
+            if layout is None:
+                arrays[key] = PickledMember(path, key)
+                continue
+            with archive.open(info) as member:
+                _header(member, "")
+                arrays[key] = _data(member, *layout, f"{path}: key '{shown(key)}'")
+        return arrays
+
+
+def _data(member: Any, shape: tuple[int, ...], fortran: bool, dtype: np.dtype, nbytes: int,
+          source: str) -> np.ndarray:
+    """The array data of an open member, inflated in chunks, exactly ``nbytes`` of it."""
+    buffer = np.empty(nbytes, dtype=np.uint8)
+    got = 0
+    while got < nbytes:
+        chunk = member.read(min(nbytes - got, _CHUNK))
+        if not chunk:
+            raise PosecliError(f"{source}: the header declares {nbytes:,} bytes of data, "
+                               f"the member holds {got:,} (truncated)")
+        buffer[got:got + len(chunk)] = np.frombuffer(chunk, dtype=np.uint8)
+        got += len(chunk)
+    if member.read(1):  # also checks the CRC at the member's end
+        raise PosecliError(f"{source}: the member holds more bytes than its header "
+                           f"declares ({nbytes:,})")
+    flat = buffer.view(dtype) if nbytes else np.zeros(0, dtype=dtype)
+    if fortran:
+        return flat.reshape(shape[::-1]).transpose()
+    return flat.reshape(shape)
