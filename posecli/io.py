@@ -124,6 +124,8 @@ class BoundedReader:
         left = self.cap - self.pos
         if self.regular:  # a regular file holds no more than its size (+1 to notice growth)
             left = min(left, max(self.size - self.pos, 0) + 1)
+        elif n is not None and n > left:  # asks for more than the bound allows: do not read it
+            raise self._refuse()
         want = left + 1 if n is None or n < 0 or n > left else n
         chunks = []
         got = 0
@@ -140,6 +142,11 @@ class BoundedReader:
         if self.pos > self.cap:
             raise self._refuse()
         return b"".join(chunks)
+
+    @property
+    def left(self) -> int:
+        """Bytes that may still be read under the bound."""
+        return max(self.cap - self.pos, 0)
 
     def close(self) -> None:
         if self.fd >= 0:

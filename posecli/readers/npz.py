@@ -38,7 +38,7 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.io import BoundedReader
 
-__all__ = ["PickledMember", "read_npz", "shown"]
+__all__ = ["PickledMember", "read_npz", "read_object_member", "shown"]
 
 # dtype kinds an array member may have: bool, integers, floats, complex, bytes, text
 _KINDS = "biufcSU"
@@ -82,7 +82,41 @@ class PickledMember:
 def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
     """All arrays of an NPZ file, read without pickle and within the limits. Object arrays are
     an error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
+    return _guarded(Path(path), lambda archive: _read_archive(archive, Path(path),
+                                                              keep_objects))
+
+
+def read_object_member(path: str | Path, key: str) -> bytes:
+    """The pickle bytes of the object array ``key`` of the NPZ at ``path`` (after its ``.npy``
+    header), read within the limits; decode them only with the restricted unpickler."""
     path = Path(path)
+    source = f"{path}: key '{shown(key)}'"
+
+    def read(archive: zipfile.ZipFile) -> bytes:
+        info = archive.getinfo(f"{key}.npy")
+        _check_info(info, source)
+        with archive.open(info) as member:
+            _, _, dtype = _header(member, source)
+            if not dtype.hasobject:
+                raise PosecliError(f"{source}: expected an object array, found dtype "
+                                   f"{shown(dtype.str)}")
+            parts, got = [], 0
+            while True:  # never more than the member declares (checked against the limit)
+                chunk = member.read(min(_CHUNK, info.file_size - got + 1))
+                if not chunk:
+                    return b"".join(parts)
+                got += len(chunk)
+                if got > info.file_size:
+                    raise PosecliError(f"{source}: the member inflates to more than its "
+                                       f"declared {info.file_size:,} bytes")
+                parts.append(chunk)
+
+    return _guarded(path, read)
+
+
+def _guarded(path: Path, job: Any) -> Any:
+    """``job(archive)`` on the ZIP archive at ``path``, opened within the limits; any damage
+    becomes one line."""
     with BoundedReader(path) as reader:
         magic = reader.read(4)
         if magic not in (b"PK\x03\x04", b"PK\x05\x06"):
@@ -100,16 +134,26 @@ def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("error")
-                return _read_archive(handle, path, keep_objects)
+                with _members(handle, path) as archive:
+                    return job(archive)
         except PosecliError:
             raise
         except MemoryError:
             raise PosecliError(f"{path}: refused: the archive asks for more memory than is "
                                "available") from None
+        except KeyError as exc:
+            raise PosecliError(f"{path}: missing member {shown(exc)}") from None
         except (zipfile.BadZipFile, EOFError, OSError, ValueError, zlib.error, struct.error,
-                NotImplementedError, RuntimeError, OverflowError, KeyError, Warning) as exc:
+                NotImplementedError, RuntimeError, OverflowError, Warning) as exc:
             raise PosecliError(f"{path}: expected an NPZ archive, found a truncated or damaged "
                                f"file ({shown(exc, 80)})") from None
+
+
+def _check_info(info: zipfile.ZipInfo, source: str) -> None:
+    if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
+        raise PosecliError(f"{source}: expected a stored or deflated member, found "
+                           f"compression method {info.compress_type}")
+    limits.check("ARRAY_BYTES", info.file_size, f"{source}: declared size")
 
 
 def _members(handle: Any, path: Path) -> zipfile.ZipFile:
@@ -137,57 +181,53 @@ def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
     raise PosecliError(f"{source}: unsupported .npy format version {version[0]}.{version[1]}")
 
 
-def _read_archive(handle: Any, path: Path, keep_objects: bool) -> dict[str, Any]:
-    with _members(handle, path) as archive:
-        infos = archive.infolist()
-        limits.check("ARCHIVE_MEMBERS", len(infos), f"{path}: members")
-        plans = []
-        seen: set[str] = set()
-        total = 0
-        for info in infos:
-            key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
-            source = f"{path}: key '{shown(key)}'"
-            if not info.filename.endswith(".npy"):
-                raise PosecliError(f"{source}: expected a .npy member, found another file")
-            if key in seen:
-                raise PosecliError(f"{source}: expected each key once, found it twice")
-            seen.add(key)
-            if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
-                raise PosecliError(f"{source}: expected a stored or deflated member, found "
-                                   f"compression method {info.compress_type}")
-            limits.check("ARRAY_BYTES", info.file_size, f"{source}: declared size")
-            with archive.open(info) as member:
-                shape, fortran, dtype = _header(member, source)
-            if dtype.hasobject:
-                if not keep_objects:
-                    raise PosecliError(f"{source}: expected a numeric or string array, found "
-                                       "an object array (a pickle, not read)")
-                plans.append((info, key, None))
-                continue
-            if dtype.kind not in _KINDS or dtype.itemsize == 0:
+def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> dict[str, Any]:
+    infos = archive.infolist()
+    limits.check("ARCHIVE_MEMBERS", len(infos), f"{path}: members")
+    plans = []
+    seen: set[str] = set()
+    total = 0
+    for info in infos:
+        key = info.filename[:-4] if info.filename.endswith(".npy") else info.filename
+        source = f"{path}: key '{shown(key)}'"
+        if not info.filename.endswith(".npy"):
+            raise PosecliError(f"{source}: expected a .npy member, found another file")
+        if key in seen:
+            raise PosecliError(f"{source}: expected each key once, found it twice")
+        seen.add(key)
+        _check_info(info, source)
+        with archive.open(info) as member:
+            shape, fortran, dtype = _header(member, source)
+        if dtype.hasobject:
+            if not keep_objects:
                 raise PosecliError(f"{source}: expected a numeric or string array, found "
-                                   f"dtype {shown(dtype.str)}")
-            for axis, bound in DIMENSION_BOUNDS.get(key, {}).items():
-                if len(shape) > axis:
-                    limits.check(bound, shape[axis], f"{source}: shape {shown(shape)}")
-            nbytes = math.prod(shape) * dtype.itemsize
-            limits.check("ARRAY_BYTES", nbytes, f"{source}: shape {shown(shape)}")
-            if nbytes > info.file_size:
-                raise PosecliError(f"{source}: the header declares shape {shown(shape)} "
-                                   f"({nbytes:,} bytes), the member holds {info.file_size:,}")
-            total += nbytes
-            limits.check("DECOMPRESSED_BYTES", total, f"{path}: arrays in all")
-            plans.append((info, key, (shape, fortran, dtype, nbytes)))
-        # Every claim checked: now the data, one member at a time.
-        arrays: dict[str, Any] = {}
-        for info, key, layout in plans:
-            if layout is None:
-                arrays[key] = PickledMember(path, key)
-                continue
-            with archive.open(info) as member:
-                _header(member, "")
-                arrays[key] = _data(member, *layout, f"{path}: key '{shown(key)}'")
-        return arrays
+                                   "an object array (a pickle, not read)")
+            plans.append((info, key, None))
+            continue
+        if dtype.kind not in _KINDS or dtype.itemsize == 0:
+            raise PosecliError(f"{source}: expected a numeric or string array, found "
+                               f"dtype {shown(dtype.str)}")
+        for axis, bound in DIMENSION_BOUNDS.get(key, {}).items():
+            if len(shape) > axis:
+                limits.check(bound, shape[axis], f"{source}: shape {shown(shape)}")
+        nbytes = math.prod(shape) * dtype.itemsize
+        limits.check("ARRAY_BYTES", nbytes, f"{source}: shape {shown(shape)}")
+        if nbytes > info.file_size:
+            raise PosecliError(f"{source}: the header declares shape {shown(shape)} "
+                               f"({nbytes:,} bytes), the member holds {info.file_size:,}")
+        total += nbytes
+        limits.check("DECOMPRESSED_BYTES", total, f"{path}: arrays in all")
+        plans.append((info, key, (shape, fortran, dtype, nbytes)))
+    # Every claim checked: now the data, one member at a time.
+    arrays: dict[str, Any] = {}
+    for info, key, layout in plans:
+        if layout is None:
+            arrays[key] = PickledMember(path, key)
+            continue
+        with archive.open(info) as member:
+            _header(member, "")
+            arrays[key] = _data(member, *layout, f"{path}: key '{shown(key)}'")
+    return arrays
 
 
 def _data(member: Any, shape: tuple[int, ...], fortran: bool, dtype: np.dtype, nbytes: int,

@@ -97,6 +97,7 @@ def _array_from(data: Any, dtype: np.dtype, shape: Any, fortran: bool, rebuild: 
     count = int(np.prod(shape, dtype=np.int64)) if shape else 1
     order = "F" if fortran else "C"
     if dtype.kind == "O":
+        rebuild.claim(count * 8, f"object array of shape {shape}")
         if not isinstance(data, list) or len(data) != count:
             raise Refused(f"object array of shape {shape} holds "
                            f"{len(data) if isinstance(data, list) else 'no list of'} items")
@@ -110,6 +111,7 @@ def _array_from(data: Any, dtype: np.dtype, shape: Any, fortran: bool, rebuild: 
     if len(raw) != count * dtype.itemsize:
         raise Refused(f"array of shape {shape} and dtype {dtype} needs "
                        f"{count * dtype.itemsize} bytes, the pickle holds {len(raw)}")
+    rebuild.claim(len(raw), f"array of shape {shape}")
     flat = np.frombuffer(raw, dtype=dtype, count=count)
     out = flat.reshape(shape, order=order)
     return np.array(out, dtype=dtype.newbyteorder("="), order="C", copy=True)
@@ -196,6 +198,8 @@ class _Sparse(Stand):
             raise Refused(f"scipy {self.layout} matrix with index arrays of different lengths")
         if len(data) and (r.min() < 0 or r.max() >= rows or c.min() < 0 or c.max() >= cols):
             raise Refused(f"scipy {self.layout} matrix with indices outside {shape}")
+        rebuild.claim(rows * cols * 8, f"scipy {self.layout} matrix of shape {(rows, cols)} "
+                                       "made dense")
         dense = np.zeros((rows, cols), dtype=np.float64)
         np.add.at(dense, (r, c), data)
         return dense
@@ -231,7 +235,9 @@ class Chumpy(Stand):
         return value
 
     def rebuild(self, rebuild: Any) -> np.ndarray:
-        return np.array(self.array("x", rebuild), dtype=np.float64)
+        x = self.array("x", rebuild)
+        rebuild.claim(x.size * 8, f"chumpy array of shape {x.shape}")
+        return np.array(x, dtype=np.float64)
 
 
 class ChSelect(Chumpy):
@@ -242,6 +248,7 @@ class ChSelect(Chumpy):
         idxs = self.array("idxs", rebuild).astype(np.int64).ravel()
         if idxs.size and (idxs.min() < -flat.size or idxs.max() >= flat.size):
             raise Refused("chumpy Select indices outside its array")
+        rebuild.claim(idxs.size * flat.itemsize, f"chumpy Select of {idxs.size} items")
         out = flat[idxs]
         if isinstance(self.state, dict) and "preferred_shape" in self.state:
             shape = rebuild(self.state["preferred_shape"])
@@ -268,8 +275,10 @@ class ChTranspose(Chumpy):
 
     def rebuild(self, rebuild: Any) -> np.ndarray:
         axes = rebuild(self.state.get("axes")) if isinstance(self.state, dict) else None
+        a = self.array("a", rebuild)
+        rebuild.claim(a.nbytes, "chumpy transpose")
         try:
-            return np.ascontiguousarray(np.transpose(self.array("a", rebuild), axes))
+            return np.ascontiguousarray(np.transpose(a, axes))
         except (TypeError, ValueError):
             raise Refused(f"chumpy transpose with axes {axes!r}") from None
 
