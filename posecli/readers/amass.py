@@ -11,40 +11,53 @@ from pathlib import Path
 
 import numpy as np
 
+from posecli import limits
 from posecli.errors import PosecliError
 from posecli.kernels.rotations import rotvec_to_matrix
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence, resample, z_up_to_y_up
-from posecli.readers.native import read_npz
+from posecli.readers.native import listed, read_npz, shown
 
-__all__ = [ "read_motion"]
+__all__ = ["MAX_FPS", "MIN_FPS", "read_motion"]
+
+
+# Frame rates a motion file (or --fps) may give, frames per second: beyond them the frame times
+# or a resampled frame count stop making sense (1e-30 fps, a billion fps).
+MIN_FPS, MAX_FPS = 1e-3, 1e6
+# Largest magnitude of a pose, translation or shape value: far beyond real data (radians, metres,
+# standard deviations), small enough that float32 arithmetic on it cannot overflow.
+MAX_VALUE = 1e9
 
 
 def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
                 frames: slice | None = None, up: str = "y") -> Sequence:
     """Read a motion NPZ for ``model``; resample to ``fps``, select ``frames``, and convert a
-    Z-up capture (``up="z"``) to Y-up."""
+    Z-up capture (``up="z"``) to Y-up. Frame counts are checked against ``FRAMES`` (and the
+    arrays they imply against ``ARRAY_BYTES``) before anything is allocated for them."""
     path = Path(path)
-    arrays = read_npz(path)
     src = str(path)
+    if fps is not None:
+        fps = _rate(fps, "--fps")
+    arrays = read_npz(path)
     if "poses" not in arrays:
-        raise PosecliError(f"{src}: missing key 'poses' (keys found: {', '.join(sorted(arrays))})")
-    poses = np.asarray(arrays["poses"], dtype=np.float64)
+        raise PosecliError(f"{src}: missing key 'poses' (keys found: {listed(arrays)})")
+    poses = _floats(arrays, "poses", src)
     n_j = model.num_joints
     if poses.ndim != 2 or poses.shape[0] == 0:
         raise PosecliError(f"{src}: key 'poses': expected shape (T, {3 * n_j}) with T >= 1, "
                            f"found {poses.shape}")
     if poses.shape[1] != 3 * n_j:
         raise PosecliError(f"{src}: key 'poses': {poses.shape[1]} values per frame do not fit "
-                           f"model '{model.name}' with {n_j} joints (expected {3 * n_j})")
+                           f"model '{shown(model.name)}' with {n_j} joints (expected {3 * n_j})")
     count = poses.shape[0]
+    _check_frames(count, n_j, f"{src}: key 'poses'")
     trans = _per_frame(arrays, "trans", (count, 3), src, np.zeros((count, 3)))
     betas = _betas(arrays, count, model, src)
     rate = _frame_rate(arrays, src)
-    for key, value in (("poses", poses), ("trans", trans), ("betas", betas)):
-        if not np.all(np.isfinite(value)):
-            raise PosecliError(f"{src}: key '{key}': expected finite values, found NaN or "
-                               "infinity")
+    if fps is not None and fps != rate:
+        resampled = int(np.floor((count - 1) / rate * fps + 1e-9)) + 1
+        _check_frames(resampled, n_j, f"{src}: --fps {fps:g} resamples {count:,} frames at "
+                                      f"{rate:g} fps into {resampled:,} frames")
     seq = Sequence(times=np.arange(count) / rate,
                    rotations=rotvec_to_matrix(poses.reshape(count, n_j, 3)),
                    betas=betas, transl=trans, fps=rate, animated=True)
@@ -61,10 +74,35 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
     return seq
 
 
+def _check_frames(count: int, n_joints: int, what: str) -> None:
+    limits.check("FRAMES", count, what)
+    # the rotations (F, J, 3, 3) float64 that the frames become
+    limits.check("ARRAY_BYTES", count * n_joints * 72, f"{what}: rotation matrices")
+
+
+def _floats(arrays, key, src) -> np.ndarray:
+    """``arrays[key]`` as float64, refusing what is not a real number array (text, complex,
+    objects, booleans) and values that are not finite or beyond :data:`MAX_VALUE`; checked in
+    the stored type, so no cast overflows."""
+    value = np.asarray(arrays[key])
+    if value.dtype.kind not in "fiu":
+        raise PosecliError(f"{src}: key '{key}': expected a float array, found "
+                           f"{shown(value.dtype)}")
+    if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
+        raise PosecliError(f"{src}: key '{key}': expected finite values, found NaN or infinity")
+    if value.size:
+        big = np.abs(value).max() if value.dtype.kind == "f" else max(
+            abs(int(value.min())), abs(int(value.max())))
+        if big > MAX_VALUE:
+            raise PosecliError(f"{src}: key '{key}': expected values of magnitude at most "
+                               f"{MAX_VALUE:g}, found {float(big):.3g} (a corrupted file?)")
+    return value.astype(np.float64)
+
+
 def _per_frame(arrays, key, shape, src, default):
     if key not in arrays:
         return default
-    value = np.asarray(arrays[key], dtype=np.float64)
+    value = _floats(arrays, key, src)
     if value.shape != shape:
         raise PosecliError(f"{src}: key '{key}': expected shape {shape} to match 'poses', "
                            f"found {value.shape}")
@@ -74,27 +112,34 @@ def _per_frame(arrays, key, shape, src, default):
 def _betas(arrays, count, model, src) -> np.ndarray:
     if "betas" not in arrays:
         return np.zeros((count, model.num_betas))
-    b = np.asarray(arrays["betas"], dtype=np.float64)
+    b = _floats(arrays, "betas", src)
     if b.ndim == 1:
         b = np.broadcast_to(b, (count, b.shape[0]))
     if b.ndim != 2 or b.shape[0] != count:
         raise PosecliError(f"{src}: key 'betas': expected shape (S,) or ({count}, S), found "
                            f"{np.shape(arrays['betas'])}")
     if b.shape[1] > model.num_betas:
-        raise PosecliError(f"{src}: key 'betas': {b.shape[1]} values, but model '{model.name}' "
-                           f"has {model.num_betas} shape parameters")
+        raise PosecliError(f"{src}: key 'betas': {b.shape[1]} values, but model "
+                           f"'{shown(model.name)}' has {model.num_betas} shape parameters")
     return np.pad(b, [(0, 0), (0, model.num_betas - b.shape[1])])
+
+
+def _rate(value, what: str) -> float:
+    """A frame rate in [MIN_FPS, MAX_FPS], else one line naming ``what``."""
+    arr = np.asarray(value)
+    ok = arr.size == 1 and arr.dtype.kind in "fiu"
+    number = float(arr.reshape(-1)[0]) if ok else None
+    if number is None or not MIN_FPS <= number <= MAX_FPS:  # also refuses NaN
+        found = shown(number if number is not None else
+                      (arr.dtype if arr.size != 1 else arr.reshape(-1)[0]), 40)
+        raise PosecliError(f"{what}: expected a frame rate from {MIN_FPS:g} to {MAX_FPS:g} "
+                           f"frames per second, found {found}")
+    return number
 
 
 def _frame_rate(arrays, src) -> float:
     for key in ("mocap_framerate", "mocap_frame_rate", "fps"):
         if key in arrays:
-            value = np.asarray(arrays[key])
-            if value.size != 1 or value.dtype.kind not in "fiu" or not float(value) > 0:
-                raise PosecliError(f"{src}: key '{key}': expected a positive number, found "
-                                   f"{value!r}")
-            return float(value)
+            return _rate(arrays[key], f"{src}: key '{key}'")
     raise PosecliError(f"{src}: missing key 'mocap_framerate' (or 'mocap_frame_rate'): the "
                        "frame rate of the capture")
-
-
