@@ -130,8 +130,8 @@ def _rate(value, what: str) -> float:
     ok = arr.size == 1 and arr.dtype.kind in "fiu"
     number = float(arr.reshape(-1)[0]) if ok else None
     if number is None or not MIN_FPS <= number <= MAX_FPS:  # also refuses NaN
-        found = shown(number if number is not None else
-                      (arr.dtype if arr.size != 1 else arr.reshape(-1)[0]), 40)
+        found = shown(number if number is not None else f"dtype {arr.dtype}" if arr.size != 1
+                      else repr(arr.reshape(-1)[0].item()), 40)
         raise PosecliError(f"{what}: expected a frame rate from {MIN_FPS:g} to {MAX_FPS:g} "
                            f"frames per second, found {found}")
     return number

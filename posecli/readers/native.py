@@ -98,7 +98,7 @@ class _Checker:
             raise self.fail(key, f"expected shape {want}, found {value.shape}")
         if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
             raise self.fail(key, "expected finite values, found NaN or infinity")
-        if value.dtype.kind == "f" and value.size and np.abs(value).max() > _FLOAT32_MAX:
+        if value.dtype.kind == "f" and value.size and float(np.abs(value).max()) > _FLOAT32_MAX:
             raise self.fail(key, f"expected values within float32 range, found "
                                  f"{np.abs(value).max():.3g} (a corrupted file?)")
         return value

@@ -168,17 +168,37 @@ def _members(handle: Any, path: Path) -> zipfile.ZipFile:
     return zipfile.ZipFile(handle)
 
 
+_MAX_HEADER = 65536  # bytes of a .npy header (numpy itself refuses more than 10,000)
+
+
 def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """Shape, Fortran order and dtype from a member's ``.npy`` header. The header's declared
+    length is checked before the header is read, then numpy's own parser reads it."""
+    prefix = member.read(10)
+    if len(prefix) < 10 or prefix[:6] != b"\x93NUMPY":
+        raise PosecliError(f"{source}: expected a .npy array, found "
+                           + ("a truncated header" if prefix[:6] == b"\x93NUMPY"[:len(prefix)]
+                              else "another kind of data"))
+    version = (prefix[6], prefix[7])
+    if version not in ((1, 0), (2, 0)):
+        raise PosecliError(f"{source}: unsupported .npy format version {version[0]}."
+                           f"{version[1]}")
+    if version == (2, 0):
+        prefix += member.read(2)
+    length = struct.unpack("<H" if version == (1, 0) else "<I", prefix[8:])[0]
+    if length > _MAX_HEADER:
+        raise PosecliError(f"{source}: expected a .npy header of at most {_MAX_HEADER:,} bytes, "
+                           f"found one that declares {length:,}")
+    header = io.BytesIO(prefix + member.read(length))
     try:
-        version = np.lib.format.read_magic(member)
+        np.lib.format.read_magic(header)
         if version == (1, 0):
-            return np.lib.format.read_array_header_1_0(member)
-        if version == (2, 0):
-            return np.lib.format.read_array_header_2_0(member)
-    except (ValueError, TypeError, SyntaxError, EOFError, struct.error) as exc:
+            return np.lib.format.read_array_header_1_0(header)
+        return np.lib.format.read_array_header_2_0(header)
+    except (ValueError, TypeError, SyntaxError, EOFError, struct.error, MemoryError,
+            RecursionError) as exc:
         raise PosecliError(f"{source}: expected a .npy array, found a malformed header "
                            f"({shown(exc, 80)})") from None
-    raise PosecliError(f"{source}: unsupported .npy format version {version[0]}.{version[1]}")
 
 
 def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> dict[str, Any]:

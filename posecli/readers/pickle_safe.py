@@ -255,19 +255,25 @@ def _scan(stream: Any, source: str) -> None:
     stack for them."""
     bound = limits.limit("PICKLE_OBJECTS")
     count = 0
+    what = ""
     try:
         for op, arg, _ in pickletools.genops(stream):
             count += 1
-            if count > bound or (op.name in _MEMO_PUTS and isinstance(arg, int) and arg > bound):
-                what = (f"memo index {arg:,}" if count <= bound else f"more than {bound:,} "
-                        "opcodes")
-                _, meaning = limits.DEFAULTS["PICKLE_OBJECTS"]
-                raise PosecliError(f"{source}: refused to read the pickle: {what}, beyond the "
-                                   f"limit of {bound:,} {meaning} (set "
-                                   "POSECLI_MAX_PICKLE_OBJECTS to raise it)")
+            if count > bound:
+                what = f"more than {bound:,} opcodes"
+            elif op.name in _MEMO_PUTS and isinstance(arg, int) and arg > bound:
+                what = f"memo index {arg:,}"
+            if what:
+                break
+    except PosecliError:
+        raise
     except (ValueError, EOFError, UnicodeError, OverflowError, struct.error) as exc:
         raise PosecliError(f"{source}: expected a complete pickle, found a truncated or "
                            f"corrupted file ({shown(exc, 80)})") from None
+    if what:
+        _, meaning = limits.DEFAULTS["PICKLE_OBJECTS"]
+        raise PosecliError(f"{source}: refused to read the pickle: {what}, beyond the limit of "
+                           f"{bound:,} {meaning} (set POSECLI_MAX_PICKLE_OBJECTS to raise it)")
 
 
 def loads_pickle(data: bytes, source: str) -> Any:

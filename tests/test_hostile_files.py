@@ -1,0 +1,501 @@
+"""Hostile binary inputs (model files, motion files, pickles) through the real CLI.
+
+Each case builds its input here, in a few KB (zip bombs, lying headers and pickles of shared
+references are made with zipfile, struct and pickle), then runs ``posecli`` in a subprocess
+with its address space capped (``RLIMIT_AS``) and a timeout as the hang detector. Every case
+must give exit status 1, exactly one stderr line ``posecli: error: ...``, no traceback, no
+warning, and create no file. Controls show that valid inputs just under a lowered limit
+(``POSECLI_MAX_<NAME>``) still work.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+import pickle
+import resource
+import struct
+import subprocess
+import sys
+import time
+import zipfile
+import zlib
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import smpl_files as sf
+
+from posecli.model.synthetic import random_model_arrays
+from posecli.readers.native import model_to_arrays
+
+ROOT = Path(__file__).resolve().parent.parent
+MEMORY_CAP = 2 << 30  # bytes of address space for each run: a normal run needs far less
+TIMEOUT = 60  # seconds: a run that takes this long hangs
+
+
+def _cap_memory() -> None:  # runs in the child, before posecli starts
+    resource.setrlimit(resource.RLIMIT_AS, (MEMORY_CAP, MEMORY_CAP))
+
+
+def run(args: list[str], cwd: Path, env: dict | None = None) -> subprocess.CompletedProcess:
+    full_env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1",
+                **(env or {})}
+    return subprocess.run([sys.executable, "-m", "posecli", *args], cwd=cwd, env=full_env,
+                          capture_output=True, text=True, timeout=TIMEOUT,
+                          preexec_fn=_cap_memory)
+
+
+# Building blocks ---------------------------------------------------------------------------------
+def small_arrays(**changes) -> dict:
+    arrays = random_model_arrays(20, 3, 2, seed=1)
+    arrays.update(changes)
+    return {k: v for k, v in arrays.items() if v is not None}
+
+
+def npy(array: np.ndarray) -> bytes:
+    out = io.BytesIO()
+    np.save(out, array, allow_pickle=False)
+    return out.getvalue()
+
+
+def npy_header(shape, descr="<f8", data=b"", version=(1, 0), fortran=False) -> bytes:
+    """A .npy member whose header claims ``shape`` whatever data follows."""
+    out = io.BytesIO()
+    header = {"descr": descr, "fortran_order": fortran, "shape": shape}
+    if version == (1, 0):
+        np.lib.format.write_array_header_1_0(out, header)
+    else:
+        np.lib.format.write_array_header_2_0(out, header)
+    return out.getvalue() + data
+
+
+def write_zip(path: Path, members: dict[str, bytes], method=zipfile.ZIP_DEFLATED) -> Path:
+    with zipfile.ZipFile(path, "w", method) as archive:
+        for name, data in members.items():
+            archive.writestr(name, data)
+    return path
+
+
+def model_members(**replace: bytes) -> dict[str, bytes]:
+    """The .npy members of a small valid model, some replaced by raw member bytes."""
+    members = {f"{k}.npy": npy(v) for k, v in small_arrays().items()}
+    members.update({f"{k}.npy": v for k, v in replace.items()})
+    return members
+
+
+def declare_size(path: Path, size: int) -> Path:
+    """Rewrite every member's declared uncompressed size (local and central headers)."""
+    data = bytearray(path.read_bytes())
+    for sig, offset in ((b"PK\x03\x04", 22), (b"PK\x01\x02", 24)):
+        start = 0
+        while (at := data.find(sig, start)) >= 0:
+            data[at + offset:at + offset + 4] = struct.pack("<I", size)
+            start = at + 4
+    path.write_bytes(bytes(data))
+    return path
+
+
+def deflated_zeros(count: int) -> bytes:
+    """A raw deflate stream of ``count`` zero bytes (about count / 1000 bytes long)."""
+    comp = zlib.compressobj(9, zlib.DEFLATED, -15)
+    chunk = bytes(1 << 20)
+    parts = [comp.compress(chunk) for _ in range(count >> 20)]
+    parts.append(comp.compress(bytes(count & ((1 << 20) - 1))))
+    return b"".join(parts) + comp.flush()
+
+
+def bomb_zip(path: Path, key: str, header: bytes, inflated: int, declared: int) -> Path:
+    """One deflated member: ``header`` then zeros inflating to ``inflated`` bytes, with
+    ``declared`` as its declared uncompressed size."""
+    comp = zlib.compressobj(9, zlib.DEFLATED, -15)
+    body = comp.compress(header) + deflated_tail(comp, inflated - len(header))
+    name = f"{key}.npy".encode()
+    crc = 0
+    local = struct.pack("<4sHHHHHIIIHH", b"PK\x03\x04", 20, 0, 8, 0, 0, crc, len(body),
+                        declared, len(name), 0) + name
+    central = struct.pack("<4sHHHHHHIIIHHHHHII", b"PK\x01\x02", 20, 20, 0, 8, 0, 0, crc,
+                          len(body), declared, len(name), 0, 0, 0, 0, 0, 0) + name
+    end = struct.pack("<4sHHHHIIH", b"PK\x05\x06", 0, 0, 1, 1, len(central),
+                      len(local) + len(body), 0)
+    path.write_bytes(local + body + central + end)
+    return path
+
+
+def deflated_tail(comp, count: int) -> bytes:
+    chunk = bytes(1 << 20)
+    parts = [comp.compress(chunk) for _ in range(count >> 20)]
+    parts.append(comp.compress(bytes(count & ((1 << 20) - 1))))
+    return b"".join(parts) + comp.flush()
+
+
+def motion(path: Path, frames: int = 3, joints: int = 24, **changes) -> Path:
+    arrays = {"poses": np.zeros((frames, 3 * joints)), "trans": np.zeros((frames, 3)),
+              "betas": np.zeros(4), "mocap_framerate": np.array(30.0)}
+    arrays.update(changes)
+    np.savez(path, **{k: v for k, v in arrays.items() if v is not None})
+    return path
+
+
+def raw_pickle(*ops: bytes) -> bytes:
+    return b"\x80\x02" + b"".join(ops) + b"."
+
+
+# The cases: name -> build(folder) -> (posecli arguments, extra environment) ---------------------
+def info(path):
+    return ["info", str(path)]
+
+
+def pose(path):
+    return ["pose", str(path), "spec.yaml", "-o", "out/out.obj"]
+
+
+def animate(path, *extra):
+    return ["pose", "tiny", str(path), "-o", "out/o_{frame}.obj", *extra]
+
+
+def _fifo(tmp, name):
+    os.mkfifo(tmp / name)
+    return tmp / name
+
+
+def _link(tmp, name, target):
+    (tmp / name).symlink_to(target)
+    return tmp / name
+
+
+def _sparse(tmp, name, size):
+    with open(tmp / name, "wb") as handle:
+        handle.truncate(size)
+    return tmp / name
+
+
+def _nested(depth):
+    return "[" * depth + "]" * depth
+
+
+def _doubling(levels):
+    x = [0.0, 0.0]
+    for _ in range(levels):
+        x = [x, x]
+    return x
+
+
+def _meta(text):
+    return {"metadata.npy": npy(np.array(text))}
+
+
+def _family_members(**meta):
+    import json
+
+    return model_members(metadata=npy(np.array(json.dumps(meta))))
+
+
+CASES = {
+    # declared sizes
+    "npy header claims terabytes": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=npy_header((10**12, 3), data=bytes(64))))), {}),
+    "npy header claims more than the member holds": lambda t: (pose(write_zip(t / "m.npz",
+        model_members(weights=npy_header((20, 3000), data=bytes(480))))), {}),
+    "npy 2.0 header claims terabytes": lambda t: (info(write_zip(t / "m.npz", model_members(
+        f=npy_header((10**11, 3), "<i8", bytes(72), version=(2, 0))))), {}),
+    "declared member size of terabytes": lambda t: (info(declare_size(write_zip(
+        t / "m.npz", {"v_template.npy": npy(np.zeros((4, 3)))}), 0xFFFFFFFF)),
+        {"POSECLI_MAX_ARRAY_BYTES": str(1 << 30)}),
+    "member declaring 1.2 GB holding 6 MB": lambda t: (info(bomb_zip(
+        t / "m.npz", "f", npy_header((100_000_000, 3), "<i4"), 6_000_000, 1_200_000_128)),
+        {}),
+    "zip bomb whose sizes lie": lambda t: (info(bomb_zip(
+        t / "m.npz", "v_template", npy_header((4, 3)), 40_000_000, 224)), {}),
+    "zip bomb past the decompressed bound": lambda t: (info(bomb_zip(
+        t / "m.npz", "v_template", npy_header((1_000_000, 3)), 24_000_128, 24_000_128)),
+        {"POSECLI_MAX_DECOMPRESSED_BYTES": "1000000"}),
+    "archive claims a billion members": lambda t: (info(_many_members(t / "m.npz")), {}),
+    "100,000 joints": lambda t: (info(write_zip(t / "m.npz", model_members(
+        parents=npy(np.arange(-1, 99_999)), weights=npy_header((20, 100_000), "<f4"),
+        J_regressor=npy_header((100_000, 20), "<f4")))), {}),
+    "6 million vertices": lambda t: (pose(write_zip(t / "m.npz", model_members(
+        v_template=npy_header((6_000_000, 3), "<f4")))), {}),
+    "/dev/zero as an npz model": lambda t: (info(_link(t, "zero.npz", "/dev/zero")), {}),
+    "/dev/zero as a pkl model": lambda t: (pose(_link(t, "zero.pkl", "/dev/zero")), {}),
+    "FIFO as an npz model": lambda t: (info(_fifo(t, "fifo.npz")), {}),
+    "FIFO as a pkl model": lambda t: (pose(_fifo(t, "fifo.pkl")), {}),
+    "sparse 5 GiB npz model": lambda t: (info(_sparse(t, "big.npz", 5 << 30)), {}),
+    "sparse 5 GiB pkl model": lambda t: (info(_sparse(t, "big.pkl", 5 << 30)), {}),
+    "folder named like a model": lambda t: (info(_folder(t, "dir.npz")), {}),
+    # pickles
+    "pickle of shared references": lambda t: (info(_write(t / "m.pkl", pickle.dumps(
+        {"v_template": [np.zeros(1 << 17)] * 100_000}, protocol=2))), {}),
+    "pickle of doubling lists": lambda t: (info(_write(t / "m.pkl", pickle.dumps(
+        {"v_template": _doubling(40)}, protocol=2))), {}),
+    "pickle memo index of 2**31": lambda t: (info(_write(t / "m.pkl", raw_pickle(
+        b"N", b"r" + struct.pack("<I", 1 << 31)))), {}),
+    "pickle declaring 2**62 bytes": lambda t: (info(_write(t / "m.pkl", raw_pickle(
+        b"\x8e" + struct.pack("<Q", 1 << 62) + b"abc"))), {}),
+    "pickle with too many opcodes": lambda t: (info(_write(t / "m.pkl", pickle.dumps(
+        list(range(5000)), protocol=2))), {"POSECLI_MAX_PICKLE_OBJECTS": "1000"}),
+    "pickled sparse matrix of 10**12 entries": lambda t: (info(_write(t / "m.pkl", sf.py2_dumps(
+        {**small_arrays(), "J_regressor": _huge_csc()}))), {}),
+    "pickle with a huge protocol-0 integer": lambda t: (info(_write(
+        t / "m.pkl", b"(dp0\nS'a'\nL" + b"9" * 100_000 + b"L\ns.")), {}),
+    "pickle nesting 10,000 deep": lambda t: (info(_write(
+        t / "m.pkl", b"\x80\x02" + b"]" * 10_000 + b"a" * 9_999 + b".")), {}),
+    # wrong types and values inside valid files
+    "float16 model with infinity": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=npy(np.full((20, 3), np.inf, dtype=np.float16))))), {}),
+    "float64 model beyond float32": lambda t: (pose(write_zip(t / "m.npz", model_members(
+        v_template=npy(np.full((20, 3), 1e300))))), {}),
+    "complex model vertices": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=npy(np.zeros((20, 3), complex))))), {}),
+    "parents of -2": lambda t: (info(write_zip(t / "m.npz", model_members(
+        parents=npy(np.array([-1, -2, 1]))))), {}),
+    "parents of uint64 max": lambda t: (info(write_zip(t / "m.npz", model_members(
+        parents=npy(np.array([2**64 - 1, 0, 1], dtype=np.uint64))))), {}),
+    "parents of 4294967294": lambda t: (info(write_zip(t / "m.npz", model_members(
+        parents=npy(np.array([-1, 4294967294, 1]))))), {}),
+    "malformed npy header": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=b"\x93NUMPY\x01\x00\x20\x00{'descr': <<<garbage>>>}\n      \n"))), {}),
+    "npy header declaring 4 GB": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=b"\x93NUMPY\x02\x00" + struct.pack("<I", 0xFFFFFFF0) + b"{"))), {}),
+    "npy version 9.9": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=b"\x93NUMPY\x09\x09" + bytes(100)))), {}),
+    "member that is not npy": lambda t: (info(write_zip(t / "m.npz", {
+        **model_members(), "notes.txt": b"hello"})), {}),
+    "bzip2 member": lambda t: (info(write_zip(t / "m.npz", model_members(),
+                                              zipfile.ZIP_BZIP2)), {}),
+    "damaged deflate data": lambda t: (info(_damage(write_zip(t / "m.npz", model_members()))),
+                                       {}),
+    "object array in a model": lambda t: (info(_object_model(t / "m.npz")), {}),
+    "metadata family is a list": lambda t: (info(write_zip(t / "m.npz", _family_members(
+        family=["smpl"]))), {}),
+    "metadata family with escapes": lambda t: (info(write_zip(t / "m.npz", _family_members(
+        family="\x1b[31m\n" + "x" * 500))), {}),
+    "shape parameters empty": lambda t: (info(write_zip(t / "m.npz", _family_members(
+        shape_parameters=[]))), {}),
+    "shape parameters of the wrong count": lambda t: (info(write_zip(t / "m.npz",
+        _family_members(shape_parameters=[{"name": "a", "range": [0, 1]}]))), {}),
+    "shape parameter range not two numbers": lambda t: (info(write_zip(t / "m.npz",
+        _family_members(shape_parameters=[{"name": "a", "range": {}},
+                                          {"name": "b", "range": [0]}]))), {}),
+    "metadata nested 100,000 deep": lambda t: (info(write_zip(t / "m.npz", model_members(
+        **_meta_member(_nested(100_000))))), {}),
+    "metadata with a 100,000-digit integer": lambda t: (info(write_zip(t / "m.npz",
+        model_members(**_meta_member('{"a": ' + "7" * 100_000 + "}")))), {}),
+    "metadata num_shape a boolean": lambda t: (info(write_zip(t / "m.npz", _family_members(
+        num_shape=True, expression_start=0, num_expression=0))), {}),
+    "model key names with control characters": lambda t: (info(write_zip(t / "m.npz", {
+        f"\x1b[2J\n{'k' * 300}{i}.npy": npy(np.zeros(1)) for i in range(50)})), {}),
+    "motion key name with control characters": lambda t: (animate(_object_key(t / "m.npz")),
+                                                           {}),
+    # motion files
+    "motion poses as strings": lambda t: (animate(motion(t / "m.npz", poses=np.full(
+        (3, 72), "abc"))), {}),
+    "motion poses as numeric strings": lambda t: (animate(motion(t / "m.npz", poses=np.full(
+        (3, 72), "1.5"))), {}),
+    "motion poses complex": lambda t: (animate(motion(t / "m.npz", poses=np.zeros(
+        (3, 72), complex))), {}),
+    "motion betas as objects": lambda t: (animate(_object_motion(t / "m.npz")), {}),
+    "motion trans as booleans": lambda t: (animate(motion(t / "m.npz", trans=np.zeros(
+        (3, 3), bool))), {}),
+    "motion poses 1e300": lambda t: (animate(motion(t / "m.npz", poses=np.full(
+        (3, 72), 1e300))), {}),
+    "motion fps NaN": lambda t: (animate(motion(t / "m.npz", mocap_framerate=np.array(
+        np.nan))), {}),
+    "motion fps inf": lambda t: (animate(motion(t / "m.npz", mocap_framerate=np.array(
+        np.inf))), {}),
+    "motion fps 1e-30 resampled": lambda t: (animate(motion(t / "m.npz", mocap_framerate=
+        np.array(1e-30)), "--fps", "30"), {}),
+    "motion fps 0": lambda t: (animate(motion(t / "m.npz", mocap_framerate=np.array(0.0))), {}),
+    "motion fps negative": lambda t: (animate(motion(t / "m.npz", mocap_framerate=np.array(
+        -30.0))), {}),
+    "motion fps as text": lambda t: (animate(motion(t / "m.npz", mocap_framerate=np.array(
+        "30"))), {}),
+    "--fps 1e9": lambda t: (animate(motion(t / "m.npz"), "--fps", "1e9"), {}),
+    "--fps nan": lambda t: (animate(motion(t / "m.npz"), "--fps", "nan"), {}),
+    "--fps resampling into 100 million frames": lambda t: (animate(motion(
+        t / "m.npz", frames=101, mocap_framerate=np.array(1.0)), "--fps", "1000000"), {}),
+    "motion header claims 10**9 frames": lambda t: (animate(write_zip(t / "m.npz", {
+        "poses.npy": npy_header((10**9, 72), data=bytes(72 * 8)),
+        "mocap_framerate.npy": npy(np.array(30.0))})), {}),
+    "/dev/zero as a motion": lambda t: (animate(_link(t, "zero.npz", "/dev/zero")), {}),
+    "FIFO as a motion": lambda t: (animate(_fifo(t, "fifo.npz")), {}),
+    "motion over a lowered frame bound": lambda t: (animate(motion(t / "m.npz", frames=11)),
+                                                    {"POSECLI_MAX_FRAMES": "10"}),
+    "model over a lowered vertex bound": lambda t: (pose(write_zip(t / "m.npz",
+        model_members())), {"POSECLI_MAX_VERTICES": "19"}),
+    "model over a lowered file-size bound": lambda t: (info(_npz(t / "m.npz")),
+        {"POSECLI_MAX_FILE_BYTES": str(_npz(t / "m.npz").stat().st_size - 1)}),
+}
+
+
+def _write(path: Path, data: bytes) -> Path:
+    path.write_bytes(data)
+    return path
+
+
+def _folder(tmp, name):
+    (tmp / name).mkdir()
+    return tmp / name
+
+
+def _npz(path: Path) -> Path:
+    np.savez(path, **small_arrays())
+    return path
+
+
+def _meta_member(text):
+    return {"metadata": npy(np.array(text))}
+
+
+def _many_members(path: Path) -> Path:
+    write_zip(path, {"v_template.npy": npy(np.zeros((4, 3)))})
+    data = bytearray(path.read_bytes())
+    end = data.rfind(b"PK\x05\x06")
+    data[end + 8:end + 12] = struct.pack("<HH", 0xFFFF, 0xFFFF)
+    # a zip64 end record claiming a billion members, as zipfile would read it
+    at = end
+    z64 = struct.pack("<4sQHHIIQQQQ", b"PK\x06\x06", 44, 45, 45, 0, 0, 10**9, 10**9,
+                      struct.unpack("<I", data[end + 12:end + 16])[0],
+                      struct.unpack("<I", data[end + 16:end + 20])[0])
+    loc = struct.pack("<4sIQI", b"PK\x06\x07", 0, at, 1)
+    path.write_bytes(bytes(data[:at]) + z64 + loc + bytes(data[at:]))
+    return path
+
+
+def _huge_csc():
+    return sf.NewObj(sf.Global("scipy.sparse.csc", "csc_matrix"), {
+        "_shape": (10**7, 10**5), "format": "csc", "indices": np.zeros(0, np.int32),
+        "indptr": np.zeros(10**5 + 1, np.int32), "data": np.zeros(0)})
+
+
+def _damage(path: Path) -> Path:
+    data = bytearray(path.read_bytes())
+    at = data.find(b"PK\x03\x04", 1000)  # inside a later member's compressed data
+    data[at - 40:at - 20] = bytes(20)
+    path.write_bytes(bytes(data))
+    return path
+
+
+def _object_model(path: Path) -> Path:
+    arrays = small_arrays()
+    arrays["joint_names"] = np.array([1, "a", None], dtype=object)
+    np.savez(path, **arrays)
+    return path
+
+
+def _object_key(path: Path) -> Path:
+    motion(path)
+    arrays = dict(np.load(path))
+    arrays["\r\x1b[2K" + "k" * 300] = np.array([None], dtype=object)
+    np.savez(path, **arrays)
+    return path
+
+
+def _object_motion(path: Path) -> Path:
+    motion(path)
+    arrays = dict(np.load(path))
+    arrays["betas"] = np.array([1.0, "a", None], dtype=object)
+    np.savez(path, **arrays)
+    return path
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    """Every case run once, a few at a time (each run is mostly interpreter start-up)."""
+    def one(item):
+        name, build = item
+        folder = tmp_path_factory.mktemp("case")
+        (folder / "out").mkdir()
+        (folder / "spec.yaml").write_text("pose: {}\n")
+        args, env = build(folder)
+        before = sorted(p.name for p in folder.iterdir())
+        proc = run(args, folder, env)
+        after = sorted(p.name for p in folder.iterdir())
+        return name, (proc, before, after, sorted(os.listdir(folder / "out")))
+
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        return dict(pool.map(one, CASES.items()))
+
+
+@pytest.mark.parametrize("name", list(CASES))
+def test_hostile_input_gives_one_line(results, name):
+    proc, before, after, out = results[name]
+    lines = proc.stderr.splitlines()
+    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    assert len(lines) == 1 and lines[0].startswith("posecli: error: "), proc.stderr[-2000:]
+    assert "Traceback" not in proc.stderr and "Warning" not in proc.stderr
+    assert len(lines[0]) < 400, lines[0]
+    assert after == before and out == []
+    assert proc.stdout == ""
+
+
+# Controls: valid inputs at the edge of a lowered limit still work ---------------------------------
+def test_model_just_under_lowered_limits_works(tmp_path):
+    path = _npz(tmp_path / "m.npz")
+    size = path.stat().st_size
+    env = {"POSECLI_MAX_VERTICES": "20", "POSECLI_MAX_JOINTS": "3",
+           "POSECLI_MAX_FILE_BYTES": str(size), "POSECLI_MAX_ARRAY_BYTES": "20000",
+           "POSECLI_MAX_DECOMPRESSED_BYTES": "40000"}
+    (tmp_path / "spec.yaml").write_text("pose: {}\n")
+    proc = run(["pose", str(path), "spec.yaml", "-o", "out.obj"], tmp_path, env)
+    assert proc.returncode == 0 and proc.stderr == "", proc.stderr
+    lines = (tmp_path / "out.obj").read_text().splitlines()
+    assert sum(line.startswith("v ") for line in lines) == 20
+    for name, value in (("VERTICES", 19), ("JOINTS", 2), ("FILE_BYTES", size - 1)):
+        proc = run(["info", str(path)], tmp_path, {**env, f"POSECLI_MAX_{name}": str(value)})
+        assert proc.returncode == 1 and f"POSECLI_MAX_{name}" in proc.stderr, proc.stderr
+
+
+def test_motion_at_the_frame_limit_and_resampled_works(tmp_path):
+    path = motion(tmp_path / "walk.npz", frames=10)
+    proc = run(["pose", "tiny", str(path), "-o", "o_{frame}.obj", "--fps", "60"], tmp_path,
+               {"POSECLI_MAX_FRAMES": "19"})
+    assert proc.returncode == 0, proc.stderr
+    assert len(list(tmp_path.glob("o_*.obj"))) == 19
+    proc = run(["pose", "tiny", str(path), "-o", "p_{frame}.obj", "--fps", "60"], tmp_path,
+               {"POSECLI_MAX_FRAMES": "18"})
+    assert proc.returncode == 1 and "POSECLI_MAX_FRAMES" in proc.stderr
+    assert not list(tmp_path.glob("p_*.obj"))
+
+
+def test_valid_files_still_read(tmp_path):
+    """A float16 model that is finite, a compressed NPZ, a Fortran-ordered array, a pickle of
+    the same model and a model piped through a FIFO all read as the original."""
+    from posecli import load_model
+
+    arrays = small_arrays()
+    np.savez_compressed(tmp_path / "c.npz", **arrays)
+    half = {**arrays, "v_template": arrays["v_template"].astype(np.float16),
+            "J_regressor": np.asfortranarray(arrays["J_regressor"])}
+    np.savez(tmp_path / "h.npz", **half)
+    (tmp_path / "p.pkl").write_bytes(pickle.dumps(arrays, protocol=2))
+    reference = load_model(_npz(tmp_path / "m.npz"))
+    for name in ("c.npz", "p.pkl"):
+        model = load_model(tmp_path / name)
+        np.testing.assert_array_equal(model.v_template, reference.v_template)
+        np.testing.assert_array_equal(model.J_regressor, reference.J_regressor)
+    model = load_model(tmp_path / "h.npz")
+    np.testing.assert_array_equal(model.v_template,
+                                  arrays["v_template"].astype(np.float16).astype(np.float32))
+    np.testing.assert_array_equal(model.J_regressor, reference.J_regressor)
+    os.mkfifo(tmp_path / "f.npz")
+    writer = subprocess.Popen(["sh", "-c", f"cat '{tmp_path / 'm.npz'}' > '{tmp_path / 'f.npz'}'"])
+    time.sleep(0.5)  # the writer waits in open() for a reader (a FIFO with none reads as empty)
+    try:
+        proc = run(["info", "--json", str(tmp_path / "f.npz")], tmp_path)
+    finally:
+        writer.wait(timeout=TIMEOUT)
+    assert proc.returncode == 0, proc.stderr
+    assert '"vertices": 20' in proc.stdout
+
+
+def test_model_round_trip_through_native_arrays(tmp_path):
+    """What posecli writes, it reads back within the default limits."""
+    from posecli import load_model
+
+    model = load_model("tiny")
+    np.savez(tmp_path / "t.npz", **model_to_arrays(model))
+    again = load_model(tmp_path / "t.npz")
+    np.testing.assert_array_equal(again.posedirs, model.posedirs)
+    assert again.joint_names == model.joint_names
