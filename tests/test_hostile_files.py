@@ -18,6 +18,7 @@ import struct
 import subprocess
 import sys
 import time
+import warnings
 import zipfile
 import zlib
 from concurrent.futures import ThreadPoolExecutor
@@ -262,6 +263,11 @@ CASES = {
         v_template=b"\x93NUMPY\x09\x09" + bytes(100)))), {}),
     "member that is not npy": lambda t: (info(write_zip(t / "m.npz", {
         **model_members(), "notes.txt": b"hello"})), {}),
+    "member named twice": lambda t: (info(_twice(t / "m.npz")), {}),
+    "encrypted member": lambda t: (info(_encrypted(write_zip(t / "m.npz", model_members()))),
+                                   {}),
+    "pickled array of shape (2**40, 2**40)": lambda t: (info(_write(
+        t / "m.pkl", _huge_shape_pickle())), {}),
     "bzip2 member": lambda t: (info(write_zip(t / "m.npz", model_members(),
                                               zipfile.ZIP_BZIP2)), {}),
     "damaged deflate data": lambda t: (info(_damage(write_zip(t / "m.npz", model_members()))),
@@ -382,6 +388,36 @@ def _object_model(path: Path) -> Path:
     arrays["joint_names"] = np.array([1, "a", None], dtype=object)
     np.savez(path, **arrays)
     return path
+
+
+def _twice(path: Path) -> Path:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # zipfile warns of the duplicate name it writes
+        with zipfile.ZipFile(path, "w") as archive:
+            for name, data in model_members().items():
+                archive.writestr(name, data)
+            archive.writestr("v_template.npy", npy(np.zeros((20, 3))))
+    return path
+
+
+def _encrypted(path: Path) -> Path:
+    data = bytearray(path.read_bytes())
+    for sig, offset in ((b"PK\x03\x04", 6), (b"PK\x01\x02", 8)):
+        start = 0
+        while (at := data.find(sig, start)) >= 0:
+            data[at + offset] |= 1  # general purpose flag bit 0: encrypted
+            start = at + 4
+    path.write_bytes(bytes(data))
+    return path
+
+
+def _huge_shape_pickle() -> bytes:
+    """A pickled empty array whose state claims shape (2**40, 2**40) (its element count wraps
+    to 0 in int64)."""
+    data = pickle.dumps({**small_arrays(), "v_template": np.zeros((0, 7))}, protocol=3)
+    big = b"\x8a\x06" + (2**40).to_bytes(6, "little")  # LONG1 2**40
+    assert data.count(b"K\x00K\x07\x86") == 1
+    return data.replace(b"K\x00K\x07\x86", big + big + b"\x86")
 
 
 def _object_key(path: Path) -> Path:

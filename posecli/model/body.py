@@ -115,6 +115,8 @@ class BodyModel:
         dtype = np.dtype(dtype)
         if dtype == self.dtype:
             return self
+        if dtype not in (np.float32, np.float64):
+            raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
         cast = {n: getattr(self, n).astype(dtype) for n in
                 ("v_template", "weights", "J_regressor", "shapedirs", "posedirs")}
         return BodyModel(faces=self.faces, parents=self.parents, joint_names=self.joint_names,

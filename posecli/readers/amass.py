@@ -61,7 +61,9 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
     seq = Sequence(times=np.arange(count) / rate,
                    rotations=rotvec_to_matrix(poses.reshape(count, n_j, 3)),
                    betas=betas, transl=trans, fps=rate, animated=True)
-    if up == "z":
+    if up == "z":  # the axis change shapes the rest mesh of every frame
+        limits.check("ARRAY_BYTES", count * model.num_vertices * 3 * model.dtype.itemsize,
+                     f"{src}: --motion-up z: the shaped rest meshes of {count:,} frames")
         seq = z_up_to_y_up(seq, model)
     if fps is not None and fps != rate:
         seq = resample(seq, fps)

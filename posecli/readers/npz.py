@@ -150,6 +150,8 @@ def _guarded(path: Path, job: Any) -> Any:
 
 
 def _check_info(info: zipfile.ZipInfo, source: str) -> None:
+    if info.flag_bits & 0x1:
+        raise PosecliError(f"{source}: expected a plain member, found an encrypted one")
     if info.compress_type not in (zipfile.ZIP_STORED, zipfile.ZIP_DEFLATED):
         raise PosecliError(f"{source}: expected a stored or deflated member, found "
                            f"compression method {info.compress_type}")

@@ -8,6 +8,7 @@ chumpy, and nothing calls back into the pickle's data.
 
 from __future__ import annotations
 
+import math
 import pickle
 from typing import Any
 
@@ -94,7 +95,7 @@ def _array_from(data: Any, dtype: np.dtype, shape: Any, fortran: bool, rebuild: 
     if (not isinstance(shape, tuple) or
             not all(isinstance(n, int) and not isinstance(n, bool) and n >= 0 for n in shape)):
         raise Refused(f"array shape {shape!r} is not a tuple of sizes")
-    count = int(np.prod(shape, dtype=np.int64)) if shape else 1
+    count = math.prod(shape)  # a Python int: a shape of (2**40, 2**40) must not wrap to 0
     order = "F" if fortran else "C"
     if dtype.kind == "O":
         rebuild.claim(count * 8, f"object array of shape {shape}")
