@@ -11,6 +11,7 @@ warning, and create no file. Controls show that valid inputs just under a lowere
 from __future__ import annotations
 
 import io
+import json
 import os
 import pickle
 import resource
@@ -436,22 +437,93 @@ def _object_motion(path: Path) -> Path:
     return path
 
 
+# Each case runs in its own process. By default a small server imports numpy and posecli once
+# and forks a child per case, which caps its address space, arms an alarm as the hang detector,
+# points its stdout and stderr at files and calls posecli's entry point with the case's
+# arguments: the real CLI in a fresh process, without paying the interpreter and numpy start-up
+# 70 times. POSECLI_TEST_SUBPROCESS=1 runs every case as `python -m posecli` instead; the cases
+# in END_TO_END always run that way.
+SERVER = """
+import json, os, resource, signal, sys, traceback
+import numpy  # noqa: F401 - imported once, shared by the forked runs
+from posecli.cli import main
+
+cap, timeout = int(sys.argv[1]), int(sys.argv[2])
+for line in sys.stdin:
+    case = json.loads(line)
+    pid = os.fork()
+    if pid == 0:
+        os.chdir(case["cwd"])
+        os.environ.update(case["env"])
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+        signal.alarm(timeout)
+        for fd, name in ((1, "stdout"), (2, "stderr")):
+            os.dup2(os.open(case[name], os.O_WRONLY | os.O_CREAT | os.O_TRUNC), fd)
+        code = 0
+        try:
+            main(case["args"])
+        except SystemExit as exc:
+            code = exc.code if isinstance(exc.code, int) else (exc.code is not None)
+        except BaseException:
+            traceback.print_exc()
+            code = 99
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(code)
+    _, status = os.waitpid(pid, 0)
+    print(json.dumps(os.waitstatus_to_exitcode(status)), flush=True)
+"""
+END_TO_END = ("/dev/zero as a pkl model", "zip bomb whose sizes lie", "pickle of shared references",
+              "--fps resampling into 100 million frames", "100,000 joints")
+
+
+def _prepare(tmp_path_factory, name):
+    folder = tmp_path_factory.mktemp("case")
+    (folder / "out").mkdir()
+    (folder / "spec.yaml").write_text("pose: {}\n")
+    args, env = CASES[name](folder)
+    return folder, args, env, sorted(p.name for p in folder.iterdir())
+
+
+def _outcome(folder, before, returncode, stdout, stderr):
+    after = sorted(p.name for p in folder.iterdir() if p.name not in ("stdout", "stderr"))
+    proc = subprocess.CompletedProcess([], returncode, stdout, stderr)
+    return proc, before, after, sorted(os.listdir(folder / "out"))
+
+
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    """Every case run once, a few at a time (each run is mostly interpreter start-up)."""
-    def one(item):
-        name, build = item
-        folder = tmp_path_factory.mktemp("case")
-        (folder / "out").mkdir()
-        (folder / "spec.yaml").write_text("pose: {}\n")
-        args, env = build(folder)
-        before = sorted(p.name for p in folder.iterdir())
-        proc = run(args, folder, env)
-        after = sorted(p.name for p in folder.iterdir())
-        return name, (proc, before, after, sorted(os.listdir(folder / "out")))
+    """Every case run once (see SERVER)."""
+    prepared = {name: _prepare(tmp_path_factory, name) for name in CASES}
+    everything = os.environ.get("POSECLI_TEST_SUBPROCESS") == "1"
+    direct = [n for n in CASES if everything or n in END_TO_END]
+    forked = [n for n in CASES if n not in direct]
+    out = {}
 
-    with ThreadPoolExecutor(max_workers=4) as pool:
-        return dict(pool.map(one, CASES.items()))
+    def one(name):
+        folder, args, env, before = prepared[name]
+        proc = run(args, folder, env)
+        return name, _outcome(folder, before, proc.returncode, proc.stdout, proc.stderr)
+
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        out.update(pool.map(one, direct))
+    lines = []
+    for name in forked:
+        folder, args, env, _ = prepared[name]
+        lines.append(json.dumps({"cwd": str(folder), "args": args, "env": env,
+                                 "stdout": str(folder / "stdout"),
+                                 "stderr": str(folder / "stderr")}))
+    server = subprocess.run(
+        [sys.executable, "-c", SERVER, str(MEMORY_CAP), str(TIMEOUT)], input="\n".join(lines),
+        capture_output=True, text=True, timeout=TIMEOUT * 4,
+        env={**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1"})
+    codes = [json.loads(line) for line in server.stdout.splitlines()]
+    assert len(codes) == len(forked), server.stderr[-2000:]
+    for name, code in zip(forked, codes, strict=True):
+        folder, _, _, before = prepared[name]
+        out[name] = _outcome(folder, before, code, (folder / "stdout").read_text(),
+                             (folder / "stderr").read_text())
+    return out
 
 
 @pytest.mark.parametrize("name", list(CASES))
