@@ -210,6 +210,8 @@ CASES = {
         {}),
     "zip bomb whose sizes lie": lambda t: (info(bomb_zip(
         t / "m.npz", "v_template", npy_header((4, 3)), 40_000_000, 224)), {}),
+    "pickled member whose sizes lie": lambda t: (info(bomb_zip(
+        t / "m.npz", "J_regressor", npy_header((), "|O"), 40_000_000, 300)), {}),
     "zip bomb past the decompressed bound": lambda t: (info(bomb_zip(
         t / "m.npz", "v_template", npy_header((1_000_000, 3)), 24_000_128, 24_000_128)),
         {"POSECLI_MAX_DECOMPRESSED_BYTES": "1000000"}),

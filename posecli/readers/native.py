@@ -95,7 +95,7 @@ class _Checker:
         if value.ndim != len(shape) or any(s is not None and s != n
                                            for s, n in zip(shape, value.shape, strict=True)):
             want = "(" + ", ".join("?" if s is None else str(s) for s in shape) + ")"
-            raise self.fail(key, f"expected shape {want}, found {value.shape}")
+            raise self.fail(key, f"expected shape {want}, found {shown(value.shape)}")
         if value.dtype.kind == "f" and not np.all(np.isfinite(value)):
             raise self.fail(key, "expected finite values, found NaN or infinity")
         if value.dtype.kind == "f" and value.size and float(np.abs(value).max()) > _FLOAT32_MAX:
