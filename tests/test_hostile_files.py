@@ -22,7 +22,6 @@ import time
 import warnings
 import zipfile
 import zlib
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -507,8 +506,7 @@ def results(tmp_path_factory):
         proc = run(args, folder, env)
         return name, _outcome(folder, before, proc.returncode, proc.stdout, proc.stderr)
 
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        out.update(pool.map(one, direct))
+    out.update(one(name) for name in direct)  # one at a time: preexec_fn is not thread-safe
     lines = []
     for name in forked:
         folder, args, env, _ = prepared[name]
