@@ -26,10 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import smpl_files as sf
 
 from posecli.model.synthetic import random_model_arrays
 from posecli.readers.native import model_to_arrays
+
+import smpl_files as sf
 
 ROOT = Path(__file__).resolve().parent.parent
 MEMORY_CAP = 2 << 30  # bytes of address space for each run: a normal run needs far less
