@@ -86,12 +86,31 @@ def read_bytes(path: str | Path, *, what: str = "file") -> bytes:
 
 
 def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
-    """Text of ``path`` (``-`` reads standard input) and the name to use in messages."""
-    if path == "-":
-        return sys.stdin.read(), "<stdin>"
-    data = read_bytes(path, what=what)
+    """Text of ``path`` (``-`` reads standard input) and the name to use in messages.
+
+    At most ``limits`` TEXT_BYTES are read (``/dev/zero`` or an endless FIFO as a spec stops
+    there with one line); the text must be UTF-8.
+    """
+    from posecli import limits
+
+    bound = limits.limit("TEXT_BYTES")
+    name = "<stdin>" if path == "-" else str(path)
     try:
-        return data.decode("utf-8"), str(path)
+        if path == "-":
+            if sys.stdin is None:
+                raise PosecliError("<stdin>: standard input is closed")
+            data = sys.stdin.buffer.read(bound + 1)
+        else:
+            with open(path, "rb") as handle:
+                data = handle.read(bound + 1)
+    except OSError as exc:
+        raise input_error(path, exc, what) from None
+    if len(data) > bound:
+        raise PosecliError(f"{name}: more than {bound:,} bytes exceed the limit of "
+                           f"{limits.DEFAULTS['TEXT_BYTES'][1]} (set POSECLI_MAX_TEXT_BYTES to "
+                           "raise it)")
+    try:
+        return data.decode("utf-8"), name
     except UnicodeDecodeError as exc:
-        raise PosecliError(f"{path}: expected UTF-8 text, found undecodable bytes at offset "
+        raise PosecliError(f"{name}: expected UTF-8 text, found undecodable bytes at offset "
                            f"{exc.start}") from None

@@ -31,6 +31,7 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "NESTING": (100, "depth of nested lists and mappings in a document"),
     "YAML_NODES": (1_000_000, "nodes of one YAML or JSON document, aliases expanded"),
     "INTEGER_DIGITS": (50, "digits of an integer in a document"),
+    "IK_ITERATIONS": (100_000, "iterations of one inverse-kinematics solve"),
 }
 
 

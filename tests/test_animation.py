@@ -93,7 +93,7 @@ BAD_TIMELINES = [
     ("nan time", "keyframes: [{time: .nan}]", r"keyframes\[0\].time: expected a finite"),
     ("nan pose", "keyframes: [{time: 0, pose: {neck: [0, .nan, 0]}}]",
      r"keyframes\[0\].pose.neck\[1\]: expected a finite number"),
-    ("bad fps", "fps: 0\nkeyframes: [{time: 0}]", "fps: expected a positive number"),
+    ("bad fps", "fps: 0\nkeyframes: [{time: 0}]", "fps: expected frames per second in"),
     ("bad interpolation", "interpolation: cubic\nkeyframes: [{time: 0}]",
      "interpolation: expected slerp or step"),
     ("unknown keyframe key", "keyframes: [{time: 0, poses: {}}]",

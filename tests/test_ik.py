@@ -370,15 +370,16 @@ def test_limits_default_to_human_only_for_known_names(tiny, shuffled):
 
 
 BAD = [
-    ([], "ik: expected a mapping, found list"),
+    ([], "ik: expected a mapping, found a list of 0"),
     ({"solver": "newton", "targets": {"head": [0, 1, 0]}}, "ik.solver: expected one of lm, ccd"),
     ({}, "ik.targets: expected a mapping of targets"),
     ({"targets": {}}, "ik.targets: expected a mapping of targets (joint: [x, y, z]), found an "
                       "empty mapping"),
     ({"targets": {"left_wristt": [0, 1, 0]}},
-     "ik.targets.left_wristt: unknown joint; did you mean left_wrist"),
+     "ik.targets.left_wristt: unknown joint 'left_wristt' for model 'tiny'; did you mean "
+     "left_wrist"),
     ({"targets": {"head": [0, 1]}}, "ik.targets.head: expected [x, y, z] in metres, found 2"),
-    ({"targets": {"head": [0, "a", 1]}}, "ik.targets.head[1]: expected a finite number"),
+    ({"targets": {"head": [0, "a", 1]}}, "ik.targets.head[1]: expected a number, found the string 'a'"),
     ({"targets": {"head": [0, float("nan"), 1]}}, "ik.targets.head[1]: expected a finite"),
     ({"targets": {"head": {"weight": 2}}}, "ik.targets.head: missing key 'position'"),
     ({"targets": {"head": {"position": [0, 1, 0], "weight": -1}}},
@@ -386,15 +387,15 @@ BAD = [
     ({"targets": {"head": {"position": [0, 1, 0], "wieght": 1}}},
      "ik.targets.head.wieght: unknown key; did you mean weight?"),
     ({"targets": {"tip": {"position": [0, 1, 0], "vertex": 10 ** 6}}},
-     "ik.targets.tip.vertex: expected a vertex index in 0..."),
+     "ik.targets.tip.vertex: expected a vertex index in 0.."),
     ({"targets": {"tip": {"position": [0, 1, 0], "vertex": True}}},
      "ik.targets.tip.vertex: expected a vertex index"),
     ({"targets": {"tip": {"position": [0, 1, 0], "vertex": 3, "joint": "head"}}},
      "ik.targets.tip: expected either 'vertex' or 'joint', found both"),
     ({"targets": {"tip": {"position": [0, 1, 0], "joint": "haed"}}},
-     "ik.targets.tip.joint: unknown joint; did you mean head?"),
+     "ik.targets.tip.joint: unknown joint 'haed' for model 'tiny'; did you mean head"),
     ({"targets": {"head": [0, 1, 0]}, "fixed": ["pelvs"]},
-     "ik.fixed[0]: unknown joint; did you mean pelvis?"),
+     "ik.fixed[0]: unknown joint 'pelvs' for model 'tiny'; did you mean pelvis"),
     ({"targets": {"head": [0, 1, 0]}, "fixed": "pelvis"}, "ik.fixed: expected a list"),
     ({"targets": {"head": [0, 1, 0]}, "limits": "loose"}, "ik.limits: expected human, none"),
     ({"targets": {"head": [0, 1, 0]}, "limits": {"left_knee": {"min": [1, 0, 0],
@@ -409,7 +410,7 @@ BAD = [
     ({"targets": {"head": [0, 1, 0]}, "tolerance": -1e-3}, "ik.tolerance: expected a number > 0"),
     ({"targets": {"head": [0, 1, 0]}, "regularization": -1}, "ik.regularization: expected a"),
     ({"targets": {"head": [0, 1, 0]}, "tolerence": 1e-3},
-     "ik.tolerence: unknown key; did you mean tolerance?"),
+     "ik.tolerence: unknown key; did you mean tolerance"),
 ]
 
 

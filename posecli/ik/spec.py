@@ -20,7 +20,6 @@ mean left_wrist?``); the caller prefixes the file name.
 
 from __future__ import annotations
 
-import difflib
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
@@ -28,11 +27,21 @@ from typing import Any
 
 import numpy as np
 
-from posecli.errors import PosecliError
+from posecli import limits
 from posecli.ik.core import SOLVERS, IKOptions, IKResult, Skeleton, Targets
 from posecli.ik.limits import human_limits
 from posecli.ik.solve import solve
 from posecli.model.body import BodyModel
+from posecli.motion.spec import (
+    Context,
+    boolean,
+    check_keys,
+    integer,
+    joint_index,
+    kind_of,
+    number,
+    number_list,
+)
 
 __all__ = ["IKProblem", "format_report", "parse_ik", "solve_keyframes", "solved_pose_spec"]
 
@@ -78,121 +87,84 @@ def solve_keyframes(problems: Sequence[IKProblem],
     return results
 
 
-def _fail(path: str, message: str) -> PosecliError:
-    return PosecliError(f"{path}: {message}")
-
-
-def _kind(value: Any) -> str:
-    return "null" if value is None else type(value).__name__
-
-
-def _joint(name: Any, names: Sequence[str], path: str) -> int:
-    if not isinstance(name, str):
-        raise _fail(path, f"expected a joint name, found {_kind(name)} {name!r}")
-    if name in names:
-        return names.index(name)
-    close = difflib.get_close_matches(name, names, n=3)
-    hint = f"did you mean {', '.join(close)}?" if close else f"joints: {', '.join(names[:8])} ..."
-    raise _fail(path, f"unknown joint; {hint}")
-
-
-def _number(value: Any, path: str, *, positive: bool = False, minimum: float | None = None
-            ) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise _fail(path, f"expected a finite number, found {_kind(value)} {value!r}")
-    if positive and value <= 0:
-        raise _fail(path, f"expected a number > 0, found {value!r}")
-    if minimum is not None and value < minimum:
-        raise _fail(path, f"expected a number >= {minimum:g}, found {value!r}")
-    return float(value)
-
-
-def _vector(value: Any, path: str) -> np.ndarray:
-    if not isinstance(value, (list, tuple)) or len(value) != 3:
-        found = f"{len(value)} values" if isinstance(value, (list, tuple)) else _kind(value)
-        raise _fail(path, f"expected [x, y, z] in metres, found {found}")
-    return np.array([_number(v, f"{path}[{i}]") for i, v in enumerate(value)])
-
-
-def _check_keys(mapping: Mapping, allowed: Sequence[str], path: str) -> None:
-    for key in mapping:
-        if key not in allowed:
-            close = difflib.get_close_matches(str(key), allowed, n=1)
-            hint = f"did you mean {close[0]}?" if close else f"expected one of {', '.join(allowed)}"
-            raise _fail(f"{path}.{key}", f"unknown key; {hint}")
+def _vector(value: Any, ctx: Context) -> np.ndarray:
+    if not isinstance(value, list) or len(value) != 3:
+        found = f"{len(value)} values" if isinstance(value, list) else kind_of(value)
+        raise ctx.error(f"expected [x, y, z] in metres, found {found}")
+    return number_list(value, ctx, 3)
 
 
 def parse_ik(ik: Any, model: BodyModel, *, betas: Any = None, transl: Any = None,
              path: str = "ik") -> IKProblem:
-    """Validate the ``ik:`` mapping (from ``yaml.safe_load``) against ``model``.
+    """Validate the ``ik:`` mapping (from a parsed document) against ``model``.
 
     betas : (<= S,) shape coefficients the pose uses (rest joints and vertices depend on them)
     transl : (3,) metres, the pose's translation: targets are world positions, so the solver
     aims at ``target - transl``
     """
+    ctx = Context("", path)  # the caller names the file
     if not isinstance(ik, Mapping):
-        raise _fail(path, f"expected a mapping, found {_kind(ik)}")
-    _check_keys(ik, _KEYS, path)
+        raise ctx.error(f"expected a mapping, found {kind_of(ik)}")
+    check_keys(ik, _KEYS, ctx)
     names = list(model.joint_names)
     solver = ik.get("solver", "lm")
-    if solver not in SOLVERS:
-        raise _fail(f"{path}.solver", f"expected one of {', '.join(SOLVERS)}, found {solver!r}")
-    iterations = ik.get("max_iterations", 100)
-    if isinstance(iterations, bool) or not isinstance(iterations, int) or iterations < 1:
-        raise _fail(f"{path}.max_iterations", f"expected an integer >= 1, found {iterations!r}")
+    if not isinstance(solver, str) or solver not in SOLVERS:
+        raise ctx.child("solver").error(f"expected one of {', '.join(SOLVERS)}, found "
+                                        f"{kind_of(solver)}")
     options = IKOptions(
-        solver=solver, max_iterations=iterations,
-        tolerance=_number(ik.get("tolerance", 1e-4), f"{path}.tolerance", positive=True),
-        regularization=_number(ik.get("regularization", 1e-3), f"{path}.regularization",
-                               minimum=0.0))
+        solver=solver,
+        max_iterations=integer(ik.get("max_iterations", 100), ctx.child("max_iterations"),
+                               minimum=1, maximum=limits.limit("IK_ITERATIONS")),
+        tolerance=number(ik.get("tolerance", 1e-4), ctx.child("tolerance"), positive=True),
+        regularization=number(ik.get("regularization", 1e-3), ctx.child("regularization"),
+                              minimum=0.0))
 
     v_shaped, rest = (np.asarray(a, dtype=np.float64) for a in model.shape(betas))
     shift = np.zeros(3) if transl is None else np.asarray(transl, dtype=np.float64).reshape(3)
-    targets, labels = _targets(ik.get("targets"), model, names, v_shaped, rest, shift,
-                               f"{path}.targets")
+    targets, labels = _targets(ik.get("targets"), model, v_shaped, rest, shift,
+                               ctx.child("targets"))
 
     free = np.ones(len(names), dtype=bool)
     fixed = ik.get("fixed", [])
     if not isinstance(fixed, list):
-        raise _fail(f"{path}.fixed", f"expected a list of joint names, found {_kind(fixed)}")
+        raise ctx.child("fixed").error(f"expected a list of joint names, found {kind_of(fixed)}")
     for i, name in enumerate(fixed):
-        free[_joint(name, names, f"{path}.fixed[{i}]")] = False
+        free[joint_index(name, model, ctx.child("fixed").child(i))] = False
 
-    limits = ik.get("limits", _UNSET)
-    lower, upper, kind = _limits(limits, model, names, f"{path}.limits")
+    limits_given = ik.get("limits", _UNSET)
+    lower, upper, kind = _limits(limits_given, model, names, ctx.child("limits"))
     skeleton = Skeleton(model.parents, model.levels, rest, free, lower, upper)
     return IKProblem(skeleton, targets, options, tuple(labels), kind, shift)
 
 
-def _targets(raw, model, names, v_shaped, rest, shift, path):
+def _targets(raw, model, v_shaped, rest, shift, ctx: Context):
     if not isinstance(raw, Mapping) or not raw:
-        found = "an empty mapping" if isinstance(raw, Mapping) else _kind(raw)
-        raise _fail(path, f"expected a mapping of targets (joint: [x, y, z]), found {found}")
+        found = "an empty mapping" if isinstance(raw, Mapping) else kind_of(raw)
+        raise ctx.error(f"expected a mapping of targets (joint: [x, y, z]), found {found}")
     rows, labels = [], []
     for label, value in raw.items():
-        where = f"{path}.{label}"
+        where = ctx.child(label)
         if isinstance(value, Mapping):
-            _check_keys(value, _TARGET_KEYS, where)
+            check_keys(value, _TARGET_KEYS, where)
             if "position" not in value:
-                raise _fail(where, "missing key 'position' ([x, y, z] in metres)")
-            position = _vector(value["position"], f"{where}.position")
-            weight = _number(value.get("weight", 1.0), f"{where}.weight", positive=True)
+                raise where.error("missing key 'position' ([x, y, z] in metres)")
+            position = _vector(value["position"], where.child("position"))
+            weight = number(value.get("weight", 1.0), where.child("weight"), positive=True)
         else:
             value, position, weight = {}, _vector(value, where), 1.0
         if "vertex" in value and "joint" in value:
-            raise _fail(where, "expected either 'vertex' or 'joint', found both")
+            raise where.error("expected either 'vertex' or 'joint', found both")
         if "vertex" in value:
-            v = value["vertex"]
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < model.num_vertices:
-                raise _fail(f"{where}.vertex", f"expected a vertex index in 0..."
-                                               f"{model.num_vertices - 1}, found {v!r}")
+            v = integer(value["vertex"], where.child("vertex"), minimum=0,
+                        maximum=model.num_vertices - 1, what="a vertex index")
             rows.append(("vertex", v, position - shift, weight))
             labels.append(f"{label} (vertex {v})")
         else:
-            key = f"{where}.joint" if "joint" in value else where
-            j = _joint(value.get("joint", label), names, key)
+            key = where.child("joint") if "joint" in value else where
+            j = joint_index(value.get("joint", label), model, key)
             rows.append(("joint", j, position - shift, weight))
-            labels.append(str(label) if "joint" not in value else f"{label} ({names[j]})")
+            labels.append(str(label) if "joint" not in value
+                          else f"{label} ({model.joint_names[j]})")
     return _effectors(rows, model, v_shaped, rest), labels
 
 
@@ -219,7 +191,7 @@ def _effectors(rows, model, v_shaped, rest) -> Targets:
                    joints=joints, blend=blend, points=points, correctives=correctives)
 
 
-def _limits(raw, model, names, path):
+def _limits(raw, model, names, ctx: Context):
     n = len(names)
     lower, upper = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
     if raw is _UNSET:
@@ -230,34 +202,33 @@ def _limits(raw, model, names, path):
     if raw == "human":
         table = human_limits(names)
         if table is None:
-            raise _fail(path, f"no built-in human limits for model '{model.name}': its joint names "
-                              "are not the SMPL family's; give per-joint ranges or 'none'")
+            raise ctx.error(f"no built-in human limits for model '{model.name}': its joint names "
+                            "are not the SMPL family's; give per-joint ranges or 'none'")
         for name, (lo, hi) in table.items():
             lower[names.index(name)], upper[names.index(name)] = lo, hi
         return lower, upper, "human"
     if not isinstance(raw, Mapping):
-        raise _fail(path, f"expected human, none or a mapping joint -> {{min, max}}, found "
-                          f"{_kind(raw)} {raw!r}")
+        raise ctx.error(f"expected human, none or a mapping joint -> {{min, max}}, found "
+                        f"{kind_of(raw)}")
     for name, value in raw.items():
-        where = f"{path}.{name}"
-        j = _joint(name, names, where)
+        where = ctx.child(name)
+        j = joint_index(name, model, where)
         if not isinstance(value, Mapping):
-            raise _fail(where, f"expected {{min: [x, y, z], max: [x, y, z]}}, found {_kind(value)}")
-        _check_keys(value, ("min", "max", "degrees"), where)
-        degrees = value.get("degrees", False)
-        if not isinstance(degrees, bool):
-            raise _fail(f"{where}.degrees", f"expected true or false, found {degrees!r}")
+            raise where.error(f"expected {{min: [x, y, z], max: [x, y, z]}}, found "
+                              f"{kind_of(value)}")
+        check_keys(value, ("min", "max", "degrees"), where)
+        degrees = boolean(value.get("degrees", False), where.child("degrees"))
         scale = math.pi / 180.0 if degrees else 1.0
         for key, out, default in (("min", lower, -np.inf), ("max", upper, np.inf)):
-            bound = value.get(key, [None] * 3)
+            bound, sub = value.get(key, [None] * 3), where.child(key)
             if not isinstance(bound, list) or len(bound) != 3:
-                raise _fail(f"{where}.{key}", f"expected 3 axis-angle components (null for no "
-                                              f"bound), found {bound!r}")
-            out[j] = [default if b is None else scale * _number(b, f"{where}.{key}[{i}]")
+                raise sub.error(f"expected 3 axis-angle components (null for no bound), found "
+                                f"{kind_of(bound)}")
+            out[j] = [default if b is None else scale * number(b, sub.child(i))
                       for i, b in enumerate(bound)]
         if np.any(lower[j] > upper[j]):
-            raise _fail(where, f"expected min <= max per component, found min {value.get('min')}"
-                               f" and max {value.get('max')}")
+            raise where.error(f"expected min <= max per component, found min "
+                              f"{lower[j].tolist()} and max {upper[j].tolist()}")
     return lower, upper, "custom"
 
 

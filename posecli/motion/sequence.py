@@ -3,6 +3,7 @@
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from typing import Any
 
@@ -12,9 +13,8 @@ from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.rotations import matrix_to_quat, quat_to_matrix, slerp
 from posecli.model.body import BodyModel
-from posecli.motion.spec import (
-    PoseSpec,
-)
+from posecli.motion.spec import PoseSpec
+from posecli.textdocs import shown
 
 __all__ = ["Sequence", "frame_times", "sample_track"]
 
@@ -75,16 +75,18 @@ def sample_track(key_times: np.ndarray, key_values: np.ndarray, times: np.ndarra
     return key_values[lo] + u[:, None] * (key_values[hi] - key_values[lo])
 
 
+_FRAME_PART = re.compile(r"[+-]?[0-9]{1,18}")
+
+
 def parse_frames(text: str) -> slice:
-    """``START:STOP:STEP`` (each part optional, Python slice rules) -> slice."""
-    parts = text.split(":")
-    try:
-        if len(parts) > 3:
-            raise ValueError
-        values = [int(p) if p.strip() else None for p in parts]
-    except ValueError:
-        raise PosecliError(f"--frames: expected START:STOP:STEP with integers, found "
-                           f"{text!r}") from None
+    """``START:STOP:STEP`` (each part optional, Python slice rules; a lone number is that one
+    frame) -> slice. Parts are ASCII integers of at most 18 digits."""
+    parts = [p.strip() for p in text.split(":")]
+    if len(parts) > 3 or not "".join(parts) and len(parts) == 1 or not all(
+            not p or _FRAME_PART.fullmatch(p) for p in parts):
+        raise PosecliError(f"--frames: expected START:STOP:STEP with integers (each optional) "
+                           f"or one frame number, found {shown(text)}")
+    values = [int(p) if p else None for p in parts]
     if len(values) == 1:  # a single frame number
         start = values[0]
         return slice(start, None if start == -1 else start + 1)

@@ -16,11 +16,15 @@ from typing import Any
 
 import numpy as np
 
-from posecli.errors import PosecliError
+from posecli.errors import PosecliError, where
 from posecli.kernels.rotations import euler_to_matrix, quat_to_matrix, rotvec_to_matrix
 from posecli.model.body import BodyModel
+from posecli.textdocs import shown
 
-__all__ = ["PoseSpec", "SpecError", "load_document", "parse_pose_spec", "parse_rotation"]
+__all__ = [
+    "Context", "PoseSpec", "SpecError", "check_keys", "integer", "joint_index", "kind_of",
+    "load_document", "number", "number_list", "parse_pose_spec", "parse_rotation", "suggest",
+]
 
 QUAT_TOLERANCE = 1e-3   # |q| may differ from 1 by this much and is then normalised
 MATRIX_TOLERANCE = 1e-3  # max |R^T R - I| entry accepted, then projected onto SO(3)
@@ -79,38 +83,37 @@ class Context:
         return Context(self.source, f"{self.path}{sep}{key}")
 
     def error(self, message: str) -> SpecError:
-        where = f"{self.path}: " if self.path else ""
-        return SpecError(f"{self.source}: {where}{message}")
+        return SpecError(f"{where(self.source, self.path)}{message}")
 
 
 def load_document(text: str, source: str) -> dict[str, Any]:
-    """Parse YAML (or JSON) text with ``yaml.safe_load``; an empty document is ``{}``."""
-    import yaml
+    """Parse YAML (or JSON) text with a safe loader, bounded in depth, nodes (aliases expanded)
+    and integer digits (:mod:`posecli.textdocs`); an empty document is ``{}``."""
+    from posecli.textdocs import load_yaml
 
     try:
-        doc = yaml.safe_load(text)
-    except yaml.MarkedYAMLError as exc:
-        mark = exc.problem_mark or exc.context_mark
-        problem = exc.problem or exc.context or "invalid YAML"
-        at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        raise SpecError(f"{source}: {at}YAML syntax error: {problem}") from None
-    except yaml.YAMLError as exc:
-        raise SpecError(f"{source}: YAML error: {exc}") from None
+        doc = load_yaml(text, source)
+    except SpecError:
+        raise
+    except PosecliError as exc:
+        raise SpecError(str(exc)) from None
     if doc is None:
         return {}
     if not isinstance(doc, dict):
         raise SpecError(f"{source}: expected a mapping of keys (betas, pose, ...) at the top "
-                        f"level, found {_kind(doc)}")
+                        f"level, found {kind_of(doc)}")
     return doc
 
 
-def _kind(value: Any) -> str:
+def kind_of(value: Any) -> str:
     if isinstance(value, bool):
         return f"the boolean {value}"
+    if isinstance(value, int) and value.bit_length() > 64:
+        return f"an integer of about {int(value.bit_length() * 0.30103) + 1:,} digits"
     if isinstance(value, (int, float)):
         return f"the number {value}"
     if isinstance(value, str):
-        return f"the string {value!r}"
+        return f"the string {shown(value)}"
     if isinstance(value, list):
         return f"a list of {len(value)}"
     if isinstance(value, dict):
@@ -130,12 +133,31 @@ def check_keys(value: Mapping, allowed: Any, ctx: Context) -> None:
                                        f"{', '.join(allowed)})")
 
 
-def number(value: Any, ctx: Context) -> float:
+def number(value: Any, ctx: Context, *, positive: bool = False,
+           minimum: float | None = None) -> float:
+    """A finite number (not a boolean, not a numeric string), optionally > 0 or >= minimum."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ctx.error(f"expected a number, found {_kind(value)}")
-    if not math.isfinite(value):
+        raise ctx.error(f"expected a number, found {kind_of(value)}")
+    try:
+        result = float(value)
+    except OverflowError:
+        raise ctx.error(f"expected a finite number, found {kind_of(value)}") from None
+    if not math.isfinite(result):
         raise ctx.error(f"expected a finite number, found {value}")
-    return float(value)
+    if positive and result <= 0:
+        raise ctx.error(f"expected a number > 0, found {value!r}")
+    if minimum is not None and result < minimum:
+        raise ctx.error(f"expected a number >= {minimum:g}, found {value!r}")
+    return result
+
+
+def integer(value: Any, ctx: Context, *, minimum: int, maximum: int,
+            what: str = "an integer") -> int:
+    """An integer (not a boolean) in ``minimum..maximum``."""
+    if isinstance(value, bool) or not isinstance(value, int) or not minimum <= value <= maximum:
+        found = kind_of(value) if not isinstance(value, int) or abs(value) > 1 << 64 else value
+        raise ctx.error(f"expected {what} in {minimum}..{maximum}, found {found}")
+    return value
 
 
 def number_list(value: Any, ctx: Context, length: int | None = None, *,
@@ -143,7 +165,7 @@ def number_list(value: Any, ctx: Context, length: int | None = None, *,
     """A list of finite numbers, of exactly ``length`` or at most ``max_length`` entries."""
     if not isinstance(value, list):
         want = f"a list of {length} numbers" if length is not None else "a list of numbers"
-        raise ctx.error(f"expected {want}, found {_kind(value)}")
+        raise ctx.error(f"expected {want}, found {kind_of(value)}")
     if length is not None and len(value) != length:
         raise ctx.error(f"expected {length} numbers, found {len(value)}")
     if max_length is not None and len(value) > max_length:
@@ -153,7 +175,7 @@ def number_list(value: Any, ctx: Context, length: int | None = None, *,
 
 def boolean(value: Any, ctx: Context) -> bool:
     if not isinstance(value, bool):
-        raise ctx.error(f"expected true or false, found {_kind(value)}")
+        raise ctx.error(f"expected true or false, found {kind_of(value)}")
     return value
 
 
@@ -168,7 +190,7 @@ def _quaternion(value: Any, ctx: Context, scalar_first: bool) -> np.ndarray:
 
 def _matrix(value: Any, ctx: Context) -> np.ndarray:
     if not isinstance(value, list) or len(value) != 3:
-        raise ctx.error(f"expected 3 rows of 3 numbers, found {_kind(value)}")
+        raise ctx.error(f"expected 3 rows of 3 numbers, found {kind_of(value)}")
     m = np.stack([number_list(row, ctx.child(i), 3) for i, row in enumerate(value)])
     off = float(np.abs(m.T @ m - np.eye(3)).max())
     det = float(np.linalg.det(m))
@@ -185,8 +207,22 @@ def _euler_order(value: Any, ctx: Context) -> str:
     if not ok:
         raise ctx.error("expected three axis letters, all upper case (intrinsic, e.g. XYZ) or "
                         f"all lower case (extrinsic, e.g. xyz), no axis twice in a row; found "
-                        f"{_kind(value)}")
+                        f"{kind_of(value)}")
     return value
+
+
+def _radians(angles: np.ndarray, ctx: Context, rotvec: bool) -> np.ndarray:
+    """Angles given in radians; beyond 2 pi they are almost certainly degrees: refuse them.
+
+    angles : (3,) an axis-angle vector (its norm is the angle) or three Euler angles
+    """
+    big = float(np.linalg.norm(angles)) if rotvec else float(np.abs(angles).max())
+    if big > 2 * math.pi:
+        shown_angle = f"{big:.6g}" if rotvec else f"{angles[np.argmax(np.abs(angles))]:g}"
+        what = "an axis-angle of" if rotvec else "the angle"
+        raise ctx.error(f"expected radians (at most 2 pi), found {what} {shown_angle}, which "
+                        "looks like degrees: add `degrees: true`")
+    return angles
 
 
 ROTATION_KEYS = ("axis_angle", "euler", "quat_xyzw", "quat_wxyz", "matrix")
@@ -201,10 +237,10 @@ def parse_rotation(value: Any, ctx: Context, degrees: bool = False) -> np.ndarra
     """
     if isinstance(value, list):
         r = number_list(value, ctx, 3)
-        return rotvec_to_matrix(np.radians(r) if degrees else r)
+        return rotvec_to_matrix(np.radians(r) if degrees else _radians(r, ctx, True))
     if not isinstance(value, dict):
         raise ctx.error(f"expected an axis-angle list [x, y, z] or a mapping with one of "
-                        f"{', '.join(ROTATION_KEYS)}; found {_kind(value)}")
+                        f"{', '.join(ROTATION_KEYS)}; found {kind_of(value)}")
     if "quat" in value:
         raise ctx.child("quat").error("ambiguous component order: write quat_xyzw or quat_wxyz")
     check_keys(value, (*ROTATION_KEYS, "order", "degrees"), ctx)
@@ -220,14 +256,14 @@ def parse_rotation(value: Any, ctx: Context, degrees: bool = False) -> np.ndarra
     sub = ctx.child(kind)
     if kind == "axis_angle":
         r = number_list(value[kind], sub, 3)
-        return rotvec_to_matrix(np.radians(r) if degrees else r)
+        return rotvec_to_matrix(np.radians(r) if degrees else _radians(r, sub, True))
     if kind == "euler":
         if "order" not in value:
             raise ctx.child("order").error("missing: euler angles need an explicit order such "
                                            "as XYZ (intrinsic) or xyz (extrinsic)")
         order = _euler_order(value["order"], ctx.child("order"))
         a = number_list(value[kind], sub, 3)
-        return euler_to_matrix(np.radians(a) if degrees else a, order)
+        return euler_to_matrix(np.radians(a) if degrees else _radians(a, sub, False), order)
     if kind == "matrix":
         return _matrix(value[kind], sub)
     return _quaternion(value[kind], sub, scalar_first=(kind == "quat_wxyz"))
@@ -238,7 +274,7 @@ def joint_index(name: Any, model: BodyModel, ctx: Context) -> int:
     try:
         return model.joint_names.index(str(name))
     except ValueError:
-        raise ctx.error(f"unknown joint '{name}' for model '{model.name}'"
+        raise ctx.error(f"unknown joint {shown(str(name))} for model '{model.name}'"
                         f"{suggest(name, model.joint_names)}") from None
 
 
@@ -248,7 +284,7 @@ def parse_joint_rotations(value: Any, model: BodyModel, ctx: Context,
     if value is None:
         return {}
     if not isinstance(value, dict):
-        raise ctx.error(f"expected a mapping of joint names to rotations, found {_kind(value)}")
+        raise ctx.error(f"expected a mapping of joint names to rotations, found {kind_of(value)}")
     named = {}
     for name, rot in value.items():
         sub = ctx.child(name)
@@ -280,7 +316,7 @@ def parse_betas(doc: Mapping[str, Any], model: BodyModel, ctx: Context) -> np.nd
         sub = ctx.child("shape")
         if not isinstance(doc["shape"], dict):
             raise sub.error(f"expected a mapping of shape parameter names to numbers, found "
-                            f"{_kind(doc['shape'])}")
+                            f"{kind_of(doc['shape'])}")
         for name, v in doc["shape"].items():
             if str(name) not in model.shape_names:
                 raise sub.child(name).error(
@@ -302,7 +338,7 @@ def parse_pose_spec(doc: Mapping[str, Any], model: BodyModel, source: str = "<sp
     check_keys(doc, (*CORE_KEYS, *FAMILY_KEYS, *extra_keys), ctx)
     degrees = boolean(doc.get("degrees", False), ctx.child("degrees"))
     if "model" in doc and not isinstance(doc["model"], str):
-        raise ctx.child("model").error(f"expected a model name, found {_kind(doc['model'])}")
+        raise ctx.child("model").error(f"expected a model name, found {kind_of(doc['model'])}")
     transl = (number_list(doc["transl"], ctx.child("transl"), 3) if "transl" in doc
               else np.zeros(3))
     rotations = parse_pose(doc.get("pose"), model, ctx.child("pose"), degrees)

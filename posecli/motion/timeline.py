@@ -17,11 +17,13 @@ tracks too, interpolated linearly. A joint no keyframe names keeps the document'
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
+from posecli import limits
 from posecli.kernels.rotations import matrix_to_quat, quat_to_matrix
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence, frame_times, sample_track
@@ -30,6 +32,7 @@ from posecli.motion.spec import (
     apply_family,
     boolean,
     check_keys,
+    kind_of,
     number,
     number_list,
     parse_betas,
@@ -42,6 +45,7 @@ __all__ = [ "TIMELINE_KEYS", "parse_timeline", "sequence_from_spec"]
 TIMELINE_KEYS = ("fps", "keyframes", "interpolation")
 KEYFRAME_KEYS = ("time", "pose", "transl", "betas", "shape", "degrees")
 DEFAULT_FPS = 30.0
+MIN_FPS, MAX_FPS = 1e-3, 1e6  # a frame every 17 minutes .. a million a second
 
 
 def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
@@ -51,11 +55,12 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
     base = parse_pose_spec(doc, model, source, extra_keys=(*TIMELINE_KEYS, *extra_keys),
                            family=False)
     fps = number(doc.get("fps", DEFAULT_FPS), ctx.child("fps"))
-    if fps <= 0:
-        raise ctx.child("fps").error(f"expected a positive number, found {fps:g}")
+    if not MIN_FPS <= fps <= MAX_FPS:
+        raise ctx.child("fps").error(f"expected frames per second in {MIN_FPS:g}..{MAX_FPS:g}, "
+                                     f"found {fps:g}")
     mode = doc.get("interpolation", "slerp")
     if mode not in ("slerp", "step"):
-        raise ctx.child("interpolation").error(f"expected slerp or step, found {mode!r}")
+        raise ctx.child("interpolation").error(f"expected slerp or step, found {kind_of(mode)}")
     keys = doc["keyframes"]
     kctx = ctx.child("keyframes")
     if not isinstance(keys, list) or not keys:
@@ -66,8 +71,7 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
     for i, key in enumerate(keys):
         c = kctx.child(i)
         if not isinstance(key, dict):
-            raise c.error(f"expected a mapping with 'time' and 'pose', found "
-                          f"{type(key).__name__}")
+            raise c.error(f"expected a mapping with 'time' and 'pose', found {kind_of(key)}")
         check_keys(key, KEYFRAME_KEYS, c)
         if "time" not in key:
             raise c.child("time").error("missing: every keyframe needs a time in seconds")
@@ -84,6 +88,10 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
             betas.append((time, parse_betas(key, model, c)))
     if times[0] < 0:
         raise kctx.child(0).child("time").error(f"expected a time >= 0, found {times[0]:g}")
+    span = times[-1] * fps + 1e-9
+    count = math.floor(span) + 1 if span < 1e18 else 10**18  # counted before allocating
+    limits.check("FRAMES", count, f"{source}: keyframes[{len(times) - 1}].time: "
+                 f"{times[-1]:g} s at {fps:g} fps")
     out_times = frame_times(times[-1], fps)
     rotations = np.broadcast_to(base.rotations, (len(out_times),) + base.rotations.shape).copy()
     rot_mode = "slerp" if mode == "slerp" else "step"

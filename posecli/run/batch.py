@@ -18,8 +18,10 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.motion.sequence import Sequence
+from posecli.motion.spec import kind_of, suggest
 from posecli.run.inputs import document_input, read_input
 from posecli.run.outputs import OutputPlan, template_fields, write_frames, write_sequence
+from posecli.textdocs import load_json, load_yaml_all, shown
 
 __all__ = [
     "BatchItem", "Report", "Task", "check_template", "items_from_paths", "items_from_stream",
@@ -81,42 +83,44 @@ def items_from_paths(paths: Iterable[str]) -> Iterator[BatchItem]:
 
 
 def read_list(text: str, source: str) -> list[str]:
-    """A file list: one path per line; blank lines and lines starting with '#' are skipped."""
-    return [line.strip() for line in text.splitlines()
-            if line.strip() and not line.lstrip().startswith("#")]
+    """A file list: one path per line; blank lines and lines starting with '#' are skipped.
+
+    '-' is refused (standard input is not a file in a list), as is a NUL character (no path
+    holds one).
+    """
+    paths = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        entry = line.strip()
+        if not entry or entry.startswith("#"):
+            continue
+        if entry == "-":
+            raise PosecliError(f"{source}: line {number}: expected a file path, found '-' "
+                               "(standard input cannot be an entry of a file list)")
+        if "\0" in entry:
+            raise PosecliError(f"{source}: line {number}: expected a file path, found a NUL "
+                               "character")
+        paths.append(entry)
+    return paths
 
 
 def items_from_stream(text: str, source: str = "<stdin>") -> list[BatchItem]:
     """Pose documents from a stream: JSON lines (each line one object) or multi-document YAML
-    (documents separated by '---')."""
-    import json
-
-    import yaml
-
+    (documents separated by '---'), each bounded in depth, nodes and integer digits."""
     items = []
     if text.lstrip().startswith("{"):
         for number, line in enumerate(text.splitlines(), start=1):
             if not line.strip():
                 continue
-            try:
-                doc = json.loads(line)
-            except json.JSONDecodeError as exc:
-                raise PosecliError(f"{source}: line {number}, column {exc.colno}: JSON syntax "
-                                   f"error: {exc.msg}") from None
-            items.append((f"{source}: line {number}", doc))
+            where = f"{source}: line {number}"
+            items.append((where, load_json(line, where)))
     else:
-        try:
-            docs = list(yaml.safe_load_all(text))
-        except yaml.MarkedYAMLError as exc:
-            mark = exc.problem_mark
-            at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-            raise PosecliError(f"{source}: {at}YAML syntax error: {exc.problem}") from None
+        docs = load_yaml_all(text, source)
         items = [(f"{source}: document {k}", d) for k, d in enumerate(docs) if d is not None]
     out = []
     for k, (name, doc) in enumerate(items):
         if not isinstance(doc, dict):
             raise PosecliError(f"{name}: expected a mapping of keys (pose, betas, ...), found "
-                               f"{type(doc).__name__}")
+                               f"{kind_of(doc)}")
         out.append(BatchItem(name=name, stem=f"doc{k:06d}", doc=doc))
     return out
 
@@ -126,8 +130,11 @@ def check_template(template: str, many_inputs: bool) -> Path:
     fields = template_fields(template)
     unknown = fields - TEMPLATE_FIELDS
     if unknown:
-        raise PosecliError(f"{template}: unknown template field {{{sorted(unknown)[0]}}}; "
-                           f"expected {', '.join('{' + f + '}' for f in sorted(TEMPLATE_FIELDS))}")
+        name = sorted(unknown)[0]
+        raise PosecliError(f"{shown(template, 200)[1:-1]}: unknown template field "
+                           f"{shown('{' + name + '}', 60)[1:-1]}{suggest(name, TEMPLATE_FIELDS)}"
+                           f" (expected "
+                           f"{', '.join('{' + f + '}' for f in sorted(TEMPLATE_FIELDS))})")
     if ".." in Path(template).parts:
         raise PosecliError(f"{template}: '..' in an output template is refused: outputs stay "
                            "inside the template's folder")

@@ -7,6 +7,7 @@ An input is a pose spec (YAML/JSON; a timeline when it has ``keyframes``) or a m
 
 from __future__ import annotations
 
+import re
 import string
 from collections.abc import Iterator
 from dataclasses import dataclass, field
@@ -26,13 +27,62 @@ __all__ = [ "OutputPlan", "frames_forward", "template_fields",
 FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
 
 
+# Template fields posecli fills, with a sample value of each field's type: a format spec is
+# tried on it once, so that a spec the value cannot take ({stem:d}) fails before any work.
+FIELD_SAMPLES: dict[str, Any] = {"frame": 0, "index": 0, "stem": "stem", "ext": "obj"}
+MAX_FIELD_WIDTH = 32  # {frame:100000000d} would build a 100 MB name
+_SPEC = re.compile(r"(?:.?[<>=^])?[-+ ]?z?#?0?(?P<width>[0-9]*)[,_]?(?:\.(?P<precision>[0-9]+))?"
+                   r"[bcdeEfFgGnosxX%]?")
+
+
 def template_fields(template: str) -> set[str]:
-    """Names of the ``{fields}`` in an output template (error on a malformed one)."""
+    """Names of the ``{fields}`` in an output template.
+
+    Only plain ``{field}`` and ``{field:format-spec}`` are accepted (``{{`` and ``}}`` are
+    literal braces): attribute or index access (``{stem.__class__}``, ``{frame[0]}``),
+    conversions (``{stem!r}``), nested fields (``{frame:{x}}``) and widths over
+    :data:`MAX_FIELD_WIDTH` are refused with one line, never evaluated. Whether a name is known
+    is the caller's check (the fields differ between ``pose`` and ``batch``).
+    """
+    from posecli.textdocs import shown
+
+    def bad(why: str) -> PosecliError:
+        return PosecliError(f"{shown(template, 200)[1:-1]}: {why} in the output template "
+                            "(plain {field} or {field:format} only)")
+
     try:
-        return {name.split(".")[0].split("[")[0]
-                for _, name, _, _ in string.Formatter().parse(template) if name is not None}
+        parsed = list(string.Formatter().parse(template))
     except ValueError as exc:
-        raise PosecliError(f"{template}: malformed output template ({exc})") from None
+        raise bad(f"malformed field ({exc})") from None
+    names = set()
+    for _, name, spec, conversion in parsed:
+        if name is None:
+            continue
+        shown_field = shown("{" + name + (f"!{conversion}" if conversion else "")
+                            + (f":{spec}" if spec else "") + "}", 60)[1:-1]
+        if not name.isidentifier():
+            if "." in name or "[" in name:
+                raise bad(f"attribute or index access {shown_field} is refused")
+            raise bad(f"expected a field name, found {shown_field}")
+        if conversion is not None:
+            raise bad(f"the conversion {shown_field} is refused")
+        if "{" in spec or "}" in spec:
+            raise bad(f"the nested field {shown_field} is refused")
+        match = _SPEC.fullmatch(spec)
+        if match is None:
+            raise bad(f"the format {shown_field} is not a format spec")
+        for part in ("width", "precision"):
+            if match[part] and (len(match[part]) > 3 or int(match[part]) > MAX_FIELD_WIDTH):
+                raise bad(f"the {part} in {shown_field} exceeds {MAX_FIELD_WIDTH}")
+        if name in FIELD_SAMPLES:
+            try:
+                format(FIELD_SAMPLES[name], spec)
+            except ValueError:
+                kind = "an integer" if isinstance(FIELD_SAMPLES[name], int) else "text"
+                raise bad(f"{{{name}}} is {kind}: the format {shown_field} does not "
+                          "apply") from None
+        names.add(name)
+    return names
 
 
 @dataclass(frozen=True)

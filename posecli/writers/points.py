@@ -14,7 +14,8 @@ def export_points(names: Sequence[str], points: np.ndarray, fmt: str) -> bytes:
 
     ``json``: ``{"units": "m", "points": {name: [x, y, z], ...}}`` in order;
     ``npy``: a structured array with fields ``name`` (str) and ``position`` ((3,) float32),
-    readable with ``np.load(path)`` (no pickle); ``csv``: ``name,x,y,z`` lines under a header.
+    readable with ``np.load(path)`` (no pickle); ``csv``: ``name,x,y,z`` lines under a header
+    (a name with a comma, quote or newline quoted as RFC 4180 says).
     """
     pts = np.asarray(points, dtype=np.float64)
     if fmt == "json":
@@ -30,9 +31,14 @@ def export_points(names: Sequence[str], points: np.ndarray, fmt: str) -> bytes:
         np.save(buf, rec, allow_pickle=False)
         return buf.getvalue()
     if fmt == "csv":
-        rows = ["name,x,y,z"] + [f"{n},{p[0]:.9g},{p[1]:.9g},{p[2]:.9g}"
-                                 for n, p in zip(names, pts, strict=True)]
-        return ("\n".join(rows) + "\n").encode()
+        import csv
+
+        buf = io.StringIO()  # RFC 4180 quoting: names with commas, quotes or newlines
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(["name", "x", "y", "z"])
+        writer.writerows([n, f"{p[0]:.9g}", f"{p[1]:.9g}", f"{p[2]:.9g}"]
+                         for n, p in zip(names, pts, strict=True))
+        return buf.getvalue().encode()
     raise ValueError(f"unknown point format {fmt!r}")
 
 
