@@ -8,7 +8,7 @@ from pathlib import Path
 
 import click
 
-from posecli.cli.app import _run, cli
+from posecli.cli.app import _run, cli, one_line
 
 __all__ = ["convert", "info", "models"]
 
@@ -43,20 +43,20 @@ def info(model, as_json) -> None:
         if key in ("joint_names", "parents", "shape_names"):
             continue
         shown = value if not isinstance(value, (dict, list)) else "(nested; see --json)"
-        click.echo(f"{key}: {shown}")
+        click.echo(one_line(f"{key}: {shown}", None))
     if isinstance(documented, list) and all(isinstance(d, dict) for d in documented):
         click.echo("shape parameters:")
         width = max(len(str(d.get("name", ""))) for d in documented)
         for d in documented:
             span = d.get("range", ["?", "?"])
-            click.echo(f"  {d.get('name', '?'):<{width}}  [{span[0]:>4}, {span[1]:>4}]  "
-                       f"{d.get('meaning', '')}")
+            click.echo(one_line(f"  {d.get('name', '?')!s:<{width}}  [{span[0]!s:>4}, "
+                                f"{span[1]!s:>4}]  {d.get('meaning', '')}", None))
     elif body.shape_names:
-        click.echo(f"shape parameters: {', '.join(body.shape_names[:20])}"
-                   + (" ..." if len(body.shape_names) > 20 else ""))
+        click.echo(one_line(f"shape parameters: {', '.join(body.shape_names[:20])}"
+                            + (" ..." if len(body.shape_names) > 20 else ""), None))
     click.echo("joint tree:")
     for line in _tree_lines(body.joint_names, body.parents):
-        click.echo(f"  {line}")
+        click.echo(f"  {one_line(line, None)}")
 
 
 def _tree_lines(names, parents) -> list[str]:

@@ -6,11 +6,14 @@ arguments under the names below and hands them on as one mapping.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 
 import click
 
-__all__ = ["input_options", "mesh_options", "model_options", "option_group"]
+__all__ = [
+    "input_options", "mesh_options", "model_options", "option_group", "scheduler_address",
+]
 
 
 def _formats() -> list[str]:
@@ -64,3 +67,22 @@ model_options = option_group(
     click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
                  show_default=True, help="Precision of the computation."),
 )
+
+
+_ADDRESS = re.compile(r"(?:tcp|tls)://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252}))"
+                      r":(?P<port>[0-9]{1,5})")
+
+
+def scheduler_address(ctx: click.Context, param: click.Parameter, value: str | None
+                      ) -> str | None:
+    """Option callback: a Dask scheduler address ``tcp://HOST:PORT``, checked before Dask is
+    imported (a usage error, exit 2, otherwise)."""
+    if value is None:
+        return None
+    match = _ADDRESS.fullmatch(value)
+    if match is None or not 0 < int(match["port"]) < 65536:
+        from posecli.textdocs import shown
+
+        raise click.BadParameter(f"expected an address tcp://HOST:PORT (port 1..65535), found "
+                                 f"{shown(value)}", ctx=ctx, param=param)
+    return value

@@ -109,7 +109,10 @@ def kind_of(value: Any) -> str:
     if isinstance(value, bool):
         return f"the boolean {value}"
     if isinstance(value, int) and value.bit_length() > 64:
-        return f"an integer of about {int(value.bit_length() * 0.30103) + 1:,} digits"
+        try:
+            return f"an integer of {len(str(abs(value))):,} digits"
+        except ValueError:  # beyond Python's digit limit for str(int)
+            return f"an integer of about {int(value.bit_length() * 0.30103) + 1:,} digits"
     if isinstance(value, (int, float)):
         return f"the number {value}"
     if isinstance(value, str):
@@ -137,7 +140,7 @@ def number(value: Any, ctx: Context, *, positive: bool = False,
            minimum: float | None = None) -> float:
     """A finite number (not a boolean, not a numeric string), optionally > 0 or >= minimum."""
     if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise ctx.error(f"expected a number, found {kind_of(value)}")
+        raise ctx.error(f"expected a number, found {kind_of(value)}{_numeric_hint(value)}")
     try:
         result = float(value)
     except OverflowError:
@@ -149,6 +152,19 @@ def number(value: Any, ctx: Context, *, positive: bool = False,
     if minimum is not None and result < minimum:
         raise ctx.error(f"expected a number >= {minimum:g}, found {value!r}")
     return result
+
+
+def _numeric_hint(value: Any) -> str:
+    """Why a string that reads as a number is one anyway (quotes; YAML 1.1 exponents)."""
+    if not isinstance(value, str) or len(value) > 40:
+        return ""
+    try:
+        float(value.replace("_", ""))
+    except ValueError:
+        return ""
+    if "e" in value.lower() and not any(s in value.lower() for s in ("e+", "e-")):
+        return " (YAML reads an exponent without a sign as text: write 1.0e+12, not 1e12)"
+    return " (a quoted number is text: leave out the quotes)"
 
 
 def integer(value: Any, ctx: Context, *, minimum: int, maximum: int,
