@@ -79,6 +79,8 @@ class Context:
 
     def child(self, key: Any) -> Context:
         key = f"[{key}]" if isinstance(key, int) else str(key)
+        if len(key) > 60:  # a key path names a huge key by its start
+            key = key[:57] + "..."
         sep = "" if not self.path or key.startswith("[") else "."
         return Context(self.source, f"{self.path}{sep}{key}")
 

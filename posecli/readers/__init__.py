@@ -38,9 +38,9 @@ def load_model(model: str | Path | BodyModel, *, dtype: Any = np.float32) -> Bod
         return builtin.load(text, dtype=dtype)
     if looks_like_path or path.exists():
         if not path.exists():
-            raise PosecliError(f"{path}: no such file")
+            raise PosecliError(f"{text}: no such file")
         if path.is_dir():
-            raise PosecliError(f"{path}: expected a model file, found a folder")
+            raise PosecliError(f"{text}: expected a model file, found a folder")
         reader = READERS.get(path.suffix.lower())
         if reader is None:
             raise PosecliError(f"{path}: unknown model format {shown(path.suffix)}, expected one "
