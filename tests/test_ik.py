@@ -379,7 +379,8 @@ BAD = [
      "ik.targets.left_wristt: unknown joint 'left_wristt' for model 'tiny'; did you mean "
      "left_wrist"),
     ({"targets": {"head": [0, 1]}}, "ik.targets.head: expected [x, y, z] in metres, found 2"),
-    ({"targets": {"head": [0, "a", 1]}}, "ik.targets.head[1]: expected a number, found the string 'a'"),
+    ({"targets": {"head": [0, "a", 1]}},
+     "ik.targets.head[1]: expected a number, found the string 'a'"),
     ({"targets": {"head": [0, float("nan"), 1]}}, "ik.targets.head[1]: expected a finite"),
     ({"targets": {"head": {"weight": 2}}}, "ik.targets.head: missing key 'position'"),
     ({"targets": {"head": {"position": [0, 1, 0], "weight": -1}}},
