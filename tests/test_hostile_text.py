@@ -134,6 +134,9 @@ CASES = [
      "transl[0]: expected a number"),
     ("float overflow 1e400", spec_case("transl: [1.0e+400, 0, 0]\n"), 1,
      "transl[0]: expected a finite number"),
+    ("betas 1e300", spec_case("betas: [1.0e+300]\n"), 1,
+     "betas[0]: expected a number of magnitude at most 1e+09, found 1e+300"),
+    ("transl 1e300", spec_case("transl: [0, -1.0e+300, 0]\n"), 1, "transl[1]: expected a"),
     ("ik vertex huge", spec_case("ik: {targets: {t: {position: [0, 1, 0], vertex: 1"
                                  + "0" * 40 + "}}}\n"), 1, "ik.targets.t.vertex: expected a"),
     # declared sizes

@@ -28,6 +28,8 @@ __all__ = [
 
 QUAT_TOLERANCE = 1e-3   # |q| may differ from 1 by this much and is then normalised
 MATRIX_TOLERANCE = 1e-3  # max |R^T R - I| entry accepted, then projected onto SO(3)
+MAX_MAGNITUDE = 1e9  # no spec value (metres, seconds, coefficients) is larger: beyond, the
+# maths overflows float32 into NaN meshes
 
 # Top-level keys of a pose document and what they hold (unknown keys are an error).
 CORE_KEYS = {
@@ -149,6 +151,9 @@ def number(value: Any, ctx: Context, *, positive: bool = False,
         raise ctx.error(f"expected a finite number, found {kind_of(value)}") from None
     if not math.isfinite(result):
         raise ctx.error(f"expected a finite number, found {value}")
+    if abs(result) > MAX_MAGNITUDE:
+        raise ctx.error(f"expected a number of magnitude at most {MAX_MAGNITUDE:g}, found "
+                        f"{result:g}")
     if positive and result <= 0:
         raise ctx.error(f"expected a number > 0, found {value!r}")
     if minimum is not None and result < minimum:
