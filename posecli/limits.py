@@ -32,6 +32,8 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "YAML_NODES": (1_000_000, "nodes of one YAML or JSON document, aliases expanded"),
     "INTEGER_DIGITS": (50, "digits of an integer in a document"),
     "IK_ITERATIONS": (100_000, "iterations of one inverse-kinematics solve"),
+    "IK_TARGETS": (10_000, "targets of one inverse-kinematics problem"),
+    "INPUTS": (1_000_000, "inputs of one batch run (file list entries, stream documents)"),
 }
 
 

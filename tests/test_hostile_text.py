@@ -64,16 +64,16 @@ def spec_case(text, *extra, output="out.obj", command="pose"):
         (d / "s.yaml").write_text(text) if isinstance(text, str) else (d / "s.yaml").write_bytes(
             text)
         if command == "batch":
-            return ["batch", "tiny", "s.yaml", "-o", output, *extra], b""
-        return ["pose", "tiny", "s.yaml", "-o", output, *extra], b""
+            return ["batch", "tiny", "s.yaml", "-o", output, *extra], b"", {}
+        return ["pose", "tiny", "s.yaml", "-o", output, *extra], b"", {}
     return build
 
 
-def args_case(*args, stdin=b"", files=None):
+def args_case(*args, stdin=b"", files=None, env=None):
     def build(d: Path):
         for name, content in (files or {}).items():
             (d / name).write_text(content)
-        return list(args), stdin
+        return list(args), stdin, env or {}
     return build
 
 
@@ -88,12 +88,12 @@ def big_comment(d: Path):
         for _ in range(100):
             handle.write(chunk)
         handle.write(b"\n" + SPEC.encode())
-    return ["pose", "tiny", "s.yaml", "-o", "out.obj"], b""
+    return ["pose", "tiny", "s.yaml", "-o", "out.obj"], b"", {}
 
 
 def big_list(d: Path):
     (d / "s.yaml").write_text("betas: [" + "0, " * 7_000_000 + "0]\n")  # about 20 MB
-    return ["pose", "tiny", "s.yaml", "-o", "out.obj"], b""
+    return ["pose", "tiny", "s.yaml", "-o", "out.obj"], b"", {}
 
 
 HUGE = {"400": "9" * 400, "5000": "9" * 5000}
@@ -165,6 +165,19 @@ CASES = [
      "fps: expected frames per second"),
     ("--fps 5e5 long", spec_case("keyframes: [{time: 0}, {time: 1000}]\n", "--fps", "5e5",
                                  output="o.glb"), 1, "exceeds the limit"),
+    ("frames times joints", spec_case("fps: 1.0e+6\nkeyframes: [{time: 0}, {time: 9}]\n",
+                                      output="o.glb"), 1, "exceeds the limit of 4,294,967,296 "
+     "bytes of one array"),
+    ("ik targets many", spec_case("ik:\n  targets:\n" + "".join(
+        f"    t{k}: {{joint: head, position: [0, 1, 0]}}\n" for k in range(10_001))), 1,
+     "ik.targets: 10,001 exceeds the limit of 10,000 targets"),
+    ("list entries many", args_case("batch", "tiny", "--from-list", "l.txt", "-o", "{stem}.obj",
+                                    "--keep-going", env={"POSECLI_MAX_INPUTS": "1000"},
+                                    files={"l.txt": "x.yaml\n" * 2000}), 1,
+     "l.txt: line 1001: 1,001 exceeds the limit of 1,000 inputs"),
+    ("stream documents many", args_case("batch", "tiny", "-", "-o", "{index}.obj",
+                                        env={"POSECLI_MAX_INPUTS": "1000"},
+                                        stdin=b"{}\n" * 2000), 1, "1,001 exceeds the limit"),
     # wrong types
     ("numeric string", spec_case('betas: ["1.0"]\n'), 1, "quoted number is text"),
     ("exponent without sign", spec_case("transl: [1e3, 0, 0]\n"), 1, "1.0e+12"),
@@ -271,7 +284,8 @@ SUBPROCESS = {
     "yaml nesting 500", "yaml nesting 5000", "json lines nesting", "spec transl 5000 digits",
     "ik max_iterations 5000 digits", "json lines 5000 digits", "/dev/zero as spec",
     "/dev/zero as list", "100 MB comment", "20 MB list", "alias bomb top level",
-    "alias bomb under pose", "fps 1e9", "time 1e12", "--fps 1e9", "--fps nan", "degrees in spec",
+    "alias bomb under pose", "fps 1e9", "frames times joints", "time 1e12", "--fps 1e9",
+    "--fps nan", "degrees in spec",
     "pose template f_{frame.__class__}.obj", "batch template {stem!z}.obj", "newline in a name",
     "dash in a list", "huge key", "huge string value", "missing argument",
 }
@@ -285,9 +299,9 @@ def results(tmp_path_factory):
     def one(case):
         name, build, _, _ = case
         folder = tmp_path_factory.mktemp("hostile")
-        args, stdin = build(folder)
+        args, stdin, env = build(folder)
         before = set(os.listdir(folder))
-        return name, (posecli(args, folder, stdin=stdin), folder, before)
+        return name, (posecli(args, folder, stdin=stdin, env=env), folder, before)
 
     with ThreadPoolExecutor(max_workers=2) as pool:
         return dict(pool.map(one, [c for c in CASES if c[0] in SUBPROCESS]))
@@ -328,7 +342,9 @@ def test_hostile_input_gets_one_line(runner, tmp_path, monkeypatch, build, code,
     from posecli.cli.app import cli
 
     monkeypatch.chdir(tmp_path)
-    args, stdin = build(tmp_path)
+    args, stdin, env = build(tmp_path)
+    for key, value in env.items():
+        monkeypatch.setenv(key, value)
     before = set(os.listdir(tmp_path))
     result = _Result(runner.invoke(cli, args, input=stdin))
     assert result.exception is None or isinstance(result.exception, SystemExit), \

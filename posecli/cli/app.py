@@ -92,6 +92,9 @@ def _run(func):
         except OSError as exc:
             name = f"{exc.filename}: " if exc.filename else ""
             raise InputError(f"{name}{exc.strerror or exc}") from None
+        except MemoryError:  # the limits are set for this machine's memory: say so, briefly
+            raise InputError("out of memory: the input asks for more than this machine has "
+                             "(see the POSECLI_MAX_<NAME> bounds in posecli/limits.py)") from None
 
     return wrapper
 

@@ -141,6 +141,7 @@ def _targets(raw, model, v_shaped, rest, shift, ctx: Context):
     if not isinstance(raw, Mapping) or not raw:
         found = "an empty mapping" if isinstance(raw, Mapping) else kind_of(raw)
         raise ctx.error(f"expected a mapping of targets (joint: [x, y, z]), found {found}")
+    limits.check("IK_TARGETS", len(raw), ctx.path)
     rows, labels = [], []
     for label, value in raw.items():
         where = ctx.child(label)

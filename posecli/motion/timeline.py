@@ -92,6 +92,9 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
     count = math.floor(span) + 1 if span < 1e18 else 10**18  # counted before allocating
     limits.check("FRAMES", count, f"{source}: keyframes[{len(times) - 1}].time: "
                  f"{times[-1]:g} s at {fps:g} fps")
+    per_frame = 8 * (model.num_joints * 9 + model.num_betas + 3)  # float64 rotations, shape, transl
+    limits.check("ARRAY_BYTES", count * per_frame, f"{source}: keyframes[{len(times) - 1}].time: "
+                 f"{count:,} frames of {model.num_joints} joints")
     out_times = frame_times(times[-1], fps)
     rotations = np.broadcast_to(base.rotations, (len(out_times),) + base.rotations.shape).copy()
     rot_mode = "slerp" if mode == "slerp" else "step"

@@ -16,6 +16,7 @@ from typing import Any
 
 import numpy as np
 
+from posecli import limits
 from posecli.errors import PosecliError
 from posecli.motion.sequence import Sequence
 from posecli.motion.spec import kind_of, suggest
@@ -100,6 +101,7 @@ def read_list(text: str, source: str) -> list[str]:
             raise PosecliError(f"{source}: line {number}: expected a file path, found a NUL "
                                "character")
         paths.append(entry)
+        limits.check("INPUTS", len(paths), f"{source}: line {number}")
     return paths
 
 
@@ -113,9 +115,11 @@ def items_from_stream(text: str, source: str = "<stdin>") -> list[BatchItem]:
                 continue
             where = f"{source}: line {number}"
             items.append((where, load_json(line, where)))
+            limits.check("INPUTS", len(items), where)
     else:
         docs = load_yaml_all(text, source)
         items = [(f"{source}: document {k}", d) for k, d in enumerate(docs) if d is not None]
+        limits.check("INPUTS", len(items), f"{source}: document {len(docs) - 1}")
     out = []
     for k, (name, doc) in enumerate(items):
         if not isinstance(doc, dict):
