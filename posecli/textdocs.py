@@ -16,7 +16,7 @@ from typing import Any
 from posecli import limits
 from posecli.errors import PosecliError
 
-__all__ = ["load_json", "load_yaml", "load_yaml_all", "shown"]
+__all__ = ["cut", "load_json", "load_yaml", "load_yaml_all", "printable", "shown"]
 
 _INT_TAG = "tag:yaml.org,2002:int"
 _DIGITS = re.compile(r"[0-9a-fA-F]")
@@ -27,6 +27,29 @@ def shown(value: Any, width: int = 60) -> str:
     text = repr(value) if not isinstance(value, str) or len(value) <= 4 * width else \
         repr(value[: 2 * width])
     return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def cut(text: str, width: int = 60) -> str:
+    """``text`` cut to ``width`` characters, with an ellipsis when cut."""
+    return text if len(text) <= width else text[: width - 3] + "..."
+
+
+def printable(text: str) -> str:
+    """``text`` with every character that is not printable escaped (newlines as ``\\n``,
+    ESC as ``\\x1b``, bidirectional overrides, undecodable bytes): one line, no terminal
+    control, whatever a name holds."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else _escape(c) for c in text)
+
+
+def _escape(char: str) -> str:
+    named = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
+    if char in named:
+        return named[char]
+    code = ord(char)
+    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else \
+        f"\\U{code:08x}"
 
 
 def _loader():
@@ -162,8 +185,8 @@ def _yaml_error(exc: Exception, source: str) -> PosecliError:
         mark = exc.problem_mark or exc.context_mark
         problem = exc.problem or exc.context or "invalid YAML"
         at = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
-        return PosecliError(f"{source}: {at}YAML syntax error: {shown(problem, 200)[1:-1]}")
-    return PosecliError(f"{source}: YAML error: {shown(str(exc), 200)[1:-1]}")
+        return PosecliError(f"{source}: {at}YAML syntax error: {cut(problem, 200)}")
+    return PosecliError(f"{source}: YAML error: {cut(str(exc), 200)}")
 
 
 def _load(text: str, source: str, *, stream: bool) -> Any:
@@ -181,7 +204,7 @@ def _load(text: str, source: str, *, stream: bool) -> Any:
     except (ValueError, TypeError, OverflowError, RecursionError) as exc:
         # a tagged scalar the safe constructor cannot build (!!timestamp 2001-13-45)
         raise PosecliError(f"{source}: YAML error: cannot read a value "
-                           f"({shown(str(exc), 200)[1:-1]})") from None
+                           f"({cut(str(exc), 200)})") from None
 
 
 def load_yaml(text: str, source: str) -> Any:

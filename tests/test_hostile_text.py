@@ -491,3 +491,25 @@ def test_export_points_csv_round_trips_any_name():
     assert [r[0] for r in rows[1:]] == names
     np.testing.assert_allclose(np.array([[float(v) for v in r[1:]] for r in rows[1:]]), points,
                                rtol=1e-8)
+
+
+def test_ik_report_lines_escape_target_names(tmp_path):
+    (tmp_path / "s.yaml").write_text('ik: {targets: {"evil\\e[2J\\nposecli: error: x": {joint: '
+                                     'left_wrist, position: [0.3, 1, 0]}}}\n')
+    proc = posecli(["pose", "tiny", "s.yaml", "-o", "o.obj"], tmp_path)
+    err = proc.stderr.decode()
+    assert proc.returncode == 0, err
+    assert "\x1b" not in err and not any(line.startswith("posecli: error")
+                                         for line in err.splitlines())
+    assert "evil\\x1b[2J\\nposecli: error: x" in err
+
+
+def test_one_line_escapes_and_cuts():
+    from posecli.cli.app import MESSAGE_CHARS, one_line
+
+    for char in ["\n", "\r", "\x1b", "\x00", "\x7f", "\x85", "\u2028", "\u202e", "\udcff"]:
+        text = one_line(f"a{char}b")
+        assert text.isprintable() and text.startswith("a\\") and text.endswith("b")
+    assert one_line("plain é") == "plain é"
+    long = one_line("x" * 10_000_000)
+    assert len(long) == MESSAGE_CHARS and long.endswith("...")

@@ -8,6 +8,7 @@ import click
 
 from posecli import __version__
 from posecli.errors import PosecliError
+from posecli.textdocs import printable
 
 MESSAGE_CHARS = 500  # an error message longer than this is cut, with an ellipsis
 
@@ -18,20 +19,10 @@ def one_line(text: str, width: int | None = MESSAGE_CHARS) -> str:
     ``width`` characters (None: no cut)."""
     if width is not None and len(text) > 4 * width:
         text = text[: 4 * width]
-    if not text.isprintable():
-        text = "".join(c if c.isprintable() else _escape(c) for c in text)
+    text = printable(text)
     if width is not None and len(text) > width:
         text = text[: width - 3] + "..."
     return text
-
-
-def _escape(char: str) -> str:
-    code = ord(char)
-    named = {"\n": "\\n", "\r": "\\r", "\t": "\\t"}
-    if char in named:
-        return named[char]
-    return f"\\x{code:02x}" if code < 0x100 else f"\\u{code:04x}" if code < 0x10000 else \
-        f"\\U{code:08x}"
 
 
 class InputError(click.ClickException):

@@ -42,6 +42,7 @@ from posecli.motion.spec import (
     number,
     number_list,
 )
+from posecli.textdocs import cut, printable
 
 __all__ = ["IKProblem", "format_report", "parse_ik", "solve_keyframes", "solved_pose_spec"]
 
@@ -241,8 +242,9 @@ def format_report(problem: IKProblem, result: IKResult, *, prefix: str = "ik") -
               f"{missed} of {len(result.errors)} not reached within {tol:g} m (closest found)")
     lines = [f"{prefix}: {result.solver}, {len(result.errors)} targets, {result.iterations} "
              f"iterations, {result.seconds * 1e3:.1f} ms, limits {problem.limits}: {status}"]
-    width = max(len(label) for label in problem.labels)
-    for label, err in zip(problem.labels, result.errors, strict=True):
+    labels = [printable(cut(label, 60)) for label in problem.labels]  # names from a file
+    width = max(len(label) for label in labels)
+    for label, err in zip(labels, result.errors, strict=True):
         note = "" if err <= tol else "  not reached"
         lines.append(f"{prefix}:   {label:<{width}}  error {err:.2e} m{note}")
     return lines

@@ -22,7 +22,7 @@ from posecli.motion.sequence import Sequence
 from posecli.motion.spec import kind_of, suggest
 from posecli.run.inputs import document_input, read_input
 from posecli.run.outputs import OutputPlan, template_fields, write_frames, write_sequence
-from posecli.textdocs import load_json, load_yaml_all, shown
+from posecli.textdocs import cut, load_json, load_yaml_all
 
 __all__ = [
     "BatchItem", "Report", "Task", "check_template", "items_from_paths", "items_from_stream",
@@ -135,8 +135,8 @@ def check_template(template: str, many_inputs: bool) -> Path:
     unknown = fields - TEMPLATE_FIELDS
     if unknown:
         name = sorted(unknown)[0]
-        raise PosecliError(f"{shown(template, 200)[1:-1]}: unknown template field "
-                           f"{shown('{' + name + '}', 60)[1:-1]}{suggest(name, TEMPLATE_FIELDS)}"
+        raise PosecliError(f"{cut(template, 200)}: unknown template field "
+                           f"{cut('{' + name + '}', 60)}{suggest(name, TEMPLATE_FIELDS)}"
                            f" (expected "
                            f"{', '.join('{' + f + '}' for f in sorted(TEMPLATE_FIELDS))})")
     if ".." in Path(template).parts:

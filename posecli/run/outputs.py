@@ -44,10 +44,10 @@ def template_fields(template: str) -> set[str]:
     :data:`MAX_FIELD_WIDTH` are refused with one line, never evaluated. Whether a name is known
     is the caller's check (the fields differ between ``pose`` and ``batch``).
     """
-    from posecli.textdocs import shown
+    from posecli.textdocs import cut
 
     def bad(why: str) -> PosecliError:
-        return PosecliError(f"{shown(template, 200)[1:-1]}: {why} in the output template "
+        return PosecliError(f"{cut(template, 200)}: {why} in the output template "
                             "(plain {field} or {field:format} only)")
 
     try:
@@ -58,8 +58,8 @@ def template_fields(template: str) -> set[str]:
     for _, name, spec, conversion in parsed:
         if name is None:
             continue
-        shown_field = shown("{" + name + (f"!{conversion}" if conversion else "")
-                            + (f":{spec}" if spec else "") + "}", 60)[1:-1]
+        shown_field = cut("{" + name + (f"!{conversion}" if conversion else "")
+                          + (f":{spec}" if spec else "") + "}", 60)
         if not name.isidentifier():
             if "." in name or "[" in name:
                 raise bad(f"attribute or index access {shown_field} is refused")
