@@ -161,8 +161,6 @@ CASES = [
      "30,000,000,001 exceeds the limit of 10,000,000 frames"),
     ("fps times time", spec_case("fps: 1.0e+6\nkeyframes: [{time: 0}, {time: 100000}]\n",
                                  output="o.glb"), 1, "exceeds the limit of 10,000,000 frames"),
-    ("--fps 1e9", spec_case(TIMELINE, "--fps", "1e9", output="o.glb"), 1,
-     "fps: expected frames per second"),
     ("--fps 5e5 long", spec_case("keyframes: [{time: 0}, {time: 1000}]\n", "--fps", "5e5",
                                  output="o.glb"), 1, "exceeds the limit"),
     ("frames times joints", spec_case("fps: 1.0e+6\nkeyframes: [{time: 0}, {time: 9}]\n",
@@ -190,8 +188,11 @@ CASES = [
     ("string fps", spec_case('fps: "30"\n' + TIMELINE, output="o.glb"), 1, "fps: expected a"),
     *[(f"fps {v}", spec_case(f"fps: {v}\n" + TIMELINE, output="o.glb"), 1, "fps: expected")
       for v in (".nan", ".inf", "-.inf", "1.0e-30", "0", "-30")],
-    *[(f"--fps {v}", spec_case(TIMELINE, "--fps", v, output="o.glb"), 1, "fps: expected")
-      for v in ("nan", "inf", "1e-30", "0", "-30")],
+    *[(f"--fps {v}", spec_case(TIMELINE, "--fps", v, output="o.glb"), 2,
+       "Invalid value for '--fps': expected frames per second in 0.001..1e+06")
+      for v in ("nan", "inf", "-inf", "1e-30", "0", "-30", "1e9")],
+    ("--fps nan on a motion", args_case("pose", "tiny", "m.npz", "-o", "o.glb", "--fps", "nan"),
+     2, "'--fps'"),
     ("--fps text", spec_case(TIMELINE, "--fps", "fast", output="o.glb"), 2, "--fps"),
     *[(f"--frames {v!r}", spec_case(TIMELINE, "--frames", v, output="o.glb"), 1, "--frames")
       for v in (" ", "a:b", "1:2:3:4", "1.5", "\u0663", "9" * 5000, "::0", "1::-1", "0x10")],

@@ -12,7 +12,8 @@ from collections.abc import Callable
 import click
 
 __all__ = [
-    "input_options", "mesh_options", "model_options", "option_group", "scheduler_address",
+    "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
+    "scheduler_address",
 ]
 
 
@@ -52,10 +53,23 @@ mesh_options = option_group(
                  "definition)."),
 )
 
+MIN_FPS, MAX_FPS = 1e-3, 1e6  # as a timeline's own fps (posecli.motion.timeline)
+
+
+def frame_rate(ctx: click.Context, param: click.Parameter, value: float | None
+               ) -> float | None:
+    """Option callback: a finite frame rate in MIN_FPS..MAX_FPS (a usage error otherwise:
+    NaN, inf, 0, negative and 1e-30 never reach the resampling)."""
+    if value is not None and not MIN_FPS <= value <= MAX_FPS:  # false for NaN too
+        raise click.BadParameter(f"expected frames per second in {MIN_FPS:g}..{MAX_FPS:g}, "
+                                 f"found {value:g}", ctx=ctx, param=param)
+    return value
+
+
 # How inputs are read: frame rate, frame range, the up axis of motion files.
 input_options = option_group(
-    click.option("--fps", type=float, help="Frames per second of the output (resamples a "
-                 "motion file with slerp; overrides a timeline's fps)."),
+    click.option("--fps", type=float, callback=frame_rate, help="Frames per second of the "
+                 "output (resamples a motion file with slerp; overrides a timeline's fps)."),
     click.option("--frames", "frame_range", metavar="START:STOP:STEP",
                  help="Only these frames (Python slice rules, after --fps)."),
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
