@@ -16,7 +16,7 @@ from typing import Any
 from posecli import limits
 from posecli.errors import PosecliError
 
-__all__ = ["cut", "load_json", "load_yaml", "load_yaml_all", "printable", "shown"]
+__all__ = ["cut", "load_json", "load_yaml", "load_yaml_all", "measure", "printable", "shown"]
 
 _INT_TAG = "tag:yaml.org,2002:int"
 _DIGITS = re.compile(r"[0-9a-fA-F]")
@@ -69,8 +69,8 @@ class _Walk:
         self.anchors: dict[str, tuple[int, int]] = {}  # anchor -> (nodes, height)
         # frames: [anchor, nodes, height, is_mapping, expecting_key, key for messages]
         self.stack: list[list] = []
-        self.total = 0
-        self.document = 0
+        self.total = 0  # nodes of the current document, aliases expanded
+        self.deepest = 0  # its nesting depth so far (a scalar alone is 0)
 
     def path(self) -> str:
         parts = []
@@ -80,7 +80,7 @@ class _Walk:
                 continue
             parts.append(f"[{key}]" if isinstance(key, int) else
                          ("." if parts else "") + shown(key, 40).strip("'\""))
-        return "".join(parts)
+        return cut("".join(parts), 120)
 
     def fail(self, message: str) -> PosecliError:
         at = self.path()
@@ -100,7 +100,8 @@ class _Walk:
         else:
             frame[5] += 1
         frame[1] += nodes
-        frame[2] = max(frame[2], height)
+        frame[2] = max(frame[2], height + 1)
+        self.deepest = max(self.deepest, len(self.stack) + height)
         if len(self.stack) + height > self.depth_limit:
             raise self.fail(f"nesting deeper than the limit of {self.depth_limit} (set "
                             "POSECLI_MAX_NESTING to raise it)")
@@ -147,6 +148,7 @@ class _Walk:
                 nodes, height = self.anchors.get(event.anchor, (1, 0))
                 self._leaf(nodes, height, "*" + event.anchor)
             elif kind in (yaml.SequenceStartEvent, yaml.MappingStartEvent):
+                self.deepest = max(self.deepest, len(self.stack) + 1)
                 if len(self.stack) + 1 > self.depth_limit:
                     raise self.fail(f"nesting deeper than the limit of {self.depth_limit} (set "
                                     "POSECLI_MAX_NESTING to raise it)")
@@ -157,13 +159,13 @@ class _Walk:
             elif kind in (yaml.SequenceEndEvent, yaml.MappingEndEvent):
                 anchor, nodes, height, *_ = self.stack.pop()
                 if anchor:
-                    self.anchors[anchor] = (nodes, height + 1)
+                    self.anchors[anchor] = (nodes, height)
                 if self.stack:
                     frame = self.stack[-1]
                     frame[1] += nodes
                     frame[2] = max(frame[2], height + 1)
             elif kind is yaml.DocumentStartEvent:
-                self.total, self.anchors, self.document = 0, {}, self.document + 1
+                self.total, self.deepest, self.anchors = 0, 0, {}
 
     def _advance_key(self) -> None:
         """A collection starts as a value (or key) of the open frame: move its key on."""
@@ -176,6 +178,21 @@ class _Walk:
             frame[4] = not frame[4]
         else:
             frame[5] = 0 if frame[5] is None else frame[5] + 1
+
+
+def measure(text: str, source: str = "<text>") -> tuple[int, int]:
+    """(nodes with aliases expanded, nesting depth) of a one-document YAML text, within the
+    bounds (an error beyond them)."""
+    walk = _Walk(source)
+    try:
+        walk.run(text)
+    except Exception as exc:
+        import yaml
+
+        if isinstance(exc, yaml.YAMLError):
+            raise _yaml_error(exc, source) from None
+        raise
+    return walk.total, walk.deepest
 
 
 def _yaml_error(exc: Exception, source: str) -> PosecliError:

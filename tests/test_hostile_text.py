@@ -514,3 +514,64 @@ def test_one_line_escapes_and_cuts():
     assert one_line("plain é") == "plain é"
     long = one_line("x" * 10_000_000)
     assert len(long) == MESSAGE_CHARS and long.endswith("...")
+
+
+def _expanded(value) -> tuple[int, int]:
+    """Plain count of a built document: nodes (every key and value, shared parts as often as
+    they are used) and nesting depth."""
+    if isinstance(value, dict):
+        parts = [_expanded(x) for kv in value.items() for x in kv]
+    elif isinstance(value, list):
+        parts = [_expanded(x) for x in value]
+    else:
+        return 1, 0
+    return 1 + sum(n for n, _ in parts), 1 + max((d for _, d in parts), default=0)
+
+
+def _random_document(rng, depth=0, shared=None):
+    shared = [] if shared is None else shared
+    roll = rng.random()
+    if depth > 4 or roll < 0.3:
+        return int(rng.integers(0, 100)) if roll < 0.15 else f"s{int(rng.integers(0, 9))}"
+    if shared and roll < 0.45:
+        return shared[int(rng.integers(0, len(shared)))]  # dumped as an alias
+    if roll < 0.7:
+        value = [_random_document(rng, depth + 1, shared) for _ in range(rng.integers(0, 4))]
+    else:
+        value = {f"k{i}": _random_document(rng, depth + 1, shared)
+                 for i in range(rng.integers(0, 4))}
+    shared.append(value)
+    return value
+
+
+@pytest.mark.parametrize("loader", ["C", "pure"])
+def test_bounds_count_nodes_and_depth_as_the_built_document(monkeypatch, loader):
+    import yaml
+
+    from posecli import textdocs
+
+    if loader == "pure":
+        monkeypatch.setattr(textdocs, "_loader", lambda: yaml.SafeLoader)
+    rng = np.random.default_rng(7)
+    aliased = 0
+    for _ in range(300):
+        doc = {"root": _random_document(rng)}
+        text = yaml.safe_dump(doc)
+        aliased += "*id" in text
+        assert textdocs.measure(text) == _expanded(yaml.safe_load(text)), text
+    assert aliased > 30  # the documents do share parts
+
+
+def test_bounds_hold_with_the_pure_python_loader(monkeypatch):
+    import yaml
+
+    from posecli import textdocs
+    from posecli.errors import PosecliError
+
+    monkeypatch.setattr(textdocs, "_loader", lambda: yaml.SafeLoader)
+    for text, message in [(alias_bomb(), "more than 1,000,000 nodes"),
+                          ("a: " + nest(3000) + "\n", "<t>: a[0][0]"),
+                          ("a: [1, " + "9" * 5000 + "]\n", "a[1]: expected a number"),
+                          ("a: [1, 2\n", "<t>: line 2, column 1: YAML syntax error")]:
+        with pytest.raises(PosecliError, match=message.replace("[", r"\[")):
+            textdocs.load_yaml(text, "<t>")
