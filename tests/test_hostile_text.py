@@ -575,3 +575,32 @@ def test_bounds_hold_with_the_pure_python_loader(monkeypatch):
                           ("a: [1, 2\n", "<t>: line 2, column 1: YAML syntax error")]:
         with pytest.raises(PosecliError, match=message.replace("[", r"\[")):
             textdocs.load_yaml(text, "<t>")
+
+
+@pytest.mark.parametrize("spec", ["s.yaml", "bad.yaml"])
+def test_no_warning_reaches_stderr_even_in_development_mode(tmp_path, spec):
+    (tmp_path / "s.yaml").write_text(TIMELINE)
+    (tmp_path / "bad.yaml").write_text("pose: {head: [0, 90, 0]}\n")
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path), "PYTHONWARNINGS": "always"}
+    proc = subprocess.run([sys.executable, "-X", "dev", "-W", "always", "-m", "posecli", "pose",
+                           "tiny", spec, "-o", "o_{frame}.obj"], cwd=tmp_path,
+                          capture_output=True, env=env, timeout=TIMEOUT,
+                          preexec_fn=_bounded())
+    if spec == "s.yaml":
+        assert proc.returncode == 0 and proc.stderr == b"", proc.stderr.decode()
+    else:
+        assert_one_error(proc, 1, "looks like degrees")
+
+
+def test_closed_stdin_is_one_line(tmp_path):
+    def close_stdin() -> None:
+        _bounded()()
+        os.close(0)
+
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    for args in (["pose", "tiny", "-", "-o", "o.obj"], ["batch", "tiny", "--from-list", "-",
+                                                       "-o", "{stem}.obj"]):
+        proc = subprocess.run([sys.executable, "-m", "posecli", *args], cwd=tmp_path,
+                              capture_output=True, env=env, timeout=TIMEOUT,
+                              preexec_fn=close_stdin, stdin=None)
+        assert_one_error(proc, 1, "<stdin>: standard input is closed")
