@@ -34,6 +34,9 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "ARCHIVE_MEMBERS": (100_000, "members of one NPZ archive"),
     "PICKLE_OBJECTS": (1_000_000, "opcodes and memo references of one pickle"),
     "PICKLE_BYTES": (8 * GIB, "bytes of the arrays one pickle rebuilds, each reference counted"),
+    "IK_ITERATIONS": (100_000, "iterations of one inverse-kinematics solve"),
+    "IK_TARGETS": (10_000, "targets of one inverse-kinematics problem"),
+    "INPUTS": (1_000_000, "inputs of one batch run (file list entries, stream documents)"),
 }
 
 

@@ -6,11 +6,15 @@ arguments under the names below and hands them on as one mapping.
 
 from __future__ import annotations
 
+import re
 from collections.abc import Callable
 
 import click
 
-__all__ = ["input_options", "mesh_options", "model_options", "option_group"]
+__all__ = [
+    "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
+    "scheduler_address",
+]
 
 
 def _formats() -> list[str]:
@@ -49,10 +53,23 @@ mesh_options = option_group(
                  "definition)."),
 )
 
+MIN_FPS, MAX_FPS = 1e-3, 1e6  # as a timeline's own fps (posecli.motion.timeline)
+
+
+def frame_rate(ctx: click.Context, param: click.Parameter, value: float | None
+               ) -> float | None:
+    """Option callback: a finite frame rate in MIN_FPS..MAX_FPS (a usage error otherwise:
+    NaN, inf, 0, negative and 1e-30 never reach the resampling)."""
+    if value is not None and not MIN_FPS <= value <= MAX_FPS:  # false for NaN too
+        raise click.BadParameter(f"expected frames per second in {MIN_FPS:g}..{MAX_FPS:g}, "
+                                 f"found {value:g}", ctx=ctx, param=param)
+    return value
+
+
 # How inputs are read: frame rate, frame range, the up axis of motion files.
 input_options = option_group(
-    click.option("--fps", type=float, help="Frames per second of the output (resamples a "
-                 "motion file with slerp; overrides a timeline's fps)."),
+    click.option("--fps", type=float, callback=frame_rate, help="Frames per second of the "
+                 "output (resamples a motion file with slerp; overrides a timeline's fps)."),
     click.option("--frames", "frame_range", metavar="START:STOP:STEP",
                  help="Only these frames (Python slice rules, after --fps)."),
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
@@ -64,3 +81,22 @@ model_options = option_group(
     click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
                  show_default=True, help="Precision of the computation."),
 )
+
+
+_ADDRESS = re.compile(r"(?:tcp|tls)://(?:\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9](?:[A-Za-z0-9.-]{0,252}))"
+                      r":(?P<port>[0-9]{1,5})")
+
+
+def scheduler_address(ctx: click.Context, param: click.Parameter, value: str | None
+                      ) -> str | None:
+    """Option callback: a Dask scheduler address ``tcp://HOST:PORT``, checked before Dask is
+    imported (a usage error, exit 2, otherwise)."""
+    if value is None:
+        return None
+    match = _ADDRESS.fullmatch(value)
+    if match is None or not 0 < int(match["port"]) < 65536:
+        from posecli.textdocs import shown
+
+        raise click.BadParameter(f"expected an address tcp://HOST:PORT (port 1..65535), found "
+                                 f"{shown(value)}", ctx=ctx, param=param)
+    return value
