@@ -604,3 +604,20 @@ def test_closed_stdin_is_one_line(tmp_path):
                               capture_output=True, env=env, timeout=TIMEOUT,
                               preexec_fn=close_stdin, stdin=None)
         assert_one_error(proc, 1, "<stdin>: standard input is closed")
+
+
+@pytest.mark.parametrize("address", ["garbage", "tcp://host", "tcp://h:99999", "tcp://:80",
+                                     "http://h:8786", "tcp://h:8786\nposecli: error: x"])
+def test_scheduler_address_refused_before_dask(tmp_path, address):
+    from click.testing import CliRunner
+
+    from posecli.cli import cli
+
+    spec = tmp_path.parent / "wave.yaml"
+    spec.write_text("pose: {}\n")
+    result = CliRunner().invoke(cli, ["batch", "tiny", str(spec),
+                                      "-o", str(tmp_path / "{stem}.obj"), "--scheduler", address])
+    assert result.exit_code == 2
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("posecli: error:") and "--scheduler" in lines[0]
+    assert not list(tmp_path.iterdir())

@@ -8,8 +8,8 @@ import sys
 
 import click
 
-from posecli.cli.app import _run, cli
-from posecli.cli.options import input_options, mesh_options, model_options
+from posecli.cli.app import _run, cli, one_line
+from posecli.cli.options import input_options, mesh_options, model_options, scheduler_address
 from posecli.errors import PosecliError
 
 __all__ = ["batch"]
@@ -26,7 +26,7 @@ __all__ = ["batch"]
               help="Read input paths from FILE, one per line ('-': standard input).")
 @click.option("-j", "--jobs", type=click.IntRange(min=1), default=1, show_default=True,
               help="Worker processes on this machine.")
-@click.option("--scheduler", metavar="tcp://HOST:PORT",
+@click.option("--scheduler", metavar="tcp://HOST:PORT", callback=scheduler_address,
               help="Run on a Dask distributed cluster (pip install 'posecli[dask]').")
 @click.option("--keep-going", is_flag=True, help="Skip bad inputs, finish the rest, exit 1 "
               "listing them.")
@@ -82,7 +82,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         paths += b.read_list(text, source)
     items = list(b.items_from_paths(paths))
     if "-" in inputs:
-        items += b.items_from_stream(sys.stdin.read())
+        text, source = read_text("-", what="pose documents")
+        items += b.items_from_stream(text, source)
     base = b.check_template(output, many_inputs=len(items) > 1)
     if json_report:
         check_output(json_report)
@@ -120,7 +121,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if report.failures and not keep_going:
         raise PosecliError(report.failures[0][1])
     for _, error in report.failures:
-        click.echo(f"posecli: failed: {error}", err=True)
+        click.echo(f"posecli: failed: {one_line(error)}", err=True)
     if not quiet:
         click.echo(report.summary(), err=True)
     if report.failures:
