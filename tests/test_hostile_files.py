@@ -527,11 +527,15 @@ def results(tmp_path_factory):
     return out
 
 
+# Option values out of range are usage errors (exit 2); everything else is bad input (exit 1).
+USAGE = ("--fps 1e9", "--fps nan")
+
+
 @pytest.mark.parametrize("name", list(CASES))
 def test_hostile_input_gives_one_line(results, name):
     proc, before, after, out = results[name]
     lines = proc.stderr.splitlines()
-    assert proc.returncode == 1, (proc.returncode, proc.stderr[-2000:])
+    assert proc.returncode == (2 if name in USAGE else 1), (proc.returncode, proc.stderr[-2000:])
     assert len(lines) == 1 and lines[0].startswith("posecli: error: "), proc.stderr[-2000:]
     assert "Traceback" not in proc.stderr and "Warning" not in proc.stderr
     assert len(lines[0]) < 400, lines[0]

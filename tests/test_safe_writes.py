@@ -286,7 +286,7 @@ def test_bad_input_stops_batch_before_any_write(runner, tmp_path, specs, jobs):
     run_refused(runner, tmp_path, ["batch", "tiny", specs["wave"], specs["walk"], str(bad),
                                    specs["sit"], "-j", jobs, "-o",
                                    str(tmp_path / "out" / "{stem}_{frame}.obj")],
-                "bad.yaml: transl: expected finite numbers")
+                "bad.yaml: transl[0]: expected a number of magnitude at most 1e+09")
 
 
 def test_keep_going_bad_input_leaves_none_of_its_files(runner, tmp_path, specs):
@@ -297,7 +297,7 @@ def test_keep_going_bad_input_leaves_none_of_its_files(runner, tmp_path, specs):
                                  str(tmp_path / "out" / "{stem}.obj")])
     assert result.exit_code == 1
     assert sorted(p.name for p in (tmp_path / "out").iterdir()) == ["sit.obj", "wave.obj"]
-    assert "bad.yaml: betas: expected finite numbers" in result.stderr
+    assert "bad.yaml: betas[0]: expected a number of magnitude at most 1e+09" in result.stderr
 
 
 def test_keep_going_input_failing_while_written(runner, tmp_path, specs, monkeypatch):
@@ -348,10 +348,10 @@ def test_first_failure_while_written_stops_and_cleans(runner, tmp_path, specs, m
 # Non-finite numbers ------------------------------------------------------------------------
 
 @pytest.mark.parametrize("text,key", [
-    ("transl: [1.0e+39, 0, 0]\n", "transl"),
-    ("betas: [1.0e+300]\n", "betas"),
-    ("betas: [0, -1.0e+39]\n", "betas"),
-    ("transl: [0, 0, 1.0e+30]\n", "transl"),
+    ("transl: [1.0e+39, 0, 0]\n", "transl[0]"),
+    ("betas: [1.0e+300]\n", "betas[0]"),
+    ("betas: [0, -1.0e+39]\n", "betas[1]"),
+    ("transl: [0, 0, 1.0e+30]\n", "transl[2]"),
 ])
 @pytest.mark.parametrize("ext", ["obj", "ply", "glb", "gltf"])
 def test_non_finite_inputs_refused(runner, tmp_path, text, key, ext):
@@ -359,30 +359,30 @@ def test_non_finite_inputs_refused(runner, tmp_path, text, key, ext):
     spec.write_text(text)
     run_refused(runner, tmp_path, ["pose", "tiny", str(spec), "-o",
                                    str(tmp_path / "out" / f"x.{ext}")],
-                f"{spec}: {key}: expected finite numbers")
+                f"{spec}: {key}: expected a number of magnitude at most 1e+09")
     run_refused(runner, tmp_path, ["pose", "tiny", str(spec), "--skinned", "-o",
                                    str(tmp_path / "out" / "x.glb")],
-                f"{spec}: {key}: expected finite numbers")
+                f"{spec}: {key}: expected a number of magnitude at most 1e+09")
     run_refused(runner, tmp_path, ["batch", "tiny", str(spec), "-o",
                                    str(tmp_path / "out" / f"{{stem}}.{ext}")],
-                f"{spec}: {key}: expected finite numbers")
+                f"{spec}: {key}: expected a number of magnitude at most 1e+09")
 
 
 @pytest.mark.parametrize("args", [["-o", "x.obj"], ["-o", "x.glb"], ["-o", "x.glb", "--skinned"],
                                   ["-o", "x.ply", "--dtype", "float64"]])
-def test_posed_overflow_refused(runner, tmp_path, args):
-    """Inputs within float32 whose posed mesh is not (large shape coefficients)."""
+def test_posed_overflow_refused(runner, tmp_path, args, huge_model):
+    """Accepted inputs whose posed mesh is out of range (a model with huge shape directions)."""
     spec = tmp_path / "big.yaml"
-    spec.write_text("betas: [3.0e+38, 3.0e+38, 3.0e+38, 3.0e+38]\n")
+    spec.write_text("betas: [1.0e+9, 1.0e+9, 1.0e+9, 1.0e+9]\n")
     args = [str(tmp_path / a) if a.startswith("x.") else a for a in args]
-    result = run_refused(runner, tmp_path, ["pose", "tiny", str(spec), *args],
+    result = run_refused(runner, tmp_path, ["pose", huge_model, str(spec), *args],
                          "within +-1e+18 m, found")
     assert result.stderr.startswith(f"posecli: error: {spec}: ")
 
 
 def test_large_finite_numbers_written_finite(runner, tmp_path):
     spec = tmp_path / "far.yaml"
-    spec.write_text("transl: [1.0e+17, 0, -1.0e+17]\n")
+    spec.write_text("transl: [1.0e+9, 0, -1.0e+9]\n")  # the largest a spec takes
     for name in ("x.obj", "x.gltf"):
         result = runner.invoke(cli, ["pose", "tiny", str(spec), "-o", str(tmp_path / name)])
         assert result.exit_code == 0, result.output
@@ -550,7 +550,21 @@ def test_temporary_file_is_locked_while_written(tmp_path, monkeypatch):
 # 0..255) writes its files, the second fails while posing.
 LATE_OVERFLOW = ("fps: 100\nkeyframes:\n  - {time: 0, betas: [0, 0, 0, 0]}\n"
                  "  - {time: 2.6, betas: [0, 0, 0, 0]}\n"
-                 "  - {time: 3, betas: [3.0e+38, 3.0e+38, 3.0e+38, 3.0e+38]}\n")
+                 "  - {time: 3, betas: [1.0e+9, 1.0e+9, 1.0e+9, 1.0e+9]}\n")
+
+
+@pytest.fixture
+def huge_model(tmp_path_factory):
+    """``tiny`` with shape directions of 1e12 m per unit: betas within the spec's bounds pose
+    it far outside the range posecli writes."""
+    from posecli.readers import load_model
+    from posecli.readers.native import model_to_arrays
+
+    arrays = model_to_arrays(load_model("tiny"))
+    arrays["shapedirs"] = arrays["shapedirs"] * 1e12
+    path = tmp_path_factory.mktemp("huge") / "huge.npz"
+    np.savez(path, **arrays)
+    return str(path)
 
 
 def _posecli(*args):
@@ -559,11 +573,12 @@ def _posecli(*args):
 
 
 @pytest.mark.parametrize("keep_going", [True, False])
-def test_jobs_failure_while_written_leaves_no_partial_set(tmp_path, specs, keep_going):
+def test_jobs_failure_while_written_leaves_no_partial_set(tmp_path, specs, keep_going,
+                                                          huge_model):
     late = tmp_path / "in" / "late.yaml"
     late.write_text(LATE_OVERFLOW)
     out = tmp_path / "out"
-    proc = _posecli("batch", "tiny", specs["wave"], str(late), specs["sit"], "-q", "-j", "2",
+    proc = _posecli("batch", huge_model, specs["wave"], str(late), specs["sit"], "-q", "-j", "2",
                     *(["--keep-going"] if keep_going else []), "-o",
                     str(out / "{stem}_{frame}.ply"))
     assert proc.returncode == 1
