@@ -249,27 +249,39 @@ def test_joints_at_rest_are_left_out_exactly(moving, with_betas):
                                                            chunk_size=1).vertices, atol=1e-12)
 
 
-@pytest.mark.parametrize(("moving", "ranges"), [
-    ([], [(54, 60)]),
-    ([1], [(9, 18), (54, 60)]),
-    ([0, 1, 2, 5], [(0, 27), (45, 60)]),
-    ([5], [(45, 60)]),
+@pytest.mark.parametrize(("moving", "spans"), [
+    ([], [(207, 218)]),
+    ([1], [(9, 18), (207, 218)]),
+    ([1, 2, 3, 5], [(9, 36), (45, 54), (207, 218)]),
+    ([22], [(198, 218)]),
+    (list(range(12, 23)), [(108, 218)]),
 ])
-def test_runs_of_moving_joints(moving, ranges):
-    assert pipeline._runs(np.array(moving, dtype=int), 54, 60) == ranges
+def test_only_live_columns_are_read(moving, spans):
+    model = MODELS["smpl-tree"]()
+    plan = model._plan or pipeline.make_plan(model.v_template, model.shapedirs, model.posedirs,
+                                             model.J_regressor, model.weights, model.parents)
+    live = np.zeros(218, dtype=bool)
+    live[207:] = True
+    for j in moving:  # feature blocks (joint j + 1)
+        live[9 * j:9 * j + 9] = True
+    coeffs = np.arange(2 * 218, dtype=float).reshape(2, 218)
+    (a, b), = pipeline._parts(plan, coeffs, live)
+    expected = np.concatenate([np.arange(lo, hi) for lo, hi in spans])
+    np.testing.assert_array_equal(a, coeffs[:, expected])
+    np.testing.assert_array_equal(b, plan.basis[expected])
 
 
 def test_rest_joints_really_skip_their_correctives(monkeypatch):
     model = MODELS["smpl-tree"]()
     seen = []
     product = pipeline._product
-    monkeypatch.setattr(pipeline, "_product", lambda c, b, r, *a: seen.append(r) or product(
-        c, b, r, *a))
+    monkeypatch.setattr(pipeline, "_product", lambda parts, *a: seen.append(
+        [b.shape[0] for _, b in parts]) or product(parts, *a))
     pose = np.zeros((2, 24, 3))
     pose[0, 4] = [0.3, 0, 0]
     pose[1, 5] = [0, 0.2, 0]
     model.forward(pose, np.ones(10))
-    assert seen == [[(27, 45), (207, 218)]]  # joints 4 and 5: feature blocks 3 and 4
+    assert seen == [[18 + 11]]  # joints 4 and 5: feature blocks 3 and 4, then [1, betas]
 
 
 @pytest.mark.parametrize("chunk", [1, 2, 3, 5, 11, 64])
@@ -284,10 +296,10 @@ def test_chunked_equals_unchunked(chunk):
     check(part, forward_batch(model, pose, betas, transl))
 
 
-@pytest.mark.parametrize("width", [16, 32, 48, 50])
+@pytest.mark.parametrize("width", [16, 32, 48, 64])
 @pytest.mark.parametrize("block", [1, 2, 5])
 def test_vertex_tiles_and_frame_blocks_inside_a_chunk(monkeypatch, width, block):
-    model = MODELS["unsorted-parents"]()  # 50 vertices: the last tile is a partial one
+    model = MODELS["unsorted-parents"]()  # 50 vertices (64 padded): partial last tiles
     chunk = 5
     monkeypatch.setattr(pipeline, "_TILE_BYTES", 15 * chunk * 8 * width)
     monkeypatch.setattr(pipeline, "_BLOCK_BYTES", 12 * 8 * min(width, 50) * block)

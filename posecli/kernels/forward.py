@@ -19,6 +19,18 @@ Per chunk of ``n`` frames (``q`` runs over ``[feature, 1, betas]``):
 6. ``v = T_v [v_posed; 1]`` by whole-row operations on the coordinates.
 
 Steps 2, 5 and 6 run over vertex tiles when a chunk's per-vertex scratch exceeds its budget.
+
+Same input, same bits: a frame's result never depends on the number of BLAS threads, on the other
+frames of its chunk or on the chunk's size. Every product is a GEMM (a single frame rides with a
+spare row, never a GEMV, whose sums run in another order and split over threads), whose width
+is a whole number of micro-kernel tiles (vertices padded to a multiple of ``_LANE``; OpenBLAS's
+edge kernels and its thread partitions otherwise sum some columns differently), and whose
+contracted length stays within ``_K_BLOCK`` (longer ones OpenBLAS cuts into blocks that depend
+on the thread count); longer contractions are fixed blocks of the model's columns, added in
+order. Within those bounds each output element is one chain of fused multiply-adds in column
+order, whatever the rows, threads or tiles, and a column whose coefficient is zero leaves the
+chain unchanged, so leaving out the correctives of joints at rest is exact. The small products
+(joint regression, moving the vertices) are elementwise, in a fixed order.
 """
 
 from __future__ import annotations
@@ -51,16 +63,30 @@ _SPARSE_POSE = 0.5
 _BLOCK_BYTES = 8 << 20
 # Workspaces up to this size are kept between calls (per thread); larger ones are per call.
 _KEEP_BYTES = 16 << 20
+# Columns of every product come in whole tiles of this many (a multiple of every x86 and ARM
+# GEMM micro-kernel's width), see the module docstring.
+_LANE = 16
+# Contracted length of one product: at most this many coefficients (below OpenBLAS's K blocking,
+# 256 and more on every target); SMPL's 218 fit one block, SMPL-X's are cut into three.
+_K_BLOCK = 224
+# Products of one or two rows run in column tiles of this many (multiple of _LANE): a whole-width
+# GEMM of two rows packs all of ``basis`` first (measured 2-4x slower than these tiles, which are
+# as fast as the GEMV they replace).
+_FEW_COLUMNS = 1024
 
 
 @dataclass(frozen=True, eq=False)
 class ForwardPlan:
     """Arrays derived from a model for :func:`pose_frames`; read-only.
 
-    basis : (P + 1 + S, 3 V), see :func:`posecli.kernels.blendshapes.coefficient_basis`
+    basis : (P + 1 + S, 3 W), see :func:`posecli.kernels.blendshapes.coefficient_basis`, each
+    coordinate's V columns followed by ``W - V`` zero columns (``W = padded``, a multiple of
+    ``_LANE``)
     joint_basis : (1 + S, 6 J): ``[1, betas] @ joint_basis`` gives the rest joints ``(J, 3)``
     followed by each joint's offset from its parent ``(J, 3)`` (the root's from the origin)
-    weights_t : (J + 1, V) skinning weights, transposed, then a row of ones (the translation)
+    weights_t : (J + 1, W) skinning weights, transposed, then a row of ones (the translation);
+    zero-padded columns
+    blocks : ``(q0, q1)`` column ranges of ``basis`` contracted by one product each
     schedule : from :func:`posecli.kernels.kinematics.chain_schedule`
     eye_tile : (P,) ``vec(I)`` repeated for the J - 1 non-root joints
     order : (J,) model joint of each plan joint (depth order), or None when they agree;
@@ -73,6 +99,8 @@ class ForwardPlan:
     schedule: tuple[tuple[np.ndarray, np.ndarray], ...]
     eye_tile: np.ndarray
     num_vertices: int
+    padded: int
+    blocks: tuple[tuple[int, int], ...]
     num_joints: int
     num_betas: int
     num_correctives: int
@@ -104,14 +132,14 @@ class _Workspace:
         j, s, p = plan.num_joints, plan.num_betas, plan.num_correctives
         dt = plan.dtype
         self.size = n
-        self.coeffs = np.zeros((n, p + 1 + s), dtype=dt)
+        self.coeffs = np.zeros((_rows(n), p + 1 + s), dtype=dt)
         self.coeffs[:, p] = 1
         # Flat, viewed per tile as (frames, 3, width) and (frames, 12, width); frames * width
         # never exceeds the budget or 16 vertices a frame (see tile_width).
         self.cells = cells = _cells(plan, n)
         self.posed = np.empty(3 * cells, dtype=dt)
         # A block of frames of one tile (see _pose_chunk), at least one frame of a whole mesh.
-        block = max(_BLOCK_BYTES // dt.itemsize, 12 * plan.num_vertices)
+        block = max(_BLOCK_BYTES // dt.itemsize, 12 * plan.padded)
         self.blended = np.empty(min(12 * cells, block), dtype=dt)
         self.rot = np.empty((n, j, 3, 3), dtype=dt)
         self.unbind = np.zeros((n, j, 4, 4), dtype=dt)
@@ -122,10 +150,16 @@ class _Workspace:
         self.nbytes = sum(a.nbytes for a in vars(self).values() if isinstance(a, np.ndarray))
 
 
+def _rows(n: int) -> int:
+    """Rows of a chunk's products: a single frame rides with a spare row (a GEMM, not a GEMV)."""
+    return max(n, 2)
+
+
 def _cells(plan: ForwardPlan, n: int) -> int:
     """Vertex-frame cells of per-vertex scratch that chunks of up to ``n`` frames need."""
     budget = _TILE_BYTES // (15 * plan.dtype.itemsize)
-    return max(min(budget, n * plan.num_vertices), 16 * n)
+    m = _rows(n)
+    return max(min(budget, m * plan.padded), _LANE * m)
 
 
 def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarray,
@@ -150,16 +184,26 @@ def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarra
     joint_basis = np.concatenate([joints, offsets], axis=1).reshape(1 + s, 6 * n_j)
     p = posedirs.shape[2]
     identity = np.array_equal(order, np.arange(n_j))
+    n_v = v_template.shape[0]
+    padded = -(-n_v // _LANE) * _LANE
+    rows = p + 1 + s
+    basis = np.zeros((rows, 3, padded), dtype=np.result_type(v_template, shapedirs, posedirs))
+    basis[..., :n_v] = coefficient_basis(v_template, shapedirs, posedirs).reshape(rows, 3, n_v)
+    weights_t = np.zeros((n_j + 1, padded), dtype=weights.dtype)
+    weights_t[:n_j, :n_v] = weights.T[order]
+    weights_t[n_j, :n_v] = 1
     arrays = dict(
-        basis=coefficient_basis(v_template, shapedirs, posedirs),
+        basis=basis.reshape(rows, 3 * padded),
         joint_basis=np.ascontiguousarray(joint_basis),
-        weights_t=np.concatenate([weights.T[order], np.ones((1, weights.shape[0]),
-                                                            weights.dtype)]),
+        weights_t=weights_t,
         eye_tile=np.tile(np.eye(3, dtype=v_template.dtype).ravel(), p // 9),
     )
     for a in arrays.values():
         a.flags.writeable = False
-    return ForwardPlan(schedule=chain_schedule(sorted_parents), num_vertices=v_template.shape[0],
+    count = -(-rows // _K_BLOCK)
+    edges = [k * rows // count for k in range(count + 1)]
+    return ForwardPlan(schedule=chain_schedule(sorted_parents), num_vertices=n_v, padded=padded,
+                       blocks=tuple(zip(edges[:-1], edges[1:], strict=True)),
                        num_joints=n_j, num_betas=s, num_correctives=p,
                        order=None if identity else order, inverse=None if identity else position,
                        **arrays)
@@ -171,10 +215,10 @@ def default_chunk(plan: ForwardPlan) -> int:
 
 
 def tile_width(plan: ForwardPlan, frames: int) -> int:
-    """Vertices per tile for a chunk of ``frames``: all of them when they fit the budget, else a
-    multiple of 16 (at least 16)."""
-    width = _TILE_BYTES // (15 * frames * plan.dtype.itemsize)
-    return plan.num_vertices if width >= plan.num_vertices else max(16, width - width % 16)
+    """Vertices per tile (padding included) for a chunk of ``frames``: all of them when they fit
+    the budget, else a multiple of ``_LANE`` (at least one)."""
+    width = _TILE_BYTES // (15 * _rows(frames) * plan.dtype.itemsize)
+    return plan.padded if width >= plan.padded else max(_LANE, width - width % _LANE)
 
 
 def pose_frames(
@@ -205,24 +249,28 @@ def pose_frames(
 
 
 def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, joints, transforms):
-    ranges, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
-    coeffs = ws.coeffs[:n]
-    rows = _skeleton(plan, ws, n, rot, coeffs[:, plan.num_correctives:ranges[-1][1]], transl,
+    live, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
+    m = _rows(n)
+    coeffs = ws.coeffs[:m]
+    p = plan.num_correctives
+    hi = p + 1 + (0 if betas is None else plan.num_betas)
+    rows = _skeleton(plan, ws, n, rot, coeffs[:n, p:hi], transl,
                      joints, transforms)
+    parts = _parts(plan, coeffs, live)
     # Steps 2, 5 and 6, tile by tile: the posed rest mesh (blend shapes and correctives in one
     # product), the blended transforms and the moved vertices, straight into the output.
-    n_v = plan.num_vertices
+    n_v, n_w = plan.num_vertices, plan.padded
     tile = tile_width(plan, n)
     weights_t = plan.weights_t[:rows.shape[2]]
-    for v0 in range(0, n_v, tile):
-        v1 = min(v0 + tile, n_v)
-        posed = ws.posed[:3 * n * (v1 - v0)].reshape(n, 3, v1 - v0)
-        if v1 - v0 == n_v:
-            _product(coeffs, plan.basis, ranges, slice(None), posed.reshape(n, 3 * n_v))
+    for v0 in range(0, n_w, tile):
+        v1 = min(v0 + tile, n_w)
+        real = min(v1, n_v) - v0  # the rest of the tile is padding
+        posed = ws.posed[:3 * m * (v1 - v0)].reshape(m, 3, v1 - v0)
+        if v1 - v0 == n_w:
+            _product(parts, slice(None), posed.reshape(m, 3 * n_w))
         else:
             for c in range(3):
-                _product(coeffs, plan.basis, ranges, slice(c * n_v + v0, c * n_v + v1),
-                         posed[:, c])
+                _product(parts, slice(c * n_w + v0, c * n_w + v1), posed[:, c])
         # Blend and apply a block of frames at a time, so the blended transforms are read back
         # while still in cache.
         step = max(1, _BLOCK_BYTES // (12 * (v1 - v0) * plan.dtype.itemsize))
@@ -230,19 +278,43 @@ def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, join
             b1 = min(b0 + step, n)
             blended = ws.blended[:12 * (b1 - b0) * (v1 - v0)].reshape(b1 - b0, 12, v1 - v0)
             blend_transforms(rows[b0:b1], weights_t[:, v0:v1], blended)
-            apply_blended(blended, posed[b0:b1], vertices[b0:b1, v0:v1])
+            apply_blended(blended[..., :real], posed[b0:b1, :, :real],
+                          vertices[b0:b1, v0:v0 + real])
 
 
-def _product(coeffs, basis, ranges, columns, out):
-    """``out = sum over row ranges r of coeffs[:, r] @ basis[r, columns]``."""
-    (r0, r1), *others = ranges
-    np.matmul(coeffs[:, r0:r1], basis[r0:r1, columns], out=out)
-    for r0, r1 in others:
-        out += coeffs[:, r0:r1] @ basis[r0:r1, columns]
+def _parts(plan, coeffs, live):
+    """The operands ``(coefficients (m, k), basis rows (k, 3 W))`` of step 2, one pair per
+    column block of the plan that has a live column: the block's span of live columns (a view)
+    when most of it is live, else its live columns gathered."""
+    parts = []
+    for q0, q1 in plan.blocks:
+        cols = np.flatnonzero(live[q0:q1]) + q0
+        if not cols.size:
+            continue
+        lo, hi = int(cols[0]), int(cols[-1]) + 1
+        if cols.size > _SPARSE_POSE * (hi - lo):
+            parts.append((coeffs[:, lo:hi], plan.basis[lo:hi]))
+        else:
+            parts.append((coeffs[:, cols], plan.basis[cols]))
+    return parts
+
+
+def _product(parts, columns, out):
+    """``out = sum over parts (a, b) of a @ b[:, columns]``, the parts added in order; a
+    product of one or two rows runs in column tiles (see ``_FEW_COLUMNS``)."""
+    width = out.shape[1] if out.shape[0] > 2 else _FEW_COLUMNS
+    for k, (a, b) in enumerate(parts):
+        block = b[:, columns]
+        for v0 in range(0, out.shape[1], width):
+            target = out[:, v0:v0 + width]
+            if k == 0:
+                np.matmul(a, block[:, v0:v0 + width], out=target)
+            else:
+                target += a @ block[:, v0:v0 + width]
 
 
 def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
-    """Step 1: ``coeffs = [vec(R_j - I), 1, betas]`` in ``ws.coeffs``; returns the ranges of
+    """Step 1: ``coeffs = [vec(R_j - I), 1, betas]`` in ``ws.coeffs``; returns the mask of
     columns that can be non-zero, and the rotations in the plan's joint order.
 
     Columns that are zero for every frame of the chunk are left out of the product, which is
@@ -251,38 +323,22 @@ def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
     """
     p, s = plan.num_correctives, plan.num_betas
     coeffs = ws.coeffs[:n]
-    hi = p + 1
+    live = np.zeros(p + 1 + s, dtype=bool)
+    live[p] = True
     if betas is not None and s:
         coeffs[:, p + 1:] = betas
-        hi += s
+        live[p + 1:] = True
     if pose is None:
-        return [(p, hi)], np.eye(3, dtype=plan.dtype)
+        return live, np.eye(3, dtype=plan.dtype)
     rot = pose if pose_is_matrix else rotvec_to_matrix(pose, out=ws.rot[:n])
-    ranges = [(0, hi)]
     if p:  # the feature follows the model's joint numbers, joint 0 left out
         feature = coeffs[:, :p]
         np.subtract(rot[:, 1:].reshape(n, p), plan.eye_tile, out=feature)
         moving = np.any(feature.reshape(n, p // 9, 9), axis=(0, 2))
-        if np.count_nonzero(moving) <= _SPARSE_POSE * (p // 9):
-            ranges = _runs(np.flatnonzero(moving), p, hi)
+        live[:p] = np.repeat(moving, 9)
     if plan.order is not None:
         rot = np.take(rot, plan.order, axis=1)
-    return ranges, rot
-
-
-def _runs(moving: np.ndarray, p: int, hi: int) -> list[tuple[int, int]]:
-    """Column ranges of the moving joints' 9-blocks, then of ``[1, betas]`` (``p:hi``)."""
-    ranges: list[tuple[int, int]] = []
-    for j in moving.tolist():
-        if ranges and ranges[-1][1] == 9 * j:
-            ranges[-1] = (ranges[-1][0], 9 * j + 9)
-        else:
-            ranges.append((9 * j, 9 * j + 9))
-    if ranges and ranges[-1][1] == p:
-        ranges[-1] = (ranges[-1][0], hi)
-    else:
-        ranges.append((p, hi))
-    return ranges
+    return live, rot
 
 
 def _skeleton(plan, ws, n, rot, shape_coeffs, transl, joints, transforms):
@@ -290,8 +346,12 @@ def _skeleton(plan, ws, n, rot, shape_coeffs, transl, joints, transforms):
     and transforms, returns the rows ``(n, 12, K)`` of the skinning product (K = J, or J + 1
     with a translation)."""
     n_j = plan.num_joints
-    # Rest joints and parent offsets from the folded regressor.
-    rest_off = np.matmul(shape_coeffs, plan.joint_basis[:shape_coeffs.shape[1]])
+    # Rest joints and parent offsets from the folded regressor, summed term by term in a fixed
+    # order (a product of one row would be a GEMV): rest_off[b, k] = sum_q coeffs[b, q] basis[q, k]
+    basis = plan.joint_basis
+    rest_off = shape_coeffs[:, :1] * basis[0]
+    for q in range(1, shape_coeffs.shape[1]):
+        rest_off += shape_coeffs[:, q:q + 1] * basis[q]
     rest = rest_off[:, :3 * n_j].reshape(n, n_j, 3)
     # Local transforms, composed in place (in the output array when no renumbering).
     world = transforms if plan.order is None else ws.world[:n]
