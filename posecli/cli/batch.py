@@ -103,8 +103,16 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     else:
         results = x.run_serial(body, tasks, plan)
     started = time.perf_counter()
-    with _Progress(len(items), enabled=not quiet) as progress:
-        b.run_tasks(results, report, keep_going=keep_going, progress=progress.update)
+    try:
+        with _Progress(len(items), enabled=not quiet) as progress:
+            b.run_tasks(results, report, keep_going=keep_going, progress=progress.update)
+    except KeyboardInterrupt:
+        results.close()
+        click.echo(f"posecli: interrupted: {report.files} files written, each whole; run again "
+                   "with --skip-existing to finish", err=True)
+        raise click.exceptions.Exit(130) from None
+    finally:
+        results.close()  # a run stopped early: let work in flight finish, stop the workers
     report.seconds = time.perf_counter() - started
     if json_report:
         atomic_write(json_report, (json.dumps(report.as_dict(), indent=1) + "\n").encode())

@@ -2,22 +2,57 @@
 
 Each executor turns tasks into (task without its arrays, result) pairs in input order,
 keeping at most a few tasks in flight so memory stays bounded however many inputs.
+
+Faults end a run in bounded time with one line: a pool worker that dies (killed by a signal or
+the out-of-memory killer) breaks the pool at once; a Dask task whose workers keep dying ends as
+``KilledWorker`` (the scheduler's ``allowed-failures``), and a cluster left with no workers for
+``DASK_NO_WORKERS_SECONDS`` ends the run. The message names the first task not done; files
+already written are whole (atomic writes), so ``--skip-existing`` finishes the set. On a stop
+(Ctrl-C, a failure) work in flight gets ``SETTLE_SECONDS`` to finish writing, then is
+abandoned. Pool workers exit quietly when their parent dies.
 """
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator
+import os
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import replace
 from typing import Any
 
 from posecli.errors import PosecliError
 from posecli.run.batch import Task, run_task
 from posecli.run.outputs import OutputPlan
 
-__all__ = ["run_dask", "run_processes", "run_serial"]
+__all__ = ["absolute_model", "run_dask", "run_processes", "run_serial"]
+
+SETTLE_SECONDS = 10.0  # on a stop, how long work in flight may take to finish its files
+DASK_NO_WORKERS_SECONDS = 30.0  # a cluster with no worker for this long ends the run
+_POLL_SECONDS = 1.0
 
 
 def _light(task: Task) -> Task:
     return Task(task.index, task.name, targets=task.targets, error=task.error)
+
+
+def _absolute(task: Task) -> Task:
+    """Output paths made absolute here, so a worker elsewhere (another working folder) writes
+    where the command runs."""
+    if not task.targets:
+        return task
+    return replace(task, targets=tuple(os.path.abspath(t) for t in task.targets))
+
+
+def absolute_model(model_arg: str) -> str:
+    """A model given as a path -> its absolute path (a built-in model's name is kept)."""
+    from pathlib import Path
+
+    from posecli.readers import READERS
+
+    path = Path(model_arg)
+    if path.suffix.lower() in READERS or path.exists():
+        return os.path.abspath(model_arg)
+    return model_arg
 
 
 def run_serial(model, tasks: Iterable[Task], plan: OutputPlan) -> Iterator[tuple]:
@@ -37,13 +72,40 @@ def _model_for(model_arg: str, dtype: str):
     return _WORKER["model"]
 
 
-def _init_worker(model_arg: str, dtype: str) -> None:
+def _exit_with_parent(parent: int) -> None:
+    """End this worker process, silently, when ``parent`` dies: the kernel's parent-death
+    signal on Linux, and everywhere a thread that watches the parent process id."""
+    import signal
+    import threading
+    import time
+
+    try:
+        import ctypes
+
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(1, int(signal.SIGKILL), 0, 0, 0)  # PR_SET_PDEATHSIG
+    except (OSError, AttributeError):  # not Linux
+        pass
+    if os.getppid() != parent:  # died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="posecli-parent-watch", daemon=True).start()
+
+
+def _init_worker(model_arg: str, dtype: str, parent: int) -> None:
     import signal
 
     from threadpoolctl import threadpool_limits
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
-    # One BLAS thread per worker process: N workers on N cores, not N times the BLAS pool.
+    _exit_with_parent(parent)
+    # One BLAS thread per worker process: N workers on N cores, not N times the BLAS pool
+    # (the forward pass gives the same bits whatever the thread count).
     _WORKER["limits"] = threadpool_limits(limits=1)
     _model_for(model_arg, dtype)
 
@@ -52,39 +114,116 @@ def _work(model_arg: str, dtype: str, task: Task, plan: OutputPlan) -> tuple:
     return _light(task), run_task(_model_for(model_arg, dtype), task, plan)
 
 
-def _in_order(submit, tasks: Iterable[Task], window: int) -> Iterator[tuple]:
-    """Submit tasks with ``submit(task) -> handle`` (``handle()`` waits for the result),
-    ``window`` at a time; on stop or Ctrl-C, wait for those in flight so no write is cut."""
-    from collections import deque
+def _not_done(task: Task, why: str) -> PosecliError:
+    where = f" (from {task.targets[0]})" if task.targets else ""
+    return PosecliError(f"{task.name}: {why}; not done: this input{where} and every later one; "
+                        "files written are whole: run again with --skip-existing to finish")
 
+
+def _in_order(submit: Callable, tasks: Iterable[Task], window: int,
+              wait: Callable) -> Iterator[tuple]:
+    """Submit tasks with ``submit(task) -> future``, ``window`` at a time, and yield their
+    results in input order, each waited for by ``wait(task, future)`` (which raises
+    :class:`PosecliError` when its work is lost). On a stop, a failure or Ctrl-C, futures not
+    started are cancelled and those in flight get ``SETTLE_SECONDS`` to finish writing."""
     pending: deque = deque()
     try:
         for task in tasks:
-            pending.append(submit(task))
+            pending.append((_light(task), submit(task)))
             if len(pending) >= window:
-                yield pending.popleft()()
+                task, future = pending[0]
+                result = wait(task, future)
+                pending.popleft()
+                yield task, result
         while pending:
-            yield pending.popleft()()
+            task, future = pending[0]
+            result = wait(task, future)
+            pending.popleft()
+            yield task, result
     finally:
-        for handle in pending:  # a stopped run: let work in flight finish writing
-            try:
-                handle()
-            except BaseException:  # noqa: BLE001 - only draining
-                pass
+        _settle([future for _, future in pending])
 
 
+def _settle(futures: list) -> None:
+    import time
+
+    for future in reversed(futures):  # the later ones are the least likely to have started
+        future.cancel()
+    deadline = time.monotonic() + SETTLE_SECONDS
+    for future in futures:
+        left = deadline - time.monotonic()
+        if left <= 0:
+            return
+        try:
+            future.result(timeout=left)
+        except KeyboardInterrupt:  # a second Ctrl-C: stop waiting
+            raise
+        except BaseException:  # noqa: BLE001 - only letting work in flight finish (or cancelled)
+            pass
+
+
+# A pool of processes ----------------------------------------------------------------------
 def run_processes(model_arg: str, dtype: str, tasks: Iterable[Task], plan: OutputPlan,
                   jobs: int) -> Iterator[tuple]:
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures.process import BrokenProcessPool
 
-    with multiprocessing.get_context().Pool(jobs, initializer=_init_worker,
-                                            initargs=(model_arg, dtype)) as pool:
-        def submit(task):
-            return pool.apply_async(_work, (model_arg, dtype, task, plan)).get
+    pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context(),
+                               initializer=_init_worker,
+                               initargs=(model_arg, dtype, os.getpid()))
 
-        yield from _in_order(submit, tasks, 2 * jobs)
+    workers: dict = {}  # pid -> process, kept to say how one ended
+
+    def submit(task):
+        future = pool.submit(_work, model_arg, dtype, _absolute(task), plan)
+        workers.update(getattr(pool, "_processes", None) or {})
+        return future
+
+    def wait(task, future):
+        try:
+            return future.result()[1]
+        except BrokenProcessPool:
+            raise _not_done(task, f"a worker process died ({_deaths(workers)})") from None
+
+    try:
+        yield from _in_order(submit, tasks, 2 * jobs, wait)
+    finally:
+        _stop_pool(pool)
 
 
+def _deaths(workers: dict) -> str:
+    """How the pool's dead worker ended, e.g. 'killed by SIGKILL' (the pool terminates the
+    others with SIGTERM once one has died)."""
+    import signal
+
+    codes = [p.exitcode for p in workers.values() if p.exitcode not in (None, 0)]
+    if not codes:
+        return "ended abruptly"
+    code = sorted(codes, key=lambda c: c == -signal.SIGTERM)[0]
+    if code < 0:
+        try:
+            return f"killed by {signal.Signals(-code).name}"
+        except ValueError:
+            return f"killed by signal {-code}"
+    return f"exit status {code}"
+
+
+def _stop_pool(pool) -> None:
+    """Shut the pool down; workers still busy after the settling time are terminated."""
+    processes = list((getattr(pool, "_processes", None) or {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.join(timeout=2.0)
+        if process.is_alive():
+            process.terminate()
+            process.join(timeout=2.0)
+            if process.is_alive():
+                process.kill()
+    pool.shutdown(wait=True)
+
+
+# Dask ---------------------------------------------------------------------------------------
 def run_dask(address: str, model_arg: str, dtype: str, tasks: Iterable[Task],
              plan: OutputPlan) -> Iterator[tuple]:
     try:
@@ -95,10 +234,38 @@ def run_dask(address: str, model_arg: str, dtype: str, tasks: Iterable[Task],
         client = Client(address, timeout="10s")
     except OSError as exc:
         raise PosecliError(f"--scheduler {address}: cannot reach the scheduler ({exc})") from None
+    model_arg = absolute_model(model_arg)
     with client:
         workers = max(1, sum(client.nthreads().values()))
 
         def submit(task):
-            return client.submit(_work, model_arg, dtype, task, plan, pure=False).result
+            return client.submit(_work, model_arg, dtype, _absolute(task), plan, pure=False)
 
-        yield from _in_order(submit, tasks, 2 * workers)
+        yield from _in_order(submit, tasks, 2 * workers, lambda t, f: _wait_dask(client, t, f))
+
+
+def _wait_dask(client, task: Task, future) -> tuple:
+    """The result of one Dask future; a task whose workers keep dying, or a cluster with no
+    worker left, ends the run."""
+    import time
+
+    from distributed import KilledWorker
+
+    alone_since = None
+    while True:
+        try:
+            return future.result(timeout=_POLL_SECONDS)[1]
+        except KilledWorker:
+            raise _not_done(task, "the Dask workers running it died, the scheduler gave up on "
+                            "it (distributed.scheduler.allowed-failures)") from None
+        except TimeoutError:
+            pass
+        except OSError as exc:  # the scheduler went away
+            raise _not_done(task, f"lost the Dask scheduler ({exc})") from None
+        if client.nthreads():
+            alone_since = None
+            continue
+        alone_since = alone_since or time.monotonic()
+        if time.monotonic() - alone_since > DASK_NO_WORKERS_SECONDS:
+            raise _not_done(task, f"the Dask cluster has had no worker for "
+                            f"{DASK_NO_WORKERS_SECONDS:.0f} s")
