@@ -139,20 +139,71 @@ def test_ctrl_c_ends_a_batch_with_status_130_and_whole_files(motion, complete, t
     _resume_and_compare(motion, out, complete)
 
 
-def test_a_lost_dask_worker_is_replaced_and_the_run_completes(motion, complete, tmp_path):
+@pytest.fixture(scope="module")
+def cluster():
+    """Two Dask workers (with nannies, which restart a worker that dies); a task may see one
+    worker die under it and still be rescheduled, not two."""
     distributed = pytest.importorskip("distributed")
+    import dask
+
+    with dask.config.set({"distributed.scheduler.allowed-failures": 1}), \
+            distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                     host="127.0.0.1", dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        yield cluster, client
+
+
+def test_a_lost_dask_worker_is_replaced_and_the_run_completes(motion, complete, tmp_path,
+                                                              cluster):
+    cluster, client = cluster
     out = tmp_path / "out"
     out.mkdir()
-    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
-                                  host="127.0.0.1", dashboard_address=None) as cluster, \
-            distributed.Client(cluster) as client:
-        pids = list(client.run(os.getpid).values())
-        proc = _start(_argv(motion, out, "--scheduler", cluster.scheduler_address))
-        _wait_for_files(proc, out, 50, workers=0)
-        os.kill(pids[0], signal.SIGKILL)
-        _, stderr = proc.communicate(timeout=120)
+    pids = list(client.run(os.getpid).values())
+    proc = _start(_argv(motion, out, "--scheduler", cluster.scheduler_address))
+    _wait_for_files(proc, out, 50, workers=0)
+    os.kill(pids[0], signal.SIGKILL)
+    _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
     assert {p.name: p.read_bytes() for p in out.iterdir()} == complete
+
+
+def test_a_task_that_kills_every_dask_worker_ends_the_run_with_one_line(motion, tmp_path,
+                                                                        cluster):
+    import distributed
+
+    cluster, client = cluster
+
+    class Poison(distributed.WorkerPlugin):
+        """Makes the second input's task kill whichever worker runs it (restarted ones too)."""
+
+        def setup(self, worker):
+            from posecli.run import executors as remote
+
+            real = remote._work
+
+            def work(model_arg, dtype, task, plan):
+                if task.index == 1:
+                    os.kill(os.getpid(), signal.SIGKILL)
+                return real(model_arg, dtype, task, plan)
+
+            remote._work = work
+
+    out = tmp_path / "out"
+    out.mkdir()
+    argv = _argv(motion, out).copy()
+    argv[5:5] = [str(motion)]  # a second input
+    argv[argv.index("-o") + 1] = str(out / "f_{index}_{frame:05d}.ply")
+    client.register_plugin(Poison(), name="poison")
+    try:
+        done = subprocess.run(argv + ["--scheduler", cluster.scheduler_address], env=_env(),
+                              capture_output=True, timeout=120)
+    finally:
+        client.unregister_worker_plugin("poison")
+    lines = done.stderr.decode().splitlines()
+    assert done.returncode == 1 and len(lines) == 1, done.stderr
+    assert lines[0].startswith(f"posecli: error: {motion}: the Dask workers running it died")
+    assert "--skip-existing" in lines[0]
+    assert len(list(out.glob("f_0_*.ply"))) == FRAMES  # the first input is done
 
 
 # The waiting rules, on stand-in futures -----------------------------------------------------

@@ -230,6 +230,7 @@ def run_dask(address: str, model_arg: str, dtype: str, tasks: Iterable[Task],
         from dask.distributed import Client
     except ImportError:
         raise PosecliError("--scheduler needs Dask: pip install 'posecli[dask]'") from None
+    _quiet_dask_logs()
     try:
         client = Client(address, timeout="10s")
     except OSError as exc:
@@ -242,6 +243,16 @@ def run_dask(address: str, model_arg: str, dtype: str, tasks: Iterable[Task],
             return client.submit(_work, model_arg, dtype, _absolute(task), plan, pure=False)
 
         yield from _in_order(submit, tasks, 2 * workers, lambda t, f: _wait_dask(client, t, f))
+
+
+def _quiet_dask_logs() -> None:
+    """Dask's client logs its recoveries (a lost worker, a rescheduled task) on stderr; the run
+    reports what matters in its own one line."""
+    import logging
+
+    names = [n for n in logging.root.manager.loggerDict if n.startswith(("distributed", "tornado"))]
+    for name in ["distributed", "tornado", "asyncio", *names]:
+        logging.getLogger(name).setLevel(logging.CRITICAL + 1)
 
 
 def _wait_dask(client, task: Task, future) -> tuple:
