@@ -108,8 +108,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
             b.run_tasks(results, report, keep_going=keep_going, progress=progress.update)
     except KeyboardInterrupt:
         results.close()
-        click.echo(f"posecli: interrupted: {report.files} files written, each whole; run again "
-                   "with --skip-existing to finish", err=True)
+        click.echo("posecli: interrupted: the files written are whole; run again with "
+                   "--skip-existing to finish", err=True)
         raise click.exceptions.Exit(130) from None
     finally:
         results.close()  # a run stopped early: let work in flight finish, stop the workers
