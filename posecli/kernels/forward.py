@@ -29,8 +29,9 @@ contracted length stays within ``_K_BLOCK`` (longer ones OpenBLAS cuts into bloc
 on the thread count); longer contractions are fixed blocks of the model's columns, added in
 order. Within those bounds each output element is one chain of fused multiply-adds in column
 order, whatever the rows, threads or tiles, and a column whose coefficient is zero leaves the
-chain unchanged, so leaving out the correctives of joints at rest is exact. The small products
-(joint regression, moving the vertices) are elementwise, in a fixed order.
+chain unchanged, so leaving out the correctives of joints at rest is exact. The joint
+regression is summed term by term, and the vertices are moved by an ``einsum`` whose sums run
+per vertex in a fixed order. tests/test_determinism.py holds these claims to account.
 """
 
 from __future__ import annotations

@@ -44,12 +44,9 @@ def apply_blended(blended: np.ndarray, points: np.ndarray, out: np.ndarray) -> N
     b, _, n = blended.shape
     t = blended.reshape(b, 3, 4, n)
     # rot[b, c, v] = sum_d T[b, c, d, v] p[b, d, v], contiguous, so that the strided write to
-    # ``out`` is a single pass; summed in the order d = 0, 1, 2 by elementwise operations, so a
-    # vertex's result is the same whatever the batch.
-    dt = np.result_type(blended, points)
-    rot, term = np.empty((b, 3, n), dtype=dt), np.empty((b, 3, n), dtype=dt)
-    np.multiply(t[:, :, 0], points[:, None, 0], out=rot)
-    for d in (1, 2):
-        np.multiply(t[:, :, d], points[:, None, d], out=term)
-        rot += term
+    # ``out`` is a single pass. The sum runs over d for each (b, c) with v innermost, whatever
+    # the batch, so a vertex's bits do not depend on the frames beside it (tests/test_determinism
+    # checks it; summing term by term with ufuncs measured 1.5x slower).
+    rot = np.empty((b, 3, n), dtype=np.result_type(blended, points))
+    np.einsum("bcdv,bdv->bcv", t[:, :, :3], points, out=rot)
     np.add(rot, t[:, :, 3], out=out.transpose(0, 2, 1))

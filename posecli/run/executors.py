@@ -196,9 +196,14 @@ def _deaths(workers: dict) -> str:
     """How the pool's dead worker ended, e.g. 'killed by SIGKILL' (the pool terminates the
     others with SIGTERM once one has died)."""
     import signal
+    import time
 
-    codes = [p.exitcode for p in workers.values() if p.exitcode not in (None, 0)]
-    if not codes:
+    for _ in range(40):  # the pool's own thread may be reaping it at this very moment
+        codes = [p.exitcode for p in workers.values() if p.exitcode not in (None, 0)]
+        if codes:
+            break
+        time.sleep(0.05)
+    else:
         return "ended abruptly"
     code = sorted(codes, key=lambda c: c == -signal.SIGTERM)[0]
     if code < 0:
