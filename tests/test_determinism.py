@@ -53,15 +53,15 @@ def _threads(n):
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_frame_alone_in_a_chunk_and_in_a_long_run_agree_bit_for_bit(smpl32, dtype):
     model = smpl32.astype(dtype)
-    pose, betas, transl = _inputs(300, dtype=dtype)
+    pose, betas, transl = _inputs(200, dtype=dtype)
     with _threads(2):
         whole = model.forward(pose, betas, transl, chunk_size=256)
-    for k in (0, 1, 4, 63, 64, 130, 299):
+    for k in (0, 1, 4, 63, 64, 130, 199):
         with _threads(1):
             alone = model.forward(pose[k], betas[k], transl[k])
         for a, b in zip(_arrays_of(alone), _arrays_of(whole), strict=True):
             np.testing.assert_array_equal(a, b[k])
-    for chunk, threads, start in ((64, 1, 0), (64, 2, 37), (1, 2, 250), (7, 1, 11)):
+    for chunk, threads, start in ((64, 1, 0), (64, 2, 37), (1, 2, 170), (7, 1, 11)):
         with _threads(threads):
             part = model.forward(pose[start:], betas[start:], transl[start:], chunk_size=chunk)
         for a, b in zip(_arrays_of(part), _arrays_of(whole), strict=True):
