@@ -265,10 +265,10 @@ def test_only_live_columns_are_read(moving, spans):
     for j in moving:  # feature blocks (joint j + 1)
         live[9 * j:9 * j + 9] = True
     coeffs = np.arange(2 * 218, dtype=float).reshape(2, 218)
-    (a, b), = pipeline._parts(plan, coeffs, live)
+    (a, rows), = pipeline._parts(plan, coeffs, live)
     expected = np.concatenate([np.arange(lo, hi) for lo, hi in spans])
     np.testing.assert_array_equal(a, coeffs[:, expected])
-    np.testing.assert_array_equal(b, plan.basis[expected])
+    np.testing.assert_array_equal(plan.basis[rows], plan.basis[expected])
 
 
 def test_rest_joints_really_skip_their_correctives(monkeypatch):
@@ -276,7 +276,7 @@ def test_rest_joints_really_skip_their_correctives(monkeypatch):
     seen = []
     product = pipeline._product
     monkeypatch.setattr(pipeline, "_product", lambda parts, *a: seen.append(
-        [b.shape[0] for _, b in parts]) or product(parts, *a))
+        [c.shape[1] for c, _ in parts]) or product(parts, *a))
     pose = np.zeros((2, 24, 3))
     pose[0, 4] = [0.3, 0, 0]
     pose[1, 5] = [0, 0.2, 0]

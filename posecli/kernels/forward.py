@@ -268,10 +268,10 @@ def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, join
         real = min(v1, n_v) - v0  # the rest of the tile is padding
         posed = ws.posed[:3 * m * (v1 - v0)].reshape(m, 3, v1 - v0)
         if v1 - v0 == n_w:
-            _product(parts, slice(None), posed.reshape(m, 3 * n_w))
+            _product(parts, plan.basis, slice(0, 3 * n_w), posed.reshape(m, 3 * n_w))
         else:
             for c in range(3):
-                _product(parts, slice(c * n_w + v0, c * n_w + v1), posed[:, c])
+                _product(parts, plan.basis, slice(c * n_w + v0, c * n_w + v1), posed[:, c])
         # Blend and apply a block of frames at a time, so the blended transforms are read back
         # while still in cache.
         step = max(1, _BLOCK_BYTES // (12 * (v1 - v0) * plan.dtype.itemsize))
@@ -284,9 +284,9 @@ def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, join
 
 
 def _parts(plan, coeffs, live):
-    """The operands ``(coefficients (m, k), basis rows (k, 3 W))`` of step 2, one pair per
-    column block of the plan that has a live column: the block's span of live columns (a view)
-    when most of it is live, else its live columns gathered."""
+    """The operands ``(coefficients (m, k), rows of basis: a slice or k indices)`` of step 2,
+    one pair per column block of the plan that has a live column: the block's span of live
+    columns when most of it is live, else its live columns alone."""
     parts = []
     for q0, q1 in plan.blocks:
         cols = np.flatnonzero(live[q0:q1]) + q0
@@ -294,24 +294,27 @@ def _parts(plan, coeffs, live):
             continue
         lo, hi = int(cols[0]), int(cols[-1]) + 1
         if cols.size > _SPARSE_POSE * (hi - lo):
-            parts.append((coeffs[:, lo:hi], plan.basis[lo:hi]))
+            parts.append((coeffs[:, lo:hi], slice(lo, hi)))
         else:
-            parts.append((coeffs[:, cols], plan.basis[cols]))
+            parts.append((coeffs[:, cols], cols))
     return parts
 
 
-def _product(parts, columns, out):
-    """``out = sum over parts (a, b) of a @ b[:, columns]``, the parts added in order; a
-    product of one or two rows runs in column tiles (see ``_FEW_COLUMNS``)."""
+def _product(parts, basis, columns, out):
+    """``out = sum over parts (a, rows) of a @ basis[rows, columns]``, the parts added in
+    order. A product of one or two rows runs in column tiles (see ``_FEW_COLUMNS``), each
+    gathering its rows of ``basis`` while they are in cache."""
+    c0 = columns.start or 0
     width = out.shape[1] if out.shape[0] > 2 else _FEW_COLUMNS
-    for k, (a, b) in enumerate(parts):
-        block = b[:, columns]
-        for v0 in range(0, out.shape[1], width):
-            target = out[:, v0:v0 + width]
+    for v0 in range(0, out.shape[1], width):
+        v1 = min(v0 + width, out.shape[1])
+        target = out[:, v0:v1]
+        for k, (a, rows) in enumerate(parts):
+            block = basis[rows, c0 + v0:c0 + v1]
             if k == 0:
-                np.matmul(a, block[:, v0:v0 + width], out=target)
+                np.matmul(a, block, out=target)
             else:
-                target += a @ block[:, v0:v0 + width]
+                target += a @ block
 
 
 def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
