@@ -10,7 +10,7 @@ from pathlib import Path
 import click
 
 from posecli.cli.app import _run, cli
-from posecli.cli.options import input_options, mesh_options, model_options
+from posecli.cli.options import input_options, mesh_options, model_options, retarget_options
 from posecli.errors import PosecliError
 
 __all__ = ["batch"]
@@ -36,11 +36,12 @@ __all__ = ["batch"]
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 @mesh_options
 @input_options
+@retarget_options
 @model_options
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype) -> None:
+          quiet, dtype, source_model=None, joint_map=None, contacts=()) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -61,6 +62,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     from posecli.readers import load_model
     from posecli.run import batch as b
     from posecli.run import executors as x
+    from posecli.run.inputs import Retarget
     from posecli.run.outputs import OutputPlan, template_fields
     from posecli.writers import format_of
 
@@ -95,7 +97,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     report = b.Report()
     tasks = b.plan_tasks(body, items, plan, base, fps=fps,
                          frames=parse_frames(frame_range) if frame_range else None,
-                         motion_up=motion_up, skip_existing=skip_existing, report=report)
+                         motion_up=motion_up, skip_existing=skip_existing, report=report,
+                         retarget=Retarget(source_model, joint_map, contacts))
     if scheduler:
         results = x.run_dask(scheduler, model, dtype, tasks, plan)
     elif jobs > 1:

@@ -10,7 +10,8 @@ from collections.abc import Callable
 
 import click
 
-__all__ = ["input_options", "mesh_options", "model_options", "option_group"]
+__all__ = ["input_options", "mesh_options", "model_options", "option_group",
+           "retarget_options", "save_motion_option"]
 
 
 def _formats() -> list[str]:
@@ -64,3 +65,30 @@ model_options = option_group(
     click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
                  show_default=True, help="Precision of the computation."),
 )
+
+
+def _contact_groups(ctx, param, value):
+    if not value:
+        return ()
+    groups = tuple(dict.fromkeys(g.strip().lower() for g in value.split(",")))
+    for group in groups:
+        if group not in ("feet", "hands"):
+            raise click.BadParameter(f"expected feet, hands or feet,hands, found {value!r}")
+    return groups
+
+
+# How an input made for another skeleton is brought onto the model (a .bvh always is).
+retarget_options = option_group(
+    click.option("--source-model", metavar="NAME_OR_FILE", help="The model a motion file or "
+                 "pose spec was made for: retarget it onto MODEL."),
+    click.option("--map", "joint_map", metavar="FILE", help="Joint correspondence for a "
+                 "retarget (YAML 'target joint: source joint' or null), over the built-in "
+                 "one."),
+    click.option("--contacts", metavar="feet|hands|feet,hands", callback=_contact_groups,
+                 help="Keep the target's feet (hands) where the source plants them "
+                 "(retargets only)."),
+)
+
+save_motion_option = click.option(
+    "--save-motion", metavar="FILE.npz", help="Also write the frames as a motion file of "
+    "MODEL (AMASS-style NPZ: poses, trans, betas, mocap_framerate).")

@@ -8,7 +8,13 @@ from pathlib import Path
 import click
 
 from posecli.cli.app import _run, cli
-from posecli.cli.options import input_options, mesh_options, model_options
+from posecli.cli.options import (
+    input_options,
+    mesh_options,
+    model_options,
+    retarget_options,
+    save_motion_option,
+)
 from posecli.errors import PosecliError
 
 __all__ = ["pose"]
@@ -31,10 +37,13 @@ __all__ = ["pose"]
               "plain pose spec that reproduces it exactly.")
 @mesh_options
 @input_options
+@retarget_options
+@save_motion_option
 @model_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype, source_model=None,
+         joint_map=None, contacts=(), save_motion=None) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -49,10 +58,12 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o 'walk/frame_{frame:04d}.ply'
       posecli pose tiny configs/walk.yaml -o walk.glb
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
+      posecli pose makehuman walk.bvh --contacts feet -o walk.glb
+      posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
     """
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
-    from posecli.run.inputs import read_input
+    from posecli.run.inputs import Retarget, read_input
     from posecli.run.outputs import OutputPlan, template_fields, write_sequence
     from posecli.writers import format_of
 
@@ -78,16 +89,24 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
     if save_spec:
         _check_folder(save_spec)
+    if save_motion:
+        _check_folder(save_motion)
 
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
-    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
+                      retarget=Retarget(source_model, joint_map, contacts))
     for line in read.report:
         click.echo(line, err=True)
     if save_spec:
         if not read.doc:
             raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
         _save_spec(save_spec, read.doc)
+    if save_motion:
+        from posecli.io import atomic_write
+        from posecli.writers.motion import motion_npz
+
+        atomic_write(save_motion, motion_npz(read.seq))
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, keypoints=keypoints)
     write_sequence(body, read.seq, plan, joints_file=joints_file)

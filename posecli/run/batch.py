@@ -18,7 +18,7 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.motion.sequence import Sequence
-from posecli.run.inputs import document_input, read_input
+from posecli.run.inputs import Retarget, document_input, read_input
 from posecli.run.outputs import OutputPlan, template_fields, write_frames, write_sequence
 
 __all__ = [
@@ -153,17 +153,19 @@ def resolve(template: str, base: Path, **values: Any) -> str:
 
 def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
                fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
-               skip_existing: bool = False, report: Report | None = None) -> Iterator[Task]:
+               skip_existing: bool = False, report: Report | None = None,
+               retarget: Retarget | None = None) -> Iterator[Task]:
     """Read each input (in the order given) and cut it into tasks; an unreadable input becomes
     a task that carries its error."""
     per_frame = "frame" in template_fields(plan.template)
     for index, item in enumerate(items):
         try:
             if item.doc is not None:
-                seq = document_input(item.doc, model, item.name, fps=fps, frames=frames).seq
+                seq = document_input(item.doc, model, item.name, fps=fps, frames=frames,
+                                     retarget=retarget).seq
             else:
                 seq = read_input(item.path, model, fps=fps, frames=frames,
-                                 motion_up=motion_up).seq
+                                 motion_up=motion_up, retarget=retarget).seq
             values = {"stem": item.stem, "index": index, "ext": plan.fmt}
             rig = plan.fmt in ("glb", "gltf") and not per_frame and (seq.animated or plan.skinned)
             if rig or seq.num_frames == 1 and not per_frame:

@@ -1,4 +1,8 @@
-"""From an input (pose spec, timeline, motion file, pose document) to its frames.
+"""From an input (pose spec, timeline, motion file, BVH, pose document) to its frames.
+
+An input whose skeleton is not the model's is retargeted onto it: a BVH file always, a motion
+file or pose spec when ``--source-model`` names the body it was made for (see
+:mod:`posecli.motion.retarget` and :mod:`posecli.motion.joint_maps`).
 """
 
 from __future__ import annotations
@@ -6,12 +10,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
 from posecli.motion.timeline import sequence_from_spec
 
-__all__ = ["Input", "document_input", "has_ik", "read_input"]
+__all__ = ["Input", "Retarget", "document_input", "has_ik", "read_input", "retarget_onto"]
+
+CONTACT_GROUPS = {"feet": ("l_foot", "l_toe", "r_foot", "r_toe"), "hands": ("l_hand", "r_hand")}
 
 
 @dataclass(frozen=True)
@@ -24,13 +32,40 @@ class Input:
     report: list
 
 
+@dataclass(frozen=True)
+class Retarget:
+    """How to bring an input made for another skeleton onto the model.
+
+    source_model : the model (name or file) a motion file or pose spec was made for, or None
+    joint_map : a YAML file ``target joint: source joint`` (or null), or None
+    contacts : groups to hold where the source is in contact: "feet", "hands"
+    """
+
+    source_model: str | None = None
+    joint_map: str | None = None
+    contacts: tuple[str, ...] = ()
+
+    @property
+    def asked(self) -> bool:
+        return bool(self.source_model or self.joint_map or self.contacts)
+
+
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
-               frames: slice | None = None, motion_up: str = "y") -> Input:
-    """Read a pose spec or motion file for ``model``."""
+               frames: slice | None = None, motion_up: str = "y",
+               retarget: Retarget | None = None) -> Input:
+    """Read a pose spec, motion file or BVH file for ``model`` (retargeting where needed)."""
     from posecli.io import read_text
     from posecli.motion.spec import load_document
 
-    if path != "-" and Path(path).suffix.lower() == ".npz":
+    retarget = retarget or Retarget()
+    suffix = "" if path == "-" else Path(path).suffix.lower()
+    if suffix == ".bvh" or retarget.source_model:
+        return _retargeted(path, model, fps=fps, frames=frames, motion_up=motion_up,
+                           retarget=retarget)
+    if retarget.asked:
+        raise PosecliError(f"{path}: --map and --contacts apply to a retarget: a .bvh input, "
+                           "or --source-model for a motion file or pose spec")
+    if suffix == ".npz":
         from posecli.readers.amass import read_motion
 
         return Input(read_motion(path, model, fps=fps, frames=frames, up=motion_up), {}, [])
@@ -49,8 +84,18 @@ def has_ik(doc: dict) -> bool:
 
 
 def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | None = None,
-                   frames: slice | None = None) -> Input:
-    """A parsed pose document -> its frames (solving any IK first)."""
+                   frames: slice | None = None, retarget: Retarget | None = None) -> Input:
+    """A parsed pose document -> its frames (solving any IK first; on
+    ``retarget.source_model`` and retargeted onto ``model`` when one is given)."""
+    if retarget is not None and retarget.source_model:
+        from posecli.readers import load_model
+
+        body = load_model(retarget.source_model, dtype=np.float64)
+        read = document_input(doc, body, source, fps=fps, frames=frames)
+        return _from_body(read, body, model, retarget, source)
+    if retarget is not None and retarget.asked:
+        raise PosecliError(f"{source}: --map and --contacts apply to a retarget: give "
+                           "--source-model for the model this pose spec was made for")
     if fps is not None:
         if "keyframes" not in doc:
             raise PosecliError(f"{source}: --fps needs a timeline ('keyframes') or a motion file")
@@ -67,3 +112,117 @@ def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | Non
             raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
         seq = picked
     return Input(seq, doc, report)
+
+
+def _retargeted(path: str, model: BodyModel, *, fps, frames, motion_up, retarget: Retarget
+                ) -> Input:
+    from posecli.motion.sequence import resample
+
+    if Path(path).suffix.lower() == ".bvh" and path != "-":
+        if retarget.source_model:
+            raise PosecliError(f"{path}: a BVH file carries its own skeleton: --source-model "
+                               "applies to motion files and pose specs")
+        try:
+            from posecli.readers.bvh import read_bvh
+        except ImportError:  # pragma: no cover - the BVH reader ships with posecli
+            raise PosecliError(f"{path}: this posecli has no BVH reader") from None
+        source = read_bvh(path, up=motion_up)
+        seq, report = retarget_onto(source, model, retarget, path)
+        if fps is not None and fps != seq.fps and seq.num_frames > 1:
+            seq = resample(seq, fps)
+        if frames is not None:
+            picked = seq.select(frames)
+            if picked.num_frames == 0:
+                raise PosecliError(f"{path}: --frames selects no frame of {seq.num_frames}")
+            seq = picked
+        return Input(seq, {}, report)
+    from posecli.readers import load_model
+
+    body = load_model(retarget.source_model, dtype=np.float64)
+    read = read_input(path, body, fps=fps, frames=frames, motion_up=motion_up)
+    return _from_body(read, body, model, retarget, path)
+
+
+def _from_body(read: Input, body: BodyModel, model: BodyModel, retarget: Retarget,
+               path: str) -> Input:
+    """Frames read on the source ``body``, retargeted onto ``model``."""
+    from posecli.motion.skeleton import from_body_frames
+
+    src = read.seq
+    _, rest = body.shape(src.betas[0])
+    source = from_body_frames(body.joint_names, body.parents, rest, src.rotations, src.transl,
+                              src.fps or 30.0)
+    seq, report = retarget_onto(source, model, retarget, path, animated=src.animated)
+    return Input(seq, {}, read.report + report)
+
+
+def _load_map(path: str):
+    from posecli.io import read_text
+    from posecli.motion.joint_maps import parse_user_map
+    from posecli.motion.spec import load_document
+
+    text, source = read_text(path, what="joint map")
+    return parse_user_map(load_document(text, source), source), source
+
+
+def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
+                  animated: bool = True) -> tuple[Sequence, list[str]]:
+    """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``.
+
+    -> (the sequence, report lines: the correspondence found and the contacts held)
+    """
+    from posecli.motion.joint_maps import body_parts, build_map, detect_scheme
+    from posecli.motion.retarget import plan_retarget, retarget_arrays
+
+    user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
+    s_names, t_names = list(source.names), list(model.joint_names)
+    mapping = build_map(t_names, model.parents, s_names, source.parents, user, source=label,
+                        map_source=map_source)
+    t_parts = body_parts(t_names, model.parents)
+    s_parts = body_parts(s_names, source.parents)
+    s_rest = source.rest_joints()
+    _, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
+    feet = [t_parts[p] for p in CONTACT_GROUPS["feet"] if p in t_parts]
+    plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
+                         target_feet=feet,
+                         source_feet=[s_parts[p] for p in CONTACT_GROUPS["feet"]
+                                      if p in s_parts])
+    world_r, world_p = source.world()
+    local, root = retarget_arrays(plan, world_r, world_p)
+    scheme_s, scheme_t = detect_scheme(s_names)[0], detect_scheme(t_names)[0]
+    report = [f"retarget: {label}: {scheme_s or 'named'} skeleton ({len(s_names)} joints) "
+              f"onto {model.name} ({scheme_t or 'named'}): {int(np.sum(mapping >= 0))} of "
+              f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"]
+    if retarget.contacts:
+        local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
+                                source.fps, label)
+        report.append(line)
+    frames = local.shape[0]
+    root_joint = model.levels[0][0]
+    seq = Sequence(times=np.arange(frames) / source.fps, rotations=local,
+                   betas=np.zeros((frames, model.num_betas)),
+                   transl=root - t_rest[root_joint], fps=source.fps,
+                   animated=animated or frames > 1)
+    return seq, report
+
+
+def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):
+    from posecli.ik.contacts import detect_contacts, keep_contacts
+
+    wanted = [p for g in groups for p in CONTACT_GROUPS[g]]
+    joints = [t_parts[p] for p in wanted if p in t_parts and plan.mapping[t_parts[p]] >= 0]
+    if not joints:
+        raise PosecliError(f"{label}: --contacts {','.join(groups)}: no mapped "
+                           f"{' or '.join(groups)} joints on model '{model.name}'")
+    src = plan.mapping[joints]
+    sole = np.array([p.endswith(("foot", "toe")) for p in wanted if p in t_parts
+                     and plan.mapping[t_parts[p]] >= 0])
+    lift = np.where(sole, plan.source_rest[src, 1] - plan.source_floor, 0.0)
+    size = plan.source_rest[plan.mapping[plan.hips], 1] - plan.source_floor
+    contacts = detect_contacts(source_positions[:, src], lift, plan.source_floor,
+                               max(size, 1e-6), fps)
+    result = keep_contacts(model.parents, plan.rest, local, root, np.array(joints), contacts, fps)
+    worst = float(result.errors.max()) if result.errors.size else 0.0
+    return result.rotations, (f"contacts: {int(contacts.any(axis=1).sum())} of "
+                              f"{len(contacts)} frames in contact, {result.solved} solved, "
+                              f"largest distance from a held position {worst * 100:.1f} cm")

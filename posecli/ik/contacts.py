@@ -1,0 +1,166 @@
+"""Contacts: find where a source motion plants a foot (or a hand) and keep the target's there.
+
+Detection on the source: joint c is in contact in frame f when it is near the floor and
+nearly still, both relative to the source's size ``L`` (its hip height over the floor):
+``y_c(f) - floor - lift_c < height L`` and ``|v_c(f)| < speed L`` (per second, central
+differences), with ``lift_c`` the joint's own rest height over the floor for feet and toes
+(an ankle at rest is "on the floor") and 0 for hands.
+
+Holding on the target: during a contact span (consecutive contact frames) the target joint's
+goal is its own position at the span's first frame; after the span the goal eases back to the
+retargeted position over ``blend`` frames. Each frame with a goal is solved with the LM solver
+of :mod:`posecli.ik` on the chains that carry the held joints (from each up to, not including,
+the first joint with several children: the pelvis for legs), every other joint fixed, and the
+start warm from the previous frame: the previous frame's correction of each free joint's
+local rotation applied to this frame's rotation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from posecli.ik.core import IKOptions, Skeleton, Targets
+from posecli.ik.solve import solve
+from posecli.kernels.kinematics import forward_kinematics, tree_levels
+from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
+
+__all__ = ["ContactResult", "detect_contacts", "hold_goals", "keep_contacts"]
+
+UP = 1
+HEIGHT = 0.06   # contact height threshold, in units of the source's size
+SPEED = 0.6     # contact speed threshold, source sizes per second
+BLEND = 0.2     # seconds to ease a released joint back to its retargeted position
+
+
+def detect_contacts(positions: np.ndarray, lift: np.ndarray, floor: float, size: float,
+                    fps: float, *, height: float = HEIGHT, speed: float = SPEED) -> np.ndarray:
+    """Contact flags of C joints over F frames.
+
+    positions : (F, C, 3) world positions, metres;  lift : (C,) rest height over the floor
+    counted as on the floor (0 for hands);  floor : metres;  size : the source's size, metres
+    -> (F, C) bool
+    """
+    frames = positions.shape[0]
+    if frames > 1:
+        velocity = np.gradient(positions, axis=0) * fps
+    else:
+        velocity = np.zeros_like(positions)
+    low = positions[..., UP] - floor - lift < height * size
+    still = np.linalg.norm(velocity, axis=-1) < speed * size
+    return low & still
+
+
+def hold_goals(contacts: np.ndarray, positions: np.ndarray, blend: int
+               ) -> tuple[np.ndarray, np.ndarray]:
+    """Goals for the target joints: held at each span's first position, then eased back.
+
+    contacts : (F, C) bool;  positions : (F, C, 3) retargeted target positions
+    -> (goals (F, C, 3), active (F, C) bool: a goal differs from the retargeted position)
+    """
+    goals = positions.copy()
+    active = np.zeros(contacts.shape, dtype=bool)
+    frames = contacts.shape[0]
+    for c in range(contacts.shape[1]):
+        flags = np.concatenate([[False], contacts[:, c], [False]])
+        starts = np.flatnonzero(~flags[:-1] & flags[1:])
+        ends = np.flatnonzero(flags[:-1] & ~flags[1:])
+        for k, (s, e) in enumerate(zip(starts, ends, strict=True)):
+            held = positions[s, c]
+            goals[s:e, c] = held
+            active[s:e, c] = True
+            stop = min(e + blend, frames, starts[k + 1] if k + 1 < len(starts) else frames)
+            if stop > e:
+                u = (np.arange(e, stop) - e + 1) / (blend + 1)
+                goals[e:stop, c] = held + u[:, None] * (positions[e:stop, c] - held)
+                active[e:stop, c] = True
+    return goals, active
+
+
+@dataclass(frozen=True)
+class ContactResult:
+    """rotations : (F, J, 3, 3) local rotations with the held chains solved;
+    contacts : (F, C) bool detected on the source;  goals : (F, C, 3);  solved : frames solved
+    errors : (F, C) distance of each held joint from its goal after solving, metres"""
+
+    rotations: np.ndarray
+    contacts: np.ndarray
+    goals: np.ndarray
+    solved: int
+    errors: np.ndarray
+
+
+def _chains(parents: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """Joints from each of ``joints`` up to (not including) the first with several children."""
+    counts = np.bincount(parents[parents >= 0], minlength=len(parents))
+    free = set()
+    for j in joints:
+        p = int(parents[j])
+        while p >= 0 and counts[p] <= 1:
+            free.add(p)
+            p = int(parents[p])
+        if p >= 0 and j != p:
+            # the joint just below the branch turns the whole chain (the hip for a leg)
+            below = int(j)
+            while int(parents[below]) != p:
+                below = int(parents[below])
+            free.add(below)
+    return np.array(sorted(free), dtype=np.int64)
+
+
+def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
+                  root: np.ndarray, joints: np.ndarray, contacts: np.ndarray, fps: float, *,
+                  options: IKOptions | None = None) -> ContactResult:
+    """Hold the target ``joints`` where the source is in contact (see the module docstring).
+
+    parents : (J,) int;  rest : (J, 3) target rest joints;  rotations : (F, J, 3, 3) local
+    root : (F, 3) root joint positions;  joints : (C,) target joints;  contacts : (F, C) bool
+    """
+    options = options or IKOptions(max_iterations=30, tolerance=1e-4, regularization=1e-3)
+    parents = np.asarray(parents, dtype=np.int64)
+    joints = np.asarray(joints, dtype=np.int64)
+    # The problem on the joints that matter: the paths from the root to the held joints.
+    keep: set[int] = set()
+    for j in joints:
+        j = int(j)
+        while j >= 0:
+            keep.add(j)
+            j = int(parents[j])
+    sub = np.array(sorted(keep), dtype=np.int64)
+    index = {int(j): i for i, j in enumerate(sub)}
+    sub_parents = np.array([index.get(int(parents[j]), -1) for j in sub], dtype=np.int64)
+    free_full = _chains(parents, joints)
+    free = np.isin(sub, free_full)
+    sub_rest = np.asarray(rest, dtype=np.float64)[sub]
+    levels = tree_levels(sub_parents)
+    n = len(sub)
+    skeleton = Skeleton(sub_parents, levels, sub_rest, free, np.full((n, 3), -np.inf),
+                        np.full((n, 3), np.inf))
+    sub_joints = np.array([index[int(j)] for j in joints])
+    root_sub = levels[0][0]
+
+    local = rotations[:, sub]
+    _, pos = forward_kinematics(local, sub_rest, sub_parents, levels)
+    shift = root - sub_rest[root_sub]  # world = model frame + shift
+    positions = pos[:, sub_joints] + shift[:, None]
+    goals, active = hold_goals(contacts, positions, max(0, int(round(BLEND * fps))))
+    targets = Targets.at_joints(sub_joints, positions[0] - shift[0], sub_rest)
+    out = rotations.copy()
+    errors = np.zeros(contacts.shape)
+    correction, last, solved = None, -2, 0
+    free_idx = np.flatnonzero(free)
+    for f in np.flatnonzero(active.any(axis=1)):
+        start = local[f].copy()
+        if correction is not None and f - 1 == last:
+            start[free_idx] = correction @ start[free_idx]
+        result = solve(skeleton, targets.moved_to(goals[f] - shift[f]),
+                       matrix_to_rotvec(start), options)
+        solved_rot = rotvec_to_matrix(result.pose[free_idx])
+        out[f, sub[free_idx]] = solved_rot
+        # R_solved = C R_original: the correction that warm-starts the next frame
+        correction = solved_rot @ np.swapaxes(local[f, free_idx], -1, -2)
+        last = f
+        errors[f] = np.where(active[f], result.errors, 0.0)
+        solved += 1
+    return ContactResult(out, contacts, goals, solved, errors)

@@ -1,0 +1,263 @@
+"""Retargeting: a motion of one skeleton onto another, on arrays, vectorised over frames.
+
+Conventions (column vectors, world frame +Y up, metres). Both skeletons are at rest when all
+local rotations are I, so every joint's world rotation at rest is I and a world rotation from
+forward kinematics *is* the rotation relative to the rest orientation.
+
+- ``map[t]`` is the source joint of target joint t, or -1 (unmapped).
+- Bone direction of a mapped target joint t: ``d_t = J_t[c] - J_t[t]`` at rest, where c, the
+  *direction child*, is the nearest mapped target descendant (through unmapped joints) whose
+  source joint descends from ``map[t]``; with several, the one that best continues the bone
+  into t (for the root-most mapped joint: the one pointing most upwards). Its source
+  counterpart is ``d_s = J_s[map[c]] - J_s[map[t]]``.
+- Alignment: ``A_t = S(A_p d_t -> d_s) A_p``, with ``S(a -> b)`` the smallest rotation taking
+  direction a to b and ``A_p`` the alignment of t's nearest mapped ancestor (I for none). For
+  the root-most joint this is the smallest rotation turning ``d_t`` onto ``d_s``; further down
+  it is the smallest rotation on top of the parent's, so twist carries down a chain and a
+  subtree that differs between the two rest poses by one rigid turn is aligned exactly by it
+  (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``.
+- Transfer: with ``Q_s`` the source joint's world rotation in a frame (relative to rest), the
+  target's is ``Q_t = Q_s A_t``. Then ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way
+  its source bone points. At the source's rest (``Q_s = I``) the target takes the source's
+  rest pose; a skeleton onto itself gives ``A = I`` and the motion back exactly.
+- Unmapped target joints keep local rotation I (at rest relative to their parent); local
+  rotations follow from the target tree: ``R_t = Q_parent^T Q_t``.
+- Root motion: with h the hips (the root-most mapped target joint) and ``k = (y_h - floor_t) /
+  (y_map[h] - floor_s)`` the ratio of hip heights over the floor at rest (the floor of a
+  skeleton: the lowest of its foot joints at rest), the target hips go to
+  ``J_t[h] + k (p_s(f) - J_s[map[h]])``: heights over the floor scale by k, the rest lands on the
+  rest.
+- Floor: per frame, the vertical root translation is raised by the least amount that keeps the
+  lowest target foot joint at or above ``min(floor_t, scaled source's lowest foot)``. A lift
+  only where a foot would go through the floor, continuous in time, and zero wherever the
+  scaled source itself stays above the floor, so retargeting onto oneself stays exact.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from posecli.errors import PosecliError
+from posecli.kernels.kinematics import tree_levels
+from posecli.motion.skeleton import SkeletonMotion
+
+__all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
+           "smallest_rotation", "target_world"]
+
+UP = 1  # index of the vertical axis
+
+
+def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation by the smallest angle taking direction a to direction b.
+
+    a, b : (..., 3) float, non-zero  ->  (..., 3, 3) float. Opposite directions: a half turn
+    about an axis perpendicular to a.
+    """
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    k = np.cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    eye = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3))
+    kx = np.zeros(a.shape[:-1] + (3, 3))
+    kx[..., 0, 1], kx[..., 0, 2], kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    kx[..., 1, 0], kx[..., 2, 0], kx[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    near = c < -1.0 + 1e-9
+    f = 1.0 / np.where(near, 1.0, 1.0 + c)
+    # R = I + [k]x + [k]x^2 / (1 + cos t), k = a x b = sin(t) n
+    rot = eye + kx + f[..., None, None] * (kx @ kx)
+    if np.any(near):
+        helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+        n = np.cross(a, helper)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        half = 2.0 * n[..., :, None] * n[..., None, :] - eye  # a half turn about n
+        rot = np.where(near[..., None, None], half, rot)
+    return rot
+
+
+@dataclass(frozen=True, eq=False)
+class RetargetPlan:
+    """What a retarget between two skeletons needs, computed once from the rest poses.
+
+    parents, levels : target tree;  rest : (J_t, 3) target rest joints, metres
+    mapping : (J_t,) int source joint per target joint or -1;  align : (J_t, 3, 3) the A_t
+    direction_child : (J_t,) int target joint defining each bone's direction or -1
+    hips : target hips joint;  scale : k;  source_rest : (J_s, 3)
+    feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
+    floor, source_floor : rest floor heights, metres
+    """
+
+    parents: np.ndarray
+    levels: tuple[np.ndarray, ...]
+    rest: np.ndarray
+    mapping: np.ndarray
+    align: np.ndarray
+    direction_child: np.ndarray
+    hips: int
+    scale: float
+    source_rest: np.ndarray
+    feet: np.ndarray
+    source_feet: np.ndarray
+    floor: float
+    source_floor: float
+
+
+def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
+    out = np.full(len(parents), -1, dtype=np.int64)
+    for j in np.concatenate(tree_levels(parents)):
+        p = parents[j]
+        if p >= 0:
+            out[j] = p if mapping[p] >= 0 else out[p]
+    return out
+
+
+def _is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
+    j = int(parents[j])
+    while j >= 0:
+        if j == ancestor:
+            return True
+        j = int(parents[j])
+    return False
+
+
+def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
+    return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
+
+
+def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
+                  target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
+                  target_feet=(), source_feet=()) -> RetargetPlan:
+    """Alignments, direction children, hips and scale (see the module docstring).
+
+    source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
+    target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
+    lowest joint at rest sets the floor)
+    """
+    s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
+    s_rest = np.asarray(source_rest, dtype=np.float64)
+    t_rest = np.asarray(target_rest, dtype=np.float64)
+    mapping = np.asarray(mapping, dtype=np.int64)
+    levels = tree_levels(t_par)
+    up_anc = _mapped_ancestor(t_par, mapping)
+    n = len(t_par)
+    children: list[list[int]] = [[] for _ in range(n)]
+    for j in range(n):
+        if mapping[j] >= 0 and up_anc[j] >= 0:
+            children[up_anc[j]].append(j)
+    align = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    direction = np.full(n, -1, dtype=np.int64)
+    for j in np.concatenate(levels):
+        if mapping[j] < 0:
+            continue
+        a_p = align[up_anc[j]] if up_anc[j] >= 0 else np.eye(3)
+        s = mapping[j]
+        options = [c for c in children[j] if _is_below(s_par, mapping[c], s)
+                   and np.linalg.norm(t_rest[c] - t_rest[j]) > 1e-9
+                   and np.linalg.norm(s_rest[mapping[c]] - s_rest[s]) > 1e-9]
+        align[j] = a_p
+        if not options:
+            continue
+        incoming = (t_rest[j] - t_rest[up_anc[j]]) if up_anc[j] >= 0 else np.eye(3)[UP]
+        if np.linalg.norm(incoming) < 1e-9:
+            incoming = np.eye(3)[UP]
+        incoming = incoming / np.linalg.norm(incoming)
+        score = [incoming @ (t_rest[c] - t_rest[j]) / np.linalg.norm(t_rest[c] - t_rest[j])
+                 for c in options]
+        c = options[int(np.argmax(score))]
+        direction[j] = c
+        d_t = a_p @ (t_rest[c] - t_rest[j])
+        d_s = s_rest[mapping[c]] - s_rest[s]
+        align[j] = smallest_rotation(d_t, d_s) @ a_p
+    mapped = np.flatnonzero(mapping >= 0)
+    if mapped.size == 0:
+        raise PosecliError("retarget: no target joint is mapped to a source joint")
+    depth = np.empty(n, dtype=np.int64)
+    for d, idx in enumerate(levels):
+        depth[idx] = d
+    hips = int(mapped[np.argmin(depth[mapped])])
+    t_feet = np.asarray(target_feet, dtype=np.int64)
+    s_feet = np.asarray(source_feet, dtype=np.int64)
+    floor_t, floor_s = _floor(t_rest, t_feet), _floor(s_rest, s_feet)
+    rise_t = t_rest[hips, UP] - floor_t
+    rise_s = s_rest[mapping[hips], UP] - floor_s
+    if rise_t > 1e-6 and rise_s > 1e-6:
+        scale = float(rise_t / rise_s)
+    else:  # hips on the floor: the ratio of heights instead
+        scale = float(np.ptp(t_rest[:, UP]) / max(np.ptp(s_rest[:, UP]), 1e-9))
+    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, scale, s_rest,
+                        t_feet, s_feet, floor_t, floor_s)
+
+
+def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
+    """Target world rotations ``Q_t = Q_s A_t`` (unmapped: the parent's) -> (F, J_t, 3, 3).
+
+    source_rotations : (F, J_s, 3, 3) source world rotations
+    """
+    frames = source_rotations.shape[0]
+    world = np.empty((frames, len(plan.parents), 3, 3))
+    mapped = plan.mapping >= 0
+    for idx in plan.levels:
+        on = idx[mapped[idx]]
+        off = idx[~mapped[idx]]
+        # Q_t[f, j] = Q_s[f, map[j]] A[j]
+        world[:, on] = source_rotations[:, plan.mapping[on]] @ plan.align[on]
+        if off.size:
+            par = plan.parents[off]
+            world[:, off] = np.eye(3) if par[0] < 0 else world[:, par]
+    return world
+
+
+def _local(plan: RetargetPlan, world: np.ndarray) -> np.ndarray:
+    local = world.copy()
+    child = np.flatnonzero(plan.parents >= 0)
+    # R[f, j] = Q[f, parent(j)]^T Q[f, j]
+    local[:, child] = np.swapaxes(world[:, plan.parents[child]], -1, -2) @ world[:, child]
+    return local
+
+
+def _positions(plan: RetargetPlan, world: np.ndarray, root: np.ndarray) -> np.ndarray:
+    """World joint positions from world rotations and the root's positions (F, 3)."""
+    pos = np.empty(world.shape[:2] + (3,))
+    pos[:, plan.levels[0]] = root[:, None]
+    for idx in plan.levels[1:]:
+        par = plan.parents[idx]
+        # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
+        pos[:, idx] = pos[:, par] + (world[:, par] @ (plan.rest[idx] - plan.rest[par])[
+            ..., None])[..., 0]
+    return pos
+
+
+def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
+                    source_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The retarget of a source motion given by its forward kinematics.
+
+    source_rotations : (F, J_s, 3, 3) world rotations;  source_positions : (F, J_s, 3) metres
+    -> (local rotations (F, J_t, 3, 3), root positions (F, 3) of the target, metres)
+    """
+    world = target_world(plan, source_rotations)
+    root_t = plan.levels[0][0]
+    s_hips = plan.mapping[plan.hips]
+    # ancestors of the hips are unmapped: their world rotation is I
+    root = (plan.rest[root_t] + plan.scale * (source_positions[:, s_hips]
+                                              - plan.source_rest[s_hips]))
+    if plan.feet.size:
+        pos = _positions(plan, world, root)
+        lowest = pos[:, plan.feet, UP].min(axis=1)
+        floor = np.full_like(lowest, plan.floor)
+        if plan.source_feet.size:
+            scaled = plan.floor + plan.scale * (
+                source_positions[:, plan.source_feet, UP].min(axis=1) - plan.source_floor)
+            floor = np.minimum(floor, scaled)
+        root[:, UP] += np.maximum(0.0, floor - lowest)
+    return _local(plan, world), root
+
+
+def retarget(source: SkeletonMotion, plan: RetargetPlan, names) -> SkeletonMotion:
+    """``source`` on the plan's target skeleton (joint ``names``), as a SkeletonMotion."""
+    rot, pos = source.world()
+    local, root = retarget_arrays(plan, rot, pos)
+    rest = plan.rest
+    offsets = rest - np.where((plan.parents >= 0)[:, None], rest[np.maximum(plan.parents, 0)],
+                              0.0)
+    return SkeletonMotion(tuple(names), plan.parents, offsets, local, root, source.fps)
