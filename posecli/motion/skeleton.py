@@ -35,6 +35,9 @@ class SkeletonMotion:
     rotations : (F, J, 3, 3) float, each joint's rotation relative to its parent (I at rest)
     root_positions : (F, 3) float, metres: world position of the root joint in each frame
     fps : frames per second
+    translations : (F, J, 3) float, metres, or None: per-frame local translations of joints
+        that move relative to their parent (a BVH file's position channels on non-root
+        joints), used instead of ``offsets`` by :meth:`world`; None when no joint does
     """
 
     names: tuple[str, ...]
@@ -43,6 +46,7 @@ class SkeletonMotion:
     rotations: np.ndarray
     root_positions: np.ndarray
     fps: float
+    translations: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         j = len(self.names)
@@ -53,6 +57,9 @@ class SkeletonMotion:
                 f"skeleton motion: inconsistent shapes: {j} names, parents "
                 f"{self.parents.shape}, offsets {self.offsets.shape}, rotations "
                 f"{self.rotations.shape}, root positions {self.root_positions.shape}")
+        if self.translations is not None and self.translations.shape != (f, j, 3):
+            raise PosecliError(f"skeleton motion: translations: expected shape {(f, j, 3)}, "
+                               f"found {self.translations.shape}")
         if len(set(self.names)) != j:
             raise PosecliError("skeleton motion: joint names must be unique")
         tree_levels(self.parents)  # one root, no cycle
@@ -71,25 +78,32 @@ class SkeletonMotion:
 
     def rest_joints(self) -> np.ndarray:
         """(J, 3) world positions of the joints at rest: offsets summed down the tree."""
-        rest = np.zeros_like(self.offsets)
-        for level in tree_levels(self.parents):
-            parent = self.parents[level]
-            rest[level] = self.offsets[level] + np.where(
-                (parent >= 0)[:, None], rest[np.maximum(parent, 0)], 0.0)
-        return rest
+        return _summed(self.offsets, self.parents)
 
     def world(self) -> tuple[np.ndarray, np.ndarray]:
         """World rotations (F, J, 3, 3) and positions (F, J, 3) of every joint in every frame."""
-        rest = self.rest_joints()
-        rot, pos = forward_kinematics(self.rotations, np.broadcast_to(rest, (
-            self.num_frames,) + rest.shape), self.parents, tree_levels(self.parents))
+        rest = (np.broadcast_to(self.rest_joints(), (self.num_frames, self.num_joints, 3))
+                if self.translations is None else _summed(self.translations, self.parents))
+        rot, pos = forward_kinematics(self.rotations, rest, self.parents,
+                                      tree_levels(self.parents))
         # forward_kinematics places the root at its rest position; move it where the frame says
-        return rot, pos + (self.root_positions - rest[self.root])[:, None, :]
+        return rot, pos + (self.root_positions - rest[:, self.root])[:, None, :]
 
     def select(self, index) -> SkeletonMotion:
         """The frames ``index`` (a slice or an index array) of this motion."""
         return SkeletonMotion(self.names, self.parents, self.offsets, self.rotations[index],
-                              self.root_positions[index], self.fps)
+                              self.root_positions[index], self.fps,
+                              None if self.translations is None else self.translations[index])
+
+
+def _summed(offsets: np.ndarray, parents: np.ndarray) -> np.ndarray:
+    """(..., J, 3) offsets summed from the root down the tree."""
+    rest = np.zeros_like(offsets)
+    for level in tree_levels(parents):
+        parent = parents[level]
+        rest[..., level, :] = offsets[..., level, :] + np.where(
+            (parent >= 0)[:, None], rest[..., np.maximum(parent, 0), :], 0.0)
+    return rest
 
 
 def from_body_frames(names, parents, rest_joints: np.ndarray, rotations: np.ndarray,

@@ -1,0 +1,493 @@
+"""BVH (Biovision hierarchy) motion files -> :class:`~posecli.motion.skeleton.SkeletonMotion`.
+
+The grammar as public files use it: ``HIERARCHY``, one ``ROOT``, nested ``JOINT`` and
+``End Site`` blocks in braces, ``OFFSET x y z``, ``CHANNELS n name...`` with any subset of
+``Xposition Yposition Zposition Xrotation Yrotation Zrotation`` in any order (rotations before
+positions, different orders on different joints, position channels on any joint), then
+``MOTION``, ``Frames: F``, ``Frame Time: dt`` and F rows of numbers. Keywords and channel names
+are case-insensitive; tabs, spaces and CRLF line ends are all fine.
+
+Convention (DESIGN.md §8): a joint's local transform is ``T(offset + position channels) R`` in
+its parent's frame, where ``R`` is the product of its rotation channels in the order listed
+(``Zrotation Xrotation Yrotation`` means ``R = Rz(a) Rx(b) Ry(c)``, column vectors, degrees).
+That includes the root: its world position is its offset plus its position channels. (Blender's
+importer and bvhio instead let position channels replace the offset; the two agree whenever
+the joints with position channels have zero offsets, as in posecli's own files and the CMU
+conversions.)
+
+The hierarchy is parsed line by line; the frame rows go through one ``np.fromstring`` call and
+are only looked at line by line when that call finds something wrong, to name the line.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from posecli import limits
+from posecli.errors import PosecliError
+from posecli.kernels.axes import Z_UP_TO_Y_UP
+from posecli.kernels.euler import axis_matrix
+from posecli.motion.skeleton import SkeletonMotion
+
+__all__ = [
+    "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "guess_up", "guess_units", "parse_bvh",
+    "read_bvh", "read_bvh_file", "skeleton_height",
+]
+
+CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
+_CANONICAL = {c.lower(): c for c in CHANNELS}
+# Units a BVH file's lengths come in, with their size in metres. "CMU" is the length unit of the
+# CMU motion capture database's ASF skeletons (1/0.45 inch), which its BVH conversions keep.
+UNITS = (("metres", 1.0), ("centimetres", 0.01), ("millimetres", 0.001),
+         ("inches", 0.0254), ("feet", 0.3048), ("CMU units (1/0.45 inch)", 0.0254 / 0.45))
+# Rest-skeleton extent along the up axis (joints and End Sites) of an adult, metres: a guessed
+# unit makes the skeleton's height closest to this, in ratio.
+TYPICAL_HEIGHT = 1.6
+
+_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+_MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
+
+
+@dataclass(frozen=True, eq=False)
+class BvhFile:
+    """A parsed BVH file, in its own units and degrees.
+
+    names : (J,) joint names in file order (End Sites are not joints);  parents : (J,) int, -1
+    for the root;  offsets : (J, 3) file units;  channels : each joint's channel names, as listed
+    end_sites : (joint, (3,) offset) for every End Site;  lines : line of each joint's keyword
+    frame_time : seconds;  fps : frames per second (1 / frame_time, snapped to a whole number
+    when the file's precision cannot tell them apart);  values : (F, C) the frame rows
+    """
+
+    source: str
+    names: tuple[str, ...]
+    parents: np.ndarray
+    offsets: np.ndarray
+    channels: tuple[tuple[str, ...], ...]
+    end_sites: tuple[tuple[int, np.ndarray], ...]
+    lines: tuple[int, ...]
+    frame_time: float
+    fps: float
+    values: np.ndarray
+
+    @property
+    def num_frames(self) -> int:
+        return self.values.shape[0]
+
+    @property
+    def num_channels(self) -> int:
+        return self.values.shape[1]
+
+    def columns(self) -> list[int]:
+        """First column of each joint's channels in ``values``."""
+        return np.cumsum([0] + [len(c) for c in self.channels[:-1]]).tolist()
+
+    def rest_points(self) -> tuple[np.ndarray, np.ndarray]:
+        """Rest positions of the joints (J, 3) and of the End Sites (E, 3), file units."""
+        rest = np.zeros_like(self.offsets)
+        for j, p in enumerate(self.parents):  # parents come before children in a BVH file
+            rest[j] = self.offsets[j] + (rest[p] if p >= 0 else 0.0)
+        ends = np.array([rest[j] + off for j, off in self.end_sites]).reshape(-1, 3)
+        return rest, ends
+
+
+def _fail(source: str, line: int | None, message: str) -> PosecliError:
+    return PosecliError(f"{source}: line {line}: {message}" if line else f"{source}: {message}")
+
+
+def _read_limited(path: str | Path) -> bytes:
+    from posecli.io import input_error
+
+    bound = limits.limit("FILE_BYTES")
+    try:
+        with open(path, "rb") as handle:
+            if os.fstat(handle.fileno()).st_size > bound:
+                size = os.fstat(handle.fileno()).st_size
+                limits.check("FILE_BYTES", size, f"{path}: file size")
+            data = handle.read(bound + 1)
+    except OSError as exc:
+        raise input_error(path, exc, "BVH file") from None
+    limits.check("FILE_BYTES", len(data), f"{path}: file size")  # a device or pipe without size
+    return data
+
+
+def read_bvh_file(path: str | Path) -> BvhFile:
+    """Read and check a BVH file (one line naming the file and line on any defect)."""
+    return parse_bvh(_read_limited(path), str(path))
+
+
+def read_bvh(path: str | Path, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
+    """Read a BVH file as a skeleton motion in metres, +Y up.
+
+    scale : metres per file unit (None: guessed from the skeleton's height, see
+    :func:`guess_units`);  up : the capture's up axis, "y" or "z" ("z" turns the root's rotation
+    and position into posecli's Y-up world)
+    """
+    return bvh_motion(read_bvh_file(path), scale=scale, up=up)
+
+
+# Hierarchy ------------------------------------------------------------------------------------
+def _tokens(header: str) -> list[tuple[str, int]]:
+    """(token, line) pairs; a ROOT/JOINT name is the rest of its line, ``End Site`` one token."""
+    out: list[tuple[str, int]] = []
+    for number, line in enumerate(header.split("\n"), start=1):
+        parts = line.split()
+        if not parts:
+            continue
+        head = parts[0].upper()
+        brace = len(parts) > 1 and parts[-1] == "{"
+        if head in ("ROOT", "JOINT"):
+            name = " ".join(parts[1:len(parts) - brace])
+            out += [(head, number), (name, number)] if name else [(head, number)]
+            parts = ["{"] if brace else []
+        elif head == "END":
+            out.append(("END SITE" if len(parts) > 1 and parts[1].upper() == "SITE" else "END",
+                        number))
+            parts = ["{"] if brace else []
+        out += [(p, number) for p in parts]
+    return out
+
+
+def _number(token: tuple[str, int] | None, source: str, what: str, line: int) -> float:
+    if token is None or not _NUMBER.match(token[0]):
+        found = "the end of the hierarchy" if token is None else repr(token[0][:40])
+        raise _fail(source, token[1] if token else line, f"{what}: expected a number, "
+                    f"found {found}")
+    return float(token[0])
+
+
+def _parse_hierarchy(header: str, source: str, motion_line: int) -> tuple:
+    tokens = _tokens(header)
+    if not tokens or tokens[0][0].upper() != "HIERARCHY":
+        found = repr(tokens[0][0][:40]) if tokens else "nothing"
+        raise _fail(source, tokens[0][1] if tokens else 1,
+                    f"expected HIERARCHY (a BVH file), found {found}")
+    names: list[str] = []
+    parents: list[int] = []
+    offsets: list[list[float] | None] = []
+    channels: list[tuple[str, ...] | None] = []
+    lines: list[int] = []
+    ends: list[tuple[int, np.ndarray]] = []
+    stack: list[tuple[int, int]] = []  # (joint, or -1 for an End Site; line of its keyword)
+    end_offset: list[float] | None = None
+    closed = False
+    i = 1
+    joint_limit = limits.limit("JOINTS")
+
+    def peek(k: int = 0) -> tuple[str, int] | None:
+        return tokens[i + k] if i + k < len(tokens) else None
+
+    while i < len(tokens):
+        tok, line = tokens[i]
+        key = tok.upper()
+        if closed:
+            raise _fail(source, line, f"expected MOTION after the root's closing brace, "
+                        f"found {tok[:40]!r}")
+        if key in ("ROOT", "JOINT"):
+            if key == "ROOT" and (stack or names):
+                raise _fail(source, line, "expected one ROOT, found a second one (posecli "
+                            "reads one skeleton per file)")
+            if key == "JOINT" and not stack:
+                raise _fail(source, line, "expected ROOT before the first JOINT, found JOINT")
+            if stack and stack[-1][0] < 0:
+                raise _fail(source, line, f"expected '}}' closing the End Site of line "
+                            f"{stack[-1][1]}, found {key}")
+            name_tok = peek(1)
+            if name_tok is None or name_tok[1] != line or name_tok[0] == "{":
+                raise _fail(source, line, f"{key}: expected a joint name, found none")
+            name = name_tok[0]
+            if name in names:
+                raise _fail(source, line, f"expected unique joint names, found {name!r} again "
+                            f"(first at line {lines[names.index(name)]})")
+            if len(names) + 1 > joint_limit:
+                limits.check("JOINTS", len(names) + 1, f"{source}: line {line}: joints")
+            brace = peek(2)
+            if brace is None or brace[0] != "{":
+                raise _fail(source, brace[1] if brace else line, f"joint {name!r}: expected "
+                            f"'{{', found {repr(brace[0][:40]) if brace else 'nothing'}")
+            names.append(name)
+            parents.append(stack[-1][0] if stack else -1)
+            offsets.append(None)
+            channels.append(None)
+            lines.append(line)
+            stack.append((len(names) - 1, line))
+            i += 3
+        elif key == "END SITE":
+            if not stack or stack[-1][0] < 0:
+                raise _fail(source, line, "expected End Site inside a joint, found it outside")
+            brace = peek(1)
+            if brace is None or brace[0] != "{":
+                raise _fail(source, brace[1] if brace else line, "End Site: expected '{', "
+                            f"found {repr(brace[0][:40]) if brace else 'nothing'}")
+            stack.append((-1, line))
+            end_offset = None
+            i += 2
+        elif key == "OFFSET":
+            if not stack:
+                raise _fail(source, line, "expected OFFSET inside a joint, found it outside")
+            values = [_number(peek(k), source, "OFFSET", line) for k in (1, 2, 3)]
+            if not all(math.isfinite(v) for v in values):
+                raise _fail(source, line, "OFFSET: expected finite numbers, found "
+                            f"{' '.join(tokens[i + k][0] for k in (1, 2, 3))}")
+            owner = stack[-1][0]
+            if (end_offset if owner < 0 else offsets[owner]) is not None:
+                raise _fail(source, line, "expected one OFFSET per joint, found a second one")
+            if owner < 0:
+                end_offset = values
+            else:
+                offsets[owner] = values
+            i += 4
+        elif key == "CHANNELS":
+            if not stack or stack[-1][0] < 0:
+                raise _fail(source, line, "expected CHANNELS inside a joint, found it "
+                            + ("in an End Site" if stack else "outside"))
+            owner = stack[-1][0]
+            if channels[owner] is not None:
+                raise _fail(source, line, "expected one CHANNELS line per joint, found a "
+                            "second one")
+            count_tok = peek(1)
+            if count_tok is None or not count_tok[0].isdigit() or int(count_tok[0]) > 6:
+                raise _fail(source, line, "CHANNELS: expected a count from 0 to 6, found "
+                            f"{repr(count_tok[0][:40]) if count_tok else 'nothing'}")
+            count = int(count_tok[0])
+            listed = []
+            for k in range(count):
+                entry = peek(2 + k)
+                canonical = _CANONICAL.get(entry[0].lower()) if entry else None
+                if canonical is None:
+                    raise _fail(source, entry[1] if entry else line, "CHANNELS: expected "
+                                f"{count} of {', '.join(CHANNELS)}, found "
+                                f"{repr(entry[0][:40]) if entry else 'nothing'}")
+                if canonical in listed:
+                    raise _fail(source, entry[1], f"CHANNELS: expected each channel once, "
+                                f"found {canonical} twice")
+                listed.append(canonical)
+            channels[owner] = tuple(listed)
+            i += 2 + count
+        elif tok == "}":
+            if not stack:
+                raise _fail(source, line, "found '}' with no open joint")
+            owner, opened = stack.pop()
+            if owner < 0:
+                if end_offset is None:
+                    raise _fail(source, line, f"End Site of line {opened}: expected OFFSET, "
+                                "found '}'")
+                ends.append((stack[-1][0], np.array(end_offset)))
+            elif offsets[owner] is None:
+                raise _fail(source, line, f"joint {names[owner]!r}: expected OFFSET, found '}}'")
+            closed = not stack
+            i += 1
+        else:
+            raise _fail(source, line, f"expected JOINT, End Site, OFFSET, CHANNELS or '}}', "
+                        f"found {tok[:40]!r}")
+    if not names:
+        raise _fail(source, motion_line, "expected a ROOT joint before MOTION, found none")
+    if stack:
+        owner, opened = stack[-1]
+        what = "End Site" if owner < 0 else f"joint {names[owner]!r}"
+        raise _fail(source, motion_line, f"expected '}}' closing {what} (opened at line "
+                    f"{opened}), found MOTION")
+    return (tuple(names), np.array(parents, dtype=np.int64), np.array(offsets, dtype=np.float64),
+            tuple(c or () for c in channels), tuple(ends), tuple(lines))
+
+
+# Motion ---------------------------------------------------------------------------------------
+def _header_value(data: bytes, pos: int, line: int, pattern: str, source: str, what: str
+                  ) -> tuple[str, int, int]:
+    """The value of the next non-blank line, which must match ``pattern`` -> (value, position
+    after that line, its line number)."""
+    while True:
+        end = data.find(b"\n", pos)
+        end = len(data) if end < 0 else end
+        text = data[pos:end].decode("latin-1").strip()
+        if text or end >= len(data):
+            break
+        pos, line = end + 1, line + 1
+    match = re.fullmatch(pattern, text, re.IGNORECASE)
+    if match is None:
+        raise _fail(source, line, f"expected '{what}', found {text[:40]!r}" if text else
+                    f"expected '{what}', found the end of the file")
+    return match.group(1), end + 1, line
+
+
+def _frame_rate(text: str, source: str, line: int) -> tuple[float, float]:
+    if not _NUMBER.match(text) or not 0 < float(text) < math.inf:
+        raise _fail(source, line, f"Frame Time: expected a positive number of seconds, found "
+                    f"{text[:40]!r}")
+    dt = float(text)
+    fps = 1.0 / dt
+    decimals = len(text.split(".", 1)[1]) if "." in text and "e" not in text.lower() else None
+    whole = round(fps)
+    if whole > 0 and decimals is not None and abs(round(1.0 / whole, decimals) - dt) < 1e-15:
+        fps = float(whole)  # 0.0333333 is 1/30 as far as 7 decimals can tell
+    return dt, fps
+
+
+def _diagnose(text: str, first_line: int, width: int, declared: int, frames_line: int,
+              source: str) -> int:
+    """Name the first bad frame row; returns the number of rows when there is none."""
+    rows = 0
+    for offset, row in enumerate(text.split("\n")):
+        parts = row.split()
+        if not parts:
+            continue
+        line = first_line + offset
+        for token in parts:
+            if not _NUMBER.match(token):
+                lowered = token.lower().lstrip("+-")
+                kind = "a finite number" if lowered in ("nan", "inf", "infinity") else "a number"
+                raise _fail(source, line, f"frame {rows}: expected {kind}, found {token[:40]!r}")
+        if len(parts) != width:
+            raise _fail(source, line, f"frame {rows}: expected {width} values (the channels "
+                        f"of the hierarchy), found {len(parts)}")
+        rows += 1
+    if rows != declared:
+        raise _fail(source, frames_line, f"Frames: {declared}, but the file has {rows} frame "
+                    "rows")
+    return rows
+
+
+def parse_bvh(data: bytes, source: str) -> BvhFile:
+    """Parse the bytes of a BVH file (``source`` names it in messages)."""
+    motion = _MOTION.search(data)
+    header = data[:motion.start()] if motion else data
+    try:
+        header_text = header.decode("utf-8")
+    except UnicodeDecodeError:
+        header_text = header.decode("latin-1")
+    motion_line = header.count(b"\n") + 1
+    if motion is None:
+        _parse_hierarchy(header_text, source, motion_line)  # names a defect there first
+        raise _fail(source, motion_line, "expected a MOTION section, found the end of the file")
+    names, parents, offsets, channels, ends, lines = _parse_hierarchy(header_text, source,
+                                                                     motion_line)
+    count_text, pos, frames_line = _header_value(data, motion.end() + 1, motion_line + 1,
+                                                 r"frames\s*:\s*(\S+)", source, "Frames: F")
+    if not count_text.isdigit():
+        raise _fail(source, frames_line, f"Frames: expected a whole number, found "
+                    f"{count_text[:40]!r}")
+    declared = int(count_text[:40])
+    limits.check("FRAMES", declared, f"{source}: line {frames_line}: Frames")
+    if declared == 0:
+        raise _fail(source, frames_line, "Frames: expected at least one frame, found 0")
+    time_text, pos, time_line = _header_value(data, pos, frames_line + 1,
+                                              r"frame\s+time\s*:\s*(\S+)", source,
+                                              "Frame Time: seconds")
+    frame_time, fps = _frame_rate(time_text, source, time_line)
+    width = sum(len(c) for c in channels)
+    limits.check("ARRAY_BYTES", declared * max(width, 1) * 8, f"{source}: line {frames_line}: "
+                 f"{declared} frames of {width} channels")
+    body = data[pos:].decode("latin-1")
+    stripped = body.strip()
+    first_line = time_line + 1 + body[:len(body) - len(body.lstrip())].count("\n")
+    if not stripped:
+        raise _fail(source, frames_line, f"Frames: {declared}, but the file has no frame rows")
+    try:
+        values = np.fromstring(stripped, sep=" ")
+    except ValueError:
+        values = None
+    rows = stripped.count("\n") + 1
+    if (values is None or rows != declared or values.size != rows * width
+            or not np.isfinite(values).all()):
+        rows = _diagnose(stripped, first_line, width, declared, frames_line, source)
+        if values is None or values.size != rows * width:  # pragma: no cover - numpy disagrees
+            raise _fail(source, first_line, "expected numbers in the frame rows")
+    if width == 0:
+        values = np.zeros((declared, 0))
+    return BvhFile(source, names, parents, offsets, channels, ends, lines, frame_time, fps,
+                   values.reshape(declared, width))
+
+
+# Units, up axis, motion -------------------------------------------------------------------------
+def guess_up(bvh: BvhFile) -> tuple[str, str]:
+    """The rest skeleton's up axis as ``("+y", why)``: the axis the root-to-head (else neck,
+    else spine) direction points along, or the longest extent of the skeleton."""
+    rest, ends = bvh.rest_points()
+    lowered = [n.lower() for n in bvh.names]
+    root = int(np.flatnonzero(bvh.parents < 0)[0])
+    for word in ("head", "neck", "spine", "chest"):
+        hits = [j for j, n in enumerate(lowered) if word in n]
+        if hits:
+            j = hits[0]
+            direction = rest[j] - rest[root]
+            if np.abs(direction).max() > 0:
+                axis = int(np.argmax(np.abs(direction)))
+                sign = "+" if direction[axis] > 0 else "-"
+                return f"{sign}{'xyz'[axis]}", f"root to {bvh.names[j]}"
+    points = np.concatenate([rest, ends])
+    axis = int(np.argmax(np.ptp(points, axis=0)))
+    return f"+{'xyz'[axis]}", "longest extent of the rest skeleton"
+
+
+def skeleton_height(bvh: BvhFile) -> float:
+    """Extent of the rest skeleton (joints and End Sites) along its up axis, file units."""
+    rest, ends = bvh.rest_points()
+    axis = "xyz".index(guess_up(bvh)[0][1])
+    return float(np.ptp(np.concatenate([rest, ends])[:, axis]))
+
+
+def guess_units(bvh: BvhFile) -> tuple[str, float]:
+    """The unit among :data:`UNITS` that makes the skeleton about :data:`TYPICAL_HEIGHT` tall
+    -> (name, metres per file unit); metres for a skeleton of zero height."""
+    height = skeleton_height(bvh)
+    if not height > 0:
+        return UNITS[0]
+    return min(UNITS, key=lambda unit: abs(math.log(height * unit[1] / TYPICAL_HEIGHT)))
+
+
+def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
+    """The skeleton motion of a parsed file, in metres (``scale`` metres per file unit, None
+    to guess it) and Y-up (``up="z"`` for a Z-up capture)."""
+    if up not in ("y", "z"):
+        raise PosecliError(f"--motion-up: expected 'y' or 'z', found {up!r}")
+    if scale is None:
+        scale = guess_units(bvh)[1]
+    if not 0 < scale < math.inf:
+        raise PosecliError(f"--bvh-scale: expected a positive number, found {scale!r}")
+    frames, count = bvh.num_frames, len(bvh.names)
+    values, columns = bvh.values, bvh.columns()
+    offsets = bvh.offsets * scale
+    rotations = np.broadcast_to(np.eye(3), (frames, count, 3, 3)).copy()
+    groups: dict[tuple[int, ...], list[int]] = {}
+    moved: dict[int, np.ndarray] = {}
+    for j, listed in enumerate(bvh.channels):
+        axes = tuple("XYZ".index(c[0]) for c in listed if c.endswith("rotation"))
+        if axes:
+            groups.setdefault(axes, []).append(j)
+        at = [columns[j] + k for k, c in enumerate(listed) if c.endswith("position")]
+        if at:
+            local = np.broadcast_to(offsets[j], (frames, 3)).copy()
+            for c, column in zip((c for c in listed if c.endswith("position")), at, strict=True):
+                local[:, "XYZ".index(c[0])] += values[:, column] * scale
+            moved[j] = local
+    for axes, joints in groups.items():
+        # the rotation columns of these joints, in the order listed: (F, n, len(axes))
+        cols = [[columns[j] + k for k, c in enumerate(bvh.channels[j]) if c.endswith("rotation")]
+                for j in joints]
+        angles = np.radians(values[:, np.array(cols)])
+        product = axis_matrix(axes[0], angles[..., 0])
+        for k in range(1, len(axes)):
+            product = product @ axis_matrix(axes[k], angles[..., k])
+        rotations[:, joints] = product
+    root = int(np.flatnonzero(bvh.parents < 0)[0])
+    root_positions = moved.pop(root, np.broadcast_to(offsets[root], (frames, 3)).copy())
+    translations = None
+    for j, local in list(moved.items()):
+        if np.all(local == local[0]):  # constant position channels: part of the offset
+            offsets[j] = local[0]
+            del moved[j]
+    if moved:
+        translations = np.broadcast_to(offsets, (frames, count, 3)).copy()
+        for j, local in moved.items():
+            translations[:, j] = local
+    if up == "z":
+        rotations[:, root] = Z_UP_TO_Y_UP @ rotations[:, root]
+        root_positions = root_positions @ Z_UP_TO_Y_UP.T
+    return SkeletonMotion(bvh.names, bvh.parents, offsets, rotations, root_positions, bvh.fps,
+                          translations=translations)
