@@ -622,3 +622,92 @@ def test_cli_batch_passes_the_retarget(tmp_path, runner):
                                  "-o", str(tmp_path / "{stem}.glb")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "walk.glb").exists()
+
+
+# --- BVH sources ---------------------------------------------------------------------------
+
+def bvh_text(motion: SkeletonMotion, unit: float = 0.01) -> str:
+    """A BVH file of ``motion`` (centimetres, ZXY rotation channels), written independently."""
+    from posecli.kernels.euler import matrix_to_euler
+
+    names, parents = motion.names, motion.parents
+    lines = ["HIERARCHY"]
+    order = []
+
+    def emit(j, depth):
+        pad = "  " * depth
+        kind = "ROOT" if parents[j] < 0 else "JOINT"
+        lines.append(f"{pad}{kind} {names[j]}")
+        lines.append(f"{pad}{{")
+        off = motion.offsets[j] / unit
+        lines.append(f"{pad}  OFFSET {off[0]:.9f} {off[1]:.9f} {off[2]:.9f}")
+        chans = "Zrotation Xrotation Yrotation"
+        if parents[j] < 0:
+            lines.append(f"{pad}  CHANNELS 6 Xposition Yposition Zposition {chans}")
+        else:
+            lines.append(f"{pad}  CHANNELS 3 {chans}")
+        order.append(j)
+        kids = np.flatnonzero(parents == j)
+        for c in kids:
+            emit(int(c), depth + 1)
+        if not len(kids):
+            lines.extend([f"{pad}  End Site", f"{pad}  {{", f"{pad}    OFFSET 0 2 0",
+                          f"{pad}  }}"])
+        lines.append(f"{pad}}}")
+
+    emit(motion.root, 0)
+    lines += ["MOTION", f"Frames: {motion.num_frames}", f"Frame Time: {1 / motion.fps:.9f}"]
+    angles_deg = np.degrees(matrix_to_euler(motion.rotations, "ZXY"))
+    for f in range(motion.num_frames):
+        # the root's position channels add to its offset
+        row = list((motion.root_positions[f] - motion.offsets[motion.root]) / unit)
+        for j in order:
+            row += list(angles_deg[f, j])
+        lines.append(" ".join(f"{v:.9f}" for v in row))
+    return "\n".join(lines) + "\n"
+
+
+def test_bvh_onto_makehuman_through_the_cli(tmp_path, runner, makehuman):
+    source = with_motion(skeleton(MB_JOINTS), frames=24, seed=9)
+    path = tmp_path / "walk.bvh"
+    path.write_text(bvh_text(source))
+    out = tmp_path / "walk.glb"
+    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(out), "--dtype",
+                                 "float64", "--save-motion", str(tmp_path / "m.npz")])
+    assert result.exit_code == 0, result.output
+    assert "retarget:" in result.stderr and "mixamo skeleton" in result.stderr
+    assert out.exists()
+    saved = read_motion(tmp_path / "m.npz", makehuman)
+    want, _ = retarget_onto(source, makehuman, Retarget(), "walk")
+    np.testing.assert_allclose(posed_joints(makehuman, saved), posed_joints(makehuman, want),
+                               atol=1e-6)
+    # --source-model does not go with a BVH file; a map for it does
+    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(tmp_path / "x.glb"),
+                                 "--source-model", "tiny"])
+    assert result.exit_code == 1 and "carries its own skeleton" in result.stderr
+    mapped = tmp_path / "map.yaml"
+    mapped.write_text("head: null\nneck_01: Neck\n")
+    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(tmp_path / "f.glb"),
+                                 "--map", str(mapped), "--contacts", "feet,hands",
+                                 "--frames", "0:10"])
+    assert result.exit_code == 0, result.output
+    assert "contacts:" in result.stderr
+
+
+def test_bvh_with_unknown_names_needs_a_map(tmp_path, runner):
+    joints = [(f"bone{i}", None if i == 0 else f"bone{i - 1}", (0, 0.3 * i, 0))
+              for i in range(4)]
+    path = tmp_path / "odd.bvh"
+    path.write_text(bvh_text(with_motion(skeleton(joints), frames=3)))
+    out = tmp_path / "odd.glb"
+    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(out)])
+    assert result.exit_code == 1
+    lines = result.stderr.strip().splitlines()
+    assert len(lines) == 1 and "follow no known scheme" in lines[0] and "--map" in lines[0]
+    assert not out.exists()
+    mapped = tmp_path / "map.yaml"
+    mapped.write_text("pelvis: bone0\nspine_01: bone1\nspine_02: bone2\n")
+    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(out), "--map",
+                                 str(mapped)])
+    assert result.exit_code == 0, result.output
+    assert out.exists()
