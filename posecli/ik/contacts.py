@@ -9,10 +9,11 @@ differences), with ``lift_c`` the joint's own rest height over the floor for fee
 Holding on the target: during a contact span (consecutive contact frames) the target joint's
 goal is its own position at the span's first frame; after the span the goal eases back to the
 retargeted position over ``blend`` frames. Each frame with a goal is solved with the LM solver
-of :mod:`posecli.ik` on the chains that carry the held joints (from each up to, not including,
-the first joint with several children: the pelvis for legs), every other joint fixed, and the
-start warm from the previous frame: the previous frame's correction of each free joint's
-local rotation applied to this frame's rotation.
+of :mod:`posecli.ik`: the joints with a goal are the targets, the chains that carry them (from
+each up to, not including, the first joint with several children: the pelvis for legs) are
+free, every other joint keeps its retargeted rotation, and the start is warm from the previous
+frame: the previous frame's correction ``C = R_solved R^T`` of each joint still free applied to
+this frame's rotation. The solve runs on the joints between the root and the held joints only.
 """
 
 from __future__ import annotations
@@ -117,7 +118,7 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     parents : (J,) int;  rest : (J, 3) target rest joints;  rotations : (F, J, 3, 3) local
     root : (F, 3) root joint positions;  joints : (C,) target joints;  contacts : (F, C) bool
     """
-    options = options or IKOptions(max_iterations=30, tolerance=1e-4, regularization=1e-3)
+    options = options or IKOptions(max_iterations=10, tolerance=5e-4, regularization=1e-4)
     parents = np.asarray(parents, dtype=np.int64)
     joints = np.asarray(joints, dtype=np.int64)
     # The problem on the joints that matter: the paths from the root to the held joints.
@@ -130,13 +131,9 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     sub = np.array(sorted(keep), dtype=np.int64)
     index = {int(j): i for i, j in enumerate(sub)}
     sub_parents = np.array([index.get(int(parents[j]), -1) for j in sub], dtype=np.int64)
-    free_full = _chains(parents, joints)
-    free = np.isin(sub, free_full)
     sub_rest = np.asarray(rest, dtype=np.float64)[sub]
     levels = tree_levels(sub_parents)
-    n = len(sub)
-    skeleton = Skeleton(sub_parents, levels, sub_rest, free, np.full((n, 3), -np.inf),
-                        np.full((n, 3), np.inf))
+    lower, upper = np.full((len(sub), 3), -np.inf), np.full((len(sub), 3), np.inf)
     sub_joints = np.array([index[int(j)] for j in joints])
     root_sub = levels[0][0]
 
@@ -145,22 +142,31 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     shift = root - sub_rest[root_sub]  # world = model frame + shift
     positions = pos[:, sub_joints] + shift[:, None]
     goals, active = hold_goals(contacts, positions, max(0, int(round(BLEND * fps))))
-    targets = Targets.at_joints(sub_joints, positions[0] - shift[0], sub_rest)
     out = rotations.copy()
     errors = np.zeros(contacts.shape)
-    correction, last, solved = None, -2, 0
-    free_idx = np.flatnonzero(free)
+    problems: dict[tuple, tuple] = {}
+    previous, solved = None, 0
     for f in np.flatnonzero(active.any(axis=1)):
+        on = active[f]
+        key = tuple(on.tolist())
+        if key not in problems:
+            # only the held joints are targets, only their chains move
+            free = np.isin(sub, _chains(parents, joints[on]))
+            problems[key] = (Skeleton(sub_parents, levels, sub_rest, free, lower, upper),
+                             Targets.at_joints(sub_joints[on], goals[f, on], sub_rest),
+                             np.flatnonzero(free))
+        skeleton, targets, free_idx = problems[key]
         start = local[f].copy()
-        if correction is not None and f - 1 == last:
-            start[free_idx] = correction @ start[free_idx]
-        result = solve(skeleton, targets.moved_to(goals[f] - shift[f]),
+        if previous is not None and previous[0] == f - 1:
+            # warm start: last frame's correction of each still-free joint, C = R_solved R^T
+            same = np.isin(free_idx, previous[1])
+            lookup = np.searchsorted(previous[1], free_idx[same])
+            start[free_idx[same]] = previous[2][lookup] @ start[free_idx[same]]
+        result = solve(skeleton, targets.moved_to(goals[f, on] - shift[f]),
                        matrix_to_rotvec(start), options)
         solved_rot = rotvec_to_matrix(result.pose[free_idx])
         out[f, sub[free_idx]] = solved_rot
-        # R_solved = C R_original: the correction that warm-starts the next frame
-        correction = solved_rot @ np.swapaxes(local[f, free_idx], -1, -2)
-        last = f
-        errors[f] = np.where(active[f], result.errors, 0.0)
+        previous = (f, free_idx, solved_rot @ np.swapaxes(local[f, free_idx], -1, -2))
+        errors[f, on] = result.errors
         solved += 1
     return ContactResult(out, contacts, goals, solved, errors)

@@ -190,42 +190,62 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
 
 
 def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
-    """Target world rotations ``Q_t = Q_s A_t`` (unmapped: the parent's) -> (F, J_t, 3, 3).
+    """Target world rotations ``Q_t = Q_s A_t`` of every joint (unmapped: the parent's).
 
-    source_rotations : (F, J_s, 3, 3) source world rotations
+    source_rotations : (F, J_s, 3, 3) source world rotations  ->  (F, J_t, 3, 3)
     """
-    frames = source_rotations.shape[0]
-    world = np.empty((frames, len(plan.parents), 3, 3))
-    mapped = plan.mapping >= 0
-    for idx in plan.levels:
-        on = idx[mapped[idx]]
-        off = idx[~mapped[idx]]
-        # Q_t[f, j] = Q_s[f, map[j]] A[j]
-        world[:, on] = source_rotations[:, plan.mapping[on]] @ plan.align[on]
-        if off.size:
-            par = plan.parents[off]
-            world[:, off] = np.eye(3) if par[0] < 0 else world[:, par]
-    return world
+    mapped = np.flatnonzero(plan.mapping >= 0)
+    # Q[f, m] = Q_s[f, map[m]] A[m], and I for "no mapped joint above"
+    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+                              np.broadcast_to(np.eye(3), source_rotations.shape[:1] + (
+                                  1, 3, 3))], axis=1)
+    return world_m[:, _governing(plan)]
 
 
-def _local(plan: RetargetPlan, world: np.ndarray) -> np.ndarray:
-    local = world.copy()
-    child = np.flatnonzero(plan.parents >= 0)
-    # R[f, j] = Q[f, parent(j)]^T Q[f, j]
-    local[:, child] = np.swapaxes(world[:, plan.parents[child]], -1, -2) @ world[:, child]
-    return local
-
-
-def _positions(plan: RetargetPlan, world: np.ndarray, root: np.ndarray) -> np.ndarray:
-    """World joint positions from world rotations and the root's positions (F, 3)."""
-    pos = np.empty(world.shape[:2] + (3,))
-    pos[:, plan.levels[0]] = root[:, None]
+def _governing(plan: RetargetPlan) -> np.ndarray:
+    """For each target joint, the column of its world rotation among the mapped joints'
+    (itself when mapped, else its nearest mapped ancestor's, else the trailing identity)."""
+    mapped = np.flatnonzero(plan.mapping >= 0)
+    column = np.full(len(plan.parents), len(mapped), dtype=np.int64)
+    column[mapped] = np.arange(len(mapped))
     for idx in plan.levels[1:]:
-        par = plan.parents[idx]
-        # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
-        pos[:, idx] = pos[:, par] + (world[:, par] @ (plan.rest[idx] - plan.rest[par])[
-            ..., None])[..., 0]
-    return pos
+        off = idx[plan.mapping[idx] < 0]
+        column[off] = column[plan.parents[off]]
+    return column
+
+
+def _local_and_feet(plan: RetargetPlan, source_rotations: np.ndarray, root: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations of every target joint and world positions of its feet ``(F, n, 3)``,
+    touching only the mapped joints and the paths to the feet."""
+    frames = source_rotations.shape[0]
+    mapped = np.flatnonzero(plan.mapping >= 0)
+    eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
+    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+                              eye], axis=1)
+    column = _governing(plan)
+    above = np.array([column[p] if p >= 0 else len(mapped) for p in plan.parents[mapped]])
+    local = np.empty((frames, len(plan.parents), 3, 3))
+    local[:] = np.eye(3)
+    # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
+    local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
+    feet = np.zeros((frames, 0, 3))
+    if plan.feet.size:
+        on_path = np.zeros(len(plan.parents), dtype=bool)
+        for j in plan.feet:
+            while j >= 0:
+                on_path[j] = True
+                j = plan.parents[j]
+        pos = np.empty((frames, len(plan.parents), 3))
+        pos[:, plan.levels[0]] = root[:, None]
+        for idx in plan.levels[1:]:
+            idx = idx[on_path[idx]]
+            par = plan.parents[idx]
+            # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
+            pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
+                plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
+        feet = pos[:, plan.feet]
+    return local, feet
 
 
 def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
@@ -235,22 +255,21 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     source_rotations : (F, J_s, 3, 3) world rotations;  source_positions : (F, J_s, 3) metres
     -> (local rotations (F, J_t, 3, 3), root positions (F, 3) of the target, metres)
     """
-    world = target_world(plan, source_rotations)
     root_t = plan.levels[0][0]
     s_hips = plan.mapping[plan.hips]
     # ancestors of the hips are unmapped: their world rotation is I
     root = (plan.rest[root_t] + plan.scale * (source_positions[:, s_hips]
                                               - plan.source_rest[s_hips]))
+    local, feet = _local_and_feet(plan, source_rotations, root)
     if plan.feet.size:
-        pos = _positions(plan, world, root)
-        lowest = pos[:, plan.feet, UP].min(axis=1)
+        lowest = feet[..., UP].min(axis=1)
         floor = np.full_like(lowest, plan.floor)
         if plan.source_feet.size:
             scaled = plan.floor + plan.scale * (
                 source_positions[:, plan.source_feet, UP].min(axis=1) - plan.source_floor)
             floor = np.minimum(floor, scaled)
         root[:, UP] += np.maximum(0.0, floor - lowest)
-    return _local(plan, world), root
+    return local, root
 
 
 def retarget(source: SkeletonMotion, plan: RetargetPlan, names) -> SkeletonMotion:

@@ -1,0 +1,112 @@
+"""Retargeting speed: a long walk of ``tiny`` (SMPL's skeleton) onto ``makehuman`` (53 joints).
+
+The source is configs/walk.yaml repeated to F frames (each cycle 1.2 m further on). Figures:
+
+- the vectorised retarget (:func:`posecli.run.inputs.retarget_onto`: source forward
+  kinematics, the joint map, the plan, every frame at once, the floor lift), frames per second;
+- the baseline in the same run: the same convention as a plain per-frame Python loop over the
+  joints (the frame-by-frame way of writing it), frames per second, and the ratio;
+- with ``--contacts feet``: the vectorised retarget plus contact detection and one LM solve per
+  frame in contact, warm-started, frames per second (and its ratio to the loop baseline).
+
+    python benchmarks/retarget.py [--frames 5000] [--repeat 3]
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import numpy as np
+from _common import ROOT
+
+from posecli.kernels.kinematics import tree_levels
+from posecli.motion.joint_maps import build_map
+from posecli.motion.retarget import plan_retarget
+from posecli.motion.skeleton import SkeletonMotion, from_body_frames
+from posecli.readers import load_model
+from posecli.run.inputs import Retarget, read_input, retarget_onto
+
+
+def long_walk(tiny, frames: int) -> SkeletonMotion:
+    seq = read_input(str(ROOT / "configs" / "walk.yaml"), tiny).seq
+    cycle = seq.num_frames - 1  # the last frame is the first of the next cycle
+    reps = -(-frames // cycle)
+    rot = np.concatenate([seq.rotations[:cycle]] * reps)[:frames]
+    shift = np.repeat(np.arange(reps), cycle)[:frames, None] * (seq.transl[-1] - seq.transl[0])
+    transl = np.concatenate([seq.transl[:cycle]] * reps)[:frames] + shift
+    _, rest = tiny.shape()
+    return from_body_frames(tiny.joint_names, tiny.parents, rest, rot, transl, seq.fps)
+
+
+def loop_retarget(source: SkeletonMotion, model) -> tuple[np.ndarray, np.ndarray]:
+    """The baseline: the convention frame by frame, joint by joint."""
+    _, t_rest = model.shape()
+    t_rest = t_rest.astype(np.float64)
+    mapping = build_map(model.joint_names, model.parents, source.names, source.parents)
+    plan = plan_retarget(source.parents, source.rest_joints(), model.parents, t_rest, mapping)
+    order = np.concatenate(plan.levels)
+    s_order = np.concatenate(tree_levels(source.parents))
+    s_rest = source.rest_joints()
+    frames = source.num_frames
+    local = np.zeros((frames, len(order), 3, 3))
+    root = np.zeros((frames, 3))
+    for f in range(frames):
+        w_s, p_s = {}, {}
+        for j in s_order:  # source forward kinematics
+            p = source.parents[j]
+            if p < 0:
+                w_s[j], p_s[j] = source.rotations[f, j], source.root_positions[f]
+            else:
+                w_s[j] = w_s[p] @ source.rotations[f, j]
+                p_s[j] = p_s[p] + w_s[p] @ (s_rest[j] - s_rest[p])
+        w_t = {}
+        for j in order:
+            p = plan.parents[j]
+            if plan.mapping[j] >= 0:
+                w_t[j] = w_s[plan.mapping[j]] @ plan.align[j]
+            else:
+                w_t[j] = np.eye(3) if p < 0 else w_t[p]
+            local[f, j] = w_t[j] if p < 0 else w_t[p].T @ w_t[j]
+        h = plan.mapping[plan.hips]
+        root[f] = plan.rest[order[0]] + plan.scale * (p_s[h] - plan.source_rest[h])
+    return local, root
+
+
+def best(func, repeat: int) -> float:
+    times = []
+    for _ in range(repeat):
+        start = time.perf_counter()
+        func()
+        times.append(time.perf_counter() - start)
+    return min(times) if repeat > 1 else statistics.median(times)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--frames", type=int, default=5000)
+    parser.add_argument("--repeat", type=int, default=3)
+    args = parser.parse_args()
+    tiny = load_model("tiny", dtype=np.float64)
+    makehuman = load_model("makehuman", dtype=np.float64)
+    source = long_walk(tiny, args.frames)
+    frames = source.num_frames
+
+    fast = best(lambda: retarget_onto(source, makehuman, Retarget(), "walk"), args.repeat)
+    loop_frames = min(frames, 500)  # the loop is slow; its rate does not depend on F
+    loop = best(lambda: loop_retarget(source.select(slice(0, loop_frames)), makehuman), 1)
+    held = best(lambda: retarget_onto(source, makehuman, Retarget(contacts=("feet",)), "walk"),
+                1)
+    loop_rate = loop_frames / loop
+    print(f"retarget tiny walk -> makehuman, {frames} frames (2 cores shared; best of "
+          f"{args.repeat})")
+    print(f"  vectorised retarget          {frames / fast:10.0f} frames/s  ({fast * 1e3:.1f} ms)")
+    print(f"  baseline: per-frame loop     {loop_rate:10.0f} frames/s  ({loop_frames} frames)")
+    print(f"  speed-up                     {frames / fast / loop_rate:10.1f} x")
+    print(f"  with --contacts feet         {frames / held:10.0f} frames/s  ({held:.2f} s), "
+          f"{frames / held / loop_rate:.2f} x the loop baseline without contacts")
+
+
+if __name__ == "__main__":
+    main()
