@@ -118,7 +118,7 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     parents : (J,) int;  rest : (J, 3) target rest joints;  rotations : (F, J, 3, 3) local
     root : (F, 3) root joint positions;  joints : (C,) target joints;  contacts : (F, C) bool
     """
-    options = options or IKOptions(max_iterations=10, tolerance=5e-4, regularization=1e-4)
+    options = options or IKOptions(max_iterations=8, tolerance=5e-4, regularization=1e-4)
     parents = np.asarray(parents, dtype=np.int64)
     joints = np.asarray(joints, dtype=np.int64)
     # The problem on the joints that matter: the paths from the root to the held joints.
