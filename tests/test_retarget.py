@@ -509,6 +509,7 @@ def test_user_map_overrides_and_unmaps(makehuman):
 @pytest.mark.parametrize("user, message", [
     ({"uperarm_l": "LeftArm"}, "uperarm_l: no such target joint; did you mean upperarm_l"),
     ({"upperarm_l": "LeftArmm"}, "LeftArmm: no such source joint; did you mean LeftArm"),
+    ({"zzz": "LeftArm"}, r"zzz: no such target joint; \(53 target joints: Root, pelvis, "),
     ({"upperarm_l": "LeftArm", "lowerarm_l": "LeftArm"}, "mapped to several target joints"),
 ])
 def test_bad_user_maps(user, message, makehuman):
@@ -601,6 +602,9 @@ def test_cli_retarget_subprocess_and_save_motion(tmp_path, makehuman):
     assert done.returncode == 0, done.stderr
     assert "retarget:" in done.stderr and "contacts:" in done.stderr
     assert out.stat().st_size > 1000
+    from _gltf import assert_valid
+
+    assert_valid(out)
     with np.load(motion, allow_pickle=False) as data:
         assert set(data.files) == {"poses", "trans", "betas", "mocap_framerate"}
         assert data["poses"].shape == (61, 3 * makehuman.num_joints)
@@ -689,9 +693,24 @@ def test_bvh_onto_makehuman_through_the_cli(tmp_path, runner, makehuman):
     mapped.write_text("head: null\nneck_01: Neck\n")
     result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(tmp_path / "f.glb"),
                                  "--map", str(mapped), "--contacts", "feet,hands",
-                                 "--frames", "0:10"])
+                                 "--fps", "15", "--frames", "0:10", "--save-motion",
+                                 str(tmp_path / "f.npz")])
     assert result.exit_code == 0, result.output
     assert "contacts:" in result.stderr
+    resampled = read_motion(tmp_path / "f.npz", makehuman)
+    assert resampled.fps == 15.0 and resampled.num_frames == 10
+
+
+def test_retarget_skeleton_motion_matches_the_arrays(makehuman):
+    from posecli.motion.retarget import retarget
+
+    source = with_motion(skeleton(MB_JOINTS), frames=6)
+    plan = makehuman_plan(source, makehuman)
+    moved = retarget(source, plan, makehuman.joint_names)
+    local, root = retarget_arrays(plan, *source.world())
+    np.testing.assert_array_equal(moved.rotations, local)
+    np.testing.assert_array_equal(moved.root_positions, root)
+    np.testing.assert_allclose(moved.rest_joints(), plan.rest, atol=1e-12)
 
 
 def test_bvh_with_unknown_names_needs_a_map(tmp_path, runner):

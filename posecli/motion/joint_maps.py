@@ -236,9 +236,10 @@ def _check_name(name: str, names: Sequence[str], what: str, source: str) -> int:
     if name in names:
         return names.index(name)
     close = difflib.get_close_matches(name, names, n=3, cutoff=0.5)
-    hint = (f"did you mean {', '.join(close)}?" if close
-            else f"{what} joints: {', '.join(names[:10])}{' ...' if len(names) > 10 else ''}")
-    raise PosecliError(f"{source}: {name}: no such {what} joint; {hint}")
+    listed = f"{', '.join(names[:12])}{' ...' if len(names) > 12 else ''}"
+    hint = f"did you mean {', '.join(close)}? " if close else ""
+    raise PosecliError(f"{source}: {name}: no such {what} joint; {hint}({len(names)} {what} "
+                       f"joints: {listed})")
 
 
 def build_map(target_names: Sequence[str], target_parents: np.ndarray,
