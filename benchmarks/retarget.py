@@ -15,7 +15,7 @@ The source is configs/walk.yaml repeated to F frames (each cycle 1.2 m further o
 from __future__ import annotations
 
 import argparse
-import statistics
+import os
 import time
 
 import numpy as np
@@ -74,13 +74,14 @@ def loop_retarget(source: SkeletonMotion, model) -> tuple[np.ndarray, np.ndarray
     return local, root
 
 
-def best(func, repeat: int) -> float:
-    times = []
+def best(func, repeat: int) -> tuple[float, float]:
+    """(wall, CPU) seconds of the fastest of ``repeat`` runs."""
+    runs = []
     for _ in range(repeat):
-        start = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         func()
-        times.append(time.perf_counter() - start)
-    return min(times) if repeat > 1 else statistics.median(times)
+        runs.append((time.perf_counter() - wall, time.process_time() - cpu))
+    return min(runs)
 
 
 def main() -> None:
@@ -98,14 +99,18 @@ def main() -> None:
     loop = best(lambda: loop_retarget(source.select(slice(0, loop_frames)), makehuman), 1)
     held = best(lambda: retarget_onto(source, makehuman, Retarget(contacts=("feet",)), "walk"),
                 1)
-    loop_rate = loop_frames / loop
-    print(f"retarget tiny walk -> makehuman, {frames} frames (2 cores shared; best of "
-          f"{args.repeat})")
-    print(f"  vectorised retarget          {frames / fast:10.0f} frames/s  ({fast * 1e3:.1f} ms)")
-    print(f"  baseline: per-frame loop     {loop_rate:10.0f} frames/s  ({loop_frames} frames)")
-    print(f"  speed-up                     {frames / fast / loop_rate:10.1f} x")
-    print(f"  with --contacts feet         {frames / held:10.0f} frames/s  ({held:.2f} s), "
-          f"{frames / held / loop_rate:.2f} x the loop baseline without contacts")
+    print(f"retarget tiny walk -> makehuman, {frames} frames; 2 shared cores, load average "
+          f"{os.getloadavg()[0]:.1f}; frames/s by wall clock (by this process's CPU time)")
+
+    def rate(name, count, times):
+        print(f"  {name:<30} {count / times[0]:8.0f} frames/s ({count / times[1]:.0f} by CPU)")
+
+    rate("vectorised retarget", frames, fast)
+    rate("baseline: per-frame loop", loop_frames, loop)
+    print(f"  {'speed-up':<30} {frames / fast[1] / (loop_frames / loop[1]):8.1f} x (CPU)")
+    rate("with --contacts feet", frames, held)
+    print(f"  {'contacts against the loop':<30} {frames / held[1] / (loop_frames / loop[1]):8.2f}"
+          " x (CPU)")
 
 
 if __name__ == "__main__":

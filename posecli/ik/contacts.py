@@ -121,27 +121,32 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     options = options or IKOptions(max_iterations=8, tolerance=5e-4, regularization=1e-4)
     parents = np.asarray(parents, dtype=np.int64)
     joints = np.asarray(joints, dtype=np.int64)
-    # The problem on the joints that matter: the paths from the root to the held joints.
-    keep: set[int] = set()
-    for j in joints:
-        j = int(j)
-        while j >= 0:
-            keep.add(j)
-            j = int(parents[j])
-    sub = np.array(sorted(keep), dtype=np.int64)
-    index = {int(j): i for i, j in enumerate(sub)}
-    sub_parents = np.array([index.get(int(parents[j]), -1) for j in sub], dtype=np.int64)
-    sub_rest = np.asarray(rest, dtype=np.float64)[sub]
-    levels = tree_levels(sub_parents)
-    lower, upper = np.full((len(sub), 3), -np.inf), np.full((len(sub), 3), np.inf)
-    sub_joints = np.array([index[int(j)] for j in joints])
-    root_sub = levels[0][0]
-
-    local = rotations[:, sub]
-    _, pos = forward_kinematics(local, sub_rest, sub_parents, levels)
-    shift = root - sub_rest[root_sub]  # world = model frame + shift
-    positions = pos[:, sub_joints] + shift[:, None]
+    # Forward kinematics of the paths from the root to the held joints only.
+    path = _closure(parents, joints)
+    index = {int(j): i for i, j in enumerate(path)}
+    path_parents = np.array([index.get(int(parents[j]), -1) for j in path], dtype=np.int64)
+    path_rest = np.asarray(rest, dtype=np.float64)[path]
+    path_levels = tree_levels(path_parents)
+    world_r, pos = forward_kinematics(rotations[:, path], path_rest, path_parents, path_levels)
+    pos = pos + (root - path_rest[path_levels[0][0]])[:, None]
+    positions = pos[:, [index[int(j)] for j in joints]]
     goals, active = hold_goals(contacts, positions, max(0, int(round(BLEND * fps))))
+
+    # The IK problem below the joint where the moving chains meet (the pelvis for the legs):
+    # that joint becomes the root, turned and placed as the frame has it.
+    chains = _chains(parents, joints)
+    top = _meeting(parents, parents[chains])
+    tree = np.array([j for j in path if j == top or _below(parents, int(j), top)])
+    where = {int(j): i for i, j in enumerate(tree)}
+    tree_parents = np.array([where.get(int(parents[j]), -1) for j in tree], dtype=np.int64)
+    tree_rest = np.asarray(rest, dtype=np.float64)[tree]
+    levels = tree_levels(tree_parents)
+    local = rotations[:, tree]
+    local[:, 0] = world_r[:, index[top]]
+    shift = pos[:, index[top]] - tree_rest[0]  # world = model frame + shift
+    held = np.array([where[int(j)] for j in joints])
+    lower, upper = np.full((len(tree), 3), -np.inf), np.full((len(tree), 3), np.inf)
+
     out = rotations.copy()
     errors = np.zeros(contacts.shape)
     problems: dict[tuple, tuple] = {}
@@ -151,9 +156,9 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
         key = tuple(on.tolist())
         if key not in problems:
             # only the held joints are targets, only their chains move
-            free = np.isin(sub, _chains(parents, joints[on]))
-            problems[key] = (Skeleton(sub_parents, levels, sub_rest, free, lower, upper),
-                             Targets.at_joints(sub_joints[on], goals[f, on], sub_rest),
+            free = np.isin(tree, _chains(parents, joints[on]))
+            problems[key] = (Skeleton(tree_parents, levels, tree_rest, free, lower, upper),
+                             Targets.at_joints(held[on], goals[f, on], tree_rest),
                              np.flatnonzero(free))
         skeleton, targets, free_idx = problems[key]
         start = local[f].copy()
@@ -165,8 +170,46 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
         result = solve(skeleton, targets.moved_to(goals[f, on] - shift[f]),
                        matrix_to_rotvec(start), options)
         solved_rot = rotvec_to_matrix(result.pose[free_idx])
-        out[f, sub[free_idx]] = solved_rot
+        out[f, tree[free_idx]] = solved_rot
         previous = (f, free_idx, solved_rot @ np.swapaxes(local[f, free_idx], -1, -2))
         errors[f, on] = result.errors
         solved += 1
     return ContactResult(out, contacts, goals, solved, errors)
+
+
+def _closure(parents: np.ndarray, joints: np.ndarray) -> np.ndarray:
+    """``joints`` and all their ancestors, sorted."""
+    keep: set[int] = set()
+    for j in joints:
+        j = int(j)
+        while j >= 0 and j not in keep:
+            keep.add(j)
+            j = int(parents[j])
+    return np.array(sorted(keep), dtype=np.int64)
+
+
+def _below(parents: np.ndarray, j: int, ancestor: int) -> bool:
+    j = int(parents[j])
+    while j >= 0:
+        if j == ancestor:
+            return True
+        j = int(parents[j])
+    return False
+
+
+def _meeting(parents: np.ndarray, joints: np.ndarray) -> int:
+    """The deepest joint that is ``joints[k]`` or an ancestor of it for every k."""
+    paths = []
+    for j in joints:
+        chain = []
+        j = int(j)
+        while j >= 0:
+            chain.append(j)
+            j = int(parents[j])
+        paths.append(chain[::-1])
+    top = paths[0][0]
+    for depth in range(min(len(p) for p in paths)):
+        if len({p[depth] for p in paths}) != 1:
+            break
+        top = paths[0][depth]
+    return top
