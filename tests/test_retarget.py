@@ -15,7 +15,12 @@ from posecli.errors import PosecliError
 from posecli.ik.contacts import detect_contacts, hold_goals
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 from posecli.motion.joint_maps import SCHEMES, body_parts, build_map, detect_scheme, normalise
-from posecli.motion.retarget import plan_retarget, retarget_arrays, smallest_rotation
+from posecli.motion.retarget import (
+    plan_retarget,
+    retarget_arrays,
+    smallest_rotation,
+    target_world,
+)
 from posecli.motion.skeleton import SkeletonMotion, from_body_frames
 from posecli.readers import load_model
 from posecli.readers.amass import read_motion
@@ -280,6 +285,13 @@ def test_vectorised_retarget_matches_a_plain_loop(makehuman):
     want_local, want_root = plain_retarget(plan, rot, pos)
     np.testing.assert_allclose(local, want_local, atol=1e-12)
     np.testing.assert_allclose(root, want_root, atol=1e-12)
+    # world rotations: Q_t = Q_s A for mapped joints, the parent's for the others
+    world = target_world(plan, rot)
+    for j in range(len(plan.parents)):
+        p = plan.parents[j]
+        want = (rot[:, plan.mapping[j]] @ plan.align[j] if plan.mapping[j] >= 0
+                else np.broadcast_to(np.eye(3), world[:, j].shape) if p < 0 else world[:, p])
+        np.testing.assert_allclose(world[:, j], want, atol=1e-12)
 
 
 # --- Realistic motions onto makehuman ------------------------------------------------------
@@ -559,12 +571,15 @@ def error_cases(tmp: Path) -> list[tuple[list[str], str]]:
             f"{n}: null\n" for n in load_model("makehuman").joint_names))],
          "maps no target joint"),
         (["--map", write(tmp / "list.yaml", "- a\n- b\n")], "expected a mapping"),
+        (["--map", write(tmp / "syntax.yaml", "head: [neck\n")], "line 2, column 1: YAML syntax"),
+        (["--map", write(tmp / "num.yaml", "head: 3\n")], "expected a joint name or null"),
+        (["--map", str(tmp / "missing.yaml")], "missing.yaml"),
         (["--source-model", odd_model(tmp / "odd.npz"), "SPEC", spec],
          "follow no known scheme"),
     ]
 
 
-@pytest.mark.parametrize("case", range(5))
+@pytest.mark.parametrize("case", range(8))
 def test_cli_errors_one_line_exit_1_no_file(case, tmp_path, runner):
     args, message = error_cases(tmp_path)[case]
     spec = WALK
