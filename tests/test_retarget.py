@@ -518,6 +518,19 @@ def test_user_map_overrides_and_unmaps(makehuman):
     assert sorted(only[only >= 0].tolist()) == [0, 1]
 
 
+def test_foot_joints_by_name_or_by_height(makehuman):
+    from posecli.motion.joint_maps import foot_joints
+
+    _, rest = makehuman.shape()
+    names = list(makehuman.joint_names)
+    parts = body_parts(names, makehuman.parents)
+    feet = ["ball_l", "ball_r", "foot_l", "foot_r"]
+    assert sorted(names[j] for j in foot_joints(parts, makehuman.parents, rest)) == feet
+    # without names: the joints near the lowest one, not Root (on the floor, but the whole
+    # body hangs from it)
+    assert sorted(names[j] for j in foot_joints({}, makehuman.parents, rest)) == feet
+
+
 @pytest.mark.parametrize("user, message", [
     ({"uperarm_l": "LeftArm"}, "uperarm_l: no such target joint; did you mean upperarm_l"),
     ({"upperarm_l": "LeftArmm"}, "LeftArmm: no such source joint; did you mean LeftArm"),

@@ -27,8 +27,8 @@ import numpy as np
 
 from posecli.errors import PosecliError
 
-__all__ = ["PARTS", "SCHEMES", "body_parts", "build_map", "detect_scheme", "normalise",
-           "parse_user_map"]
+__all__ = ["PARTS", "SCHEMES", "body_parts", "build_map", "detect_scheme", "foot_joints",
+           "normalise", "parse_user_map"]
 
 _FINGERS = [f"{f}{k}" for f in ("thumb", "index", "middle", "ring", "pinky") for k in (1, 2, 3)]
 _SIDED = ["clavicle", "upperarm", "forearm", "hand", *_FINGERS, "thigh", "shin", "foot", "toe"]
@@ -202,6 +202,33 @@ def body_parts(names: Sequence[str], parents: np.ndarray, scheme: str | None = N
             parts = {p: j for p, j in parts.items() if j != meet and p != "chest"}
             parts["chest"] = meet
     return parts
+
+
+def foot_joints(parts: Mapping[str, int], parents: np.ndarray, rest: np.ndarray, *,
+                up: int = 1) -> list[int]:
+    """The feet and toes of a skeleton: its ``l_foot``, ``l_toe``, ``r_foot``, ``r_toe`` parts,
+    or without those the joints within 5% of its height of its lowest joint at rest whose
+    descendants all are too (so not a root bone lying on the floor)."""
+    named = [parts[p] for p in ("l_foot", "l_toe", "r_foot", "r_toe") if p in parts]
+    if named:
+        return named
+    height = rest[:, up]
+    low = height <= height.min() + 0.05 * np.ptp(height)
+    keep = low.copy()
+    for j in np.argsort(-_depths(parents), kind="stable"):
+        if parents[j] >= 0 and not keep[j]:
+            keep[parents[j]] = False
+    return np.flatnonzero(keep).tolist()
+
+
+def _depths(parents: np.ndarray) -> np.ndarray:
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for j in range(len(parents)):
+        k = int(parents[j])
+        while k >= 0:
+            depth[j] += 1
+            k = int(parents[k])
+    return depth
 
 
 def _meeting_joint(parents: np.ndarray, a: int, b: int) -> int:

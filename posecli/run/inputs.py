@@ -171,7 +171,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
 
     -> (the sequence, report lines: the correspondence found and the contacts held)
     """
-    from posecli.motion.joint_maps import body_parts, build_map, detect_scheme
+    from posecli.motion.joint_maps import body_parts, build_map, detect_scheme, foot_joints
     from posecli.motion.retarget import plan_retarget, retarget_arrays
 
     user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
@@ -182,11 +182,9 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     s_parts = body_parts(s_names, source.parents)
     s_rest = source.rest_joints()
     _, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
-    feet = [t_parts[p] for p in CONTACT_GROUPS["feet"] if p in t_parts]
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
-                         target_feet=feet,
-                         source_feet=[s_parts[p] for p in CONTACT_GROUPS["feet"]
-                                      if p in s_parts])
+                         target_feet=foot_joints(t_parts, model.parents, t_rest),
+                         source_feet=foot_joints(s_parts, source.parents, s_rest))
     world_r, world_p = source.world()
     local, root = retarget_arrays(plan, world_r, world_p)
     scheme_s, scheme_t = detect_scheme(s_names)[0], detect_scheme(t_names)[0]
