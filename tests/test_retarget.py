@@ -758,3 +758,58 @@ def test_bvh_with_unknown_names_needs_a_map(tmp_path, runner):
                                  str(mapped)])
     assert result.exit_code == 0, result.output
     assert out.exists()
+
+
+def cmu_joints():
+    """CMU's MotionBuilder-friendly layout: hip, back, neck and shoulder joints of no length
+    (LHipJoint, LowerBack and Neck on their parents), Neck1 at the base of the neck."""
+    joints = [("Hips", None, (0, 0.95, 0)), ("LowerBack", "Hips", (0, 0.95, 0)),
+              ("Spine", "LowerBack", (0, 1.08, -0.01)), ("Spine1", "Spine", (0, 1.22, -0.02)),
+              ("Neck", "Spine1", (0, 1.22, -0.02)), ("Neck1", "Neck", (0, 1.45, 0)),
+              ("Head", "Neck1", (0, 1.56, 0.02))]
+    for side, s, x in (("Left", "L", 1), ("Right", "R", -1)):
+        joints += [
+            (f"{s}HipJoint", "Hips", (0, 0.95, 0)),
+            (f"{side}UpLeg", f"{s}HipJoint", (0.1 * x, 0.86, 0.04)),
+            (f"{side}Leg", f"{side}UpLeg", (0.13 * x, 0.49, 0.04)),
+            (f"{side}Foot", f"{side}Leg", (0.16 * x, 0.08, 0.04)),
+            (f"{side}ToeBase", f"{side}Foot", (0.17 * x, 0.05, 0.15)),
+            (f"{side}Shoulder", "Spine1", (0, 1.22, -0.02)),
+            (f"{side}Arm", f"{side}Shoulder", (0.18 * x, 1.4, -0.02)),
+            (f"{side}ForeArm", f"{side}Arm", (0.46 * x, 1.4, -0.02)),
+            (f"{side}Hand", f"{side}ForeArm", (0.65 * x, 1.4, -0.02)),
+            (f"{side}FingerBase", f"{side}Hand", (0.65 * x, 1.4, -0.02)),
+            (f"{side}HandIndex1", f"{side}FingerBase", (0.7 * x, 1.4, -0.02)),
+            (f"{s}Thumb", f"{side}Hand", (0.65 * x, 1.4, -0.02)),
+        ]
+    return joints
+
+
+def test_cmu_layout_with_zero_length_bones_onto_makehuman(makehuman):
+    source = with_motion(skeleton(cmu_joints()), frames=20, seed=11)
+    assert detect_scheme(source.names)[0] == "cmu"
+    names = list(makehuman.joint_names)
+    plan = makehuman_plan(source, makehuman)
+    mapped = {names[t]: source.names[s] for t, s in enumerate(plan.mapping) if s >= 0}
+    assert mapped["neck_01"] == "Neck1" and mapped["spine_03"] == "Spine1"
+    assert mapped["spine_01"] == "LowerBack" and mapped["index_01_l"] == "LeftHandIndex1"
+    # the bone from the pelvis is measured past the LowerBack of no length
+    assert names[plan.direction_child[names.index("pelvis")]] == "spine_02"
+    pelvis_turn = np.degrees(np.linalg.norm(matrix_to_rotvec(plan.align[names.index("pelvis")])))
+    assert pelvis_turn < 10.0
+    seq, _ = retarget_onto(source, makehuman, Retarget(), "cmu")
+    # a bone with no joint between its ends in either skeleton points exactly along; through
+    # unmapped source joints that turn (CMU's Neck, FingerBase) it cannot: the target has no
+    # joint there to follow them
+    pos_t, pos_s = posed_joints(makehuman, seq), source.world()[1]
+
+    def direct(j):
+        c = plan.direction_child[j]
+        return (c >= 0 and makehuman.parents[c] == j
+                and source.parents[plan.mapping[c]] == plan.mapping[j])
+
+    kids = np.array([j for j in range(len(names)) if direct(j)])
+    c = plan.direction_child[kids]
+    assert len(kids) >= 15
+    assert np.max(angles(pos_t[:, c] - pos_t[:, kids],
+                         pos_s[:, plan.mapping[c]] - pos_s[:, plan.mapping[kids]])) < 1e-4

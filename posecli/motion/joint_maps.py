@@ -114,10 +114,11 @@ SCHEMES: dict[str, dict[str, str]] = {
     "mixamo": _scheme(
         {"Hips": "hips", "Spine": "spine", "Spine1": "spine1", "Spine2": "chest",
          "Neck": "neck", "Head": "head"}, _LIMBS_MB, "Left", "Right"),
-    # CMU mocap converted to MotionBuilder-friendly BVH (LowerBack, LHipJoint, Neck1 ...).
+    # CMU mocap converted to MotionBuilder-friendly BVH (LowerBack, LHipJoint, Neck1 ...);
+    # its Neck sits on Spine1 (no length), Neck1 at the base of the neck.
     "cmu": _scheme(
         {"Hips": "hips", "LowerBack": "spine", "Spine": "spine1", "Spine1": "chest",
-         "Neck": "neck", "Head": "head", "LThumb": "l_thumb1", "RThumb": "r_thumb1"},
+         "Neck1": "neck", "Head": "head", "LThumb": "l_thumb1", "RThumb": "r_thumb1"},
         {**{k: v for k, v in _LIMBS_MB.items() if "Hand" not in k[3:] or k == "{s}Hand"},
          "{s}HandIndex1": "index1"},
         "Left", "Right"),

@@ -7,8 +7,9 @@ forward kinematics *is* the rotation relative to the rest orientation.
 - ``map[t]`` is the source joint of target joint t, or -1 (unmapped).
 - Bone direction of a mapped target joint t: ``d_t = J_t[c] - J_t[t]`` at rest, where c, the
   *direction child*, is the nearest mapped target descendant (through unmapped joints) whose
-  source joint descends from ``map[t]``; with several, the one that best continues the bone
-  into t (for the root-most mapped joint: the one pointing most upwards). Its source
+  source joint descends from ``map[t]`` and whose bone from t has a length in both skeletons
+  (else the search goes on below it); with several, the one that best continues the bone into
+  t (for the root-most mapped joint: the one pointing most upwards). Its source
   counterpart is ``d_s = J_s[map[c]] - J_s[map[t]]``.
 - Alignment: ``A_t = S(A_p d_t -> d_s) A_p``, with ``S(a -> b)`` the smallest rotation taking
   direction a to b and ``A_p`` the alignment of t's nearest mapped ancestor (I for none). For
@@ -121,6 +122,23 @@ def _is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
     return False
 
 
+def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]:
+    """Mapped descendants of j that can give its bone direction: the nearest along each
+    branch whose bone from j has a length in both skeletons (past zero-length bones, as CMU's
+    LowerBack sits on its Hips) and whose source joint descends from j's."""
+    out, stack = [], list(children[j])
+    while stack:
+        c = stack.pop()
+        if not _is_below(s_par, mapping[c], mapping[j]):
+            continue
+        if (np.linalg.norm(t_rest[c] - t_rest[j]) > 1e-9
+                and np.linalg.norm(s_rest[mapping[c]] - s_rest[mapping[j]]) > 1e-9):
+            out.append(c)
+        else:
+            stack.extend(children[c])
+    return sorted(out)
+
+
 def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
     return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
 
@@ -152,9 +170,7 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
             continue
         a_p = align[up_anc[j]] if up_anc[j] >= 0 else np.eye(3)
         s = mapping[j]
-        options = [c for c in children[j] if _is_below(s_par, mapping[c], s)
-                   and np.linalg.norm(t_rest[c] - t_rest[j]) > 1e-9
-                   and np.linalg.norm(s_rest[mapping[c]] - s_rest[s]) > 1e-9]
+        options = _direction_options(j, children, mapping, s_par, s_rest, t_rest)
         align[j] = a_p
         if not options:
             continue
