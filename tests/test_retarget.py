@@ -324,7 +324,7 @@ def foot_heights(plan, pos):
 def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
     read = read_input(WALK, makehuman, retarget=Retarget(source_model="tiny"))
     assert read.doc == {} and read.seq.num_frames == 61 and read.seq.animated
-    assert "22 of 53 joints mapped" in read.report[0]
+    assert "24 of 53 joints mapped" in read.report[0]
     source = body_motion(tiny, read_input(WALK, tiny).seq)
     plan = makehuman_plan(source, makehuman)
     pos = check_directions(plan, makehuman, read.seq, source)

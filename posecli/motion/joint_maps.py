@@ -92,13 +92,14 @@ _LIMBS_MB = {  # MotionBuilder / Mixamo / HumanIK limb names
 }
 
 SCHEMES: dict[str, dict[str, str]] = {
-    # The SMPL family as smplx names its joints (SMPL, SMPL+H, SMPL-X; posecli's tiny).
+    # The SMPL family as smplx names its joints (SMPL, SMPL+H, SMPL-X; posecli's tiny). SMPL's
+    # hand joint, where SMPL+H has fingers, sits at the knuckles: the middle finger's base.
     "smpl": _scheme(
         {"pelvis": "hips", "spine1": "spine", "spine2": "spine1", "spine3": "chest",
          "neck": "neck", "head": "head"},
         {"{s}_collar": "clavicle", "{s}_shoulder": "upperarm", "{s}_elbow": "forearm",
          "{s}_wrist": "hand", "{s}_hip": "thigh", "{s}_knee": "shin", "{s}_ankle": "foot",
-         "{s}_foot": "toe", **{f"{{s}}_{f}{k}": f"{f}{k}" for f in (
+         "{s}_foot": "toe", "{s}_hand": "middle1", **{f"{{s}}_{f}{k}": f"{f}{k}" for f in (
              "thumb", "index", "middle", "ring", "pinky") for k in (1, 2, 3)}},
         "left", "right"),
     # The game-engine rig of the built-in makehuman body (Unreal's mannequin names).
