@@ -48,7 +48,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
     style) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name of a
-    built-in model (see `posecli models`).
+    built-in model (see `posecli models`). A BVH file, or a spec or motion file made for
+    --source-model, is retargeted onto MODEL.
 
     \b
     Examples:
