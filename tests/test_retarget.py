@@ -438,6 +438,31 @@ def test_contacts_feet_stop_the_walk_skating(tiny, makehuman):
     np.testing.assert_allclose(held.seq.rotations[:, keep], free.seq.rotations[:, keep])
 
 
+def test_keep_contacts_on_a_single_chain_and_on_the_root():
+    from posecli.ik.contacts import keep_contacts
+
+    # a three-joint arm from the root: the held tip drifts in the input, stays in the output
+    parents, rest = np.array([-1, 0, 1]), np.array([[0, 0, 0], [0.5, 0, 0], [1.0, 0, 0]])
+    frames = 6
+    turn = rotvec_to_matrix(np.stack([np.zeros(frames), np.zeros(frames),
+                                      np.linspace(0, 0.3, frames)], -1))
+    rotations = np.broadcast_to(np.eye(3), (frames, 3, 3, 3)).copy()
+    rotations[:, 1] = turn
+    held = np.ones((frames, 1), dtype=bool)
+    result = keep_contacts(parents, rest, rotations, np.zeros((frames, 3)), np.array([2]), held,
+                           30.0)
+    motion = SkeletonMotion(("a", "b", "c"), parents, rest - np.r_[[[0, 0, 0]], rest[:2]],
+                            result.rotations, np.zeros((frames, 3)), 30.0)
+    tip = motion.world()[1][:, 2]
+    np.testing.assert_allclose(tip, np.broadcast_to(tip[0], tip.shape), atol=1e-3)
+    assert result.solved == frames
+    # holding the root itself: nothing can move it, nothing changes
+    same = keep_contacts(parents, rest, rotations, np.zeros((frames, 3)), np.array([0]), held,
+                         30.0)
+    assert same.solved == 0
+    np.testing.assert_array_equal(same.rotations, rotations)
+
+
 def test_detect_contacts_and_hold_goals():
     fps = 10.0
     y = np.array([0.3, 0.1, 0.0, 0.0, 0.0, 0.0, 0.02, 0.4])

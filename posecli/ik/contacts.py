@@ -135,7 +135,9 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     # The IK problem below the joint where the moving chains meet (the pelvis for the legs):
     # that joint becomes the root, turned and placed as the frame has it.
     chains = _chains(parents, joints)
-    top = _meeting(parents, parents[chains])
+    if chains.size == 0:  # only the root is held: no chain can move it
+        return ContactResult(rotations.copy(), contacts, goals, 0, np.zeros(contacts.shape))
+    top = _meeting(parents, np.where(parents[chains] >= 0, parents[chains], chains))
     tree = np.array([j for j in path if j == top or _below(parents, int(j), top)])
     where = {int(j): i for i, j in enumerate(tree)}
     tree_parents = np.array([where.get(int(parents[j]), -1) for j in tree], dtype=np.int64)
