@@ -40,7 +40,7 @@ __all__ = ["batch"]
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype) -> None:
+          quiet, dtype, bvh_order, bvh_scale) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -90,12 +90,17 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     body = load_model(model, dtype=dtype)
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+    bvh_in = any(i.path and Path(i.path).suffix.lower() == ".bvh" for i in items)
+    if bvh_scale is not None and not bvh_in and fmt != "bvh":
+        raise click.UsageError("--bvh-scale applies to BVH inputs or a BVH output")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up)
+                      correctives=correctives == "morph", up=up, bvh_order=bvh_order.upper(),
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
     report = b.Report()
     tasks = b.plan_tasks(body, items, plan, base, fps=fps,
                          frames=parse_frames(frame_range) if frame_range else None,
-                         motion_up=motion_up, skip_existing=skip_existing, report=report)
+                         motion_up=motion_up, bvh_scale=bvh_scale if bvh_in else None,
+                         skip_existing=skip_existing, report=report)
     if scheduler:
         results = x.run_dask(scheduler, model, dtype, tasks, plan)
     elif jobs > 1:

@@ -13,6 +13,9 @@ import click
 __all__ = ["input_options", "mesh_options", "model_options", "option_group"]
 
 
+_ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]  # the Tait-Bryan orders of a BVH output
+
+
 def _formats() -> list[str]:
     from posecli.writers import FORMATS
 
@@ -45,8 +48,11 @@ mesh_options = option_group(
                  "targets, or left out."),
     click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of the written meshes and points: z maps (x, y, z) to "
-                 "(x, -z, y) for Z-up consumers (OBJ, PLY and points; glTF is Y-up by "
+                 "(x, -z, y) for Z-up consumers (OBJ, PLY, BVH and points; glTF is Y-up by "
                  "definition)."),
+    click.option("--bvh-order", type=click.Choice(_ORDERS, case_sensitive=False), default="ZXY",
+                 show_default=True, help="Rotation order of the channels of a BVH output "
+                 "(ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)."),
 )
 
 # How inputs are read: frame rate, frame range, the up axis of motion files.
@@ -57,6 +63,11 @@ input_options = option_group(
                  help="Only these frames (Python slice rules, after --fps)."),
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up."),
+    click.option("--bvh-scale", type=click.FloatRange(min=0, min_open=True), metavar="FACTOR",
+                 help="Units of a BVH input: metres per file unit, e.g. 0.01 for centimetres "
+                 "(default: guessed from the skeleton's height, as `posecli info FILE.bvh` "
+                 "shows). When only the output is BVH: file units per metre, e.g. 100 writes "
+                 "centimetres (default 1, metres)."),
 )
 
 # How the model is computed.

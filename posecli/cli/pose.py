@@ -18,9 +18,9 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
-              "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
-              ".glb/.gltf for one animated file.")
+              help="Output mesh (.obj, .ply, .glb, .gltf) or motion (.bvh); '-' writes to "
+              "standard output. For several frames use a template such as "
+              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.bvh for one animated file.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame).")
@@ -34,12 +34,12 @@ __all__ = ["pose"]
 @model_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
-    style) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name of a
-    built-in model (see `posecli models`).
+    style; .bvh with the model's joints) or '-' for a spec on standard input. MODEL is a model
+    file (.npz) or the name of a built-in model (see `posecli models`).
 
     \b
     Examples:
@@ -49,6 +49,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o 'walk/frame_{frame:04d}.ply'
       posecli pose tiny configs/walk.yaml -o walk.glb
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
+      posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
     """
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
@@ -79,9 +80,13 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if save_spec:
         _check_folder(save_spec)
 
+    bvh_in = spec != "-" and Path(spec).suffix.lower() == ".bvh"
+    if bvh_scale is not None and not bvh_in and fmt != "bvh":
+        raise click.UsageError("--bvh-scale applies to a BVH input or output")
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
-    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
+                      bvh_scale=bvh_scale if bvh_in else None)
     for line in read.report:
         click.echo(line, err=True)
     if save_spec:
@@ -89,7 +94,9 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
             raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
         _save_spec(save_spec, read.doc)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up, keypoints=keypoints)
+                      correctives=correctives == "morph", up=up, keypoints=keypoints,
+                      bvh_order=bvh_order.upper(),
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
     write_sequence(body, read.seq, plan, joints_file=joints_file)
 
 

@@ -19,7 +19,13 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.motion.sequence import Sequence
 from posecli.run.inputs import document_input, read_input
-from posecli.run.outputs import OutputPlan, template_fields, write_frames, write_sequence
+from posecli.run.outputs import (
+    OutputPlan,
+    template_fields,
+    whole_file,
+    write_frames,
+    write_sequence,
+)
 
 __all__ = [
     "BatchItem", "Report", "Task", "check_template", "items_from_paths", "items_from_stream",
@@ -153,7 +159,8 @@ def resolve(template: str, base: Path, **values: Any) -> str:
 
 def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
                fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
-               skip_existing: bool = False, report: Report | None = None) -> Iterator[Task]:
+               bvh_scale: float | None = None, skip_existing: bool = False,
+               report: Report | None = None) -> Iterator[Task]:
     """Read each input (in the order given) and cut it into tasks; an unreadable input becomes
     a task that carries its error."""
     per_frame = "frame" in template_fields(plan.template)
@@ -163,9 +170,9 @@ def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, 
                 seq = document_input(item.doc, model, item.name, fps=fps, frames=frames).seq
             else:
                 seq = read_input(item.path, model, fps=fps, frames=frames,
-                                 motion_up=motion_up).seq
+                                 motion_up=motion_up, bvh_scale=bvh_scale).seq
             values = {"stem": item.stem, "index": index, "ext": plan.fmt}
-            rig = plan.fmt in ("glb", "gltf") and not per_frame and (seq.animated or plan.skinned)
+            rig = whole_file(plan, seq)
             if rig or seq.num_frames == 1 and not per_frame:
                 targets = [resolve(plan.template, base, frame=0, **values)]
                 count = 1

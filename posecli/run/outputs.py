@@ -2,7 +2,8 @@
 
 An input is a pose spec (YAML/JSON; a timeline when it has ``keyframes``) or a motion file
 (``.npz``); it becomes a :class:`~posecli.motion.sequence.Sequence`. Outputs are one mesh per frame
-(a template with ``{frame}``), one mesh for a single pose, or one animated glTF.
+(a template with ``{frame}``), one mesh for a single pose, one animated glTF, or one motion file
+of the model's skeleton (``.bvh``, any number of frames).
 """
 
 from __future__ import annotations
@@ -19,7 +20,7 @@ from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
 
-__all__ = [ "OutputPlan", "frames_forward", "template_fields",
+__all__ = [ "OutputPlan", "frames_forward", "template_fields", "whole_file",
     "write_frames", "write_sequence",
 ]
 
@@ -40,7 +41,8 @@ class OutputPlan:
     """Where and how to write: ``template`` may hold ``{frame}`` (any format spec, such as
     ``{frame:04d}``); ``fmt`` is the mesh format; ``options`` go to the exporter; ``up`` is the
     up axis of written meshes and points; ``keypoints`` is what a joints file holds ("joints"
-    or "smplx": the family's extra keypoints too)."""
+    or "smplx": the family's extra keypoints too); ``bvh_order`` and ``bvh_scale`` are the
+    rotation order and the file units per metre of a BVH output."""
 
     template: str
     fmt: str
@@ -49,6 +51,15 @@ class OutputPlan:
     correctives: bool = True
     up: str = "y"
     keypoints: str = "joints"
+    bvh_order: str = "ZXY"
+    bvh_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        from posecli.writers import SEQUENCE_EXPORTERS
+
+        if self.fmt in SEQUENCE_EXPORTERS and self.per_frame:
+            raise PosecliError(f"{self.template}: a .{self.fmt} file holds the whole motion: "
+                               "expected an output name without {frame}")
 
     @property
     def per_frame(self) -> bool:
@@ -67,10 +78,22 @@ def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
                                    betas=part.betas, transl=part.transl)
 
 
+def whole_file(plan: OutputPlan, seq: Sequence) -> bool:
+    """Whether the plan writes the whole sequence as one file (a glTF rig or a BVH motion)."""
+    from posecli.writers import SEQUENCE_EXPORTERS
+
+    return plan.fmt in SEQUENCE_EXPORTERS or (
+        plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned))
+
+
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                    joints_file: str | None = None) -> list[str]:
     """Pose every frame and write the outputs the plan asks for; returns the files written."""
-    if plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned):
+    from posecli.writers import SEQUENCE_EXPORTERS
+
+    if plan.fmt in SEQUENCE_EXPORTERS:
+        return _write_motion(model, seq, plan, joints_file)
+    if whole_file(plan, seq):
         return _write_rig(model, seq, plan)
     if seq.num_frames > 1 and not plan.per_frame:
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
@@ -150,3 +173,42 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan) -> list[str]:
         return []
     write_files(Path(plan.template).parent, files)
     return [plan.template]
+
+
+def _write_motion(model: BodyModel, seq: Sequence, plan: OutputPlan,
+                  joints_file: str | None) -> list[str]:
+    """The sequence as one motion file of the model's skeleton (BVH): rest offsets from the
+    shaped joints, End Sites reaching the ends of the leaf joints' parts of the mesh."""
+    from posecli.io import atomic_write, write_stdout
+    from posecli.motion.skeleton import from_body_frames
+    from posecli.writers import SEQUENCE_EXPORTERS
+    from posecli.writers.bvh import leaf_end_sites
+
+    betas = seq.betas[0]
+    if seq.num_frames > 1 and not np.allclose(seq.betas, betas):
+        raise PosecliError(f"{plan.template}: a .{plan.fmt} file has one skeleton, but the "
+                           "shape changes over the frames; write frame files instead")
+    vertices, rest = (a.astype(np.float64) for a in model.shape(betas.astype(model.dtype)))
+    motion = from_body_frames(model.joint_names, model.parents, rest, seq.rotations, seq.transl,
+                              seq.fps or 30.0)
+    ends = leaf_end_sites(rest, model.parents, vertices, model.weights)
+    data = SEQUENCE_EXPORTERS[plan.fmt](motion, order=plan.bvh_order, scale=plan.bvh_scale,
+                                        end_sites=ends, up=plan.up)
+    if joints_file and plan.keypoints != "joints":
+        raise PosecliError(f"{joints_file}: --keypoints {plan.keypoints} needs the mesh; a "
+                           f".{plan.fmt} output has the joints only")
+    if joints_file and seq.num_frames > 1 and "frame" not in template_fields(joints_file):
+        raise PosecliError(f"{joints_file}: {seq.num_frames} frames need '{{frame}}' in the "
+                           "joints file name")
+    if plan.template == "-":
+        write_stdout(data)
+    else:
+        atomic_write(plan.template, data)
+    if joints_file:
+        points = motion.world()[1]
+        if plan.up != "y":
+            from posecli.kernels.axes import up_axis_convert
+
+            points = up_axis_convert(points, plan.up)
+        _write_joints(model.joint_names, points, joints_file)
+    return [] if plan.template == "-" else [plan.template]

@@ -3,11 +3,14 @@
 Every exporter is ``export(mesh, **options) -> bytes`` and touches no file; a format whose output
 is several files (``.gltf`` + ``.bin``) registers in ``MULTI_FILE`` as
 ``export(mesh, name=..., **options) -> {file name: bytes}`` with the main file first.
-:func:`posecli.io.write_files` writes them atomically.
+:func:`posecli.io.write_files` writes them atomically. A format that holds a whole motion rather
+than a mesh (``.bvh``) registers in ``SEQUENCE_EXPORTERS`` as ``export(skeleton_motion,
+**options) -> bytes``; :mod:`posecli.run.outputs` sends sequences there.
 """
 
 from __future__ import annotations
 
+from posecli.writers.bvh import SEQUENCE_EXPORTERS
 from posecli.writers.gltf import EXPORTERS as _GLTF
 from posecli.writers.gltf import MULTI_FILE as _GLTF_MULTI
 from posecli.writers.mesh import Mesh
@@ -18,9 +21,9 @@ from posecli.writers.ply import EXPORTERS as _PLY
 EXPORTERS = {**_OBJ, **_PLY, **_GLTF}
 # format name -> exporter returning {file name: bytes}, main file first
 MULTI_FILE: dict = {**_GLTF_MULTI}
-FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE}))
+FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE, *SEQUENCE_EXPORTERS}))
 
-__all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "Mesh"]
+__all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "SEQUENCE_EXPORTERS", "Mesh"]
 
 
 def format_of(path: str, explicit: str | None = None) -> str:
