@@ -16,14 +16,24 @@ __all__ = ["convert", "info", "models"]
 @cli.command()
 @click.argument("model")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object instead of text.")
+@click.option("--bvh-scale", type=click.FloatRange(min=0, min_open=True), metavar="FACTOR",
+              help="Metres per unit of a BVH file, instead of the guess.")
 @_run
-def info(model, as_json) -> None:
+def info(model, as_json, bvh_scale) -> None:
     """Describe MODEL: counts, dtype, joint tree, shape parameters, metadata.
 
-    MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`).
+    MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`), or a
+    motion file (.bvh): its joint tree with channel orders, frames, frame rate, height, and the
+    units and up axis it seems to use.
     """
     from posecli.model.families import describe_family
     from posecli.readers import load_model
+
+    if Path(model).suffix.lower() == ".bvh":
+        _bvh_info(model, as_json, bvh_scale)
+        return
+    if bvh_scale is not None:
+        raise click.UsageError("--bvh-scale applies to BVH files")
 
     body = load_model(model)
     facts = body.describe()
@@ -59,7 +69,7 @@ def info(model, as_json) -> None:
         click.echo(f"  {line}")
 
 
-def _tree_lines(names, parents) -> list[str]:
+def _tree_lines(names, parents, notes=None) -> list[str]:
     children: dict[int, list[int]] = {}
     for j, p in enumerate(parents):
         children.setdefault(int(p), []).append(j)
@@ -67,9 +77,27 @@ def _tree_lines(names, parents) -> list[str]:
     stack = [(j, 0) for j in reversed(children.get(-1, []))]
     while stack:
         j, depth = stack.pop()
-        lines.append(f"{'  ' * depth}{j:>3} {names[j]}")
+        note = f"  {notes[j]}" if notes else ""
+        lines.append(f"{'  ' * depth}{j:>3} {names[j]}{note}")
         stack.extend((c, depth + 1) for c in reversed(children.get(j, [])))
     return lines
+
+
+def _bvh_info(path: str, as_json: bool, scale: float | None) -> None:
+    from posecli.readers.bvh import describe_bvh, read_bvh_file
+
+    bvh = read_bvh_file(path)
+    facts = describe_bvh(bvh, scale=scale)
+    if as_json:
+        click.echo(json.dumps(facts, indent=1))
+        return
+    for key, value in facts.items():
+        if key not in ("joint_names", "parents", "channels_per_joint"):
+            click.echo(f"{key}: {value}")
+    click.echo("joint tree (channels):")
+    notes = [" ".join(c) if c else "(no channels)" for c in bvh.channels]
+    for line in _tree_lines(bvh.names, bvh.parents, notes):
+        click.echo(f"  {line}")
 
 
 @cli.command()

@@ -36,7 +36,8 @@ from posecli.kernels.euler import axis_matrix
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = [
-    "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "guess_up", "guess_units", "parse_bvh",
+    "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "describe_bvh", "guess_up", "guess_units",
+    "parse_bvh",
     "read_bvh", "read_bvh_file", "skeleton_height",
 ]
 
@@ -439,6 +440,33 @@ def guess_units(bvh: BvhFile) -> tuple[str, float]:
     if not height > 0:
         return UNITS[0]
     return min(UNITS, key=lambda unit: abs(math.log(height * unit[1] / TYPICAL_HEIGHT)))
+
+
+def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
+    """What ``posecli info FILE.bvh`` shows: counts, timing, the rest skeleton's height, the
+    guessed (or given) units and the guessed up axis."""
+    height = skeleton_height(bvh)
+    unit, metres = guess_units(bvh) if scale is None else ("given by --bvh-scale", scale)
+    up, why = guess_up(bvh)
+    hint = ("; --motion-up z turns it Y-up" if up[1] == "z" else
+            "" if up[1] == "y" else "; neither Y nor Z: check the capture")
+    return {
+        "file": bvh.source,
+        "joints": len(bvh.names),
+        "end_sites": len(bvh.end_sites),
+        "channels": bvh.num_channels,
+        "frames": bvh.num_frames,
+        "fps": round(bvh.fps, 6),
+        "frame_time": bvh.frame_time,
+        "duration_s": round(bvh.num_frames / bvh.fps, 6),
+        "height": f"{height:.6g} file units (rest skeleton, joints and End Sites, along {up})",
+        "units": (f"{unit}, {metres:.6g} m per unit: height {height * metres:.3g} m"
+                  + (" (a guess; --bvh-scale sets it)" if scale is None else "")),
+        "up": f"{up} (a guess: {why}){hint}",
+        "joint_names": list(bvh.names),
+        "parents": bvh.parents.tolist(),
+        "channels_per_joint": [list(c) for c in bvh.channels],
+    }
 
 
 def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
