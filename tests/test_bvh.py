@@ -1,0 +1,452 @@
+"""BVH in and out: the parser against a plain reader written here, round trips through posecli's
+own files for every rotation order, other readers (pybvh, bvhio, Blender), bad files."""
+
+from __future__ import annotations
+
+import math
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from posecli.cli import cli
+from posecli.kernels.euler import TAIT_BRYAN, matrix_to_euler
+from posecli.kernels.rotations import euler_to_matrix
+from posecli.readers import load_model
+from posecli.readers.bvh import guess_units, guess_up, parse_bvh, read_bvh, read_bvh_file
+from posecli.run.inputs import read_input
+from posecli.run.outputs import OutputPlan, write_sequence
+
+ROOT = Path(__file__).resolve().parents[1]
+CLIPS = sorted((ROOT / "tests" / "data").glob("*.bvh"))
+CASES = [("tiny", "configs/walk.yaml"), ("makehuman", "configs/makehuman_wave.yaml")]
+CHANNELS = ["Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation"]
+
+
+# A plain, independent reader and forward kinematics: tokens, loops, its own matrices --------
+def _axis(axis: str, degrees: float) -> list[list[float]]:
+    t = math.radians(degrees)
+    c, s = math.cos(t), math.sin(t)
+    return {"X": [[1, 0, 0], [0, c, -s], [0, s, c]], "Y": [[c, 0, s], [0, 1, 0], [-s, 0, c]],
+            "Z": [[c, -s, 0], [s, c, 0], [0, 0, 1]]}[axis]
+
+
+def _mul(a, b):
+    return [[sum(a[i][k] * b[k][j] for k in range(3)) for j in range(3)] for i in range(3)]
+
+
+def _apply(a, v):
+    return [sum(a[i][k] * v[k] for k in range(3)) for i in range(3)]
+
+
+def plain_fk(text: str) -> tuple[list[str], np.ndarray]:
+    """Joint names and world positions (F, J, 3) of a BVH text, the obvious way."""
+    tokens = text.split()
+    i = 0
+    joints = []  # (name, parent, offset, channels)
+    stack = []
+    while tokens[i] != "MOTION":
+        t = tokens[i]
+        if t in ("ROOT", "JOINT"):
+            joints.append([tokens[i + 1], stack[-1] if stack else -1, None, []])
+            stack.append(len(joints) - 1)
+            i += 3
+        elif t == "End":
+            stack.append(None)
+            i += 3
+        elif t == "OFFSET":
+            if stack[-1] is not None:
+                joints[stack[-1]][2] = [float(x) for x in tokens[i + 1:i + 4]]
+            i += 4
+        elif t == "CHANNELS":
+            n = int(tokens[i + 1])
+            joints[stack[-1]][3] = tokens[i + 2:i + 2 + n]
+            i += 2 + n
+        elif t == "}":
+            stack.pop()
+            i += 1
+        else:
+            i += 1
+    frames = int(tokens[i + 2])
+    values = [float(x) for x in tokens[i + 6:]]
+    width = sum(len(j[3]) for j in joints)
+    out = np.zeros((frames, len(joints), 3))
+    for f in range(frames):
+        row = values[f * width:(f + 1) * width]
+        k = 0
+        world = []
+        for j, (_, parent, offset, channels) in enumerate(joints):
+            local = list(offset)
+            rot = [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]
+            for name in channels:
+                if name.endswith("position"):
+                    local["XYZ".index(name[0])] += row[k]
+                else:
+                    rot = _mul(rot, _axis(name[0], row[k]))
+                k += 1
+            if parent < 0:
+                world.append((rot, local))
+            else:
+                prot, ppos = world[parent]
+                moved = _apply(prot, local)
+                world.append((_mul(prot, rot), [ppos[c] + moved[c] for c in range(3)]))
+            out[f, j] = world[j][1]
+    return [j[0] for j in joints], out
+
+
+def synthetic_bvh(seed: int, *, crlf: bool = False, tabs: bool = True) -> str:
+    """A random skeleton with a random subset and order of channels on every joint (none,
+    positions only, rotations before positions, positions on non-root joints, constant and
+    moving), odd whitespace and a Frame Time with many digits."""
+    rng = np.random.default_rng(seed)
+    count = 9
+    parents = [-1] + [int(rng.integers(0, j)) for j in range(1, count)]
+    layouts = []
+    for _ in range(count):
+        k = int(rng.integers(0, 7))
+        layouts.append([CHANNELS[c] for c in rng.permutation(6)[:k]])
+    layouts[1] = ["Zrotation", "Xrotation", "Yrotation", "Xposition", "Yposition", "Zposition"]
+    layouts[2] = ["Xposition", "Zposition"]
+    ind = "\t" if tabs else "  "
+    lines = ["HIERARCHY"]
+
+    def emit(j: int, depth: int) -> None:
+        pad = ind * depth
+        lines.append(f"{pad}{'ROOT' if j == 0 else 'JOINT'} j{j}_{'ab'[j % 2]}")
+        lines.append(f"{pad}{{")
+        offset = rng.normal(0, 0.3, 3)
+        lines.append(f"{pad}{ind}OFFSET {offset[0]:.6f}\t{offset[1]:.6f}  {offset[2]:.6f}")
+        chans = layouts[j]
+        lines.append(f"{pad}{ind}CHANNELS {len(chans)} {' '.join(chans)}".rstrip())
+        kids = [c for c in range(count) if parents[c] == j]
+        for c in kids:
+            emit(c, depth + 1)
+        if not kids:
+            lines.extend([f"{pad}{ind}End Site", f"{pad}{ind}{{",
+                          f"{pad}{ind}{ind}OFFSET 0 0.1 0", f"{pad}{ind}}}"])
+        lines.append(f"{pad}}}")
+
+    emit(0, 0)
+    frames = 7
+    width = sum(len(c) for c in layouts)
+    values = rng.uniform(-180, 180, (frames, width))
+    col = sum(len(c) for c in layouts[:2])
+    values[:, col:col + 2] = [0.25, -0.5]  # joint 2's position channels never move
+    lines += ["MOTION", f"Frames: {frames}", "Frame Time: 0.0333333333333"]
+    lines += [" ".join(f"{v:.6f}" for v in row) for row in values]
+    return ("\r\n" if crlf else "\n").join(lines) + "\n"
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_parser_equals_plain_fk_on_every_channel_layout(seed):
+    text = synthetic_bvh(seed, crlf=seed % 2 == 1, tabs=seed % 3 != 0)
+    names, expected = plain_fk(text)
+    motion = read_bvh_from_text(text, scale=1.0)
+    assert list(motion.names) == names
+    _, positions = motion.world()
+    assert np.abs(positions - expected).max() < 1e-9
+
+
+def read_bvh_from_text(text: str, **kwargs):
+    from posecli.readers.bvh import bvh_motion
+
+    return bvh_motion(parse_bvh(text.encode(), "synthetic.bvh"), **kwargs)
+
+
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.name)
+def test_real_clips_equal_plain_fk(clip):
+    names, expected = plain_fk(clip.read_text())
+    motion = read_bvh(clip, scale=1.0)
+    assert list(motion.names) == names and motion.fps == 60.0
+    assert np.abs(motion.world()[1] - expected).max() < 1e-9
+
+
+def test_real_clip_units_and_up_guess():
+    bvh = read_bvh_file(CLIPS[0])
+    assert guess_up(bvh)[0] == "+y"
+    name, metres = guess_units(bvh)
+    assert name.startswith("CMU") and metres == pytest.approx(0.0254 / 0.45)
+
+
+# Euler angles ------------------------------------------------------------------------------
+@pytest.mark.parametrize("order", TAIT_BRYAN)
+def test_convention_euler_round_trip_including_gimbal_lock(order):
+    rng = np.random.default_rng(1)
+    angles = rng.uniform(-np.pi, np.pi, (400, 3))
+    angles[:, 1] = rng.uniform(-np.pi / 2, np.pi / 2, 400)
+    angles[:100, 1] = np.where(np.arange(100) % 2, np.pi / 2, -np.pi / 2)  # locked exactly
+    angles[100:200, 1] = np.pi / 2 - 10.0 ** rng.uniform(-15, -3, 100)  # nearly locked
+    for o in (order, order.lower()):
+        matrices = euler_to_matrix(angles, o)
+        back = matrix_to_euler(matrices, o)
+        assert np.abs(euler_to_matrix(back, o) - matrices).max() < 1e-12
+        assert np.abs(back[200:] - angles[200:]).max() < 1e-9  # unique away from the lock
+        assert back.shape == (400, 3)
+    assert matrix_to_euler(np.eye(3), order).shape == (3,)
+    assert np.array_equal(matrix_to_euler(np.eye(3), order), np.zeros(3))
+
+
+# Round trips through posecli's own files ----------------------------------------------------
+@pytest.fixture(scope="module")
+def timelines():
+    out = {}
+    for name, config in CASES:
+        model = load_model(name)
+        seq = read_input(str(ROOT / config), model).seq
+        joints = model.forward(pose=seq.rotations.astype(model.dtype), betas=seq.betas,
+                               transl=seq.transl).joints
+        out[name] = (model, seq, joints)
+    return out
+
+
+@pytest.mark.parametrize("order", TAIT_BRYAN)
+@pytest.mark.parametrize("name", [c[0] for c in CASES])
+def test_round_trip_every_order(timelines, tmp_path, name, order):
+    model, seq, joints = timelines[name]
+    path = tmp_path / "motion.bvh"
+    write_sequence(model, seq, OutputPlan(str(path), "bvh", bvh_order=order))
+    text = path.read_text()
+    assert f"CHANNELS 3 {' '.join(a + 'rotation' for a in order)}" in text
+    motion = read_bvh(path)
+    index = [motion.names.index(n) for n in model.joint_names]
+    assert np.abs(motion.world()[1][:, index] - joints).max() < 1e-5
+    # and back onto the model: the same joints, the same file
+    back = read_input(str(path), model).seq
+    again = model.forward(pose=back.rotations.astype(model.dtype), betas=back.betas,
+                          transl=back.transl).joints
+    assert np.abs(again - joints).max() < 1e-5
+
+
+def test_centimetres_and_z_up_files(timelines, tmp_path):
+    model, seq, joints = timelines["tiny"]
+    cm, z_up = tmp_path / "cm.bvh", tmp_path / "zup.bvh"
+    write_sequence(model, seq, OutputPlan(str(cm), "bvh", bvh_scale=100.0))
+    write_sequence(model, seq, OutputPlan(str(z_up), "bvh", up="z"))
+    assert guess_units(read_bvh_file(cm))[0] == "centimetres"
+    bvh = read_bvh_file(z_up)
+    assert guess_up(bvh)[0] == "+z"
+    for path, up in ((cm, "y"), (z_up, "z")):
+        motion = read_bvh(path, up=up)
+        index = [motion.names.index(n) for n in model.joint_names]
+        assert np.abs(motion.world()[1][:, index] - joints).max() < 1e-5
+
+
+@pytest.mark.parametrize("name", [c[0] for c in CASES])
+def test_other_readers_agree(timelines, tmp_path, name):
+    pybvh = pytest.importorskip("pybvh")
+    bvhio = pytest.importorskip("bvhio")
+    model, seq, joints = timelines[name]
+    path = tmp_path / "motion.bvh"
+    write_sequence(model, seq, OutputPlan(str(path), "bvh", bvh_order="YZX"))
+    order = [model.joint_names.index(n) for n in read_bvh(path).names]
+    theirs = pybvh.read_bvh_file(path).joint_positions()
+    assert np.abs(theirs - joints[:, order]).max() < 1e-5
+    root = bvhio.readAsHierarchy(str(path))
+    for f in (0, seq.num_frames // 2, seq.num_frames - 1):
+        root.loadPose(f)
+        for joint, _, _ in root.layout():
+            mine = joints[f, model.joint_names.index(joint.Name)]
+            assert np.abs(np.array(joint.PositionWorld) - mine).max() < 1e-5  # glm: float32
+
+
+# Blender's importer, the reference reader: by hand (pip install bpy, not in any extra) ------
+def blender_heads(path: Path) -> tuple[list[str], np.ndarray]:
+    bpy = pytest.importorskip("bpy")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    bpy.ops.import_anim.bvh(filepath=str(path), axis_forward="-Z", axis_up="Y",
+                            rotate_mode="NATIVE", global_scale=1.0)
+    obj = bpy.context.selected_objects[0]
+    scene = bpy.context.scene
+    frames = read_bvh_file(path).num_frames
+    names = [b.name for b in obj.pose.bones]
+    heads = np.zeros((frames, len(names), 3))
+    for f in range(frames):
+        scene.frame_set(1 + f)  # the importer puts the file's first frame at frame 1
+        for j, bone in enumerate(obj.pose.bones):
+            heads[f, j] = obj.matrix_world @ bone.head
+    return names, heads
+
+
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.name)
+def test_blender_reads_the_same_joints(clip, capsys):
+    pytest.importorskip("bpy")
+    from posecli.kernels.axes import up_axis_rotation
+
+    names, heads = blender_heads(clip)
+    # axis_up='Y', axis_forward='-Z' turns the Y-up file into Blender's Z-up world
+    heads = heads @ up_axis_rotation("z")  # back: x = C^T x_blender, as rows
+    motion = read_bvh(clip, scale=1.0)
+    mine = motion.world()[1][:, [motion.names.index(n) for n in names]]
+    height = float(np.ptp(motion.rest_joints()[:, 1]))
+    error = float(np.abs(heads - mine).max())
+    with capsys.disabled():
+        print(f"\n{clip.name}: posecli vs Blender, largest joint difference over "
+              f"{motion.num_frames} frames: {error:.3g} units = {error / height:.3g} of the height")
+    assert error < 1e-4 * height
+
+
+@pytest.mark.parametrize("order", ["ZXY", "YXZ"])
+def test_blender_reads_posecli_files(timelines, tmp_path, order):
+    pytest.importorskip("bpy")
+    from posecli.kernels.axes import up_axis_rotation
+
+    model, seq, joints = timelines["makehuman"]
+    path = tmp_path / "wave.bvh"
+    write_sequence(model, seq, OutputPlan(str(path), "bvh", bvh_order=order))
+    names, heads = blender_heads(path)
+    heads = heads @ up_axis_rotation("z")
+    mine = joints[:, [model.joint_names.index(n) for n in names]]
+    assert np.abs(heads - mine).max() < 1e-5
+
+
+# The command line --------------------------------------------------------------------------
+def test_cli_info_pose_and_batch(tmp_path):
+    runner = CliRunner()
+    clip = str(CLIPS[0])
+    result = runner.invoke(cli, ["info", clip])
+    assert result.exit_code == 0, result.output
+    for expected in ("frames: 120", "fps: 60.0", "CMU units", "up: +y", "Hips  Xposition "
+                     "Yposition Zposition Zrotation Yrotation Xrotation"):
+        assert expected in result.output
+    walk = tmp_path / "walk.bvh"
+    result = runner.invoke(cli, ["pose", "tiny", str(ROOT / "configs/walk.yaml"), "-o", str(walk),
+                                 "--bvh-order", "xyz", "--joints", str(tmp_path / "a{frame}.npy")])
+    assert result.exit_code == 0, result.output
+    assert "CHANNELS 3 Xrotation Yrotation Zrotation" in walk.read_text()
+    back = tmp_path / "back.bvh"
+    result = runner.invoke(cli, ["pose", "tiny", str(walk), "-o", str(back), "--bvh-order",
+                                 "XYZ", "--joints", str(tmp_path / "b{frame}.npy")])
+    assert result.exit_code == 0, result.output
+    assert back.read_bytes() == walk.read_bytes()
+    for k in range(61):
+        a, b = (np.load(tmp_path / f"{s}{k}.npy")["position"] for s in "ab")
+        assert np.abs(a - b).max() < 1e-5
+    result = runner.invoke(cli, ["pose", "makehuman", str(walk), "-o", str(tmp_path / "m.obj")])
+    assert result.exit_code == 1 and "retarget map" in result.output
+    out = tmp_path / "out"
+    out.mkdir()
+    result = runner.invoke(cli, ["batch", "tiny", str(back), str(ROOT / "configs/wave.yaml"),
+                                 "-o", str(out / "{stem}.bvh"), "-q", "--bvh-order", "XYZ"])
+    assert result.exit_code == 0, result.output
+    assert (out / "back.bvh").read_bytes() == walk.read_bytes()  # what pose writes
+    assert read_bvh_file(out / "wave.bvh").num_frames == 1
+    result = runner.invoke(cli, ["batch", "tiny", str(back), "-o", str(out / "{stem}_{frame}.obj"),
+                                 "-q", "--frames", "0:2"])
+    assert result.exit_code == 0, result.output
+    assert sorted(p.name for p in out.glob("*.obj")) == ["back_0.obj", "back_1.obj"]
+
+
+def test_cli_refusals(tmp_path):
+    runner = CliRunner()
+    walk = str(ROOT / "configs/walk.yaml")
+    result = runner.invoke(cli, ["pose", "tiny", walk, "-o", str(tmp_path / "x_{frame}.bvh")])
+    assert result.exit_code == 1 and "without {frame}" in result.output
+    result = runner.invoke(cli, ["pose", "tiny", walk, "-o", str(tmp_path / "x.obj"),
+                                 "--bvh-scale", "2"])
+    assert result.exit_code == 2
+    assert not list(tmp_path.iterdir())
+
+
+def test_subprocess_stdout_and_info_json(tmp_path):
+    run = subprocess.run(
+        [sys.executable, "-m", "posecli", "pose", "tiny", str(ROOT / "configs/wave.yaml"), "-o",
+         "-", "--format", "bvh"], capture_output=True, check=True,
+        env={**os.environ, "PYTHONPATH": str(ROOT)})
+    motion = parse_bvh(run.stdout, "<stdout>")
+    assert motion.num_frames == 1 and motion.names[0] == "pelvis"
+    run = subprocess.run([sys.executable, "-m", "posecli", "info", str(CLIPS[0]), "--json"],
+                         capture_output=True, check=True, env={**os.environ,
+                                                               "PYTHONPATH": str(ROOT)})
+    import json
+
+    facts = json.loads(run.stdout)
+    assert facts["joints"] == 31 and facts["channels"] == 96 and facts["frames"] == 120
+
+
+# Bad files: one line naming the file and the line, exit 1, nothing written -----------------
+GOOD = """HIERARCHY
+ROOT hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  JOINT spine
+  {
+    OFFSET 0 10 0
+    CHANNELS 3 Zrotation Xrotation Yrotation
+    End Site
+    {
+      OFFSET 0 5 0
+    }
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.033333
+0 90 0 0 0 0 0 0 0
+0 91 0 10 0 0 0 0 0
+"""
+
+
+def _edit(old: str, new: str) -> str:
+    assert old in GOOD
+    return GOOD.replace(old, new, 1)
+
+
+BAD = [
+    ("missing closing brace", _edit("    }\n  }\n}", "    }\n  }"), "line 15"),
+    ("missing opening brace", _edit("  JOINT spine\n  {", "  JOINT spine"), "line 7"),
+    ("stray closing brace", _edit("MOTION", "}\nMOTION"), "line 16"),
+    ("channel count and columns", _edit("0 90 0 0 0 0 0 0 0\n", "0 90 0 0 0 0 0 0 0 0 0 0\n"),
+     "line 19"),
+    ("not a number", _edit("0 91 0 10", "0 91 0 ten"), "line 20"),
+    ("NaN", _edit("0 91 0 10", "0 91 0 nan"), "line 20"),
+    ("frames count disagrees", _edit("Frames: 2", "Frames: 3"), "line 17"),
+    ("zero frames", _edit("Frames: 2", "Frames: 0"), "line 17"),
+    ("huge claimed count", _edit("Frames: 2", "Frames: 99999999999999"), "line 17"),
+    ("unknown channel", _edit("CHANNELS 3 Zrotation", "CHANNELS 3 Wrotation"), "line 9"),
+    ("duplicate channel", _edit("CHANNELS 3 Zrotation Xrotation", "CHANNELS 3 Zrotation "
+                                "Zrotation"), "line 9"),
+    ("channel count over 6", _edit("CHANNELS 3", "CHANNELS 7"), "line 9"),
+    ("duplicate joint names", _edit("JOINT spine", "JOINT hips"), "line 6"),
+    ("short offset", _edit("OFFSET 0 10 0", "OFFSET 0 10"), "line 9"),
+    ("no hierarchy", GOOD.replace("HIERARCHY\n", "", 1), "line 1"),
+    ("no motion", GOOD.split("MOTION")[0], "line 16"),
+    ("bad frame time", _edit("Frame Time: 0.033333", "Frame Time: 0"), "line 18"),
+    ("second root", _edit("MOTION", "ROOT again\n{\n OFFSET 0 0 0\n}\nMOTION"), "line 16"),
+    ("empty file", "", "line 1"),
+]
+
+
+@pytest.mark.parametrize("text,where", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_bvh(tmp_path, text, where):
+    path = tmp_path / "bad.bvh"
+    path.write_text(text)
+    runner = CliRunner()
+    for args in (["info", str(path)], ["pose", "tiny", str(path), "-o",
+                                       str(tmp_path / "out.obj")]):
+        result = runner.invoke(cli, args)
+        assert result.exit_code == 1, result.output
+        assert result.exception is None or isinstance(result.exception, SystemExit)
+        lines = result.output.strip().splitlines()
+        assert len(lines) == 1, result.output
+        assert lines[0].startswith(f"posecli: error: {path}: {where}:"), lines[0]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.bvh"]
+
+
+def test_bad_bvh_limits(tmp_path, monkeypatch):
+    path = tmp_path / "big.bvh"
+    path.write_text(GOOD)
+    runner = CliRunner()
+    monkeypatch.setenv("POSECLI_MAX_JOINTS", "1")
+    result = runner.invoke(cli, ["info", str(path)])
+    assert result.exit_code == 1 and f"{path}: line 6: joints: 2 exceeds" in result.output
+    monkeypatch.delenv("POSECLI_MAX_JOINTS")
+    monkeypatch.setenv("POSECLI_MAX_FILE_BYTES", "100")
+    result = runner.invoke(cli, ["pose", "tiny", str(path), "-o", str(tmp_path / "x.obj")])
+    assert result.exit_code == 1 and "exceeds the limit" in result.output
+    assert len(result.output.strip().splitlines()) == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bvh"]
