@@ -233,6 +233,12 @@ def test_centimetres_and_z_up_files(timelines, tmp_path):
         motion = read_bvh(path, up=up)
         index = [motion.names.index(n) for n in model.joint_names]
         assert np.abs(motion.world()[1][:, index] - joints).max() < 1e-5
+        # the Z-up rest skeleton turned upright is the model's again: the same file comes back
+        again = tmp_path / f"again_{up}.bvh"
+        write_sequence(model, read_input(str(path), model, motion_up=up).seq,
+                       OutputPlan(str(again), "bvh", bvh_scale=100.0 if up == "y" else 1.0,
+                                  up=up))
+        assert again.read_bytes() == path.read_bytes()
 
 
 @pytest.mark.parametrize("name", [c[0] for c in CASES])

@@ -127,8 +127,8 @@ def read_bvh(path: str | Path, *, scale: float | None = None, up: str = "y") -> 
     """Read a BVH file as a skeleton motion in metres, +Y up.
 
     scale : metres per file unit (None: guessed from the skeleton's height, see
-    :func:`guess_units`);  up : the capture's up axis, "y" or "z" ("z" turns the root's rotation
-    and position into posecli's Y-up world)
+    :func:`guess_units`);  up : the capture's up axis, "y" or "z" ("z" expresses the whole
+    skeleton, rest offsets included, in posecli's Y-up world: ``(x, y, z) -> (x, z, -y)``)
     """
     return bvh_motion(read_bvh_file(path), scale=scale, up=up)
 
@@ -515,7 +515,13 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
         for j, local in moved.items():
             translations[:, j] = local
     if up == "z":
-        rotations[:, root] = Z_UP_TO_Y_UP @ rotations[:, root]
-        root_positions = root_positions @ Z_UP_TO_Y_UP.T
+        # the whole skeleton seen in the Y-up world, x' = C x: offsets C o, rotations C R C^T.
+        # World positions are those of turning the root alone (C R_root, C p_root), and the
+        # rest skeleton stands upright too, so it matches a Y-up body's.
+        c = Z_UP_TO_Y_UP
+        rotations = c @ rotations @ c.T
+        offsets = offsets @ c.T
+        root_positions = root_positions @ c.T
+        translations = None if translations is None else translations @ c.T
     return SkeletonMotion(bvh.names, bvh.parents, offsets, rotations, root_positions, bvh.fps,
                           translations=translations)
