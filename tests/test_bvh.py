@@ -200,11 +200,26 @@ def timelines():
         joints = model.forward(pose=seq.rotations.astype(model.dtype), betas=seq.betas,
                                transl=seq.transl).joints
         out[name] = (model, seq, joints)
+    # and a random motion of a shaped body: any rotation, gimbal lock of every order included
+    from posecli.kernels.rotations import rotvec_to_matrix
+    from posecli.motion.sequence import Sequence
+
+    model = load_model("makehuman")
+    rng = np.random.default_rng(7)
+    rotations = rotvec_to_matrix(rng.normal(0, 1.5, (12, model.num_joints, 3)))
+    for k, order in enumerate(TAIT_BRYAN):  # frame k: every joint at 90 degrees about axis 2
+        rotations[k] = euler_to_matrix(np.array([0.3, np.pi / 2, -1.1]), order)
+    betas = np.broadcast_to(rng.normal(0, 1, model.num_betas), (12, model.num_betas))
+    seq = Sequence(np.arange(12) / 24, rotations, betas.copy(), rng.normal(0, 0.5, (12, 3)),
+                   24.0, True)
+    joints = model.forward(pose=rotations.astype(model.dtype), betas=seq.betas,
+                           transl=seq.transl).joints
+    out["makehuman-random"] = (model, seq, joints)
     return out
 
 
 @pytest.mark.parametrize("order", TAIT_BRYAN)
-@pytest.mark.parametrize("name", [c[0] for c in CASES])
+@pytest.mark.parametrize("name", [c[0] for c in CASES] + ["makehuman-random"])
 def test_round_trip_every_order(timelines, tmp_path, name, order):
     model, seq, joints = timelines[name]
     path = tmp_path / "motion.bvh"

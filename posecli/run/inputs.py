@@ -97,8 +97,8 @@ def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: flo
         for name, p in zip(model.joint_names, model.parents, strict=True))
     if not same:
         raise PosecliError(f"{source}: its skeleton ({motion.num_joints} joints, root "
-                           f"{motion.names[motion.root]!r}) is not model '{model.name}''s "
-                           f"({model.num_joints} joints, root "
+                           f"{motion.names[motion.root]!r}) is not the one of model "
+                           f"'{model.name}' ({model.num_joints} joints, root "
                            f"{model.joint_names[model.levels[0][0]]!r}): a retarget map is "
                            "needed to drive one with the other")
     moving = [] if motion.translations is None else [
@@ -118,9 +118,9 @@ def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: flo
                    fps=motion.fps, animated=True)
     report = []
     if misfit > 1e-4:
-        report.append(f"{source}: its rest skeleton differs from model "
-                      f"'{model.name}''s best fitting shape by up to {misfit:.3g} m; the "
-                      "joint rotations are kept as they are")
+        report.append(f"{source}: its rest skeleton differs from the best fitting shape of "
+                      f"model '{model.name}' by up to {misfit:.3g} m; the joint rotations are "
+                      "kept as they are")
     if fps is not None and fps != seq.fps:
         seq = resample(seq, fps)
     if frames is not None:
