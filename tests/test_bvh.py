@@ -12,8 +12,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from posecli.cli import cli
+from posecli.errors import PosecliError
 from posecli.kernels.euler import TAIT_BRYAN, matrix_to_euler
 from posecli.kernels.rotations import euler_to_matrix
 from posecli.readers import load_model
@@ -456,6 +459,38 @@ def test_bad_bvh(tmp_path, text, where):
         assert len(lines) == 1, result.output
         assert lines[0].startswith(f"posecli: error: {path}: {where}:"), lines[0]
     assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.bvh"]
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.data())
+def test_mangled_files_give_one_error_or_parse(data):
+    """Any edit of a good file parses or raises PosecliError, never anything else."""
+    text = GOOD.encode()
+    for _ in range(data.draw(st.integers(1, 4))):
+        at = data.draw(st.integers(0, len(text)))
+        cut = data.draw(st.integers(0, 8))
+        insert = data.draw(st.sampled_from([b"", b"{", b"}", b" ", b"\n", b"\r\n", b"x", b"-",
+                                            b".", b"9", b"nan", b"JOINT a", b"End Site",
+                                            b"CHANNELS 2 Xrotation", b"OFFSET 1 2 3", b"\xff"]))
+        text = text[:at] + insert + text[at + cut:]
+    try:
+        bvh = parse_bvh(text, "mangled.bvh")
+    except PosecliError as exc:
+        assert str(exc).startswith("mangled.bvh: ") and "\n" not in str(exc)
+        return
+    from posecli.readers.bvh import bvh_motion
+
+    try:
+        motion = bvh_motion(bvh)
+    except PosecliError:  # a tree the skeleton refuses
+        return
+    assert np.isfinite(motion.world()[1]).all()
+
+
+def test_byte_order_mark_and_cr_line_ends():
+    for text in (b"\xef\xbb\xbf" + GOOD.encode(), GOOD.replace("\n", "\r").encode()):
+        bvh = parse_bvh(text, "odd.bvh")
+        assert bvh.names == ("hips", "spine") and bvh.num_frames == 2
 
 
 def test_bad_bvh_limits(tmp_path, monkeypatch):

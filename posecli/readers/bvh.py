@@ -356,6 +356,10 @@ def _diagnose(text: str, first_line: int, width: int, declared: int, frames_line
 
 def parse_bvh(data: bytes, source: str) -> BvhFile:
     """Parse the bytes of a BVH file (``source`` names it in messages)."""
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte order mark
+        data = data[3:]
+    if b"\n" not in data:  # old Mac line ends: CR alone
+        data = data.replace(b"\r", b"\n")
     motion = _MOTION.search(data)
     header = data[:motion.start()] if motion else data
     try:
