@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -394,7 +395,9 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
     if not stripped:
         raise _fail(source, frames_line, f"Frames: {declared}, but the file has no frame rows")
     try:
-        values = np.fromstring(stripped, sep=" ")
+        with warnings.catch_warnings():  # numpy < 2 warns (and stops) where numpy 2 raises
+            warnings.simplefilter("ignore", DeprecationWarning)
+            values = np.fromstring(stripped, sep=" ")
     except ValueError:
         values = None
     rows = stripped.count("\n") + 1
