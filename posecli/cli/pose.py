@@ -24,9 +24,9 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
-              "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
-              ".glb/.gltf for one animated file.")
+              help="Output mesh (.obj, .ply, .glb, .gltf) or motion (.bvh); '-' writes to "
+              "standard output. For several frames use a template such as "
+              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.bvh for one animated file.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame).")
@@ -42,14 +42,14 @@ __all__ = ["pose"]
 @model_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype, source_model=None,
-         joint_map=None, contacts=(), save_motion=None) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale,
+         source_model=None, joint_map=None, contacts=(), save_motion=None) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
-    style) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name of a
-    built-in model (see `posecli models`). A BVH file, or a spec or motion file made for
-    --source-model, is retargeted onto MODEL.
+    style; .bvh) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name
+    of a built-in model (see `posecli models`). A BVH file whose skeleton is not MODEL's, or a
+    spec or motion file made for --source-model, is retargeted onto MODEL.
 
     \b
     Examples:
@@ -61,6 +61,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
       posecli pose makehuman walk.bvh --contacts feet -o walk.glb
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
+      posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
     """
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
@@ -93,9 +94,13 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if save_motion:
         _check_folder(save_motion)
 
+    bvh_in = spec != "-" and Path(spec).suffix.lower() == ".bvh"
+    if bvh_scale is not None and not bvh_in and fmt != "bvh":
+        raise click.UsageError("--bvh-scale applies to a BVH input or output")
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
     read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
+                      bvh_scale=bvh_scale if bvh_in else None,
                       retarget=Retarget(source_model, joint_map, contacts))
     for line in read.report:
         click.echo(line, err=True)
@@ -109,7 +114,9 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
 
         atomic_write(save_motion, motion_npz(read.seq))
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up, keypoints=keypoints)
+                      correctives=correctives == "morph", up=up, keypoints=keypoints,
+                      bvh_order=bvh_order.upper(),
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
     write_sequence(body, read.seq, plan, joints_file=joints_file)
 
 

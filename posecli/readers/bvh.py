@@ -24,6 +24,7 @@ from __future__ import annotations
 import math
 import os
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,7 +37,8 @@ from posecli.kernels.euler import axis_matrix
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = [
-    "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "guess_up", "guess_units", "parse_bvh",
+    "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "describe_bvh", "guess_up", "guess_units",
+    "parse_bvh",
     "read_bvh", "read_bvh_file", "skeleton_height",
 ]
 
@@ -126,8 +128,8 @@ def read_bvh(path: str | Path, *, scale: float | None = None, up: str = "y") -> 
     """Read a BVH file as a skeleton motion in metres, +Y up.
 
     scale : metres per file unit (None: guessed from the skeleton's height, see
-    :func:`guess_units`);  up : the capture's up axis, "y" or "z" ("z" turns the root's rotation
-    and position into posecli's Y-up world)
+    :func:`guess_units`);  up : the capture's up axis, "y" or "z" ("z" expresses the whole
+    skeleton, rest offsets included, in posecli's Y-up world: ``(x, y, z) -> (x, z, -y)``)
     """
     return bvh_motion(read_bvh_file(path), scale=scale, up=up)
 
@@ -355,6 +357,10 @@ def _diagnose(text: str, first_line: int, width: int, declared: int, frames_line
 
 def parse_bvh(data: bytes, source: str) -> BvhFile:
     """Parse the bytes of a BVH file (``source`` names it in messages)."""
+    if data.startswith(b"\xef\xbb\xbf"):  # a UTF-8 byte order mark
+        data = data[3:]
+    if b"\n" not in data:  # old Mac line ends: CR alone
+        data = data.replace(b"\r", b"\n")
     motion = _MOTION.search(data)
     header = data[:motion.start()] if motion else data
     try:
@@ -389,7 +395,9 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
     if not stripped:
         raise _fail(source, frames_line, f"Frames: {declared}, but the file has no frame rows")
     try:
-        values = np.fromstring(stripped, sep=" ")
+        with warnings.catch_warnings():  # numpy < 2 warns (and stops) where numpy 2 raises
+            warnings.simplefilter("ignore", DeprecationWarning)
+            values = np.fromstring(stripped, sep=" ")
     except ValueError:
         values = None
     rows = stripped.count("\n") + 1
@@ -441,6 +449,33 @@ def guess_units(bvh: BvhFile) -> tuple[str, float]:
     return min(UNITS, key=lambda unit: abs(math.log(height * unit[1] / TYPICAL_HEIGHT)))
 
 
+def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
+    """What ``posecli info FILE.bvh`` shows: counts, timing, the rest skeleton's height, the
+    guessed (or given) units and the guessed up axis."""
+    height = skeleton_height(bvh)
+    unit, metres = guess_units(bvh) if scale is None else ("given by --bvh-scale", scale)
+    up, why = guess_up(bvh)
+    hint = ("; --motion-up z turns it Y-up" if up[1] == "z" else
+            "" if up[1] == "y" else "; neither Y nor Z: check the capture")
+    return {
+        "file": bvh.source,
+        "joints": len(bvh.names),
+        "end_sites": len(bvh.end_sites),
+        "channels": bvh.num_channels,
+        "frames": bvh.num_frames,
+        "fps": round(bvh.fps, 6),
+        "frame_time": bvh.frame_time,
+        "duration_s": round(bvh.num_frames / bvh.fps, 6),
+        "height": f"{height:.6g} file units (rest skeleton, joints and End Sites, along {up})",
+        "units": (f"{unit}, {metres:.6g} m per unit: height {height * metres:.3g} m"
+                  + (" (a guess; --bvh-scale sets it)" if scale is None else "")),
+        "up": f"{up} (a guess: {why}){hint}",
+        "joint_names": list(bvh.names),
+        "parents": bvh.parents.tolist(),
+        "channels_per_joint": [list(c) for c in bvh.channels],
+    }
+
+
 def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
     """The skeleton motion of a parsed file, in metres (``scale`` metres per file unit, None
     to guess it) and Y-up (``up="z"`` for a Z-up capture)."""
@@ -487,7 +522,13 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
         for j, local in moved.items():
             translations[:, j] = local
     if up == "z":
-        rotations[:, root] = Z_UP_TO_Y_UP @ rotations[:, root]
-        root_positions = root_positions @ Z_UP_TO_Y_UP.T
+        # the whole skeleton seen in the Y-up world, x' = C x: offsets C o, rotations C R C^T.
+        # World positions are those of turning the root alone (C R_root, C p_root), and the
+        # rest skeleton stands upright too, so it matches a Y-up body's.
+        c = Z_UP_TO_Y_UP
+        rotations = c @ rotations @ c.T
+        offsets = offsets @ c.T
+        root_positions = root_positions @ c.T
+        translations = None if translations is None else translations @ c.T
     return SkeletonMotion(bvh.names, bvh.parents, offsets, rotations, root_positions, bvh.fps,
                           translations=translations)

@@ -1,8 +1,11 @@
 """From an input (pose spec, timeline, motion file, BVH, pose document) to its frames.
 
-An input whose skeleton is not the model's is retargeted onto it: a BVH file always, a motion
-file or pose spec when ``--source-model`` names the body it was made for (see
-:mod:`posecli.motion.retarget` and :mod:`posecli.motion.joint_maps`).
+A BVH file drives a model directly when its joints are the model's: the same names in the same
+tree (a file posecli wrote for that model, for instance); its local rotations become the
+model's, its root positions the translation, and its rest offsets pick the shape that fits them
+best. An input whose skeleton is not the model's is retargeted onto it: a BVH file of another
+skeleton, a motion file or pose spec when ``--source-model`` names the body it was made for
+(see :mod:`posecli.motion.retarget` and :mod:`posecli.motion.joint_maps`).
 """
 
 from __future__ import annotations
@@ -15,9 +18,11 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
+from posecli.motion.skeleton import SkeletonMotion
 from posecli.motion.timeline import sequence_from_spec
 
-__all__ = ["Input", "Retarget", "document_input", "has_ik", "read_input", "retarget_onto"]
+__all__ = ["Input", "Retarget", "bvh_input", "document_input", "has_ik", "read_input",
+           "retarget_onto"]
 
 CONTACT_GROUPS = {"feet": ("l_foot", "l_toe", "r_foot", "r_toe"), "hands": ("l_hand", "r_hand")}
 
@@ -52,16 +57,28 @@ class Retarget:
 
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                frames: slice | None = None, motion_up: str = "y",
-               retarget: Retarget | None = None) -> Input:
-    """Read a pose spec, motion file or BVH file for ``model`` (retargeting where needed)."""
+               bvh_scale: float | None = None, retarget: Retarget | None = None) -> Input:
+    """Read a pose spec or motion file (AMASS ``.npz``, ``.bvh``) for ``model``, retargeting
+    where needed; ``bvh_scale`` (metres per unit of a BVH file, None to guess) matters to BVH
+    files only."""
     from posecli.io import read_text
     from posecli.motion.spec import load_document
 
     retarget = retarget or Retarget()
     suffix = "" if path == "-" else Path(path).suffix.lower()
-    if suffix == ".bvh" or retarget.source_model:
-        return _retargeted(path, model, fps=fps, frames=frames, motion_up=motion_up,
-                           retarget=retarget)
+    if retarget.source_model:
+        if suffix == ".bvh":
+            raise PosecliError(f"{path}: a BVH file carries its own skeleton: --source-model "
+                               "applies to motion files and pose specs")
+        return _on_source_model(path, model, fps=fps, frames=frames, motion_up=motion_up,
+                                retarget=retarget)
+    if suffix == ".bvh":
+        from posecli.readers.bvh import read_bvh
+
+        motion = read_bvh(path, scale=bvh_scale, up=motion_up)
+        if not retarget.asked and _same_skeleton(motion, model):
+            return bvh_input(motion, model, path, fps=fps, frames=frames)
+        return _bvh_retargeted(motion, model, path, fps=fps, frames=frames, retarget=retarget)
     if retarget.asked:
         raise PosecliError(f"{path}: --map and --contacts apply to a retarget: a .bvh input, "
                            "or --source-model for a motion file or pose spec")
@@ -70,8 +87,8 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
 
         return Input(read_motion(path, model, fps=fps, frames=frames, up=motion_up), {}, [])
     if motion_up != "y":
-        raise PosecliError(f"{path}: --motion-up applies to motion files (.npz), not to pose "
-                           "specs")
+        raise PosecliError(f"{path}: --motion-up applies to motion files (.npz, .bvh), not to "
+                           "pose specs")
     text, source = read_text(path, what="pose spec")
     return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
 
@@ -114,28 +131,23 @@ def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | Non
     return Input(seq, doc, report)
 
 
-def _retargeted(path: str, model: BodyModel, *, fps, frames, motion_up, retarget: Retarget
-                ) -> Input:
+def _bvh_retargeted(motion: SkeletonMotion, model: BodyModel, path: str, *, fps, frames,
+                    retarget: Retarget) -> Input:
     from posecli.motion.sequence import resample
 
-    if Path(path).suffix.lower() == ".bvh" and path != "-":
-        if retarget.source_model:
-            raise PosecliError(f"{path}: a BVH file carries its own skeleton: --source-model "
-                               "applies to motion files and pose specs")
-        try:
-            from posecli.readers.bvh import read_bvh
-        except ImportError:  # pragma: no cover - the BVH reader ships with posecli
-            raise PosecliError(f"{path}: this posecli has no BVH reader") from None
-        source = read_bvh(path, up=motion_up)
-        seq, report = retarget_onto(source, model, retarget, path)
-        if fps is not None and fps != seq.fps and seq.num_frames > 1:
-            seq = resample(seq, fps)
-        if frames is not None:
-            picked = seq.select(frames)
-            if picked.num_frames == 0:
-                raise PosecliError(f"{path}: --frames selects no frame of {seq.num_frames}")
-            seq = picked
-        return Input(seq, {}, report)
+    seq, report = retarget_onto(motion, model, retarget, path)
+    if fps is not None and fps != seq.fps and seq.num_frames > 1:
+        seq = resample(seq, fps)
+    if frames is not None:
+        picked = seq.select(frames)
+        if picked.num_frames == 0:
+            raise PosecliError(f"{path}: --frames selects no frame of {seq.num_frames}")
+        seq = picked
+    return Input(seq, {}, report)
+
+
+def _on_source_model(path: str, model: BodyModel, *, fps, frames, motion_up,
+                     retarget: Retarget) -> Input:
     from posecli.readers import load_model
 
     body = load_model(retarget.source_model, dtype=np.float64)
@@ -224,3 +236,69 @@ def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, 
     return result.rotations, (f"contacts: {int(contacts.any(axis=1).sum())} of "
                               f"{len(contacts)} frames in contact, {result.solved} solved, "
                               f"largest distance from a held position {worst * 100:.1f} cm")
+
+
+def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: float | None = None,
+              frames: slice | None = None) -> Input:
+    """A skeleton motion (from a BVH file) whose joints are ``model``'s -> its frames."""
+    from posecli.motion.sequence import resample
+
+    index = {name: j for j, name in enumerate(motion.names)}
+    if not _same_skeleton(motion, model):
+        raise PosecliError(f"{source}: its skeleton ({motion.num_joints} joints, root "
+                           f"{motion.names[motion.root]!r}) is not the one of model "
+                           f"'{model.name}' ({model.num_joints} joints, root "
+                           f"{model.joint_names[model.levels[0][0]]!r}): a retarget map is "
+                           "needed to drive one with the other")
+    moving = [] if motion.translations is None else [
+        n for j, n in enumerate(motion.names)
+        if not np.allclose(motion.translations[:, j], motion.offsets[j])]
+    if moving:
+        raise PosecliError(f"{source}: joint {moving[0]!r} has position channels that move it; "
+                           f"model '{model.name}' keeps its bones' lengths")
+    order = np.array([index[name] for name in model.joint_names])
+    betas, misfit = _fit_shape(model, motion.rest_joints()[order])
+    _, rest = model.shape(betas.astype(model.dtype))
+    root = model.levels[0][0]
+    count = motion.num_frames
+    seq = Sequence(times=np.arange(count) / motion.fps, rotations=motion.rotations[:, order],
+                   betas=np.broadcast_to(betas, (count, betas.shape[0])).copy(),
+                   transl=motion.root_positions - rest[root].astype(np.float64),
+                   fps=motion.fps, animated=True)
+    report = []
+    if misfit > 1e-4:
+        report.append(f"{source}: its rest skeleton differs from the best fitting shape of "
+                      f"model '{model.name}' by up to {misfit:.3g} m; the joint rotations are "
+                      "kept as they are")
+    if fps is not None and fps != seq.fps:
+        seq = resample(seq, fps)
+    if frames is not None:
+        picked = seq.select(frames)
+        if picked.num_frames == 0:
+            raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
+        seq = picked
+    return Input(seq, {}, report)
+
+
+def _same_skeleton(motion: SkeletonMotion, model: BodyModel) -> bool:
+    """Whether ``motion``'s joints are ``model``'s: the same names in the same tree."""
+    index = {name: j for j, name in enumerate(motion.names)}
+    return sorted(index) == sorted(model.joint_names) and all(
+        (motion.names[motion.parents[index[name]]] if motion.parents[index[name]] >= 0
+         else None) == (model.joint_names[p] if p >= 0 else None)
+        for name, p in zip(model.joint_names, model.parents, strict=True))
+
+
+def _fit_shape(model: BodyModel, rest: np.ndarray) -> tuple[np.ndarray, float]:
+    """The shape coefficients whose rest joints best match ``rest`` (J, 3) relative to the root
+    (least squares; the joints are linear in them) -> (betas (S,), largest joint misfit, m)."""
+    root = model.levels[0][0]
+    template = model.J_template.astype(np.float64)
+    dirs = model.J_shapedirs.astype(np.float64)  # (J, 3, S)
+    target = (rest - rest[root]) - (template - template[root])
+    basis = (dirs - dirs[root]).reshape(-1, dirs.shape[2])
+    betas = np.zeros(basis.shape[1])
+    if basis.shape[1] and np.abs(target).max() > 1e-6:  # beyond float32 rounding of the joints
+        betas = np.linalg.lstsq(basis, target.ravel(), rcond=None)[0]
+    misfit = (basis @ betas - target.ravel()).reshape(-1, 3)
+    return betas, float(np.linalg.norm(misfit, axis=1).max())
