@@ -71,6 +71,8 @@ def loop_retarget(source: SkeletonMotion, model) -> tuple[np.ndarray, np.ndarray
             local[f, j] = w_t[j] if p < 0 else w_t[p].T @ w_t[j]
         h = plan.mapping[plan.hips]
         root[f] = plan.rest[order[0]] + plan.scale * (p_s[h] - plan.source_rest[h])
+        root[f, 1] = (plan.source_floor + plan.scale * (p_s[h][1] - plan.source_floor)
+                      + plan.rest[order[0], 1] - plan.rest[plan.hips, 1])
     return local, root
 
 

@@ -258,8 +258,13 @@ def plain_retarget(plan, rot_s, pos_s):
     local = np.zeros((frames, n, 3, 3))
     root = np.zeros((frames, 3))
     order = np.concatenate(plan.levels)
+    k = plan.scale
+    lowest = (pos_s[:, plan.source_feet, 1].min() if len(plan.source_feet)
+              else plan.source_floor)
+    stand = lowest - plan.source_clearance + plan.clearance
+    src_anchors = [plan.mapping[a] for a in plan.anchors]
     for f in range(frames):
-        world = {}
+        world, rel = {}, {}
         for j in order:
             p = plan.parents[j]
             if plan.mapping[j] >= 0:
@@ -267,9 +272,14 @@ def plain_retarget(plan, rot_s, pos_s):
             else:
                 world[j] = np.eye(3) if p < 0 else world[p]
             local[f, j] = world[j] if p < 0 else world[p].T @ world[j]
-        h = plan.hips
-        root[f] = plan.rest[order[0]] + plan.scale * (pos_s[f, plan.mapping[h]]
-                                                      - plan.source_rest[plan.mapping[h]])
+            # positions relative to the root joint
+            rel[j] = np.zeros(3) if p < 0 else rel[p] + world[p] @ (plan.rest[j] - plan.rest[p])
+        a_s = np.mean([pos_s[f, a] for a in src_anchors], axis=0)
+        rest_s = np.mean([plan.source_rest[a] for a in src_anchors], axis=0)
+        goal = np.mean([plan.rest[a] for a in plan.anchors], axis=0) + k * (a_s - rest_s)
+        # vertical: heights over the source's floor in the motion scale
+        goal[1] = stand + k * (a_s[1] - lowest)
+        root[f] = goal - np.mean([rel[a] for a in plan.anchors], axis=0)
     return local, root
 
 
@@ -308,17 +318,33 @@ def check_directions(plan, model, seq, source: SkeletonMotion):
     return pos_t
 
 
-def makehuman_plan(source, model):
-    _, t_rest = model.shape()
+def makehuman_plan(source, model, source_floor=None):
+    """The plan retarget_onto makes (the target's floor under its rest mesh, its thighs as the
+    legs)."""
+    v_shaped, t_rest = model.shape()
     tp, sp = body_parts(model.joint_names, model.parents), body_parts(source.names,
                                                                       source.parents)
     mapping = build_map(model.joint_names, model.parents, source.names, source.parents)
     return plan_retarget(source.parents, source.rest_joints(), model.parents, t_rest, mapping,
-                         target_feet=[tp[p] for p in FEET], source_feet=[sp[p] for p in FEET])
+                         target_feet=[tp[p] for p in FEET], source_feet=[sp[p] for p in FEET],
+                         target_floor=v_shaped[:, 1].min(), source_floor=source_floor,
+                         legs=[[tp[f"{side}_{p}"] for p in ("thigh", "shin", "foot")]
+                               for side in "lr"])
 
 
-def foot_heights(plan, pos):
-    return pos[:, plan.feet, 1].min(axis=1) - plan.floor
+def tiny_floor():
+    return load_model("tiny", dtype=np.float64).shape()[0][:, 1].min()
+
+
+def source_floor(plan, source_pos):
+    """The source's floor in its motion: the lowest its feet go, less their rest clearance."""
+    return source_pos[:, plan.source_feet, 1].min() - plan.source_clearance
+
+
+def foot_heights(plan, pos, source_pos):
+    """Target feet's soles over the source's floor, per frame (their lowest joint less its
+    clearance when standing)."""
+    return pos[:, plan.feet, 1].min(axis=1) - plan.clearance - source_floor(plan, source_pos)
 
 
 def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
@@ -326,9 +352,9 @@ def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
     assert read.doc == {} and read.seq.num_frames == 61 and read.seq.animated
     assert "24 of 53 joints mapped" in read.report[0]
     source = body_motion(tiny, read_input(WALK, tiny).seq)
-    plan = makehuman_plan(source, makehuman)
+    plan = makehuman_plan(source, makehuman, tiny_floor())
     pos = check_directions(plan, makehuman, read.seq, source)
-    assert foot_heights(plan, pos).min() > -0.01
+    assert foot_heights(plan, pos, source.world()[1]).min() > -0.01
 
 
 def smplh_file(path: Path) -> Path:
@@ -349,6 +375,7 @@ def smplh_file(path: Path) -> Path:
             for k in (1, 2, 3):
                 joints[names.index(f"{side}_{finger}{k}")] = base + (k - 1) * np.array(step)
     v = arrays["v_template"].copy()
+    v[:, 1] = np.maximum(v[:, 1], joints[:, 1].min() - 0.02)  # a mesh standing on its feet
     v[: len(names)] = joints
     regressor = np.zeros_like(arrays["J_regressor"])
     regressor[np.arange(len(names)), np.arange(len(names))] = 1.0
@@ -366,12 +393,10 @@ def test_amass_motion_of_smplh_file_onto_makehuman(tmp_path, makehuman):
              betas=np.zeros(10), mocap_framerate=60.0)
     read = read_input(str(motion), makehuman, retarget=Retarget(source_model=str(model_file)))
     assert read.seq.fps == 60.0
-    plan = makehuman_plan(src, makehuman)
+    plan = makehuman_plan(src, makehuman, smplh.shape()[0][:, 1].min())
     assert plan.mapping[makehuman.joint_names.index("index_02_l")] >= 0  # fingers map
     pos = check_directions(plan, makehuman, read.seq, src)
-    src_low = plan.scale * (src.world()[1][:, plan.source_feet, 1].min(axis=1)
-                            - plan.source_floor)
-    assert np.all(foot_heights(plan, pos) >= np.minimum(-0.01, src_low))
+    assert foot_heights(plan, pos, src.world()[1]).min() > -0.01
 
 
 def test_floor_lift_keeps_feet_above_the_floor(makehuman):
@@ -396,13 +421,11 @@ def test_floor_lift_keeps_feet_above_the_floor(makehuman):
     local, root = retarget_arrays(plan, rot_w, pos_w)
     moved = SkeletonMotion(tuple(makehuman.joint_names), plan.parents, t_rest - np.where(
         (plan.parents >= 0)[:, None], t_rest[np.maximum(plan.parents, 0)], 0), local, root, 30)
-    low = foot_heights(plan, moved.world()[1])
-    src_low = plan.scale * (pos_w[:, ankles, 1].min(axis=1) - plan.source_floor)
-    bound = np.minimum(0.0, src_low)
-    assert np.all(low >= bound - 1e-9)
+    low = foot_heights(plan, moved.world()[1], pos_w)
+    assert np.all(low >= -1e-9)
     lifted = root[:, 1] - plain_retarget(plan, rot_w, pos_w)[1][:, 1] > 1e-9
     assert lifted[-1] and not lifted[0]
-    np.testing.assert_allclose(low[lifted], bound[lifted], atol=1e-9)
+    np.testing.assert_allclose(low[lifted], 0.0, atol=1e-9)
 
 
 def sliding(x, contacts):
@@ -417,14 +440,15 @@ def sliding(x, contacts):
 
 def test_contacts_feet_stop_the_walk_skating(tiny, makehuman):
     source = body_motion(tiny, read_input(WALK, tiny).seq)
-    plan = makehuman_plan(source, makehuman)
+    plan = makehuman_plan(source, makehuman, tiny_floor())
     t_parts = body_parts(makehuman.joint_names, makehuman.parents)
     feet = [t_parts[p] for p in FEET]
     pos_s = source.world()[1][:, plan.mapping[feet]]
-    size = plan.source_rest[plan.mapping[plan.hips], 1] - plan.source_floor
+    size = plan.source_rest[plan.mapping[plan.anchors], 1].mean() - plan.source_floor
     lift = plan.source_rest[plan.mapping[feet], 1] - plan.source_floor
-    contacts = detect_contacts(pos_s, lift, plan.source_floor, size, source.fps)
-    assert 0.2 < contacts.mean() < 0.9
+    lowest = source.world()[1][:, plan.source_feet, 1].min()  # the feet's floor level
+    contacts = detect_contacts(pos_s, lift, lowest, size, source.fps)
+    assert 0.3 < contacts.any(axis=1).mean() < 0.9
     held = read_input(WALK, makehuman, retarget=Retarget("tiny", contacts=("feet",)))
     free = read_input(WALK, makehuman, retarget=Retarget("tiny"))
     assert held.report[-1].startswith("contacts:")
@@ -489,6 +513,9 @@ SCHEME_NAMES = {
                "mixamorig:LeftHandThumb1"],
     "cmu": ["Hips", "LHipJoint", "LeftUpLeg", "LeftLeg", "LeftFoot", "LeftToeBase",
             "LowerBack", "Spine", "Spine1", "Neck", "Neck1", "Head", "LThumb"],
+    "cmu_max": ["Hips", "LHipJoint", "LeftHip", "LeftKnee", "LeftAnkle", "LeftToe", "lowerback",
+                "Chest", "Chest2", "lowerneck", "Neck", "Head", "LeftCollar", "LeftShoulder",
+                "LeftElbow", "LeftWrist", "lhand", "LFingers", "LThumb"],
     "cmu_asf": ["hip", "lhipjoint", "lfemur", "ltibia", "lfoot", "ltoes", "lowerback",
                 "upperback", "thorax", "lowerneck", "upperneck", "head", "lclavicle",
                 "lhumerus", "lradius", "lwrist", "lhand"],
@@ -841,3 +868,20 @@ def test_cmu_layout_with_zero_length_bones_onto_makehuman(makehuman):
     assert len(kids) >= 15
     assert np.max(angles(pos_t[:, c] - pos_t[:, kids],
                          pos_s[:, plan.mapping[c]] - pos_s[:, plan.mapping[kids]])) < 1e-4
+
+
+def test_source_rest_off_its_floor_lands_on_the_floor(makehuman):
+    # CMU's files (and SMPL's template) have the hips at the origin at rest, below the feet
+    # of the motion's floor at y = 0: the target stands on that floor all the same
+    base = with_motion(skeleton(MB_JOINTS), frames=15, seed=2)
+    hips = base.offsets[0].copy()
+    offsets = base.offsets.copy()
+    offsets[0] = 0.0
+    hung = SkeletonMotion(base.names, base.parents, offsets, base.rotations,
+                          base.root_positions, 30.0)
+    assert hung.rest_joints()[:, 1].min() < -0.9
+    seq, _ = retarget_onto(hung, makehuman, Retarget(), "hung")
+    same, _ = retarget_onto(base, makehuman, Retarget(), "standing")
+    np.testing.assert_allclose(posed_joints(makehuman, seq), posed_joints(makehuman, same),
+                               atol=1e-9)
+    assert hips[1] > 0.9

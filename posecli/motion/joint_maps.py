@@ -123,6 +123,16 @@ SCHEMES: dict[str, dict[str, str]] = {
         {**{k: v for k, v in _LIMBS_MB.items() if "Hand" not in k[3:] or k == "{s}Hand"},
          "{s}HandIndex1": "index1"},
         "Left", "Right"),
+    # CMU mocap converted to 3dsMax-friendly BVH (lowerback, Chest, Chest2, LeftCollar ...);
+    # its lowerneck sits on Chest2 (no length), Neck at the base of the neck.
+    "cmu_max": _scheme(
+        {"Hips": "hips", "lowerback": "spine", "Chest": "spine1", "Chest2": "chest",
+         "Neck": "neck", "Head": "head", "LFingers": "l_middle1", "RFingers": "r_middle1",
+         "LThumb": "l_thumb1", "RThumb": "r_thumb1"},
+        {"{s}Collar": "clavicle", "{s}Shoulder": "upperarm", "{s}Elbow": "forearm",
+         "{s}Wrist": "hand", "{s}Hip": "thigh", "{s}Knee": "shin", "{s}Ankle": "foot",
+         "{s}Toe": "toe"},
+        "Left", "Right"),
     # CMU's original ASF skeleton as BVH (amc2bvh and the like).
     "cmu_asf": _scheme(
         {"hip": "hips", "root": "hips", "lowerback": "spine", "upperback": "spine1",

@@ -23,15 +23,23 @@ forward kinematics *is* the rotation relative to the rest orientation.
   rest pose; a skeleton onto itself gives ``A = I`` and the motion back exactly.
 - Unmapped target joints keep local rotation I (at rest relative to their parent); local
   rotations follow from the target tree: ``R_t = Q_parent^T Q_t``.
-- Root motion: with h the hips (the root-most mapped target joint) and ``k = (y_h - floor_t) /
-  (y_map[h] - floor_s)`` the ratio of hip heights over the floor at rest (the floor of a
-  skeleton: the lowest of its foot joints at rest), the target hips go to
-  ``J_t[h] + k (p_s(f) - J_s[map[h]])``: heights over the floor scale by k, the rest lands on the
-  rest.
+- Root motion follows the *anchor*: the midpoint of the two thigh joints (the leg roots) when
+  both legs are mapped, else the hips h (the root-most mapped target joint); the source's
+  anchor is the midpoint of their source joints. The motion is scaled by k, the ratio of the
+  legs' bone lengths (thigh to ankle, target / source), or without legs of the hips' heights
+  over the lowest foot joint at rest (``l_t``, ``l_s``). The source's floor in the motion is
+  ``G = m - c_s`` with ``m`` the lowest its feet go over the clip and ``c_s`` their height over
+  the floor when standing (a body's: over its rest mesh's lowest point; a skeleton's, unknown:
+  taken as the target's over k). The target's anchor goes to
+  ``x, z = A_t + k (a_s(f) - A_s)`` (rest positions ``A``) and ``y = G + c_t + k (a_s(f) - m)``,
+  and the root is placed under it through the target's own forward kinematics: the target
+  stands on the source's floor, heights over it and moves along it scale by k. The source's
+  rest need not stand on its floor (CMU's BVH files have the hips at the origin at rest,
+  SMPL's template hangs below it).
 - Floor: per frame, the vertical root translation is raised by the least amount that keeps the
-  lowest target foot joint at or above ``min(floor_t, scaled source's lowest foot)``. A lift
-  only where a foot would go through the floor, continuous in time, and zero wherever the
-  scaled source itself stays above the floor, so retargeting onto oneself stays exact.
+  lowest target foot joint at or above ``G + c_t`` (its standing height over the floor). A lift
+  only where a foot would go through the floor, continuous in time; onto oneself (``k = 1``,
+  ``c_t = c_s``) there is none and every joint lands where it was.
 """
 
 from __future__ import annotations
@@ -45,7 +53,7 @@ from posecli.kernels.kinematics import tree_levels
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
-           "smallest_rotation", "target_world"]
+           "smallest_rotation", "source_ground", "target_world"]
 
 UP = 1  # index of the vertical axis
 
@@ -84,9 +92,11 @@ class RetargetPlan:
     parents, levels : target tree;  rest : (J_t, 3) target rest joints, metres
     mapping : (J_t,) int source joint per target joint or -1;  align : (J_t, 3, 3) the A_t
     direction_child : (J_t,) int target joint defining each bone's direction or -1
-    hips : target hips joint;  scale : k;  source_rest : (J_s, 3)
+    hips : target hips joint;  anchors : (1 or 2,) target joints whose midpoint the root
+    motion follows;  scale : k;  source_rest : (J_s, 3)
     feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
-    floor, source_floor : rest floor heights, metres
+    floor, source_floor : heights of the lowest foot joints at rest, metres;  clearance,
+    source_clearance : their heights over the floor when standing (``c_t``, ``c_s``), metres
     """
 
     parents: np.ndarray
@@ -96,12 +106,15 @@ class RetargetPlan:
     align: np.ndarray
     direction_child: np.ndarray
     hips: int
+    anchors: np.ndarray
     scale: float
     source_rest: np.ndarray
     feet: np.ndarray
     source_feet: np.ndarray
     floor: float
     source_floor: float
+    clearance: float
+    source_clearance: float
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -139,18 +152,26 @@ def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]
     return sorted(out)
 
 
+def _chain_length(rest: np.ndarray, chain) -> float:
+    points = rest[np.asarray(chain)]
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
 def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
     return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
 
 
 def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
                   target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
-                  target_feet=(), source_feet=()) -> RetargetPlan:
+                  target_feet=(), source_feet=(), target_floor: float | None = None,
+                  source_floor: float | None = None, legs=()) -> RetargetPlan:
     """Alignments, direction children, hips and scale (see the module docstring).
 
     source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
     target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
     lowest joint at rest sets the floor)
+    target_floor, source_floor : height of the floor at rest (a body's lowest rest vertex), or
+    None (unknown);  legs : the target's two legs as joint chains (thigh, shin, foot), or ()
     """
     s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
     s_rest = np.asarray(source_rest, dtype=np.float64)
@@ -195,14 +216,26 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     t_feet = np.asarray(target_feet, dtype=np.int64)
     s_feet = np.asarray(source_feet, dtype=np.int64)
     floor_t, floor_s = _floor(t_rest, t_feet), _floor(s_rest, s_feet)
-    rise_t = t_rest[hips, UP] - floor_t
-    rise_s = s_rest[mapping[hips], UP] - floor_s
-    if rise_t > 1e-6 and rise_s > 1e-6:
+    legs = [[int(j) for j in leg] for leg in legs]
+    mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
+    anchors = np.array([leg[0] for leg in mapped_legs] if len(mapped_legs) == 2 else [hips],
+                       dtype=np.int64)
+    rise_t = t_rest[anchors, UP].mean() - floor_t
+    rise_s = s_rest[mapping[anchors], UP].mean() - floor_s
+    if len(mapped_legs) == 2 and all(len(leg) > 1 for leg in mapped_legs):
+        # the legs' bone lengths (a rest pose may splay them: CMU's does)
+        length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
+        length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
+        scale = float(length_t / max(length_s, 1e-9))
+    elif rise_t > 1e-6 and rise_s > 1e-6:
         scale = float(rise_t / rise_s)
     else:  # hips on the floor: the ratio of heights instead
         scale = float(np.ptp(t_rest[:, UP]) / max(np.ptp(s_rest[:, UP]), 1e-9))
-    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, scale, s_rest,
-                        t_feet, s_feet, floor_t, floor_s)
+    c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
+    c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
+    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, anchors, scale,
+                        s_rest,
+                        t_feet, s_feet, floor_t, floor_s, c_t, c_s)
 
 
 def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
@@ -230,10 +263,11 @@ def _governing(plan: RetargetPlan) -> np.ndarray:
     return column
 
 
-def _local_and_feet(plan: RetargetPlan, source_rotations: np.ndarray, root: np.ndarray
-                    ) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations of every target joint and world positions of its feet ``(F, n, 3)``,
-    touching only the mapped joints and the paths to the feet."""
+def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations of every target joint, and the positions of its anchors then its feet
+    relative to the root joint ``(F, n, 3)``, touching only the mapped joints and the paths to
+    those points."""
     frames = source_rotations.shape[0]
     mapped = np.flatnonzero(plan.mapping >= 0)
     eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
@@ -245,23 +279,28 @@ def _local_and_feet(plan: RetargetPlan, source_rotations: np.ndarray, root: np.n
     local[:] = np.eye(3)
     # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
     local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
-    feet = np.zeros((frames, 0, 3))
-    if plan.feet.size:
-        on_path = np.zeros(len(plan.parents), dtype=bool)
-        for j in plan.feet:
-            while j >= 0:
-                on_path[j] = True
-                j = plan.parents[j]
-        pos = np.empty((frames, len(plan.parents), 3))
-        pos[:, plan.levels[0]] = root[:, None]
-        for idx in plan.levels[1:]:
-            idx = idx[on_path[idx]]
-            par = plan.parents[idx]
-            # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
-            pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
-                plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
-        feet = pos[:, plan.feet]
-    return local, feet
+    points = np.concatenate([plan.anchors, plan.feet])
+    on_path = np.zeros(len(plan.parents), dtype=bool)
+    for j in points:
+        while j >= 0:
+            on_path[j] = True
+            j = plan.parents[j]
+    pos = np.zeros((frames, len(plan.parents), 3))
+    for idx in plan.levels[1:]:
+        idx = idx[on_path[idx]]
+        par = plan.parents[idx]
+        # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
+        pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
+            plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
+    return local, pos[:, points]
+
+
+def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
+    """``m``: the lowest the source's feet go over the clip (the lowest foot joint at rest when
+    the source has no feet), metres; its floor in the motion is ``m - c_s``."""
+    if not plan.source_feet.size:
+        return plan.source_floor
+    return float(source_positions[:, plan.source_feet, UP].min())
 
 
 def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
@@ -271,20 +310,20 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     source_rotations : (F, J_s, 3, 3) world rotations;  source_positions : (F, J_s, 3) metres
     -> (local rotations (F, J_t, 3, 3), root positions (F, 3) of the target, metres)
     """
-    root_t = plan.levels[0][0]
-    s_hips = plan.mapping[plan.hips]
-    # ancestors of the hips are unmapped: their world rotation is I
-    root = (plan.rest[root_t] + plan.scale * (source_positions[:, s_hips]
-                                              - plan.source_rest[s_hips]))
-    local, feet = _local_and_feet(plan, source_rotations, root)
+    k = plan.scale
+    s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
+    rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
+    rest_t = plan.rest[plan.anchors].mean(axis=0)
+    lowest_s = source_ground(plan, source_positions)
+    stand = lowest_s - plan.source_clearance + plan.clearance  # G + c_t
+    goal = rest_t + k * (s_anchor - rest_s)
+    goal[:, UP] = stand + k * (s_anchor[:, UP] - lowest_s)
+    local, points = _local_and_points(plan, source_rotations)
+    n = len(plan.anchors)
+    root = goal - points[:, :n].mean(axis=1)
     if plan.feet.size:
-        lowest = feet[..., UP].min(axis=1)
-        floor = np.full_like(lowest, plan.floor)
-        if plan.source_feet.size:
-            scaled = plan.floor + plan.scale * (
-                source_positions[:, plan.source_feet, UP].min(axis=1) - plan.source_floor)
-            floor = np.minimum(floor, scaled)
-        root[:, UP] += np.maximum(0.0, floor - lowest)
+        lowest = (points[:, n:, UP] + root[:, None, UP]).min(axis=1)
+        root[:, UP] += np.maximum(0.0, stand - lowest)
     return local, root
 
 

@@ -161,10 +161,11 @@ def _from_body(read: Input, body: BodyModel, model: BodyModel, retarget: Retarge
     from posecli.motion.skeleton import from_body_frames
 
     src = read.seq
-    _, rest = body.shape(src.betas[0])
+    v_shaped, rest = body.shape(src.betas[0])
     source = from_body_frames(body.joint_names, body.parents, rest, src.rotations, src.transl,
                               src.fps or 30.0)
-    seq, report = retarget_onto(source, model, retarget, path, animated=src.animated)
+    seq, report = retarget_onto(source, model, retarget, path, animated=src.animated,
+                                source_floor=float(v_shaped[:, 1].min()))
     return Input(seq, {}, read.report + report)
 
 
@@ -178,8 +179,10 @@ def _load_map(path: str):
 
 
 def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
-                  animated: bool = True) -> tuple[Sequence, list[str]]:
-    """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``.
+                  animated: bool = True, source_floor: float | None = None
+                  ) -> tuple[Sequence, list[str]]:
+    """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``
+    (``source_floor``: the floor's height under the source at rest, None: its lowest foot).
 
     -> (the sequence, report lines: the correspondence found and the contacts held)
     """
@@ -193,10 +196,13 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     t_parts = body_parts(t_names, model.parents)
     s_parts = body_parts(s_names, source.parents)
     s_rest = source.rest_joints()
-    _, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
+    v_shaped, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
                          target_feet=foot_joints(t_parts, model.parents, t_rest),
-                         source_feet=foot_joints(s_parts, source.parents, s_rest))
+                         source_feet=foot_joints(s_parts, source.parents, s_rest),
+                         target_floor=float(v_shaped[:, 1].min()), source_floor=source_floor,
+                         legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
+                                if f"{side}_{p}" in t_parts] for side in "lr"])
     world_r, world_p = source.world()
     local, root = retarget_arrays(plan, world_r, world_p)
     scheme_s, scheme_t = detect_scheme(s_names)[0], detect_scheme(t_names)[0]
@@ -218,6 +224,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
 
 def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):
     from posecli.ik.contacts import detect_contacts, keep_contacts
+    from posecli.motion.retarget import source_ground
 
     wanted = [p for g in groups for p in CONTACT_GROUPS[g]]
     joints = [t_parts[p] for p in wanted if p in t_parts and plan.mapping[t_parts[p]] >= 0]
@@ -228,9 +235,9 @@ def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, 
     sole = np.array([p.endswith(("foot", "toe")) for p in wanted if p in t_parts
                      and plan.mapping[t_parts[p]] >= 0])
     lift = np.where(sole, plan.source_rest[src, 1] - plan.source_floor, 0.0)
-    size = plan.source_rest[plan.mapping[plan.hips], 1] - plan.source_floor
-    contacts = detect_contacts(source_positions[:, src], lift, plan.source_floor,
-                               max(size, 1e-6), fps)
+    size = plan.source_rest[plan.mapping[plan.anchors], 1].mean() - plan.source_floor
+    contacts = detect_contacts(source_positions[:, src], lift,
+                               source_ground(plan, source_positions), max(size, 1e-6), fps)
     result = keep_contacts(model.parents, plan.rest, local, root, np.array(joints), contacts, fps)
     worst = float(result.errors.max()) if result.errors.size else 0.0
     return result.rotations, (f"contacts: {int(contacts.any(axis=1).sum())} of "
