@@ -1,6 +1,9 @@
-"""Retargeting speed: a long walk of ``tiny`` (SMPL's skeleton) onto ``makehuman`` (53 joints).
+"""Retargeting speed: a long walk onto ``makehuman`` (53 joints).
 
-The source is configs/walk.yaml repeated to F frames (each cycle 1.2 m further on). Figures:
+The source is the real CMU walk in tests/data (``cmu_131_01_walk.bvh``, 31 joints, its feet
+planted about 80% of the time) repeated to F frames, each repetition further on by the clip's
+own displacement; ``--source tiny`` takes configs/walk.yaml on ``tiny`` (SMPL's skeleton)
+instead. Figures:
 
 - the vectorised retarget (:func:`posecli.run.inputs.retarget_onto`: source forward
   kinematics, the joint map, the plan, every frame at once, the floor lift), frames per second;
@@ -29,15 +32,26 @@ from posecli.readers import load_model
 from posecli.run.inputs import Retarget, read_input, retarget_onto
 
 
-def long_walk(tiny, frames: int) -> SkeletonMotion:
-    seq = read_input(str(ROOT / "configs" / "walk.yaml"), tiny).seq
-    cycle = seq.num_frames - 1  # the last frame is the first of the next cycle
+def long_walk(name: str, frames: int) -> SkeletonMotion:
+    if name == "tiny":
+        tiny = load_model("tiny", dtype=np.float64)
+        seq = read_input(str(ROOT / "configs" / "walk.yaml"), tiny).seq
+        _, rest = tiny.shape()
+        clip = from_body_frames(tiny.joint_names, tiny.parents, rest, seq.rotations[:-1],
+                                seq.transl[:-1], seq.fps)  # the last frame starts a new cycle
+        step = seq.transl[-1] - seq.transl[0]
+    else:
+        from posecli.readers.bvh import read_bvh
+
+        clip = read_bvh(ROOT / "tests" / "data" / "cmu_131_01_walk.bvh")
+        step = clip.root_positions[-1] - clip.root_positions[0]
+        step[1] = 0.0
+    cycle = clip.num_frames
     reps = -(-frames // cycle)
-    rot = np.concatenate([seq.rotations[:cycle]] * reps)[:frames]
-    shift = np.repeat(np.arange(reps), cycle)[:frames, None] * (seq.transl[-1] - seq.transl[0])
-    transl = np.concatenate([seq.transl[:cycle]] * reps)[:frames] + shift
-    _, rest = tiny.shape()
-    return from_body_frames(tiny.joint_names, tiny.parents, rest, rot, transl, seq.fps)
+    rot = np.concatenate([clip.rotations] * reps)[:frames]
+    shift = np.repeat(np.arange(reps), cycle)[:frames, None] * step
+    root = np.concatenate([clip.root_positions] * reps)[:frames] + shift
+    return SkeletonMotion(clip.names, clip.parents, clip.offsets, rot, root, clip.fps)
 
 
 def loop_retarget(source: SkeletonMotion, model) -> tuple[np.ndarray, np.ndarray]:
@@ -90,10 +104,10 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--frames", type=int, default=5000)
     parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--source", choices=["cmu", "tiny"], default="cmu")
     args = parser.parse_args()
-    tiny = load_model("tiny", dtype=np.float64)
     makehuman = load_model("makehuman", dtype=np.float64)
-    source = long_walk(tiny, args.frames)
+    source = long_walk(args.source, args.frames)
     frames = source.num_frames
 
     fast = best(lambda: retarget_onto(source, makehuman, Retarget(), "walk"), args.repeat)
@@ -101,8 +115,9 @@ def main() -> None:
     loop = best(lambda: loop_retarget(source.select(slice(0, loop_frames)), makehuman), 1)
     held = best(lambda: retarget_onto(source, makehuman, Retarget(contacts=("feet",)), "walk"),
                 1)
-    print(f"retarget tiny walk -> makehuman, {frames} frames; 2 shared cores, load average "
-          f"{os.getloadavg()[0]:.1f}; frames/s by wall clock (by this process's CPU time)")
+    print(f"retarget {args.source} walk -> makehuman, {frames} frames; 2 shared cores, load "
+          f"average {os.getloadavg()[0]:.1f}; frames/s by wall clock (by this process's CPU "
+          "time)")
 
     def rate(name, count, times):
         print(f"  {name:<30} {count / times[0]:8.0f} frames/s ({count / times[1]:.0f} by CPU)")

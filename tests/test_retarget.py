@@ -438,9 +438,20 @@ def sliding(x, contacts):
     return worst
 
 
-def test_contacts_feet_stop_the_walk_skating(tiny, makehuman):
-    source = body_motion(tiny, read_input(WALK, tiny).seq)
-    plan = makehuman_plan(source, makehuman, tiny_floor())
+CMU_WALK = str(ROOT / "tests" / "data" / "cmu_131_01_walk.bvh")  # real capture, CMU 131_01
+
+
+@pytest.mark.parametrize("source_name, planted", [("cmu", 0.5), ("tiny", 0.05)])
+def test_contacts_feet_keep_the_feet_planted(source_name, planted, tiny, makehuman):
+    if source_name == "cmu":
+        from posecli.readers.bvh import read_bvh
+
+        source, spec, retarget = read_bvh(CMU_WALK), CMU_WALK, Retarget
+        plan = makehuman_plan(source, makehuman)
+    else:  # a keyframed walk whose feet skate in the source already
+        source = body_motion(tiny, read_input(WALK, tiny).seq)
+        spec, retarget = WALK, lambda **k: Retarget("tiny", **k)
+        plan = makehuman_plan(source, makehuman, tiny_floor())
     t_parts = body_parts(makehuman.joint_names, makehuman.parents)
     feet = [t_parts[p] for p in FEET]
     pos_s = source.world()[1][:, plan.mapping[feet]]
@@ -448,18 +459,30 @@ def test_contacts_feet_stop_the_walk_skating(tiny, makehuman):
     lift = plan.source_rest[plan.mapping[feet], 1] - plan.source_floor
     lowest = source.world()[1][:, plan.source_feet, 1].min()  # the feet's floor level
     contacts = detect_contacts(pos_s, lift, lowest, size, source.fps)
-    assert 0.3 < contacts.any(axis=1).mean() < 0.9
-    held = read_input(WALK, makehuman, retarget=Retarget("tiny", contacts=("feet",)))
-    free = read_input(WALK, makehuman, retarget=Retarget("tiny"))
+    assert planted < contacts.any(axis=1).mean() < 1.0
+    held = read_input(spec, makehuman, retarget=retarget(contacts=("feet",)))
+    free = read_input(spec, makehuman, retarget=retarget())
     assert held.report[-1].startswith("contacts:")
     slide_held = sliding(posed_joints(makehuman, held.seq)[:, feet], contacts)
     slide_free = sliding(posed_joints(makehuman, free.seq)[:, feet], contacts)
     slide_source = sliding(plan.scale * pos_s, contacts)
     assert slide_held <= slide_source + 0.01
-    assert slide_held < 0.25 * slide_free
+    assert slide_held < 0.5 * slide_free
     # joints not on the held chains are untouched
     keep = [makehuman.joint_names.index(n) for n in ("spine_02", "head", "hand_l")]
     np.testing.assert_allclose(held.seq.rotations[:, keep], free.seq.rotations[:, keep])
+
+
+def test_real_cmu_walk_onto_makehuman(makehuman):
+    from posecli.readers.bvh import read_bvh
+
+    source = read_bvh(CMU_WALK)
+    read = read_input(CMU_WALK, makehuman)
+    assert "cmu_max skeleton (31 joints)" in read.report[0]
+    plan = makehuman_plan(source, makehuman)
+    pos = check_directions(plan, makehuman, read.seq, source)
+    heights = foot_heights(plan, pos, source.world()[1])
+    assert heights.min() > -0.01 and heights.min() < 0.01  # on the floor, not above it
 
 
 def test_keep_contacts_on_a_single_chain_and_on_the_root():

@@ -30,8 +30,8 @@ from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 __all__ = ["ContactResult", "detect_contacts", "hold_goals", "keep_contacts"]
 
 UP = 1
-HEIGHT = 0.06   # contact height threshold, in units of the source's size
-SPEED = 0.6     # contact speed threshold, source sizes per second
+HEIGHT = 0.05   # contact height threshold, in units of the source's size
+SPEED = 0.3     # contact speed threshold, source sizes per second
 BLEND = 0.2     # seconds to ease a released joint back to its retargeted position
 
 
