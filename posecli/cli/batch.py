@@ -5,11 +5,18 @@ from __future__ import annotations
 
 import json
 import sys
+from pathlib import Path
 
 import click
 
 from posecli.cli.app import _run, cli, one_line
-from posecli.cli.options import input_options, mesh_options, model_options, scheduler_address
+from posecli.cli.options import (
+    input_options,
+    mesh_options,
+    model_options,
+    retarget_options,
+    scheduler_address,
+)
 from posecli.errors import PosecliError
 
 __all__ = ["batch"]
@@ -36,11 +43,13 @@ __all__ = ["batch"]
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 @mesh_options
 @input_options
+@retarget_options
 @model_options
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype) -> None:
+          quiet, dtype, bvh_order, bvh_scale, source_model=None, joint_map=None,
+          contacts=()) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -61,6 +70,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     from posecli.readers import load_model
     from posecli.run import batch as b
     from posecli.run import executors as x
+    from posecli.run.inputs import Retarget
     from posecli.run.outputs import OutputPlan, template_fields
     from posecli.writers import format_of
 
@@ -91,13 +101,18 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     body = load_model(model, dtype=dtype)
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+    bvh_in = any(i.path and Path(i.path).suffix.lower() == ".bvh" for i in items)
+    if bvh_scale is not None and not bvh_in and fmt != "bvh":
+        raise click.UsageError("--bvh-scale applies to BVH inputs or a BVH output")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up)
+                      correctives=correctives == "morph", up=up, bvh_order=bvh_order.upper(),
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
     report = b.Report()
     # Every input is read and every output planned before the first file is written: a bad
     # input stops the run here (unless --keep-going), two outputs on one file always do.
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
-               "motion_up": motion_up}
+               "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
+               "retarget": Retarget(source_model, joint_map, contacts)}
     planned = b.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
                             report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)

@@ -13,8 +13,11 @@ import click
 
 __all__ = [
     "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
-    "scheduler_address",
+    "retarget_options", "save_motion_option", "scheduler_address",
 ]
+
+
+_ORDERS = ["XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX"]  # the Tait-Bryan orders of a BVH output
 
 
 def _formats() -> list[str]:
@@ -49,8 +52,11 @@ mesh_options = option_group(
                  "targets, or left out."),
     click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of the written meshes and points: z maps (x, y, z) to "
-                 "(x, -z, y) for Z-up consumers (OBJ, PLY and points; glTF is Y-up by "
+                 "(x, -z, y) for Z-up consumers (OBJ, PLY, BVH and points; glTF is Y-up by "
                  "definition)."),
+    click.option("--bvh-order", type=click.Choice(_ORDERS, case_sensitive=False), default="ZXY",
+                 show_default=True, help="Rotation order of the channels of a BVH output "
+                 "(ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)."),
 )
 
 MIN_FPS, MAX_FPS = 1e-3, 1e6  # as a timeline's own fps (posecli.motion.timeline)
@@ -74,6 +80,11 @@ input_options = option_group(
                  help="Only these frames (Python slice rules, after --fps)."),
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up."),
+    click.option("--bvh-scale", type=click.FloatRange(min=0, min_open=True), metavar="FACTOR",
+                 help="Units of a BVH input: metres per file unit, e.g. 0.01 for centimetres "
+                 "(default: guessed from the skeleton's height, as `posecli info FILE.bvh` "
+                 "shows). When only the output is BVH: file units per metre, e.g. 100 writes "
+                 "centimetres (default 1, metres)."),
 )
 
 # How the model is computed.
@@ -100,3 +111,30 @@ def scheduler_address(ctx: click.Context, param: click.Parameter, value: str | N
         raise click.BadParameter(f"expected an address tcp://HOST:PORT (port 1..65535), found "
                                  f"{shown(value)}", ctx=ctx, param=param)
     return value
+
+
+def _contact_groups(ctx, param, value):
+    if not value:
+        return ()
+    groups = tuple(dict.fromkeys(g.strip().lower() for g in value.split(",")))
+    for group in groups:
+        if group not in ("feet", "hands"):
+            raise click.BadParameter(f"expected feet, hands or feet,hands, found {value!r}")
+    return groups
+
+
+# How an input made for another skeleton is brought onto the model (a .bvh always is).
+retarget_options = option_group(
+    click.option("--source-model", metavar="NAME_OR_FILE", help="The model a motion file or "
+                 "pose spec was made for: retarget it onto MODEL."),
+    click.option("--map", "joint_map", metavar="FILE", help="Joint correspondence for a "
+                 "retarget (YAML 'target joint: source joint' or null), over the built-in "
+                 "one."),
+    click.option("--contacts", metavar="feet|hands|feet,hands", callback=_contact_groups,
+                 help="Keep the target's feet (hands) where the source plants them "
+                 "(retargets only)."),
+)
+
+save_motion_option = click.option(
+    "--save-motion", metavar="FILE.npz", help="Also write the frames as a motion file of "
+    "MODEL (AMASS-style NPZ: poses, trans, betas, mocap_framerate).")

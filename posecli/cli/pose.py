@@ -8,7 +8,13 @@ from pathlib import Path
 import click
 
 from posecli.cli.app import _run, cli
-from posecli.cli.options import input_options, mesh_options, model_options
+from posecli.cli.options import (
+    input_options,
+    mesh_options,
+    model_options,
+    retarget_options,
+    save_motion_option,
+)
 from posecli.errors import PosecliError
 
 __all__ = ["pose"]
@@ -18,10 +24,10 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
-              "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
-              ".glb/.gltf for one animated file. Missing folders are created; a device or "
-              "FIFO is written to, a link written through.")
+              help="Output mesh (.obj, .ply, .glb, .gltf, ...) or motion (.bvh); '-' writes "
+              "to standard output. For several frames use a template such as "
+              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.bvh for one animated file. Missing "
+              "folders are created; a device or FIFO is written to, a link written through.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame).")
@@ -32,15 +38,19 @@ __all__ = ["pose"]
               "plain pose spec that reproduces it exactly.")
 @mesh_options
 @input_options
+@retarget_options
+@save_motion_option
 @model_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale,
+         source_model=None, joint_map=None, contacts=(), save_motion=None) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
-    style) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name of a
-    built-in model (see `posecli models`).
+    style; .bvh) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name
+    of a built-in model (see `posecli models`). A BVH file whose skeleton is not MODEL's, or a
+    spec or motion file made for --source-model, is retargeted onto MODEL.
 
     \b
     Examples:
@@ -50,11 +60,14 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o 'walk/frame_{frame:04d}.ply'
       posecli pose tiny configs/walk.yaml -o walk.glb
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
+      posecli pose makehuman walk.bvh --contacts feet -o walk.glb
+      posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
+      posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
     """
     from posecli.io import check_output
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
-    from posecli.run.inputs import read_input
+    from posecli.run.inputs import Retarget, read_input
     from posecli.run.outputs import OutputPlan, template_fields, write_sequence
     from posecli.writers import format_of
 
@@ -81,19 +94,34 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         check_output(output.format(frame=0) if "frame" in template_fields(output) else output)
     if save_spec:
         check_output(save_spec)
+    if save_motion:
+        check_output(save_motion)
 
+    bvh_in = spec != "-" and Path(spec).suffix.lower() == ".bvh"
+    if bvh_scale is not None and not bvh_in and fmt != "bvh":
+        raise click.UsageError("--bvh-scale applies to a BVH input or output")
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
-    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up)
+    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
+                      bvh_scale=bvh_scale if bvh_in else None,
+                      retarget=Retarget(source_model, joint_map, contacts))
     for line in read.report:
         click.echo(line, err=True)
     if save_spec and not read.doc:
         raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up, keypoints=keypoints)
-    extra = {save_spec: _spec_bytes(read.doc)} if save_spec else None
+                      correctives=correctives == "morph", up=up, keypoints=keypoints,
+                      bvh_order=bvh_order.upper(),
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
+    extra = {}
+    if save_spec:
+        extra[save_spec] = _spec_bytes(read.doc)
+    if save_motion:
+        from posecli.writers.motion import motion_npz
+
+        extra[save_motion] = motion_npz(read.seq)
     write_sequence(body, read.seq, plan, joints_file=joints_file,
-                   source="<stdin>" if spec == "-" else spec, extra=extra)
+                   source="<stdin>" if spec == "-" else spec, extra=extra or None)
 
 
 def _spec_bytes(doc: dict) -> bytes:

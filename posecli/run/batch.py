@@ -20,8 +20,14 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.motion.sequence import Sequence
 from posecli.motion.spec import kind_of, suggest
-from posecli.run.inputs import document_input, read_input
-from posecli.run.outputs import OutputPlan, template_fields, write_frames, write_sequence
+from posecli.run.inputs import Retarget, document_input, read_input
+from posecli.run.outputs import (
+    OutputPlan,
+    template_fields,
+    whole_file,
+    write_frames,
+    write_sequence,
+)
 from posecli.textdocs import cut, load_json, load_yaml_all
 
 __all__ = [
@@ -202,10 +208,13 @@ class Planned:
 SEQ_CACHE_BYTES = 256 << 20  # frames kept from planning to posing; beyond, inputs are re-read
 
 
-def _read(item: BatchItem, model, fps, frames, motion_up) -> Sequence:
+def _read(item: BatchItem, model, fps, frames, motion_up, bvh_scale=None,
+          retarget: Retarget | None = None) -> Sequence:
     if item.doc is not None:
-        return document_input(item.doc, model, item.name, fps=fps, frames=frames).seq
-    return read_input(item.path, model, fps=fps, frames=frames, motion_up=motion_up).seq
+        return document_input(item.doc, model, item.name, fps=fps, frames=frames,
+                              retarget=retarget).seq
+    return read_input(item.path, model, fps=fps, frames=frames, motion_up=motion_up,
+                      bvh_scale=bvh_scale, retarget=retarget).seq
 
 
 def _targets(item: BatchItem, index: int, seq: Sequence, plan: OutputPlan, base: Path,
@@ -213,7 +222,7 @@ def _targets(item: BatchItem, index: int, seq: Sequence, plan: OutputPlan, base:
     """The output paths of one input's frames, and whether it is one rig file."""
     per_frame = "frame" in template_fields(plan.template)
     values = {"stem": item.stem, "index": index, "ext": plan.fmt}
-    rig = plan.fmt in ("glb", "gltf") and not per_frame and (seq.animated or plan.skinned)
+    rig = whole_file(plan, seq)
     if rig or seq.num_frames == 1 and not per_frame:
         return [resolve(plan.template, base, folders=folders, frame=0, **values)], rig
     if not per_frame:
@@ -225,6 +234,7 @@ def _targets(item: BatchItem, index: int, seq: Sequence, plan: OutputPlan, base:
 
 def plan_inputs(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
                 fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
+                bvh_scale: float | None = None, retarget: Retarget | None = None,
                 skip_existing: bool = False, report: Report | None = None) -> list[Planned]:
     """Read every input and plan all its outputs before anything is written: an input that
     cannot be read or whose outputs cannot be written becomes a :class:`Planned` with its
@@ -242,7 +252,7 @@ def plan_inputs(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path,
     for index, item in enumerate(items):
         names.append(item.name)
         try:
-            seq = _read(item, model, fps, frames, motion_up)
+            seq = _read(item, model, fps, frames, motion_up, bvh_scale, retarget)
             check_sequence(model, seq, item.name)
             targets, rig = _targets(item, index, seq, plan, base, folders)
             for k, target in enumerate(targets):
@@ -288,7 +298,8 @@ def _collision(names: list[str], first: tuple[int, int], second: tuple[int, int]
 
 def tasks_from_plan(model, planned: Iterable[Planned], plan: OutputPlan, base: Path, *,
                     fps: float | None = None, frames: slice | None = None,
-                    motion_up: str = "y") -> Iterator[Task]:
+                    motion_up: str = "y", bvh_scale: float | None = None,
+                    retarget: Retarget | None = None) -> Iterator[Task]:
     """Cut the planned inputs into tasks (re-reading an input whose frames were not kept)."""
     folders: dict[str, str] = {}
     for entry in planned:
@@ -299,7 +310,7 @@ def tasks_from_plan(model, planned: Iterable[Planned], plan: OutputPlan, base: P
         seq, entry.seq = entry.seq, None
         try:
             if seq is None:
-                seq = _read(item, model, fps, frames, motion_up)
+                seq = _read(item, model, fps, frames, motion_up, bvh_scale, retarget)
             targets, _ = _targets(item, index, seq, plan, base, folders)
             if len(targets) != entry.count:
                 raise PosecliError(f"{item.name}: changed while the run was planned "
@@ -323,12 +334,15 @@ def tasks_from_plan(model, planned: Iterable[Planned], plan: OutputPlan, base: P
 
 def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
                fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
-               skip_existing: bool = False, report: Report | None = None) -> Iterator[Task]:
+               bvh_scale: float | None = None, skip_existing: bool = False,
+               report: Report | None = None, retarget: Retarget | None = None
+               ) -> Iterator[Task]:
     """:func:`plan_inputs` then :func:`tasks_from_plan`: the tasks of a whole batch."""
-    planned = plan_inputs(model, items, plan, base, fps=fps, frames=frames, motion_up=motion_up,
-                          skip_existing=skip_existing, report=report)
-    yield from tasks_from_plan(model, planned, plan, base, fps=fps, frames=frames,
-                               motion_up=motion_up)
+    reading = {"fps": fps, "frames": frames, "motion_up": motion_up, "bvh_scale": bvh_scale,
+               "retarget": retarget}
+    planned = plan_inputs(model, items, plan, base, skip_existing=skip_existing, report=report,
+                          **reading)
+    yield from tasks_from_plan(model, planned, plan, base, **reading)
 
 
 def _remove_stale_parts(targets: list[str]) -> None:

@@ -1,4 +1,11 @@
-"""From an input (pose spec, timeline, motion file, pose document) to its frames.
+"""From an input (pose spec, timeline, motion file, BVH, pose document) to its frames.
+
+A BVH file drives a model directly when its joints are the model's: the same names in the same
+tree (a file posecli wrote for that model, for instance); its local rotations become the
+model's, its root positions the translation, and its rest offsets pick the shape that fits them
+best. An input whose skeleton is not the model's is retargeted onto it: a BVH file of another
+skeleton, a motion file or pose spec when ``--source-model`` names the body it was made for
+(see :mod:`posecli.motion.retarget` and :mod:`posecli.motion.joint_maps`).
 """
 
 from __future__ import annotations
@@ -6,12 +13,18 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
+
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
+from posecli.motion.skeleton import SkeletonMotion
 from posecli.motion.timeline import sequence_from_spec
 
-__all__ = ["Input", "document_input", "has_ik", "read_input"]
+__all__ = ["Input", "Retarget", "bvh_input", "document_input", "has_ik", "read_input",
+           "retarget_onto"]
+
+CONTACT_GROUPS = {"feet": ("l_foot", "l_toe", "r_foot", "r_toe"), "hands": ("l_hand", "r_hand")}
 
 
 @dataclass(frozen=True)
@@ -24,19 +37,58 @@ class Input:
     report: list
 
 
+@dataclass(frozen=True)
+class Retarget:
+    """How to bring an input made for another skeleton onto the model.
+
+    source_model : the model (name or file) a motion file or pose spec was made for, or None
+    joint_map : a YAML file ``target joint: source joint`` (or null), or None
+    contacts : groups to hold where the source is in contact: "feet", "hands"
+    """
+
+    source_model: str | None = None
+    joint_map: str | None = None
+    contacts: tuple[str, ...] = ()
+
+    @property
+    def asked(self) -> bool:
+        return bool(self.source_model or self.joint_map or self.contacts)
+
+
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
-               frames: slice | None = None, motion_up: str = "y") -> Input:
-    """Read a pose spec or motion file for ``model``."""
+               frames: slice | None = None, motion_up: str = "y",
+               bvh_scale: float | None = None, retarget: Retarget | None = None) -> Input:
+    """Read a pose spec or motion file (AMASS ``.npz``, ``.bvh``) for ``model``, retargeting
+    where needed; ``bvh_scale`` (metres per unit of a BVH file, None to guess) matters to BVH
+    files only."""
     from posecli.io import read_text
     from posecli.motion.spec import load_document
 
-    if path != "-" and Path(path).suffix.lower() == ".npz":
+    retarget = retarget or Retarget()
+    suffix = "" if path == "-" else Path(path).suffix.lower()
+    if retarget.source_model:
+        if suffix == ".bvh":
+            raise PosecliError(f"{path}: a BVH file carries its own skeleton: --source-model "
+                               "applies to motion files and pose specs")
+        return _on_source_model(path, model, fps=fps, frames=frames, motion_up=motion_up,
+                                retarget=retarget)
+    if suffix == ".bvh":
+        from posecli.readers.bvh import read_bvh
+
+        motion = read_bvh(path, scale=bvh_scale, up=motion_up)
+        if not retarget.asked and _same_skeleton(motion, model):
+            return bvh_input(motion, model, path, fps=fps, frames=frames)
+        return _bvh_retargeted(motion, model, path, fps=fps, frames=frames, retarget=retarget)
+    if retarget.asked:
+        raise PosecliError(f"{path}: --map and --contacts apply to a retarget: a .bvh input, "
+                           "or --source-model for a motion file or pose spec")
+    if suffix == ".npz":
         from posecli.readers.amass import read_motion
 
         return Input(read_motion(path, model, fps=fps, frames=frames, up=motion_up), {}, [])
     if motion_up != "y":
-        raise PosecliError(f"{path}: --motion-up applies to motion files (.npz), not to pose "
-                           "specs")
+        raise PosecliError(f"{path}: --motion-up applies to motion files (.npz, .bvh), not to "
+                           "pose specs")
     text, source = read_text(path, what="pose spec")
     return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
 
@@ -49,8 +101,18 @@ def has_ik(doc: dict) -> bool:
 
 
 def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | None = None,
-                   frames: slice | None = None) -> Input:
-    """A parsed pose document -> its frames (solving any IK first)."""
+                   frames: slice | None = None, retarget: Retarget | None = None) -> Input:
+    """A parsed pose document -> its frames (solving any IK first; on
+    ``retarget.source_model`` and retargeted onto ``model`` when one is given)."""
+    if retarget is not None and retarget.source_model:
+        from posecli.readers import load_model
+
+        body = load_model(retarget.source_model, dtype=np.float64)
+        read = document_input(doc, body, source, fps=fps, frames=frames)
+        return _from_body(read, body, model, retarget, source)
+    if retarget is not None and retarget.asked:
+        raise PosecliError(f"{source}: --map and --contacts apply to a retarget: give "
+                           "--source-model for the model this pose spec was made for")
     if fps is not None:
         if "keyframes" not in doc:
             raise PosecliError(f"{source}: --fps needs a timeline ('keyframes') or a motion file")
@@ -67,3 +129,183 @@ def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | Non
             raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
         seq = picked
     return Input(seq, doc, report)
+
+
+def _bvh_retargeted(motion: SkeletonMotion, model: BodyModel, path: str, *, fps, frames,
+                    retarget: Retarget) -> Input:
+    from posecli.motion.sequence import resample
+
+    seq, report = retarget_onto(motion, model, retarget, path)
+    if fps is not None and fps != seq.fps and seq.num_frames > 1:
+        seq = resample(seq, fps)
+    if frames is not None:
+        picked = seq.select(frames)
+        if picked.num_frames == 0:
+            raise PosecliError(f"{path}: --frames selects no frame of {seq.num_frames}")
+        seq = picked
+    return Input(seq, {}, report)
+
+
+def _on_source_model(path: str, model: BodyModel, *, fps, frames, motion_up,
+                     retarget: Retarget) -> Input:
+    from posecli.readers import load_model
+
+    body = load_model(retarget.source_model, dtype=np.float64)
+    read = read_input(path, body, fps=fps, frames=frames, motion_up=motion_up)
+    return _from_body(read, body, model, retarget, path)
+
+
+def _from_body(read: Input, body: BodyModel, model: BodyModel, retarget: Retarget,
+               path: str) -> Input:
+    """Frames read on the source ``body``, retargeted onto ``model``."""
+    from posecli.motion.skeleton import from_body_frames
+
+    src = read.seq
+    v_shaped, rest = body.shape(src.betas[0])
+    source = from_body_frames(body.joint_names, body.parents, rest, src.rotations, src.transl,
+                              src.fps or 30.0)
+    seq, report = retarget_onto(source, model, retarget, path, animated=src.animated,
+                                source_floor=float(v_shaped[:, 1].min()))
+    return Input(seq, {}, read.report + report)
+
+
+def _load_map(path: str):
+    from posecli.io import read_text
+    from posecli.motion.joint_maps import parse_user_map
+    from posecli.motion.spec import load_document
+
+    text, source = read_text(path, what="joint map")
+    return parse_user_map(load_document(text, source), source), source
+
+
+def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
+                  animated: bool = True, source_floor: float | None = None
+                  ) -> tuple[Sequence, list[str]]:
+    """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``
+    (``source_floor``: the floor's height under the source at rest, None: its lowest foot).
+
+    -> (the sequence, report lines: the correspondence found and the contacts held)
+    """
+    from posecli.motion.joint_maps import body_parts, build_map, detect_scheme, foot_joints
+    from posecli.motion.retarget import plan_retarget, retarget_arrays
+
+    user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
+    s_names, t_names = list(source.names), list(model.joint_names)
+    mapping = build_map(t_names, model.parents, s_names, source.parents, user, source=label,
+                        map_source=map_source)
+    t_parts = body_parts(t_names, model.parents)
+    s_parts = body_parts(s_names, source.parents)
+    s_rest = source.rest_joints()
+    v_shaped, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
+    plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
+                         target_feet=foot_joints(t_parts, model.parents, t_rest),
+                         source_feet=foot_joints(s_parts, source.parents, s_rest),
+                         target_floor=float(v_shaped[:, 1].min()), source_floor=source_floor,
+                         legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
+                                if f"{side}_{p}" in t_parts] for side in "lr"])
+    world_r, world_p = source.world()
+    local, root = retarget_arrays(plan, world_r, world_p)
+    scheme_s, scheme_t = detect_scheme(s_names)[0], detect_scheme(t_names)[0]
+    report = [f"retarget: {label}: {scheme_s or 'named'} skeleton ({len(s_names)} joints) "
+              f"onto {model.name} ({scheme_t or 'named'}): {int(np.sum(mapping >= 0))} of "
+              f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"]
+    if retarget.contacts:
+        local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
+                                source.fps, label)
+        report.append(line)
+    frames = local.shape[0]
+    root_joint = model.levels[0][0]
+    seq = Sequence(times=np.arange(frames) / source.fps, rotations=local,
+                   betas=np.zeros((frames, model.num_betas)),
+                   transl=root - t_rest[root_joint], fps=source.fps,
+                   animated=animated or frames > 1)
+    return seq, report
+
+
+def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):
+    from posecli.ik.contacts import detect_contacts, keep_contacts
+    from posecli.motion.retarget import source_ground
+
+    wanted = [p for g in groups for p in CONTACT_GROUPS[g]]
+    joints = [t_parts[p] for p in wanted if p in t_parts and plan.mapping[t_parts[p]] >= 0]
+    if not joints:
+        raise PosecliError(f"{label}: --contacts {','.join(groups)}: no mapped "
+                           f"{' or '.join(groups)} joints on model '{model.name}'")
+    src = plan.mapping[joints]
+    sole = np.array([p.endswith(("foot", "toe")) for p in wanted if p in t_parts
+                     and plan.mapping[t_parts[p]] >= 0])
+    lift = np.where(sole, plan.source_rest[src, 1] - plan.source_floor, 0.0)
+    size = plan.source_rest[plan.mapping[plan.anchors], 1].mean() - plan.source_floor
+    contacts = detect_contacts(source_positions[:, src], lift,
+                               source_ground(plan, source_positions), max(size, 1e-6), fps)
+    result = keep_contacts(model.parents, plan.rest, local, root, np.array(joints), contacts, fps)
+    worst = float(result.errors.max()) if result.errors.size else 0.0
+    return result.rotations, (f"contacts: {int(contacts.any(axis=1).sum())} of "
+                              f"{len(contacts)} frames in contact, {result.solved} solved, "
+                              f"largest distance from a held position {worst * 100:.1f} cm")
+
+
+def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: float | None = None,
+              frames: slice | None = None) -> Input:
+    """A skeleton motion (from a BVH file) whose joints are ``model``'s -> its frames."""
+    from posecli.motion.sequence import resample
+
+    index = {name: j for j, name in enumerate(motion.names)}
+    if not _same_skeleton(motion, model):
+        raise PosecliError(f"{source}: its skeleton ({motion.num_joints} joints, root "
+                           f"{motion.names[motion.root]!r}) is not the one of model "
+                           f"'{model.name}' ({model.num_joints} joints, root "
+                           f"{model.joint_names[model.levels[0][0]]!r}): a retarget map is "
+                           "needed to drive one with the other")
+    moving = [] if motion.translations is None else [
+        n for j, n in enumerate(motion.names)
+        if not np.allclose(motion.translations[:, j], motion.offsets[j])]
+    if moving:
+        raise PosecliError(f"{source}: joint {moving[0]!r} has position channels that move it; "
+                           f"model '{model.name}' keeps its bones' lengths")
+    order = np.array([index[name] for name in model.joint_names])
+    betas, misfit = _fit_shape(model, motion.rest_joints()[order])
+    _, rest = model.shape(betas.astype(model.dtype))
+    root = model.levels[0][0]
+    count = motion.num_frames
+    seq = Sequence(times=np.arange(count) / motion.fps, rotations=motion.rotations[:, order],
+                   betas=np.broadcast_to(betas, (count, betas.shape[0])).copy(),
+                   transl=motion.root_positions - rest[root].astype(np.float64),
+                   fps=motion.fps, animated=True)
+    report = []
+    if misfit > 1e-4:
+        report.append(f"{source}: its rest skeleton differs from the best fitting shape of "
+                      f"model '{model.name}' by up to {misfit:.3g} m; the joint rotations are "
+                      "kept as they are")
+    if fps is not None and fps != seq.fps:
+        seq = resample(seq, fps)
+    if frames is not None:
+        picked = seq.select(frames)
+        if picked.num_frames == 0:
+            raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
+        seq = picked
+    return Input(seq, {}, report)
+
+
+def _same_skeleton(motion: SkeletonMotion, model: BodyModel) -> bool:
+    """Whether ``motion``'s joints are ``model``'s: the same names in the same tree."""
+    index = {name: j for j, name in enumerate(motion.names)}
+    return sorted(index) == sorted(model.joint_names) and all(
+        (motion.names[motion.parents[index[name]]] if motion.parents[index[name]] >= 0
+         else None) == (model.joint_names[p] if p >= 0 else None)
+        for name, p in zip(model.joint_names, model.parents, strict=True))
+
+
+def _fit_shape(model: BodyModel, rest: np.ndarray) -> tuple[np.ndarray, float]:
+    """The shape coefficients whose rest joints best match ``rest`` (J, 3) relative to the root
+    (least squares; the joints are linear in them) -> (betas (S,), largest joint misfit, m)."""
+    root = model.levels[0][0]
+    template = model.J_template.astype(np.float64)
+    dirs = model.J_shapedirs.astype(np.float64)  # (J, 3, S)
+    target = (rest - rest[root]) - (template - template[root])
+    basis = (dirs - dirs[root]).reshape(-1, dirs.shape[2])
+    betas = np.zeros(basis.shape[1])
+    if basis.shape[1] and np.abs(target).max() > 1e-6:  # beyond float32 rounding of the joints
+        betas = np.linalg.lstsq(basis, target.ravel(), rcond=None)[0]
+    misfit = (basis @ betas - target.ravel()).reshape(-1, 3)
+    return betas, float(np.linalg.norm(misfit, axis=1).max())

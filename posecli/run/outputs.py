@@ -2,7 +2,8 @@
 
 An input is a pose spec (YAML/JSON; a timeline when it has ``keyframes``) or a motion file
 (``.npz``); it becomes a :class:`~posecli.motion.sequence.Sequence`. Outputs are one mesh per frame
-(a template with ``{frame}``), one mesh for a single pose, or one animated glTF.
+(a template with ``{frame}``), one mesh for a single pose, one animated glTF, or one motion file
+of the model's skeleton (``.bvh``, any number of frames).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
 
 __all__ = [ "OutputPlan", "check_distinct", "check_sequence", "frames_forward",
-    "output_files", "template_fields", "write_frames", "write_sequence",
+    "output_files", "template_fields", "whole_file", "write_frames", "write_sequence",
 ]
 
 FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
@@ -91,7 +92,8 @@ class OutputPlan:
     """Where and how to write: ``template`` may hold ``{frame}`` (any format spec, such as
     ``{frame:04d}``); ``fmt`` is the mesh format; ``options`` go to the exporter; ``up`` is the
     up axis of written meshes and points; ``keypoints`` is what a joints file holds ("joints"
-    or "smplx": the family's extra keypoints too)."""
+    or "smplx": the family's extra keypoints too); ``bvh_order`` and ``bvh_scale`` are the
+    rotation order and the file units per metre of a BVH output."""
 
     template: str
     fmt: str
@@ -100,6 +102,15 @@ class OutputPlan:
     correctives: bool = True
     up: str = "y"
     keypoints: str = "joints"
+    bvh_order: str = "ZXY"
+    bvh_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        from posecli.writers import SEQUENCE_EXPORTERS
+
+        if self.fmt in SEQUENCE_EXPORTERS and self.per_frame:
+            raise PosecliError(f"{self.template}: a .{self.fmt} file holds the whole motion: "
+                               "expected an output name without {frame}")
 
     @property
     def per_frame(self) -> bool:
@@ -181,6 +192,14 @@ def output_files(target: str, fmt: str) -> list[str]:
     return [target, os.path.join(folder, stem + ".bin")]
 
 
+def whole_file(plan: OutputPlan, seq: Sequence) -> bool:
+    """Whether the plan writes the whole sequence as one file (a glTF rig or a BVH motion)."""
+    from posecli.writers import SEQUENCE_EXPORTERS
+
+    return plan.fmt in SEQUENCE_EXPORTERS or (
+        plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned))
+
+
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                    joints_file: str | None = None, source: str | None = None,
                    extra: dict[str, bytes] | None = None) -> list[str]:
@@ -189,11 +208,13 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
     (numbers, frame names, joints names, output kinds) is checked before the first file is
     written; a failure later removes what this call wrote."""
     from posecli.io import atomic_write, check_output, remove_outputs
+    from posecli.writers import SEQUENCE_EXPORTERS
 
     source = source or plan.template
     check_sequence(model, seq, source)
-    rig = plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned)
-    if seq.num_frames > 1 and not plan.per_frame and not rig:
+    motion = plan.fmt in SEQUENCE_EXPORTERS
+    rig = not motion and whole_file(plan, seq)
+    if seq.num_frames > 1 and not plan.per_frame and not (rig or motion):
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
@@ -212,6 +233,8 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
             written.append(path)
         if rig:
             return _write_rig(model, seq, plan, source)
+        if motion:
+            return _write_motion(model, seq, plan, joints, written)
         names, points = write_frames(model, seq, targets, plan, source=source,
                                      written=written)
         if joints:
@@ -312,3 +335,40 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -
         return []
     write_files(Path(plan.template).parent, files)
     return [plan.template]
+
+
+def _write_motion(model: BodyModel, seq: Sequence, plan: OutputPlan, joints: list[str],
+                  written: list) -> list[str]:
+    """The sequence as one motion file of the model's skeleton (BVH): rest offsets from the
+    shaped joints, End Sites reaching the ends of the leaf joints' parts of the mesh."""
+    from posecli.io import atomic_write, write_stdout
+    from posecli.motion.skeleton import from_body_frames
+    from posecli.writers import SEQUENCE_EXPORTERS
+    from posecli.writers.bvh import leaf_end_sites
+
+    betas = seq.betas[0]
+    if seq.num_frames > 1 and not np.allclose(seq.betas, betas):
+        raise PosecliError(f"{plan.template}: a .{plan.fmt} file has one skeleton, but the "
+                           "shape changes over the frames; write frame files instead")
+    vertices, rest = (a.astype(np.float64) for a in model.shape(betas.astype(model.dtype)))
+    motion = from_body_frames(model.joint_names, model.parents, rest, seq.rotations, seq.transl,
+                              seq.fps or 30.0)
+    ends = leaf_end_sites(rest, model.parents, vertices, model.weights)
+    data = SEQUENCE_EXPORTERS[plan.fmt](motion, order=plan.bvh_order, scale=plan.bvh_scale,
+                                        end_sites=ends, up=plan.up)
+    if joints and plan.keypoints != "joints":
+        raise PosecliError(f"{joints[0]}: --keypoints {plan.keypoints} needs the mesh; a "
+                           f".{plan.fmt} output has the joints only")
+    if plan.template == "-":
+        write_stdout(data)
+    else:
+        atomic_write(plan.template, data)
+        written.append(plan.template)
+    if joints:
+        points = motion.world()[1]
+        if plan.up != "y":
+            from posecli.kernels.axes import up_axis_convert
+
+            points = up_axis_convert(points, plan.up)
+        _write_joints(model.joint_names, points, joints, written)
+    return [] if plan.template == "-" else [plan.template]

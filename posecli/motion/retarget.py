@@ -1,0 +1,337 @@
+"""Retargeting: a motion of one skeleton onto another, on arrays, vectorised over frames.
+
+Conventions (column vectors, world frame +Y up, metres). Both skeletons are at rest when all
+local rotations are I, so every joint's world rotation at rest is I and a world rotation from
+forward kinematics *is* the rotation relative to the rest orientation.
+
+- ``map[t]`` is the source joint of target joint t, or -1 (unmapped).
+- Bone direction of a mapped target joint t: ``d_t = J_t[c] - J_t[t]`` at rest, where c, the
+  *direction child*, is the nearest mapped target descendant (through unmapped joints) whose
+  source joint descends from ``map[t]`` and whose bone from t has a length in both skeletons
+  (else the search goes on below it); with several, the one that best continues the bone into
+  t (for the root-most mapped joint: the one pointing most upwards). Its source
+  counterpart is ``d_s = J_s[map[c]] - J_s[map[t]]``.
+- Alignment: ``A_t = S(A_p d_t -> d_s) A_p``, with ``S(a -> b)`` the smallest rotation taking
+  direction a to b and ``A_p`` the alignment of t's nearest mapped ancestor (I for none). For
+  the root-most joint this is the smallest rotation turning ``d_t`` onto ``d_s``; further down
+  it is the smallest rotation on top of the parent's, so twist carries down a chain and a
+  subtree that differs between the two rest poses by one rigid turn is aligned exactly by it
+  (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``.
+- Transfer: with ``Q_s`` the source joint's world rotation in a frame (relative to rest), the
+  target's is ``Q_t = Q_s A_t``. Then ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way
+  its source bone points. At the source's rest (``Q_s = I``) the target takes the source's
+  rest pose; a skeleton onto itself gives ``A = I`` and the motion back exactly.
+- Unmapped target joints keep local rotation I (at rest relative to their parent); local
+  rotations follow from the target tree: ``R_t = Q_parent^T Q_t``.
+- Root motion follows the *anchor*: the midpoint of the two thigh joints (the leg roots) when
+  both legs are mapped, else the hips h (the root-most mapped target joint); the source's
+  anchor is the midpoint of their source joints. The motion is scaled by k, the ratio of the
+  legs' bone lengths (thigh to ankle, target / source), or without legs of the hips' heights
+  over the lowest foot joint at rest (``l_t``, ``l_s``). The source's floor in the motion is
+  ``G = m - c_s`` with ``m`` the lowest its feet go over the clip and ``c_s`` their height over
+  the floor when standing (a body's: over its rest mesh's lowest point; a skeleton's, unknown:
+  taken as the target's over k). The target's anchor goes to
+  ``x, z = A_t + k (a_s(f) - A_s)`` (rest positions ``A``) and ``y = G + c_t + k (a_s(f) - m)``,
+  and the root is placed under it through the target's own forward kinematics: the target
+  stands on the source's floor, heights over it and moves along it scale by k. The source's
+  rest need not stand on its floor (CMU's BVH files have the hips at the origin at rest,
+  SMPL's template hangs below it).
+- Floor: per frame, the vertical root translation is raised by the least amount that keeps the
+  lowest target foot joint at or above ``G + c_t`` (its standing height over the floor). A lift
+  only where a foot would go through the floor, continuous in time; onto oneself (``k = 1``,
+  ``c_t = c_s``) there is none and every joint lands where it was.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from posecli.errors import PosecliError
+from posecli.kernels.kinematics import tree_levels
+from posecli.motion.skeleton import SkeletonMotion
+
+__all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
+           "smallest_rotation", "source_ground", "target_world"]
+
+UP = 1  # index of the vertical axis
+
+
+def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation by the smallest angle taking direction a to direction b.
+
+    a, b : (..., 3) float, non-zero  ->  (..., 3, 3) float. Opposite directions: a half turn
+    about an axis perpendicular to a.
+    """
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    k = np.cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    eye = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3))
+    kx = np.zeros(a.shape[:-1] + (3, 3))
+    kx[..., 0, 1], kx[..., 0, 2], kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    kx[..., 1, 0], kx[..., 2, 0], kx[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    near = c < -1.0 + 1e-9
+    f = 1.0 / np.where(near, 1.0, 1.0 + c)
+    # R = I + [k]x + [k]x^2 / (1 + cos t), k = a x b = sin(t) n
+    rot = eye + kx + f[..., None, None] * (kx @ kx)
+    if np.any(near):
+        helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+        n = np.cross(a, helper)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        half = 2.0 * n[..., :, None] * n[..., None, :] - eye  # a half turn about n
+        rot = np.where(near[..., None, None], half, rot)
+    return rot
+
+
+@dataclass(frozen=True, eq=False)
+class RetargetPlan:
+    """What a retarget between two skeletons needs, computed once from the rest poses.
+
+    parents, levels : target tree;  rest : (J_t, 3) target rest joints, metres
+    mapping : (J_t,) int source joint per target joint or -1;  align : (J_t, 3, 3) the A_t
+    direction_child : (J_t,) int target joint defining each bone's direction or -1
+    hips : target hips joint;  anchors : (1 or 2,) target joints whose midpoint the root
+    motion follows;  scale : k;  source_rest : (J_s, 3)
+    feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
+    floor, source_floor : heights of the lowest foot joints at rest, metres;  clearance,
+    source_clearance : their heights over the floor when standing (``c_t``, ``c_s``), metres
+    """
+
+    parents: np.ndarray
+    levels: tuple[np.ndarray, ...]
+    rest: np.ndarray
+    mapping: np.ndarray
+    align: np.ndarray
+    direction_child: np.ndarray
+    hips: int
+    anchors: np.ndarray
+    scale: float
+    source_rest: np.ndarray
+    feet: np.ndarray
+    source_feet: np.ndarray
+    floor: float
+    source_floor: float
+    clearance: float
+    source_clearance: float
+
+
+def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
+    out = np.full(len(parents), -1, dtype=np.int64)
+    for j in np.concatenate(tree_levels(parents)):
+        p = parents[j]
+        if p >= 0:
+            out[j] = p if mapping[p] >= 0 else out[p]
+    return out
+
+
+def _is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
+    j = int(parents[j])
+    while j >= 0:
+        if j == ancestor:
+            return True
+        j = int(parents[j])
+    return False
+
+
+def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]:
+    """Mapped descendants of j that can give its bone direction: the nearest along each
+    branch whose bone from j has a length in both skeletons (past zero-length bones, as CMU's
+    LowerBack sits on its Hips) and whose source joint descends from j's."""
+    out, stack = [], list(children[j])
+    while stack:
+        c = stack.pop()
+        if not _is_below(s_par, mapping[c], mapping[j]):
+            continue
+        if (np.linalg.norm(t_rest[c] - t_rest[j]) > 1e-9
+                and np.linalg.norm(s_rest[mapping[c]] - s_rest[mapping[j]]) > 1e-9):
+            out.append(c)
+        else:
+            stack.extend(children[c])
+    return sorted(out)
+
+
+def _chain_length(rest: np.ndarray, chain) -> float:
+    points = rest[np.asarray(chain)]
+    return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
+    return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
+
+
+def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
+                  target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
+                  target_feet=(), source_feet=(), target_floor: float | None = None,
+                  source_floor: float | None = None, legs=()) -> RetargetPlan:
+    """Alignments, direction children, hips and scale (see the module docstring).
+
+    source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
+    target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
+    lowest joint at rest sets the floor)
+    target_floor, source_floor : height of the floor at rest (a body's lowest rest vertex), or
+    None (unknown);  legs : the target's two legs as joint chains (thigh, shin, foot), or ()
+    """
+    s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
+    s_rest = np.asarray(source_rest, dtype=np.float64)
+    t_rest = np.asarray(target_rest, dtype=np.float64)
+    mapping = np.asarray(mapping, dtype=np.int64)
+    levels = tree_levels(t_par)
+    up_anc = _mapped_ancestor(t_par, mapping)
+    n = len(t_par)
+    children: list[list[int]] = [[] for _ in range(n)]
+    for j in range(n):
+        if mapping[j] >= 0 and up_anc[j] >= 0:
+            children[up_anc[j]].append(j)
+    align = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+    direction = np.full(n, -1, dtype=np.int64)
+    for j in np.concatenate(levels):
+        if mapping[j] < 0:
+            continue
+        a_p = align[up_anc[j]] if up_anc[j] >= 0 else np.eye(3)
+        s = mapping[j]
+        options = _direction_options(j, children, mapping, s_par, s_rest, t_rest)
+        align[j] = a_p
+        if not options:
+            continue
+        incoming = (t_rest[j] - t_rest[up_anc[j]]) if up_anc[j] >= 0 else np.eye(3)[UP]
+        if np.linalg.norm(incoming) < 1e-9:
+            incoming = np.eye(3)[UP]
+        incoming = incoming / np.linalg.norm(incoming)
+        score = [incoming @ (t_rest[c] - t_rest[j]) / np.linalg.norm(t_rest[c] - t_rest[j])
+                 for c in options]
+        c = options[int(np.argmax(score))]
+        direction[j] = c
+        d_t = a_p @ (t_rest[c] - t_rest[j])
+        d_s = s_rest[mapping[c]] - s_rest[s]
+        align[j] = smallest_rotation(d_t, d_s) @ a_p
+    mapped = np.flatnonzero(mapping >= 0)
+    if mapped.size == 0:
+        raise PosecliError("retarget: no target joint is mapped to a source joint")
+    depth = np.empty(n, dtype=np.int64)
+    for d, idx in enumerate(levels):
+        depth[idx] = d
+    hips = int(mapped[np.argmin(depth[mapped])])
+    t_feet = np.asarray(target_feet, dtype=np.int64)
+    s_feet = np.asarray(source_feet, dtype=np.int64)
+    floor_t, floor_s = _floor(t_rest, t_feet), _floor(s_rest, s_feet)
+    legs = [[int(j) for j in leg] for leg in legs]
+    mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
+    anchors = np.array([leg[0] for leg in mapped_legs] if len(mapped_legs) == 2 else [hips],
+                       dtype=np.int64)
+    rise_t = t_rest[anchors, UP].mean() - floor_t
+    rise_s = s_rest[mapping[anchors], UP].mean() - floor_s
+    if len(mapped_legs) == 2 and all(len(leg) > 1 for leg in mapped_legs):
+        # the legs' bone lengths (a rest pose may splay them: CMU's does)
+        length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
+        length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
+        scale = float(length_t / max(length_s, 1e-9))
+    elif rise_t > 1e-6 and rise_s > 1e-6:
+        scale = float(rise_t / rise_s)
+    else:  # hips on the floor: the ratio of heights instead
+        scale = float(np.ptp(t_rest[:, UP]) / max(np.ptp(s_rest[:, UP]), 1e-9))
+    c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
+    c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
+    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, anchors, scale,
+                        s_rest,
+                        t_feet, s_feet, floor_t, floor_s, c_t, c_s)
+
+
+def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
+    """Target world rotations ``Q_t = Q_s A_t`` of every joint (unmapped: the parent's).
+
+    source_rotations : (F, J_s, 3, 3) source world rotations  ->  (F, J_t, 3, 3)
+    """
+    mapped = np.flatnonzero(plan.mapping >= 0)
+    # Q[f, m] = Q_s[f, map[m]] A[m], and I for "no mapped joint above"
+    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+                              np.broadcast_to(np.eye(3), source_rotations.shape[:1] + (
+                                  1, 3, 3))], axis=1)
+    return world_m[:, _governing(plan)]
+
+
+def _governing(plan: RetargetPlan) -> np.ndarray:
+    """For each target joint, the column of its world rotation among the mapped joints'
+    (itself when mapped, else its nearest mapped ancestor's, else the trailing identity)."""
+    mapped = np.flatnonzero(plan.mapping >= 0)
+    column = np.full(len(plan.parents), len(mapped), dtype=np.int64)
+    column[mapped] = np.arange(len(mapped))
+    for idx in plan.levels[1:]:
+        off = idx[plan.mapping[idx] < 0]
+        column[off] = column[plan.parents[off]]
+    return column
+
+
+def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray]:
+    """Local rotations of every target joint, and the positions of its anchors then its feet
+    relative to the root joint ``(F, n, 3)``, touching only the mapped joints and the paths to
+    those points."""
+    frames = source_rotations.shape[0]
+    mapped = np.flatnonzero(plan.mapping >= 0)
+    eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
+    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+                              eye], axis=1)
+    column = _governing(plan)
+    above = np.array([column[p] if p >= 0 else len(mapped) for p in plan.parents[mapped]])
+    local = np.empty((frames, len(plan.parents), 3, 3))
+    local[:] = np.eye(3)
+    # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
+    local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
+    points = np.concatenate([plan.anchors, plan.feet])
+    on_path = np.zeros(len(plan.parents), dtype=bool)
+    for j in points:
+        while j >= 0:
+            on_path[j] = True
+            j = plan.parents[j]
+    pos = np.zeros((frames, len(plan.parents), 3))
+    for idx in plan.levels[1:]:
+        idx = idx[on_path[idx]]
+        par = plan.parents[idx]
+        # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
+        pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
+            plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
+    return local, pos[:, points]
+
+
+def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
+    """``m``: the lowest the source's feet go over the clip (the lowest foot joint at rest when
+    the source has no feet), metres; its floor in the motion is ``m - c_s``."""
+    if not plan.source_feet.size:
+        return plan.source_floor
+    return float(source_positions[:, plan.source_feet, UP].min())
+
+
+def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
+                    source_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The retarget of a source motion given by its forward kinematics.
+
+    source_rotations : (F, J_s, 3, 3) world rotations;  source_positions : (F, J_s, 3) metres
+    -> (local rotations (F, J_t, 3, 3), root positions (F, 3) of the target, metres)
+    """
+    k = plan.scale
+    s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
+    rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
+    rest_t = plan.rest[plan.anchors].mean(axis=0)
+    lowest_s = source_ground(plan, source_positions)
+    stand = lowest_s - plan.source_clearance + plan.clearance  # G + c_t
+    goal = rest_t + k * (s_anchor - rest_s)
+    goal[:, UP] = stand + k * (s_anchor[:, UP] - lowest_s)
+    local, points = _local_and_points(plan, source_rotations)
+    n = len(plan.anchors)
+    root = goal - points[:, :n].mean(axis=1)
+    if plan.feet.size:
+        lowest = (points[:, n:, UP] + root[:, None, UP]).min(axis=1)
+        root[:, UP] += np.maximum(0.0, stand - lowest)
+    return local, root
+
+
+def retarget(source: SkeletonMotion, plan: RetargetPlan, names) -> SkeletonMotion:
+    """``source`` on the plan's target skeleton (joint ``names``), as a SkeletonMotion."""
+    rot, pos = source.world()
+    local, root = retarget_arrays(plan, rot, pos)
+    rest = plan.rest
+    offsets = rest - np.where((plan.parents >= 0)[:, None], rest[np.maximum(plan.parents, 0)],
+                              0.0)
+    return SkeletonMotion(tuple(names), plan.parents, offsets, local, root, source.fps)
