@@ -15,8 +15,9 @@ importer and bvhio instead let position channels replace the offset; the two agr
 the joints with position channels have zero offsets, as in posecli's own files and the CMU
 conversions.)
 
-The hierarchy is parsed line by line; the frame rows go through one ``np.fromstring`` call and
-are only looked at line by line when that call finds something wrong, to name the line.
+The hierarchy is parsed line by line (:mod:`posecli.readers.bvh_hierarchy`); the frame rows go
+through one ``np.fromstring`` call and are only looked at line by line when that call finds
+something wrong, to name the line.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.euler import axis_matrix
 from posecli.motion.skeleton import SkeletonMotion
+from posecli.readers.bvh_hierarchy import CHANNELS, NUMBER, fail, parse_hierarchy
 
 __all__ = [
     "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "describe_bvh", "guess_up", "guess_units",
@@ -42,8 +44,6 @@ __all__ = [
     "read_bvh", "read_bvh_file", "skeleton_height",
 ]
 
-CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
-_CANONICAL = {c.lower(): c for c in CHANNELS}
 # Units a BVH file's lengths come in, with their size in metres. "CMU" is the length unit of the
 # CMU motion capture database's ASF skeletons (1/0.45 inch), which its BVH conversions keep.
 UNITS = (("metres", 1.0), ("centimetres", 0.01), ("millimetres", 0.001),
@@ -52,7 +52,6 @@ UNITS = (("metres", 1.0), ("centimetres", 0.01), ("millimetres", 0.001),
 # unit makes the skeleton's height closest to this, in ratio.
 TYPICAL_HEIGHT = 1.6
 
-_NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
 _MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
 
 
@@ -99,10 +98,6 @@ class BvhFile:
         return rest, ends
 
 
-def _fail(source: str, line: int | None, message: str) -> PosecliError:
-    return PosecliError(f"{source}: line {line}: {message}" if line else f"{source}: {message}")
-
-
 def _read_limited(path: str | Path) -> bytes:
     from posecli.io import input_error
 
@@ -134,171 +129,6 @@ def read_bvh(path: str | Path, *, scale: float | None = None, up: str = "y") -> 
     return bvh_motion(read_bvh_file(path), scale=scale, up=up)
 
 
-# Hierarchy ------------------------------------------------------------------------------------
-def _tokens(header: str) -> list[tuple[str, int]]:
-    """(token, line) pairs; a ROOT/JOINT name is the rest of its line, ``End Site`` one token."""
-    out: list[tuple[str, int]] = []
-    for number, line in enumerate(header.split("\n"), start=1):
-        parts = line.split()
-        if not parts:
-            continue
-        head = parts[0].upper()
-        brace = len(parts) > 1 and parts[-1] == "{"
-        if head in ("ROOT", "JOINT"):
-            name = " ".join(parts[1:len(parts) - brace])
-            out += [(head, number), (name, number)] if name else [(head, number)]
-            parts = ["{"] if brace else []
-        elif head == "END":
-            out.append(("END SITE" if len(parts) > 1 and parts[1].upper() == "SITE" else "END",
-                        number))
-            parts = ["{"] if brace else []
-        out += [(p, number) for p in parts]
-    return out
-
-
-def _number(token: tuple[str, int] | None, source: str, what: str, line: int) -> float:
-    if token is None or not _NUMBER.match(token[0]):
-        found = "the end of the hierarchy" if token is None else repr(token[0][:40])
-        raise _fail(source, token[1] if token else line, f"{what}: expected a number, "
-                    f"found {found}")
-    return float(token[0])
-
-
-def _parse_hierarchy(header: str, source: str, motion_line: int) -> tuple:
-    tokens = _tokens(header)
-    if not tokens or tokens[0][0].upper() != "HIERARCHY":
-        found = repr(tokens[0][0][:40]) if tokens else "nothing"
-        raise _fail(source, tokens[0][1] if tokens else 1,
-                    f"expected HIERARCHY (a BVH file), found {found}")
-    names: list[str] = []
-    parents: list[int] = []
-    offsets: list[list[float] | None] = []
-    channels: list[tuple[str, ...] | None] = []
-    lines: list[int] = []
-    ends: list[tuple[int, np.ndarray]] = []
-    stack: list[tuple[int, int]] = []  # (joint, or -1 for an End Site; line of its keyword)
-    end_offset: list[float] | None = None
-    closed = False
-    i = 1
-    joint_limit = limits.limit("JOINTS")
-
-    def peek(k: int = 0) -> tuple[str, int] | None:
-        return tokens[i + k] if i + k < len(tokens) else None
-
-    while i < len(tokens):
-        tok, line = tokens[i]
-        key = tok.upper()
-        if closed:
-            raise _fail(source, line, f"expected MOTION after the root's closing brace, "
-                        f"found {tok[:40]!r}")
-        if key in ("ROOT", "JOINT"):
-            if key == "ROOT" and (stack or names):
-                raise _fail(source, line, "expected one ROOT, found a second one (posecli "
-                            "reads one skeleton per file)")
-            if key == "JOINT" and not stack:
-                raise _fail(source, line, "expected ROOT before the first JOINT, found JOINT")
-            if stack and stack[-1][0] < 0:
-                raise _fail(source, line, f"expected '}}' closing the End Site of line "
-                            f"{stack[-1][1]}, found {key}")
-            name_tok = peek(1)
-            if name_tok is None or name_tok[1] != line or name_tok[0] == "{":
-                raise _fail(source, line, f"{key}: expected a joint name, found none")
-            name = name_tok[0]
-            if name in names:
-                raise _fail(source, line, f"expected unique joint names, found {name!r} again "
-                            f"(first at line {lines[names.index(name)]})")
-            if len(names) + 1 > joint_limit:
-                limits.check("JOINTS", len(names) + 1, f"{source}: line {line}: joints")
-            brace = peek(2)
-            if brace is None or brace[0] != "{":
-                raise _fail(source, brace[1] if brace else line, f"joint {name!r}: expected "
-                            f"'{{', found {repr(brace[0][:40]) if brace else 'nothing'}")
-            names.append(name)
-            parents.append(stack[-1][0] if stack else -1)
-            offsets.append(None)
-            channels.append(None)
-            lines.append(line)
-            stack.append((len(names) - 1, line))
-            i += 3
-        elif key == "END SITE":
-            if not stack or stack[-1][0] < 0:
-                raise _fail(source, line, "expected End Site inside a joint, found it outside")
-            brace = peek(1)
-            if brace is None or brace[0] != "{":
-                raise _fail(source, brace[1] if brace else line, "End Site: expected '{', "
-                            f"found {repr(brace[0][:40]) if brace else 'nothing'}")
-            stack.append((-1, line))
-            end_offset = None
-            i += 2
-        elif key == "OFFSET":
-            if not stack:
-                raise _fail(source, line, "expected OFFSET inside a joint, found it outside")
-            values = [_number(peek(k), source, "OFFSET", line) for k in (1, 2, 3)]
-            if not all(math.isfinite(v) for v in values):
-                raise _fail(source, line, "OFFSET: expected finite numbers, found "
-                            f"{' '.join(tokens[i + k][0] for k in (1, 2, 3))}")
-            owner = stack[-1][0]
-            if (end_offset if owner < 0 else offsets[owner]) is not None:
-                raise _fail(source, line, "expected one OFFSET per joint, found a second one")
-            if owner < 0:
-                end_offset = values
-            else:
-                offsets[owner] = values
-            i += 4
-        elif key == "CHANNELS":
-            if not stack or stack[-1][0] < 0:
-                raise _fail(source, line, "expected CHANNELS inside a joint, found it "
-                            + ("in an End Site" if stack else "outside"))
-            owner = stack[-1][0]
-            if channels[owner] is not None:
-                raise _fail(source, line, "expected one CHANNELS line per joint, found a "
-                            "second one")
-            count_tok = peek(1)
-            if count_tok is None or not count_tok[0].isdigit() or int(count_tok[0]) > 6:
-                raise _fail(source, line, "CHANNELS: expected a count from 0 to 6, found "
-                            f"{repr(count_tok[0][:40]) if count_tok else 'nothing'}")
-            count = int(count_tok[0])
-            listed = []
-            for k in range(count):
-                entry = peek(2 + k)
-                canonical = _CANONICAL.get(entry[0].lower()) if entry else None
-                if canonical is None:
-                    raise _fail(source, entry[1] if entry else line, "CHANNELS: expected "
-                                f"{count} of {', '.join(CHANNELS)}, found "
-                                f"{repr(entry[0][:40]) if entry else 'nothing'}")
-                if canonical in listed:
-                    raise _fail(source, entry[1], f"CHANNELS: expected each channel once, "
-                                f"found {canonical} twice")
-                listed.append(canonical)
-            channels[owner] = tuple(listed)
-            i += 2 + count
-        elif tok == "}":
-            if not stack:
-                raise _fail(source, line, "found '}' with no open joint")
-            owner, opened = stack.pop()
-            if owner < 0:
-                if end_offset is None:
-                    raise _fail(source, line, f"End Site of line {opened}: expected OFFSET, "
-                                "found '}'")
-                ends.append((stack[-1][0], np.array(end_offset)))
-            elif offsets[owner] is None:
-                raise _fail(source, line, f"joint {names[owner]!r}: expected OFFSET, found '}}'")
-            closed = not stack
-            i += 1
-        else:
-            raise _fail(source, line, f"expected JOINT, End Site, OFFSET, CHANNELS or '}}', "
-                        f"found {tok[:40]!r}")
-    if not names:
-        raise _fail(source, motion_line, "expected a ROOT joint before MOTION, found none")
-    if stack:
-        owner, opened = stack[-1]
-        what = "End Site" if owner < 0 else f"joint {names[owner]!r}"
-        raise _fail(source, motion_line, f"expected '}}' closing {what} (opened at line "
-                    f"{opened}), found MOTION")
-    return (tuple(names), np.array(parents, dtype=np.int64), np.array(offsets, dtype=np.float64),
-            tuple(c or () for c in channels), tuple(ends), tuple(lines))
-
-
 # Motion ---------------------------------------------------------------------------------------
 def _header_value(data: bytes, pos: int, line: int, pattern: str, source: str, what: str
                   ) -> tuple[str, int, int]:
@@ -313,14 +143,14 @@ def _header_value(data: bytes, pos: int, line: int, pattern: str, source: str, w
         pos, line = end + 1, line + 1
     match = re.fullmatch(pattern, text, re.IGNORECASE)
     if match is None:
-        raise _fail(source, line, f"expected '{what}', found {text[:40]!r}" if text else
+        raise fail(source, line, f"expected '{what}', found {text[:40]!r}" if text else
                     f"expected '{what}', found the end of the file")
     return match.group(1), end + 1, line
 
 
 def _frame_rate(text: str, source: str, line: int) -> tuple[float, float]:
-    if not _NUMBER.match(text) or not 0 < float(text) < math.inf:
-        raise _fail(source, line, f"Frame Time: expected a positive number of seconds, found "
+    if not NUMBER.match(text) or not 0 < float(text) < math.inf:
+        raise fail(source, line, f"Frame Time: expected a positive number of seconds, found "
                     f"{text[:40]!r}")
     dt = float(text)
     fps = 1.0 / dt
@@ -341,16 +171,16 @@ def _diagnose(text: str, first_line: int, width: int, declared: int, frames_line
             continue
         line = first_line + offset
         for token in parts:
-            if not _NUMBER.match(token):
+            if not NUMBER.match(token):
                 lowered = token.lower().lstrip("+-")
                 kind = "a finite number" if lowered in ("nan", "inf", "infinity") else "a number"
-                raise _fail(source, line, f"frame {rows}: expected {kind}, found {token[:40]!r}")
+                raise fail(source, line, f"frame {rows}: expected {kind}, found {token[:40]!r}")
         if len(parts) != width:
-            raise _fail(source, line, f"frame {rows}: expected {width} values (the channels "
+            raise fail(source, line, f"frame {rows}: expected {width} values (the channels "
                         f"of the hierarchy), found {len(parts)}")
         rows += 1
     if rows != declared:
-        raise _fail(source, frames_line, f"Frames: {declared}, but the file has {rows} frame "
+        raise fail(source, frames_line, f"Frames: {declared}, but the file has {rows} frame "
                     "rows")
     return rows
 
@@ -369,19 +199,19 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
         header_text = header.decode("latin-1")
     motion_line = header.count(b"\n") + 1
     if motion is None:
-        _parse_hierarchy(header_text, source, motion_line)  # names a defect there first
-        raise _fail(source, motion_line, "expected a MOTION section, found the end of the file")
-    names, parents, offsets, channels, ends, lines = _parse_hierarchy(header_text, source,
-                                                                     motion_line)
+        parse_hierarchy(header_text, source, motion_line)  # names a defect there first
+        raise fail(source, motion_line, "expected a MOTION section, found the end of the file")
+    tree = parse_hierarchy(header_text, source, motion_line)
+    channels = tree.channels
     count_text, pos, frames_line = _header_value(data, motion.end() + 1, motion_line + 1,
                                                  r"frames\s*:\s*(\S+)", source, "Frames: F")
     if not count_text.isdigit():
-        raise _fail(source, frames_line, f"Frames: expected a whole number, found "
+        raise fail(source, frames_line, f"Frames: expected a whole number, found "
                     f"{count_text[:40]!r}")
     declared = int(count_text[:40])
     limits.check("FRAMES", declared, f"{source}: line {frames_line}: Frames")
     if declared == 0:
-        raise _fail(source, frames_line, "Frames: expected at least one frame, found 0")
+        raise fail(source, frames_line, "Frames: expected at least one frame, found 0")
     time_text, pos, time_line = _header_value(data, pos, frames_line + 1,
                                               r"frame\s+time\s*:\s*(\S+)", source,
                                               "Frame Time: seconds")
@@ -393,7 +223,7 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
     stripped = body.strip()
     first_line = time_line + 1 + body[:len(body) - len(body.lstrip())].count("\n")
     if not stripped:
-        raise _fail(source, frames_line, f"Frames: {declared}, but the file has no frame rows")
+        raise fail(source, frames_line, f"Frames: {declared}, but the file has no frame rows")
     try:
         with warnings.catch_warnings():  # numpy < 2 warns (and stops) where numpy 2 raises
             warnings.simplefilter("ignore", DeprecationWarning)
@@ -405,11 +235,11 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
             or not np.isfinite(values).all()):
         rows = _diagnose(stripped, first_line, width, declared, frames_line, source)
         if values is None or values.size != rows * width:  # pragma: no cover - numpy disagrees
-            raise _fail(source, first_line, "expected numbers in the frame rows")
+            raise fail(source, first_line, "expected numbers in the frame rows")
     if width == 0:
         values = np.zeros((declared, 0))
-    return BvhFile(source, names, parents, offsets, channels, ends, lines, frame_time, fps,
-                   values.reshape(declared, width))
+    return BvhFile(source, tree.names, tree.parents, tree.offsets, channels, tree.end_sites,
+                   tree.lines, frame_time, fps, values.reshape(declared, width))
 
 
 # Units, up axis, motion -------------------------------------------------------------------------
