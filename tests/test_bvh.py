@@ -193,6 +193,17 @@ def test_convention_euler_round_trip_including_gimbal_lock(order):
     assert np.array_equal(matrix_to_euler(np.eye(3), order), np.zeros(3))
 
 
+@pytest.mark.parametrize("axes", [(), (0,), (2, 1), (2, 0, 1), (1, 1), (0, 2, 0, 1)])
+def test_axes_to_matrix_is_the_product_of_its_turns(axes):
+    from posecli.kernels.euler import axes_to_matrix, axis_matrix
+
+    angles = np.random.default_rng(3).uniform(-4, 4, (2, 5, len(axes)))
+    expected = np.broadcast_to(np.eye(3), (2, 5, 3, 3))
+    for k, axis in enumerate(axes):
+        expected = expected @ axis_matrix(axis, angles[..., k])
+    assert np.abs(axes_to_matrix(angles, axes) - expected).max() < 1e-15
+
+
 # Round trips through posecli's own files ----------------------------------------------------
 @pytest.fixture(scope="module")
 def timelines():

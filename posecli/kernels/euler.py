@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["TAIT_BRYAN", "axis_matrix", "matrix_to_euler"]
+__all__ = ["TAIT_BRYAN", "axes_to_matrix", "axis_matrix", "matrix_to_euler"]
 
 TAIT_BRYAN = ("XYZ", "XZY", "YXZ", "YZX", "ZXY", "ZYX")
 _AXES = {"X": 0, "Y": 1, "Z": 2}
@@ -65,3 +65,45 @@ def matrix_to_euler(matrix: np.ndarray, order: str) -> np.ndarray:
     p, q = (k + 1) % 3, (k + 2) % 3
     c = np.arctan2(rest[..., q, p], rest[..., p, p])
     return np.stack([a, b, c], axis=-1)
+
+
+def _times(x, y):
+    """``x * y`` where ``x`` may be the exact scalars 0 or 1 (entries of a product so far)."""
+    if isinstance(x, float):
+        return 0.0 if x == 0.0 else y if x == 1.0 else x * y
+    return x * y
+
+
+def _plus(x, y):
+    if isinstance(x, float) and x == 0.0:
+        return y
+    if isinstance(y, float) and y == 0.0:
+        return x
+    return x + y
+
+
+def axes_to_matrix(angles: np.ndarray, axes: tuple[int, ...]) -> np.ndarray:
+    """The product ``R_axes[0](angles[..., 0]) @ R_axes[1](angles[..., 1]) @ ...`` of turns
+    about the coordinate axes (any number, any axes: a BVH joint's rotation channels).
+
+    Kept as nine entries, each a scalar 0 or 1 until a turn touches it: right-multiplying by a
+    turn about axis k mixes only columns p, q = k+1, k+2 (mod 3), ``p' = p cos t + q sin t``,
+    ``q' = q cos t - p sin t``, so three turns cost a dozen elementwise products instead of two
+    batched 3x3 matrix products.
+
+    angles : (..., M) float, radians;  axes : M of 0, 1, 2  ->  (..., 3, 3) float
+    """
+    angles = np.asarray(angles)
+    m: list[list] = [[1.0 if i == j else 0.0 for j in range(3)] for i in range(3)]
+    for k, axis in enumerate(axes):
+        cos, sin = np.cos(angles[..., k]), np.sin(angles[..., k])
+        p, q = (axis + 1) % 3, (axis + 2) % 3
+        for row in m:
+            a, b = row[p], row[q]
+            row[p] = _plus(_times(a, cos), _times(b, sin))
+            row[q] = _plus(_times(b, cos), _times(a, -sin))
+    out = np.empty(angles.shape[:-1] + (3, 3), dtype=np.result_type(angles.dtype, np.float32))
+    for i in range(3):
+        for j in range(3):
+            out[..., i, j] = m[i][j]
+    return out

@@ -34,7 +34,7 @@ import numpy as np
 from posecli import limits
 from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
-from posecli.kernels.euler import axis_matrix
+from posecli.kernels.euler import axes_to_matrix
 from posecli.motion.skeleton import SkeletonMotion
 from posecli.readers.bvh_hierarchy import CHANNELS, NUMBER, fail, parse_hierarchy
 
@@ -335,11 +335,7 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
         # the rotation columns of these joints, in the order listed: (F, n, len(axes))
         cols = [[columns[j] + k for k, c in enumerate(bvh.channels[j]) if c.endswith("rotation")]
                 for j in joints]
-        angles = np.radians(values[:, np.array(cols)])
-        product = axis_matrix(axes[0], angles[..., 0])
-        for k in range(1, len(axes)):
-            product = product @ axis_matrix(axes[k], angles[..., k])
-        rotations[:, joints] = product
+        rotations[:, joints] = axes_to_matrix(np.radians(values[:, np.array(cols)]), axes)
     root = int(np.flatnonzero(bvh.parents < 0)[0])
     root_positions = moved.pop(root, np.broadcast_to(offsets[root], (frames, 3)).copy())
     translations = None
