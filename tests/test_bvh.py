@@ -504,6 +504,18 @@ def test_byte_order_mark_and_cr_line_ends():
         assert bvh.names == ("hips", "spine") and bvh.num_frames == 2
 
 
+def test_info_notes_an_offset_with_position_channels(tmp_path):
+    runner = CliRunner()
+    plain, offset = tmp_path / "plain.bvh", tmp_path / "offset.bvh"
+    plain.write_text(GOOD)
+    offset.write_text(GOOD.replace("OFFSET 0 0 0", "OFFSET 1 90 0", 1))
+    assert "note:" not in runner.invoke(cli, ["info", str(plain)]).output
+    result = runner.invoke(cli, ["info", str(offset)])
+    assert "note: 1 joint(s) (hips) have both an OFFSET and position channels" in result.output
+    # posecli adds them (DESIGN.md section 8): the root stands at offset + channels
+    assert np.allclose(read_bvh(offset, scale=1.0).root_positions[1], [1, 181, 0])
+
+
 def test_bad_bvh_limits(tmp_path, monkeypatch):
     path = tmp_path / "big.bvh"
     path.write_text(GOOD)

@@ -300,10 +300,23 @@ def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
         "units": (f"{unit}, {metres:.6g} m per unit: height {height * metres:.3g} m"
                   + (" (a guess; --bvh-scale sets it)" if scale is None else "")),
         "up": f"{up} (a guess: {why}){hint}",
+        **_offset_note(bvh),
         "joint_names": list(bvh.names),
         "parents": bvh.parents.tolist(),
         "channels_per_joint": [list(c) for c in bvh.channels],
     }
+
+
+def _offset_note(bvh: BvhFile) -> dict:
+    """A note for joints that have both an OFFSET and position channels, the one case where
+    BVH readers differ (posecli adds the two, Blender's importer and bvhio take the channels)."""
+    both = [n for n, off, ch in zip(bvh.names, bvh.offsets, bvh.channels, strict=True)
+            if np.any(off != 0) and any(c.endswith("position") for c in ch)]
+    if not both:
+        return {}
+    return {"note": f"{len(both)} joint(s) ({', '.join(both[:3])}{' ...' if len(both) > 3 else ''}"
+                    ") have both an OFFSET and position channels: posecli places them at the "
+                    "sum; Blender's importer and bvhio at the position channels alone"}
 
 
 def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
