@@ -193,6 +193,17 @@ def test_convention_euler_round_trip_including_gimbal_lock(order):
     assert np.array_equal(matrix_to_euler(np.eye(3), order), np.zeros(3))
 
 
+@pytest.mark.parametrize("axes", [(), (0,), (2, 1), (2, 0, 1), (1, 1), (0, 2, 0, 1)])
+def test_axes_to_matrix_is_the_product_of_its_turns(axes):
+    from posecli.kernels.euler import axes_to_matrix, axis_matrix
+
+    angles = np.random.default_rng(3).uniform(-4, 4, (2, 5, len(axes)))
+    expected = np.broadcast_to(np.eye(3), (2, 5, 3, 3))
+    for k, axis in enumerate(axes):
+        expected = expected @ axis_matrix(axis, angles[..., k])
+    assert np.abs(axes_to_matrix(angles, axes) - expected).max() < 1e-15
+
+
 # Round trips through posecli's own files ----------------------------------------------------
 @pytest.fixture(scope="module")
 def timelines():
@@ -492,6 +503,18 @@ def test_byte_order_mark_and_cr_line_ends():
     for text in (b"\xef\xbb\xbf" + GOOD.encode(), GOOD.replace("\n", "\r").encode()):
         bvh = parse_bvh(text, "odd.bvh")
         assert bvh.names == ("hips", "spine") and bvh.num_frames == 2
+
+
+def test_info_notes_an_offset_with_position_channels(tmp_path):
+    runner = CliRunner()
+    plain, offset = tmp_path / "plain.bvh", tmp_path / "offset.bvh"
+    plain.write_text(GOOD)
+    offset.write_text(GOOD.replace("OFFSET 0 0 0", "OFFSET 1 90 0", 1))
+    assert "note:" not in runner.invoke(cli, ["info", str(plain)]).output
+    result = runner.invoke(cli, ["info", str(offset)])
+    assert "note: 1 joint(s) (hips) have both an OFFSET and position channels" in result.output
+    # posecli adds them (DESIGN.md section 8): the root stands at offset + channels
+    assert np.allclose(read_bvh(offset, scale=1.0).root_positions[1], [1, 181, 0])
 
 
 def test_bad_bvh_limits(tmp_path, monkeypatch):
