@@ -31,6 +31,8 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "NESTING": (100, "depth of nested lists and mappings in a document"),
     "YAML_NODES": (1_000_000, "nodes of one YAML or JSON document, aliases expanded"),
     "INTEGER_DIGITS": (50, "digits of an integer in a document"),
+    "ANIMATION_BYTES": (4 * GIB, "bytes of the frames of a GIF or WebP animation, held in "
+                        "memory to encode it (frames x width x height x 3)"),
 }
 
 

@@ -10,7 +10,8 @@ from collections.abc import Callable
 
 import click
 
-__all__ = ["input_options", "mesh_options", "model_options", "option_group"]
+__all__ = ["input_options", "mesh_options", "model_options", "option_group", "render_options",
+           "render_settings"]
 
 
 def _formats() -> list[str]:
@@ -64,3 +65,34 @@ model_options = option_group(
     click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
                  show_default=True, help="Precision of the computation."),
 )
+
+# How pictures (.png, .jpg, .webp, .gif, .mp4 outputs) look. The command takes them as
+# ``**render`` and hands them to render_settings.
+render_options = option_group(
+    click.option("--view", "render_view", metavar="VIEW",
+                 help="Picture outputs: front, back, left, right, top, three-quarter (default), "
+                 "turntable (an orbit: an animation), or YAW,PITCH in degrees (e.g. 30,10)."),
+    click.option("--size", "render_size", metavar="WxH",
+                 help="Picture size in pixels (default 1024x1024), e.g. 1024x768."),
+    click.option("--background", "render_background", metavar="COLOUR",
+                 help="Picture background: a name (light, white, black, grey, dark, blue, "
+                 "beige), #rrggbb or R,G,B."),
+    click.option("--skeleton", "render_skeleton", is_flag=False, flag_value="bones",
+                 type=click.Choice(["bones", "labels", "none"]), default=None,
+                 help="Draw the joints and bones over the mesh; '--skeleton labels' names "
+                 "the joints too."),
+    click.option("--wireframe", "render_wireframe", is_flag=True,
+                 help="Draw the edges of the visible triangles."),
+    click.option("--camera", "render_camera", type=click.Choice(["perspective", "ortho"]),
+                 default=None, help="Picture projection (default perspective)."),
+)
+
+
+def render_settings(render: dict):
+    """The picture options of a command (its ``render_*`` keyword arguments) as one object."""
+    from posecli.render.options import RenderOptions
+
+    return RenderOptions.from_text(
+        view=render.get("render_view"), size=render.get("render_size"),
+        background=render.get("render_background"), skeleton=render.get("render_skeleton"),
+        wireframe=bool(render.get("render_wireframe")), camera=render.get("render_camera"))

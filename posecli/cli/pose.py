@@ -8,7 +8,13 @@ from pathlib import Path
 import click
 
 from posecli.cli.app import _run, cli
-from posecli.cli.options import input_options, mesh_options, model_options
+from posecli.cli.options import (
+    input_options,
+    mesh_options,
+    model_options,
+    render_options,
+    render_settings,
+)
 from posecli.errors import PosecliError
 
 __all__ = ["pose"]
@@ -32,9 +38,10 @@ __all__ = ["pose"]
 @mesh_options
 @input_options
 @model_options
+@render_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype, **render) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -49,6 +56,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o 'walk/frame_{frame:04d}.ply'
       posecli pose tiny configs/walk.yaml -o walk.glb
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
+      posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
+      posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
@@ -73,6 +82,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         _check_points_file(joints_file)
     if output != "-":
         _check_folder(output.format(frame=0) if "frame" in template_fields(output) else output)
+    pictures = render_settings(render)
 
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
@@ -88,7 +98,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         if not read.doc:
             raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
         _save_spec(save_spec, read.doc)
-    plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
+    plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
+                      skinned=skinned,
                       correctives=correctives == "morph", up=up, keypoints=keypoints)
     write_sequence(body, read.seq, plan, joints_file=joints_file)
 

@@ -18,6 +18,7 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
+from posecli.writers.images import IMAGE_FORMATS
 
 __all__ = [ "OutputPlan", "frames_forward", "template_fields",
     "write_frames", "write_sequence",
@@ -70,6 +71,13 @@ def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                    joints_file: str | None = None) -> list[str]:
     """Pose every frame and write the outputs the plan asks for; returns the files written."""
+    if plan.fmt in IMAGE_FORMATS:  # pictures: the camera is framed on the whole sequence
+        from posecli.writers.images import write_pictures
+
+        names, points, written = write_pictures(model, seq, plan)
+        if joints_file:
+            _write_joints(names, points, joints_file)
+        return written
     if plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned):
         return _write_rig(model, seq, plan)
     if seq.num_frames > 1 and not plan.per_frame:
@@ -91,6 +99,10 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     from posecli.io import write_files, write_stdout
     from posecli.writers import Mesh, serialize
 
+    if plan.fmt in IMAGE_FORMATS:
+        from posecli.writers.images import write_picture_frames
+
+        return write_picture_frames(model, seq, targets, plan)
     names: tuple[str, ...] = model.joint_names
     all_points = []
     for start, out in frames_forward(model, seq):

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 from posecli.writers.gltf import EXPORTERS as _GLTF
 from posecli.writers.gltf import MULTI_FILE as _GLTF_MULTI
+from posecli.writers.images import EXPORTERS as _IMAGES
 from posecli.writers.mesh import Mesh
 from posecli.writers.obj import EXPORTERS as _OBJ
 from posecli.writers.ply import EXPORTERS as _PLY
 
 # format name -> exporter returning the bytes of one file
-EXPORTERS = {**_OBJ, **_PLY, **_GLTF}
+EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_IMAGES}
 # format name -> exporter returning {file name: bytes}, main file first
 MULTI_FILE: dict = {**_GLTF_MULTI}
 FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE}))

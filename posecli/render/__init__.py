@@ -1,0 +1,6 @@
+"""Pictures of posed bodies: a numpy z-buffer rasteriser, a camera framed on a whole sequence,
+two-light shading with smooth normals, a floor with a contact shadow, overlays, encoders.
+
+Nothing here needs a display, a GPU or OpenGL; Pillow encodes the pictures and FFmpeg (from the
+``imageio-ffmpeg`` wheel, ``posecli[video]``) the MP4 videos.
+"""

@@ -1,0 +1,133 @@
+"""Pictures to bytes: PNG, JPEG, WebP and GIF with Pillow, MP4 with the FFmpeg that the
+``imageio-ffmpeg`` wheel ships (``pip install 'posecli[video]'``).
+
+Every encoder is deterministic (no time stamps, no encoder version strings where the format
+allows leaving them out): the same frames give the same bytes.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Iterable
+
+import numpy as np
+
+from posecli.errors import PosecliError
+
+__all__ = ["ANIMATED", "STILL", "encode_animation", "encode_still", "frame_durations",
+           "require"]
+
+STILL = ("png", "jpg", "jpeg", "webp", "gif")
+ANIMATED = ("gif", "webp", "mp4")
+JPEG_QUALITY = 92
+WEBP_QUALITY = 90
+
+
+def require(fmt: str, target: str) -> None:
+    """Fail early, in one line, when the library a format needs is not installed."""
+    try:
+        import PIL  # noqa: F401
+    except ImportError:
+        raise PosecliError(f"{target}: pictures need Pillow: pip install Pillow") from None
+    if fmt == "mp4":
+        try:
+            import imageio_ffmpeg  # noqa: F401
+        except ImportError:
+            raise PosecliError(f"{target}: MP4 output needs FFmpeg: pip install "
+                               "'posecli[video]'") from None
+
+
+def encode_still(image: np.ndarray, fmt: str) -> bytes:
+    """image : (H, W, 3) uint8 sRGB -> the bytes of one picture file."""
+    if fmt == "mp4":
+        return encode_animation([image], fmt, 1.0)
+    from PIL import Image
+
+    pic = Image.fromarray(image)
+    out = io.BytesIO()
+    if fmt == "png":
+        pic.save(out, format="PNG", compress_level=6)
+    elif fmt in ("jpg", "jpeg"):
+        pic.save(out, format="JPEG", quality=JPEG_QUALITY)
+    elif fmt == "webp":
+        pic.save(out, format="WEBP", quality=WEBP_QUALITY, method=4)
+    elif fmt == "gif":
+        _palette(pic).save(out, format="GIF")
+    else:  # pragma: no cover - the registry only routes the formats above here
+        raise PosecliError(f"unknown picture format {fmt!r}")
+    return out.getvalue()
+
+
+def frame_durations(count: int, fps: float, unit_ms: int) -> list[int]:
+    """Per-frame durations in ms, multiples of ``unit_ms``, whose running sums stay within
+    half a unit of ``k / fps``: the mean frame time is exactly 1 / fps over the animation."""
+    ends = np.rint(np.arange(1, count + 1) * 1000.0 / (fps * unit_ms)).astype(np.int64)
+    steps = np.diff(ends, prepend=0) * unit_ms
+    return [int(max(s, unit_ms)) for s in steps]
+
+
+def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float) -> bytes:
+    """frames : (H, W, 3) uint8 pictures, shown at ``fps`` -> the bytes of one file."""
+    if fmt == "mp4":
+        return _mp4(frames, fps)
+    from PIL import Image
+
+    pics = [Image.fromarray(f) for f in frames]
+    out = io.BytesIO()
+    if fmt == "gif":
+        palette = _palette(pics[0])
+        pics = [palette] + [p.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG)
+                            for p in pics[1:]]
+        durations = frame_durations(len(pics), fps, 10)
+        pics[0].save(out, format="GIF", save_all=True, append_images=pics[1:],
+                     duration=durations, loop=0, disposal=1)
+    elif fmt == "webp":
+        durations = frame_durations(len(pics), fps, 1)
+        pics[0].save(out, format="WEBP", save_all=True, append_images=pics[1:],
+                     duration=durations, loop=0, quality=WEBP_QUALITY, method=4)
+    else:  # pragma: no cover - the registry only routes the formats above here
+        raise PosecliError(f"unknown animation format {fmt!r}")
+    return out.getvalue()
+
+
+def _palette(pic):
+    """A 256-colour version of ``pic``, its palette made from ``pic`` itself."""
+    from PIL import Image
+
+    return pic.quantize(colors=256, method=Image.Quantize.MEDIANCUT,
+                        dither=Image.Dither.FLOYDSTEINBERG)
+
+
+def _mp4(frames: Iterable[np.ndarray], fps: float) -> bytes:
+    """H.264 in MP4 (yuv420p, the widely playable profile), through a temporary file."""
+    import os
+    import tempfile
+    from fractions import Fraction
+
+    import imageio_ffmpeg
+
+    rate = Fraction(fps).limit_denominator(1001)
+    it = iter(frames)
+    first = next(it)
+    h, w = first.shape[:2]
+    if w % 2 or h % 2:
+        raise PosecliError(f"--size: MP4 (yuv420p) needs an even width and height, found "
+                           f"{w}x{h}")
+    with tempfile.TemporaryDirectory(prefix="posecli-mp4-") as tmp:
+        path = os.path.join(tmp, "out.mp4")
+        writer = imageio_ffmpeg.write_frames(
+            path, (w, h), fps=float(rate), codec="libx264", pix_fmt_in="rgb24",
+            pix_fmt_out="yuv420p", quality=None, macro_block_size=1, ffmpeg_log_level="error",
+            output_params=["-r", f"{rate.numerator}/{rate.denominator}", "-crf", "20",
+                           "-preset", "medium", "-movflags", "+faststart",
+                           "-map_metadata", "-1", "-fflags", "+bitexact",
+                           "-flags:v", "+bitexact"])
+        writer.send(None)
+        try:
+            writer.send(np.ascontiguousarray(first))
+            for frame in it:
+                writer.send(np.ascontiguousarray(frame))
+        finally:
+            writer.close()
+        with open(path, "rb") as handle:
+            return handle.read()
