@@ -1,0 +1,385 @@
+"""Pictures: rasteriser against plain per-pixel loops, silhouettes against independently
+projected triangles, depth order, symmetry, exact backgrounds, animations read back, bad
+options."""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+from PIL import Image
+
+import posecli
+from posecli.cli import cli
+from posecli.render.encode import frame_durations
+from posecli.render.options import RenderOptions
+from posecli.render.raster import rasterise
+from posecli.render.scene import bounds_of, plan_stage, render_frame
+
+CROSS = """\
+degrees: true
+pose:
+  left_shoulder: {euler: [0, -80, 0], order: XYZ}
+  left_elbow: {euler: [0, -100, 0], order: XYZ}
+  right_shoulder: {euler: [0, 0, 65], order: XYZ}
+"""
+ARMS_DOWN = """\
+degrees: true
+pose:
+  left_shoulder: {euler: [0, 0, -65], order: XYZ}
+  right_shoulder: {euler: [0, 0, 65], order: XYZ}
+"""
+WALK = """\
+fps: 10
+degrees: true
+keyframes:
+  - {time: 0.0, pose: {left_hip: [-25, 0, 0], right_hip: [20, 0, 0]}}
+  - {time: 0.8, pose: {left_hip: [20, 0, 0], right_hip: [-25, 0, 0]}, transl: [0, 0, 0.4]}
+"""
+
+
+def ok(result):
+    assert result.exit_code == 0, result.output
+    return result
+
+
+def posed(model_name, text):
+    from posecli.motion.spec import load_document, parse_pose_spec
+
+    body = posecli.load_model(model_name)
+    spec = parse_pose_spec(load_document(text, "x"), body, "x")
+    out = body.forward(pose=spec.rotations, betas=spec.betas, transl=spec.transl)
+    return body, out.vertices.astype(np.float64), out.joints
+
+
+def plain_mask(xy, faces, width, height):
+    """Pixels whose centre lies in a triangle: a loop over triangles, each tested on its box."""
+    mask = np.zeros((height, width), dtype=bool)
+    for a, b, c in xy[faces]:
+        lo = np.maximum(np.floor(np.minimum(np.minimum(a, b), c)).astype(int), 0)
+        hi = np.minimum(np.ceil(np.maximum(np.maximum(a, b), c)).astype(int) + 1,
+                        [width, height])
+        if (hi <= lo).any():
+            continue
+        px, py = np.meshgrid(np.arange(lo[0], hi[0]) + 0.5, np.arange(lo[1], hi[1]) + 0.5)
+
+        def side(p, q, px=px, py=py):
+            return (q[0] - p[0]) * (py - p[1]) - (q[1] - p[1]) * (px - p[0])
+
+        s1, s2, s3 = side(a, b), side(b, c), side(c, a)
+        inside = ((s1 >= 0) & (s2 >= 0) & (s3 >= 0)) | ((s1 <= 0) & (s2 <= 0) & (s3 <= 0))
+        mask[lo[1]:hi[1], lo[0]:hi[0]] |= inside
+    return mask
+
+
+def iou(a, b):
+    print('IoU', (a & b).sum() / (a | b).sum())
+    return (a & b).sum() / (a | b).sum()
+
+
+# The rasteriser ------------------------------------------------------------------------------
+
+def test_rasteriser_matches_a_plain_per_pixel_z_buffer():
+    rng = np.random.default_rng(3)
+    w, h, n = 40, 30, 25
+    xy = rng.uniform([-5, -5], [w + 5, h + 5], size=(3 * n, 2))
+    depth = rng.uniform(1, 10, size=3 * n)
+    faces = np.arange(3 * n).reshape(n, 3)
+    frags = rasterise(xy, depth, faces, w, h, cull=False)
+    want = np.full((h, w), -1)
+    for j in range(h):
+        for i in range(w):
+            best = np.inf
+            for f, (a, b, c) in enumerate(faces):
+                m = np.array([[xy[b, 0] - xy[a, 0], xy[c, 0] - xy[a, 0]],
+                              [xy[b, 1] - xy[a, 1], xy[c, 1] - xy[a, 1]]])
+                u, v = np.linalg.solve(m, [i + 0.5 - xy[a, 0], j + 0.5 - xy[a, 1]])
+                if u >= 0 and v >= 0 and u + v <= 1:
+                    z = depth[a] + u * (depth[b] - depth[a]) + v * (depth[c] - depth[a])
+                    if z < best:
+                        best, want[j, i] = z, f
+    assert (frags.face == want).mean() > 0.999  # a sample exactly on an edge may differ
+
+
+def test_interpenetrating_triangles_cross_where_their_depths_cross():
+    # Painter's algorithm draws one triangle over the other; a z-buffer shows both halves.
+    xy = np.array([[0, 0], [40, 0], [20, 40], [0, 0], [40, 0], [20, 40]], dtype=float)
+    depth = np.array([0.0, 2.0, 1.0, 1.0, 1.0, 1.0])  # first triangle tilted, second flat
+    frags = rasterise(xy, depth, np.array([[0, 1, 2], [3, 4, 5]]), 40, 40, cull=False)
+    assert frags.face[5, 5] == 0 and frags.face[5, 34] == 1
+
+
+def test_back_faces_are_culled_and_kept_on_request():
+    xy = np.array([[0, 0], [10, 0], [10, 10]], dtype=float)  # clockwise as seen (y down)
+    faces = np.array([[0, 1, 2]])
+    assert (rasterise(xy, np.ones(3), faces, 12, 12).face < 0).all()
+    assert (rasterise(xy, np.ones(3), faces, 12, 12, cull=False).face == 0).sum() > 30
+
+
+# Silhouettes, depth order, symmetry ---------------------------------------------------------
+
+def _stage(vertices, **kw):
+    options = RenderOptions(width=256, height=256, floor=False, **kw)
+    return options, plan_stage(bounds_of(vertices), options)
+
+
+def test_silhouette_matches_independently_projected_triangles_ortho_front():
+    body, verts, _ = posed("tiny", ARMS_DOWN)
+    options, stage = _stage(verts, view=(0.0, 0.0), perspective=False)
+    _, alpha = render_frame(verts, body.faces, stage, options)
+    cam = stage.camera(0)
+    # Orthographic front view, written out: x right, y up, centred on the camera's target.
+    rel = verts - cam.target
+    xy = np.stack([128 + rel[:, 0] * cam.focal, 128 - rel[:, 1] * cam.focal], axis=1)
+    assert iou(alpha >= 0.5, plain_mask(xy, body.faces, 256, 256)) >= 0.98
+
+
+def test_silhouette_matches_independently_projected_triangles_perspective():
+    body, verts, _ = posed("makehuman", "pose: {upperarm_l: [0, 0, 1.0]}")
+    options, stage = _stage(verts)
+    _, alpha = render_frame(verts, body.faces, stage, options)
+    cam = stage.camera(0)
+    yaw, pitch = np.radians(options.view)
+    back = np.array([np.cos(pitch) * np.sin(yaw), np.sin(pitch), np.cos(pitch) * np.cos(yaw)])
+    right = np.array([np.cos(yaw), 0, -np.sin(yaw)])
+    up = np.cross(back, right)
+    rel = verts - (cam.target + cam.distance * back)
+    z = -(rel @ back)
+    xy = np.stack([128 + cam.focal * (rel @ right) / z, 128 - cam.focal * (rel @ up) / z], 1)
+    assert iou(alpha >= 0.5, plain_mask(xy, body.faces, 256, 256)) >= 0.98
+
+
+def _dominant_joint(body):
+    names = np.array(body.joint_names)
+    return names[np.asarray(body.weights).argmax(axis=1)]
+
+
+def test_depth_order_arm_across_chest_front_and_back():
+    body, verts, _ = posed("tiny", CROSS)
+    joint = _dominant_joint(body)
+    forearm = verts[joint == "left_elbow"].mean(axis=0)
+    face_joint = joint[body.faces[:, 0]]
+    seen = {}
+    for name, view in (("front", (0.0, 0.0)), ("back", (180.0, 0.0))):
+        options, stage = _stage(verts, view=view)
+        cam = stage.camera(0)
+        xy, depth = cam.project(verts)
+        frags = rasterise(xy, cam.depth_key(depth), body.faces, 256, 256)
+        (px, py), _ = cam.project(forearm)
+        seen[name] = face_joint[frags.face[int(py), int(px)]]
+        # the rendered picture agrees: the body covers that pixel in both views
+        _, alpha = render_frame(verts, body.faces, stage, options)
+        assert alpha[int(py), int(px)] == 1.0
+    assert seen["front"] in ("left_elbow", "left_wrist", "left_shoulder")
+    assert seen["back"] in ("spine1", "spine2", "spine3", "pelvis", "left_collar")
+
+
+def test_symmetric_body_from_the_front_is_mirror_symmetric():
+    body, verts, _ = posed("makehuman", "pose: {}")
+    options, stage = _stage(verts, view=(0.0, 0.0), perspective=False)
+    _, alpha = render_frame(verts, body.faces, stage, options)
+    diff = np.abs(alpha - alpha[:, ::-1])
+    assert diff.mean() < 0.01
+    assert (diff > 0.5).mean() < 0.005
+    assert alpha.sum() > 2000
+
+
+# CLI: pictures, backgrounds, determinism ----------------------------------------------------
+
+@pytest.fixture
+def specs(tmp_path):
+    out = {}
+    for name, text in (("cross", CROSS), ("walk", WALK), ("down", ARMS_DOWN)):
+        out[name] = tmp_path / f"{name}.yaml"
+        out[name].write_text(text)
+    return out
+
+
+def test_png_background_exact_and_same_bytes_twice(runner, tmp_path, specs):
+    args = ["pose", "tiny", str(specs["cross"]), "--size", "200x150", "--background", "#123456"]
+    ok(runner.invoke(cli, args + ["-o", str(tmp_path / "a.png")]))
+    ok(runner.invoke(cli, args + ["-o", str(tmp_path / "b.png")]))
+    data = (tmp_path / "a.png").read_bytes()
+    assert data == (tmp_path / "b.png").read_bytes()
+    img = np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(int)
+    assert img.shape == (150, 200, 3)
+    bg = (img == [0x12, 0x34, 0x56]).all(axis=2)
+    assert bg[0].all() and bg[:, 0].all() and bg[:, -1].all()  # top row, sides
+    assert 0.5 < bg.mean() < 0.97  # a body and a floor were drawn, the rest is exact
+    body = ~bg & (np.abs(img - [0x12, 0x34, 0x56]).sum(axis=2) > 60)
+    assert body.sum() > 500
+
+
+def test_floor_shadow_darkens_under_the_feet(tmp_path):
+    body, verts, _ = posed("tiny", ARMS_DOWN)
+    options = RenderOptions(width=160, height=160, view=(0.0, 20.0))
+    stage = plan_stage(bounds_of(verts), options)
+    lit, alpha = render_frame(verts, body.faces, stage, options)
+    cam = stage.camera(0)
+    feet = verts[verts[:, 1] < verts[:, 1].min() + 0.02].mean(axis=0)
+    (px, py), _ = cam.project(feet + [0, 0, 0.06])  # just in front of the toes, on the floor
+    floor_pixel = lit[int(py) + 2, int(px)].astype(int)
+    bg = np.array(options.background)
+    assert alpha[int(py) + 2, int(px)] == 0
+    assert (floor_pixel < bg - 8).all()
+
+
+@pytest.mark.parametrize("ext", ["jpg", "webp", "gif"])
+def test_still_formats_read_back(runner, tmp_path, specs, ext):
+    out = tmp_path / f"p.{ext}"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", str(out),
+                           "--size", "96x64"]))
+    img = Image.open(out)
+    assert img.size == (96, 64)
+    assert getattr(img, "n_frames", 1) == 1
+
+
+def test_views_skeleton_and_wireframe_change_the_picture(runner, tmp_path, specs):
+    pics = {}
+    for name, extra in (("plain", []), ("back", ["--view", "back"]),
+                        ("angles", ["--view", "30,10"]), ("ortho", ["--camera", "ortho"]),
+                        ("skeleton", ["--skeleton"]), ("labels", ["--skeleton", "labels"]),
+                        ("wire", ["--wireframe"])):
+        out = tmp_path / f"{name}.png"
+        ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", str(out),
+                               "--size", "128x128", *extra]))
+        pics[name] = np.asarray(Image.open(out).convert("RGB")).astype(int)
+    for name in pics:
+        if name != "plain":
+            assert (pics[name] != pics["plain"]).any(), name
+    assert (pics["labels"] != pics["skeleton"]).any()
+    # the default view is the three-quarter view, 32 degrees to the left, 12 up: not 30,10
+    orange = (pics["skeleton"][..., 0] > 200) & (pics["skeleton"][..., 2] < 80)
+    assert orange.sum() > 20
+    assert pics["wire"].sum() < pics["plain"].sum()
+
+
+# Animations ---------------------------------------------------------------------------------
+
+def _frames(path):
+    img = Image.open(path)
+    durations = []
+    for k in range(img.n_frames):
+        img.seek(k)
+        img.load()  # WebP reports a frame's duration once it is decoded
+        durations.append(img.info["duration"])
+    return img.n_frames, durations
+
+
+@pytest.mark.parametrize("ext,unit", [("gif", 10), ("webp", 1)])
+def test_animation_frame_count_and_duration(runner, tmp_path, specs, ext, unit):
+    out = tmp_path / f"walk.{ext}"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(out),
+                           "--size", "64x64"]))
+    count, durations = _frames(out)
+    assert count == 9  # 0.8 s at 10 fps: frames 0..8
+    assert all(abs(d - 100) <= unit for d in durations)
+    assert abs(sum(durations) - 900) <= unit
+    again = tmp_path / f"again.{ext}"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(again),
+                           "--size", "64x64"]))
+    assert out.read_bytes() == again.read_bytes()
+
+
+def test_frame_durations_keep_the_mean_exact():
+    steps = frame_durations(30, 30.0, 10)  # 33.3 ms as centiseconds: 30 and 40 ms mixed
+    assert set(steps) == {30, 40} and sum(steps) == 1000
+    assert frame_durations(4, 25.0, 1) == [40, 40, 40, 40]
+
+
+def test_mp4_frame_count_and_rate(runner, tmp_path, specs):
+    ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    out = tmp_path / "walk.mp4"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(out),
+                           "--size", "64x48"]))
+    frames, seconds = ffmpeg.count_frames_and_secs(str(out))
+    reader = ffmpeg.read_frames(str(out))
+    meta = next(reader)
+    reader.close()
+    assert frames == 9
+    assert meta["fps"] == pytest.approx(10.0)
+    assert meta["size"] == (64, 48)
+    assert seconds == pytest.approx(0.9, abs=0.01)
+
+
+def test_frame_template_renders_every_frame_with_one_camera(runner, tmp_path, specs):
+    (tmp_path / "frames").mkdir()
+    template = str(tmp_path / "frames" / "f_{frame:04d}.png")
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", template,
+                           "--size", "64x64", "--background", "white"]))
+    files = sorted((tmp_path / "frames").iterdir())
+    assert [f.name for f in files] == [f"f_{k:04d}.png" for k in range(9)]
+    first = np.asarray(Image.open(files[0]).convert("RGB"))
+    last = np.asarray(Image.open(files[-1]).convert("RGB"))
+    # the body walks towards the camera while the camera stays: it grows in the picture
+    assert ((last != 255).any(axis=2).sum()) > ((first != 255).any(axis=2).sum())
+
+
+def test_turntable_orbits_a_single_pose(runner, tmp_path, specs):
+    out = tmp_path / "turn.gif"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["cross"]), "-o", str(out),
+                           "--view", "turntable", "--size", "48x48"]))
+    count, durations = _frames(out)
+    assert count == 60
+    img = Image.open(out)
+    pics = []
+    for k in (0, 30):
+        img.seek(k)
+        pics.append(np.asarray(img.convert("RGB")).astype(int))
+    assert np.abs(pics[0] - pics[1]).sum() > 1000
+
+
+def test_subprocess_png(tmp_path, specs):
+    out = tmp_path / "p.png"
+    proc = subprocess.run([sys.executable, "-m", "posecli", "pose", "tiny", str(specs["down"]),
+                           "-o", str(out), "--size", "64x64"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert Image.open(out).size == (64, 64)
+
+
+# Bad options --------------------------------------------------------------------------------
+
+BAD = [
+    ("size 0", ["--size", "0x0"], "x.png", "--size: expected each side within 16..8192"),
+    ("size huge", ["--size", "100000x100000"], "x.png", "--size: expected each side"),
+    ("size text", ["--size", "big"], "x.png", "--size: expected WIDTHxHEIGHT"),
+    ("unknown view", ["--view", "sideways"], "x.png", "--view: expected front, back"),
+    ("pitch", ["--view", "0,120"], "x.png", "--view: expected a pitch within"),
+    ("colour", ["--background", "mauve-ish"], "x.png", "--background: expected a colour"),
+    ("png of a timeline", [], "walk.png", "holds one picture, and this input has 9 frames"),
+    ("turntable still", ["--view", "turntable"], "one.jpg", "a turntable has 60 frames"),
+    ("odd mp4", ["--size", "65x64"], "walk.mp4", "needs an even width and height"),
+    ("up z", ["--up", "z"], "x.png", "pictures are drawn Y-up"),
+]
+
+
+@pytest.mark.parametrize("extra,name,message", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_picture_options(runner, tmp_path, specs, extra, name, message):
+    spec = specs["walk"] if name.startswith("walk") else specs["down"]
+    before = set(tmp_path.rglob("*"))
+    result = runner.invoke(cli, ["pose", "tiny", str(spec), "-o", str(tmp_path / name), *extra])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.startswith("posecli: error: ")
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert message in result.stderr
+    assert set(tmp_path.rglob("*")) == before
+
+
+def test_missing_video_extra_is_one_line(runner, tmp_path, specs, monkeypatch):
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails as if absent
+    result = runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o",
+                                 str(tmp_path / "w.mp4")])
+    assert result.exit_code == 1
+    assert "pip install 'posecli[video]'" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("w.mp4*"))
+
+
+def test_bad_skeleton_choice_is_a_usage_error(runner, tmp_path, specs):
+    result = runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o",
+                                 str(tmp_path / "x.png"), "--skeleton", "ribs"])
+    assert result.exit_code == 2
+    assert not (tmp_path / "x.png").exists()
