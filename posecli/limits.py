@@ -33,6 +33,7 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "INTEGER_DIGITS": (50, "digits of an integer in a document"),
     "ANIMATION_BYTES": (4 * GIB, "bytes of the frames of a GIF or WebP animation, held in "
                         "memory to encode it (frames x width x height x 3)"),
+    "SHEET_THUMBNAILS": (4096, "thumbnails of one contact sheet"),
 }
 
 

@@ -76,7 +76,6 @@ def plain_mask(xy, faces, width, height):
 
 
 def iou(a, b):
-    print('IoU', (a & b).sum() / (a | b).sum())
     return (a & b).sum() / (a | b).sum()
 
 
@@ -383,3 +382,94 @@ def test_bad_skeleton_choice_is_a_usage_error(runner, tmp_path, specs):
                                  str(tmp_path / "x.png"), "--skeleton", "ribs"])
     assert result.exit_code == 2
     assert not (tmp_path / "x.png").exists()
+
+
+# Contact sheets -----------------------------------------------------------------------------
+
+def _tiles_of(path, background=(255, 255, 255)):
+    """Bounding boxes of the non-background tiles of a sheet, found from its gutters."""
+    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    tile = (img != background).any(axis=2)
+    cols = np.flatnonzero(np.diff(np.r_[0, tile.any(axis=0).astype(int), 0]))
+    rows = np.flatnonzero(np.diff(np.r_[0, tile.any(axis=1).astype(int), 0]))
+    return img, len(rows) // 2, len(cols) // 2
+
+
+def test_batch_contact_sheet_every_input_and_a_frame_every_n(runner, tmp_path, specs):
+    long_walk = tmp_path / "long.yaml"
+    long_walk.write_text(WALK.replace("fps: 10", "fps: 40"))  # 33 frames: every 8th, 5 tiles
+    (tmp_path / "out").mkdir()
+    sheet = tmp_path / "sheet.png"
+    template = str(tmp_path / "out" / "{stem}_{frame}.obj")
+    result = ok(runner.invoke(cli, ["batch", "tiny", str(specs["down"]), str(specs["walk"]),
+                                    str(long_walk), "-o", template,
+                                    "--contact-sheet", str(sheet), "-q"]))
+    assert result.stderr == ""
+    from posecli.render.sheet import PER_INPUT
+
+    img, rows, cols = _tiles_of(sheet)
+    # 1 (down) + 9 frames of walk at every 2nd -> 5, + 33 frames at every 8th -> 5 = 11 tiles
+    assert PER_INPUT == 8
+    assert rows * cols >= 11 > (rows - 1) * cols
+
+
+def test_sheet_collector_keeps_every_nth_frame_and_few():
+    from posecli.motion.sequence import Sequence
+    from posecli.render.sheet import PER_INPUT, SheetCollector
+
+    class T:
+        def __init__(self, index, seq):
+            self.index, self.name, self.seq, self.error = index, f"in{index}.yaml", seq, None
+
+    def seq(n):
+        return Sequence(np.arange(n) / 30.0, np.tile(np.eye(3), (n, 2, 1, 1)), np.zeros((n, 1)),
+                        np.zeros((n, 3)), 30.0, True)
+
+    collector = SheetCollector()
+    tasks = [T(0, seq(256)), T(0, seq(256)), T(0, seq(100)), T(1, seq(1)), T(2, seq(9))]
+    assert list(collector.watch(tasks)) == tasks
+    frames = {i: [f[0] for f in k.frames] for i, k in collector.kept.items()}
+    assert frames[0] == list(range(0, 612, 128))  # 612 frames: every 128th, 5 of them
+    assert frames[1] == [0]
+    assert frames[2] == [0, 2, 4, 6, 8]
+    assert all(len(f) <= PER_INPUT for f in frames.values())
+
+
+def test_render_sheet_of_meshes_on_disk(runner, tmp_path, specs):
+    pytest.importorskip("trimesh")
+    paths = []
+    for name in ("down", "cross"):
+        out = tmp_path / f"{name}.obj"
+        ok(runner.invoke(cli, ["pose", "tiny", str(specs[name]), "-o", str(out)]))
+        paths.append(str(out))
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", str(tmp_path / "d.glb")]))
+    paths.append(str(tmp_path / "d.glb"))
+    sheet = tmp_path / "sheet.png"
+    ok(runner.invoke(cli, ["render-sheet", *paths, "-o", str(sheet), "--columns", "3",
+                           "--size", "64x80"]))
+    img, rows, cols = _tiles_of(sheet)
+    assert (rows, cols) == (1, 3)
+    assert img.shape[:2] == (80 + 8, 3 * (64 + 4) + 4)
+    # the same body as OBJ and as GLB gives the same thumbnail (labels aside)
+    a = img[4 + 20:84, 4:68]
+    c = img[4 + 20:84, 4 + 2 * 68:68 + 2 * 68]
+    assert np.abs(a - c).max() <= 2
+
+
+@pytest.mark.parametrize("argv,message,code", [
+    (["render-sheet", "missing.obj", "-o", "{d}/s.png"], "missing.obj: no such mesh file", 1),
+    (["render-sheet", "{d}/x.obj", "-o", "{d}/s.gif"], "a contact sheet is a picture", 1),
+    (["render-sheet", "{d}/x.obj", "-o", "{d}/no/s.png"], "the output folder", 1),
+    (["batch", "tiny", "{d}/x.yaml", "-o", "{d}/{{stem}}.obj", "--contact-sheet", "{d}/s.txt"],
+     "a contact sheet is a picture", 1),
+    (["batch", "tiny", "{d}/x.yaml", "-o", "{d}/{{stem}}.obj", "--contact-sheet", "{d}/s.png",
+      "--skip-existing"], "cannot be combined with --skip-existing", 2),
+])
+def test_bad_sheet_runs(runner, tmp_path, argv, message, code):
+    (tmp_path / "x.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "x.yaml").write_text("pose: {}\n")
+    before = set(tmp_path.rglob("*"))
+    result = runner.invoke(cli, [a.format(d=tmp_path) for a in argv])
+    assert result.exit_code == code, result.output
+    assert message in result.stderr
+    assert set(tmp_path.rglob("*")) == before

@@ -11,6 +11,7 @@ import click
 
 from posecli.cli.app import _run, cli
 from posecli.cli.options import input_options, mesh_options, model_options
+from posecli.cli.render_sheet import finish_sheet, start_sheet
 from posecli.errors import PosecliError
 
 __all__ = ["batch"]
@@ -34,13 +35,15 @@ __all__ = ["batch"]
               "(resume an interrupted run).")
 @click.option("--json-report", metavar="FILE", help="Write the run's summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
+@click.option("--contact-sheet", metavar="FILE", help="Also write a grid of labelled "
+              "thumbnails of every input (a frame every N for long motions): .png, .jpg, .webp.")
 @mesh_options
 @input_options
 @model_options
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype) -> None:
+          quiet, dtype, contact_sheet) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -53,6 +56,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         posecli batch model.npz --from-list - -o 'out/{stem}_{frame:05d}.ply' -j 2
       posecli batch model.npz - -o 'out/{index:04d}.ply' < poses.jsonl
       posecli batch model.npz motions/*.npz -o 'out/{stem}.glb' --scheduler tcp://scheduler:8786
+      posecli batch tiny poses/*.yaml -o 'out/{stem}.obj' --contact-sheet sheet.png
     """
     import time
 
@@ -87,6 +91,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if not Path(base).is_dir():
         raise PosecliError(f"{output}: the output folder '{base}' does not exist")
 
+    sheet = start_sheet(contact_sheet, skip_existing) if contact_sheet else None
     body = load_model(model, dtype=dtype)
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
@@ -96,6 +101,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     tasks = b.plan_tasks(body, items, plan, base, fps=fps,
                          frames=parse_frames(frame_range) if frame_range else None,
                          motion_up=motion_up, skip_existing=skip_existing, report=report)
+    tasks = sheet.watch(tasks) if sheet else tasks
     if scheduler:
         results = x.run_dask(scheduler, model, dtype, tasks, plan)
     elif jobs > 1:
@@ -110,6 +116,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         atomic_write(json_report, (json.dumps(report.as_dict(), indent=1) + "\n").encode())
     if report.failures and not keep_going:
         raise PosecliError(report.failures[0][1])
+    if sheet:
+        finish_sheet(sheet, body, contact_sheet, report.failures)
     for _, error in report.failures:
         click.echo(f"posecli: failed: {error}", err=True)
     if not quiet:
