@@ -75,14 +75,15 @@ class Camera:
         """A depth key linear in screen space (what the rasteriser interpolates)."""
         return -1.0 / depth if self.perspective else depth
 
-    def ground_hits(self, ground: float, rows: slice, cols: slice
+    def ground_hits(self, ground: float, px: np.ndarray, py: np.ndarray
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Where the rays through the centres of pixels ``rows`` x ``cols`` meet the plane
-        y = ``ground``: x and z (h, w) and whether the ray meets it in front of the camera.
+        """Where the rays through the image points ``py`` (h,) x ``px`` (w,) (pixels, a
+        pixel's centre at +0.5) meet the plane y = ``ground``: x and z (h, w) and whether the
+        ray meets it in front of the camera.
 
         The camera's right axis is horizontal, so each is ``a[row] + b[row] * x[col]``."""
-        xs = (np.arange(cols.start, cols.stop) + 0.5 - self.width / 2) / self.focal
-        ys = (self.height / 2 - np.arange(rows.start, rows.stop) - 0.5) / self.focal
+        xs = (np.asarray(px, dtype=np.float64) - self.width / 2) / self.focal
+        ys = (self.height / 2 - np.asarray(py, dtype=np.float64)) / self.focal
         right, up, back = self.basis
         pos = self.position
         if self.perspective:  # ray pos + s (x right + y up - back)

@@ -43,7 +43,7 @@ class RenderOptions:
     def samples(self) -> int:
         if self.supersample:
             return self.supersample
-        return 3 if max(self.width, self.height) <= 640 else 2
+        return 3 if max(self.width, self.height) <= 256 else 2
 
     @classmethod
     def from_text(cls, *, view: str | None = None, size: str | None = None,

@@ -19,7 +19,7 @@ import numpy as np
 __all__ = ["Fragments", "rasterise"]
 
 CHUNK_CANDIDATES = 1 << 21  # candidate samples tested at once: ~50 MB of temporaries
-EDGE_EPS = 1e-6  # a sample on a shared edge is kept by both triangles (no cracks)
+EDGE_EPS = 1e-5  # a sample on a shared edge is kept by both triangles (no cracks)
 
 
 @dataclass(frozen=True)
@@ -80,11 +80,15 @@ def rasterise(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, width: int, 
                      zbuf.reshape(height, width))
 
 
+SIDES = np.array([1, 2, 3, 4, 6, 8, 12, 16])  # box sides of the groups; larger: powers of 2
+
+
 def _bucket(n: np.ndarray) -> np.ndarray:
-    """Box sides rounded up to a few sizes: exact up to 8, then steps of about 1/8."""
-    big = n > 8
-    step = np.where(big, 2 ** np.maximum(np.ceil(np.log2(np.maximum(n, 1))) - 3, 0), 1)
-    return np.where(big, np.ceil(n / step) * step, n).astype(np.int64)
+    """Box sides rounded up to a few sizes (a factor of at most 1.5 up to 16, then 2), so
+    that a mesh's triangles fall into few groups."""
+    small = SIDES[np.minimum(np.searchsorted(SIDES, n), len(SIDES) - 1)]
+    big = 2 ** np.ceil(np.log2(np.maximum(n, 1)))
+    return np.where(n <= SIDES[-1], small, big).astype(np.int64)
 
 
 def _draw(tri, p0, p1, p2, area, lo, hi, corner_depth, width, zbuf, face_buf, bary_buf) -> None:
@@ -116,9 +120,10 @@ def _draw(tri, p0, p1, p2, area, lo, hi, corner_depth, width, zbuf, face_buf, ba
 
 def _draw_group(idx, cw, ch, tri, a1, c1, a2, c2, base1, base2, w, h, x0, y0, d0, d10, d20,
                 width, zbuf, face_buf, bary_buf) -> None:
-    dx = np.arange(cw, dtype=np.float64)[None, None, :]
-    dy = np.arange(ch, dtype=np.float64)[None, :, None]
-    col = lambda v: v[idx][:, None, None]  # noqa: E731 - (n, 1, 1) per-triangle column
+    # float32 from here: values near the box origin, errors ~1e-7, well inside EDGE_EPS
+    dx = np.arange(cw, dtype=np.float32)[None, None, :]
+    dy = np.arange(ch, dtype=np.float32)[None, :, None]
+    col = lambda v: v[idx].astype(np.float32)[:, None, None]  # noqa: E731 - (n, 1, 1)
     b1 = col(base1) + col(a1) * dx + col(c1) * dy
     b2 = col(base2) + col(a2) * dx + col(c2) * dy
     inside = (b1 >= -EDGE_EPS) & (b2 >= -EDGE_EPS) & (b1 + b2 <= 1 + EDGE_EPS)
@@ -128,7 +133,7 @@ def _draw_group(idx, cw, ch, tri, a1, c1, a2, c2, base1, base2, w, h, x0, y0, d0
     b1, b2 = b1[inside], b2[inside]
     g = idx[t]
     pix = (y0[g] + yi) * width + (x0[g] + xi)
-    z = (d0[g] + b1 * d10[g] + b2 * d20[g]).astype(np.float32)
+    z = (d0[g] + b1 * d10[g] + b2 * d20[g]).astype(np.float32)  # depth keys stay float64
     np.minimum.at(zbuf, pix, z)
     win = z <= zbuf[pix]
     pix = pix[win]

@@ -73,8 +73,8 @@ def render_frame(vertices: np.ndarray, faces: np.ndarray, stage: Stage, options:
     """
     camera = stage.camera(frame)
     h, w = camera.height, camera.width
-    background = np.asarray(options.background, dtype=np.float64) / 255
-    canvas = np.broadcast_to(background, (h, w, 3)).copy()
+    image = np.empty((h, w, 3), dtype=np.uint8)
+    image[:] = options.background
     alpha = np.zeros((h, w), dtype=np.float32)
     factor = options.samples
     fine = camera.scaled(factor)
@@ -83,8 +83,9 @@ def render_frame(vertices: np.ndarray, faces: np.ndarray, stage: Stage, options:
     floor = _window(_disc_outline(camera, stage), w, h) if options.floor else None
     if floor is not None:
         shadow = contact_shadow(vertices, faces, stage.ground, stage.centre, stage.radius)
-        canvas[floor] = floor_layer(camera, background, stage.ground, stage.centre,
-                                    stage.radius, shadow, *floor)
+        background = np.asarray(options.background, dtype=np.float32) / 255
+        image[floor] = _to_bytes(floor_layer(camera, background, stage.ground, stage.centre,
+                                             stage.radius, shadow, *floor))
     if body is not None:
         rows, cols = body
         shift = np.array([cols.start, rows.start]) * factor
@@ -94,14 +95,19 @@ def render_frame(vertices: np.ndarray, faces: np.ndarray, stage: Stage, options:
         normals = vertex_normals(np.asarray(vertices, dtype=np.float64), faces)
         rgb, alpha[body] = shade_body(frags, factor, normals, faces, fine, two_sided=two_sided,
                                       wireframe_xy=xy - shift if options.wireframe else None)
-        canvas[body] = composite(rgb, alpha[body], canvas[body])
-    image = np.clip(np.rint(canvas * 255), 0, 255).astype(np.uint8)
+        under = image[body].astype(np.float32) * np.float32(1 / 255)
+        image[body] = _to_bytes(composite(rgb, alpha[body], under))
     if options.skeleton != "none" and joints is not None and parents is not None:
         from posecli.render.overlay import draw_skeleton
 
         image = draw_skeleton(image, camera, joints, parents,
                               names if options.skeleton == "labels" else None)
     return image, alpha
+
+
+def _to_bytes(rgb: np.ndarray) -> np.ndarray:
+    """Colours in [0, 1] -> uint8, rounded to nearest."""
+    return np.clip(rgb * np.float32(255) + np.float32(0.5), 0, 255).astype(np.uint8)
 
 
 def _window(xy: np.ndarray, width: int, height: int) -> tuple[slice, slice] | None:

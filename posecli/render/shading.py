@@ -120,33 +120,49 @@ def _blur(a: np.ndarray, sigma: float) -> np.ndarray:
 def floor_layer(camera: Camera, background: np.ndarray, ground: float, centre: np.ndarray,
                 radius: float, shadow: np.ndarray | None, rows: slice, cols: slice) -> np.ndarray:
     """The floor disc and its shadow over the background in the pixels ``rows`` x ``cols``,
-    (h, w, 3) gamma-encoded in [0, 1]; exactly the background outside the disc and where the
-    floor is not seen (from below)."""
-    bg = np.asarray(background, dtype=np.float64)
+    (h, w, 3) float32 gamma-encoded in [0, 1]; exactly the background outside the disc and
+    where the floor is not seen (from below).
+
+    The floor is smooth, so a large one is computed on 2 x 2 pixel blocks (at their
+    centres): a quarter of the work, steps far below one level of 8-bit colour."""
+    bg = np.asarray(background, dtype=np.float32)
     shape = (rows.stop - rows.start, cols.stop - cols.start)
     if camera.position[1] <= ground + 1e-6 or 0 in shape:
-        return np.broadcast_to(bg, shape + (3,)).copy()
-    hx, hz, hit = camera.ground_hits(ground, rows, cols)
-    hx, hz = hx - centre[0], hz - centre[1]
-    r = np.hypot(hx, hz) / radius
-    # 1 inside 0.55 R, smoothly 0 at R and beyond: the floor fades into the background
-    u = np.clip((1.0 - r) / 0.45, 0.0, 1.0)
-    fade = np.where(hit, u * u * (3 - 2 * u), 0.0)
-    dark = FLOOR_TINT * fade
+        out = np.empty(shape + (3,), dtype=np.float32)
+        out[:] = bg
+        return out
+    step = 2 if min(shape) >= 128 else 1
+    py = np.arange(rows.start, rows.stop, step) + step / 2
+    px = np.arange(cols.start, cols.stop, step) + step / 2
+    out = np.empty((len(py), len(px), 3), dtype=np.float32)
+    out[:] = bg
+    hx, hz, hit = camera.ground_hits(ground, px, py)
+    hx = (hx - centre[0]).astype(np.float32) / np.float32(radius)
+    hz = (hz - centre[1]).astype(np.float32) / np.float32(radius)
+    r2 = hx * hx + hz * hz
+    on = hit & (r2 < 1.0)  # the disc: everything else keeps the background exactly
+    hx, hz = hx[on], hz[on]
+    # 1 inside 0.55 R, smoothly 0 at R: the floor fades into the background
+    u = np.clip((1.0 - np.sqrt(r2[on])) / np.float32(0.45), 0.0, 1.0)
+    fade = u * u * (3 - 2 * u)
+    dark = np.float32(FLOOR_TINT) * fade
     if shadow is not None:
         cells = shadow.shape[0]
-        gx = (hx / radius + 1) * cells / 2 - 0.5
-        gz = (hz / radius + 1) * cells / 2 - 0.5
-        dark = dark + SHADOW_STRENGTH * fade * _sample(shadow, gz, gx)
-    return bg * (1.0 - np.clip(dark, 0.0, 1.0))[..., None]
+        gx = (hx + 1) * (cells / 2) - 0.5
+        gz = (hz + 1) * (cells / 2) - 0.5
+        dark += np.float32(SHADOW_STRENGTH) * fade * _sample(shadow.astype(np.float32), gz, gx)
+    out[on] = bg * (1.0 - np.clip(dark, 0.0, 1.0))[:, None]
+    if step > 1:
+        out = out.repeat(step, axis=0).repeat(step, axis=1)[:shape[0], :shape[1]]
+    return out
 
 
 def _sample(grid: np.ndarray, i: np.ndarray, j: np.ndarray) -> np.ndarray:
     """Bilinear lookup of ``grid`` at fractional (row, column), 0 outside."""
     n = grid.shape[0]
     padded = np.pad(grid, 1)
-    i = np.clip(np.nan_to_num(i, nan=-2.0) + 1, 0, n + 0.999)
-    j = np.clip(np.nan_to_num(j, nan=-2.0) + 1, 0, n + 0.999)
+    i = np.clip(i + 1, 0, n + 0.999)
+    j = np.clip(j + 1, 0, n + 0.999)
     i0, j0 = np.floor(i).astype(np.int64), np.floor(j).astype(np.int64)
     fi, fj = i - i0, j - j0
     i1, j1 = np.minimum(i0 + 1, n + 1), np.minimum(j0 + 1, n + 1)
