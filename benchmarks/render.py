@@ -9,11 +9,15 @@ the same run (start-up included): a 1024 x 1024 still of the built-in `makehuman
 from __future__ import annotations
 
 import argparse
+import resource
 import shutil
+import statistics
+import subprocess
 import tempfile
+import time
 from pathlib import Path
 
-from _common import ROOT, posecli_cmd, wall
+from _common import ROOT, env, posecli_cmd
 
 TIMELINE = """\
 fps: 30
@@ -27,6 +31,20 @@ keyframes:
   - {time: 2.0, pose: {upperarm_l: [-12, -10, 75], lowerarm_l: [-53, 49, 12],
                        thigh_l: [-20, 0, 0], thigh_r: [15, 0, 0]}}
 """
+
+
+def wall(cmd: list[str], repeat: int) -> tuple[float, float]:
+    """Median wall time and median CPU time (user + system) of a command, seconds. The CPU
+    time moves less than the wall time on a machine shared with other work."""
+    walls, cpus = [], []
+    for _ in range(repeat):
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
+        start = time.perf_counter()
+        subprocess.run(cmd, check=True, env=env(), stdout=subprocess.DEVNULL)
+        walls.append(time.perf_counter() - start)
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        cpus.append(after.ru_utime - before.ru_utime + after.ru_stime - before.ru_stime)
+    return statistics.median(walls), statistics.median(cpus)
 
 
 def main() -> None:
@@ -63,10 +81,12 @@ def main() -> None:
             rows.append((f"60 frames 512x512 -> {name}", seconds, "target < 10 s"))
     finally:
         shutil.rmtree(work, ignore_errors=True)
-    print(f"{'job (fresh process, median)':<38} {'seconds':>8} {'x baseline':>11}")
-    for name, seconds, note in rows:
+    print(f"{'job (fresh process, median)':<38} {'wall s':>7} {'x base':>7} {'CPU s':>7} "
+          f"{'x base':>7}")
+    for name, (seconds, cpu), note in rows:
         ref = mesh60 if name.startswith("60") else base
-        print(f"{name:<38} {seconds:8.2f} {seconds / ref:10.1f}x  {note}")
+        print(f"{name:<38} {seconds:7.2f} {seconds / ref[0]:6.1f}x {cpu:7.2f} "
+              f"{cpu / ref[1]:6.1f}x  {note}")
 
 
 if __name__ == "__main__":

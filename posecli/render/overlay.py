@@ -14,10 +14,13 @@ JOINT = (250, 250, 250)
 OUTLINE = (30, 30, 30)
 
 
-def font():
-    """Pillow's built-in bitmap font (nothing is read or downloaded)."""
-    from PIL import ImageFont
+def font(size: int = 11):
+    """Pillow's built-in font (compiled into Pillow: nothing is read or downloaded); the
+    bitmap one where Pillow was built without FreeType."""
+    from PIL import ImageFont, features
 
+    if features.check("freetype2"):
+        return ImageFont.load_default(size=size)
     return ImageFont.load_default_imagefont()
 
 
@@ -46,7 +49,8 @@ def draw_skeleton(image: np.ndarray, camera: Camera, joints: np.ndarray, parents
     if names is not None:
         face = font()
         for (x, y), name in zip(xy, names, strict=False):
-            draw.text((x + dot + 2, y - 5), name, fill=OUTLINE, font=face)
+            draw.text((x + dot + 2, y - 6), name, fill=OUTLINE, font=face, stroke_width=2,
+                      stroke_fill=(255, 255, 255))
     return np.asarray(pic)
 
 

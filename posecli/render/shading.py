@@ -67,8 +67,8 @@ def shade_body(frags: Fragments, factor: int, normals: np.ndarray, faces: np.nda
         light += lam[:, None] * colour.astype(np.float32)
     rgb = np.clip(ALBEDO.astype(np.float32) * light, 0.0, 1.0) ** np.float32(GAMMA)
     if wireframe_xy is not None:
-        near = _edge_distance(wireframe_xy, face, bary, faces) < 0.6 * factor
-        rgb *= np.where(near, 0.35, 1.0).astype(np.float32)[:, None]
+        near = _edge_distance(wireframe_xy, face, bary, faces) < 0.4 * factor
+        rgb *= np.where(near, 0.55, 1.0).astype(np.float32)[:, None]
     out = np.zeros((h, w, 3), dtype=np.float32)
     out[pixel] = rgb
     return out, alpha
