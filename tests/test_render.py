@@ -41,6 +41,13 @@ keyframes:
 """
 
 
+def rgb(path):
+    """The picture at ``path`` (a path or bytes) as an (H, W, 3) int array."""
+    source = io.BytesIO(path) if isinstance(path, bytes) else path
+    with Image.open(source) as img:
+        return np.asarray(img.convert("RGB")).astype(int)
+
+
 def ok(result):
     assert result.exit_code == 0, result.output
     return result
@@ -203,7 +210,7 @@ def test_png_background_exact_and_same_bytes_twice(runner, tmp_path, specs):
     ok(runner.invoke(cli, args + ["-o", str(tmp_path / "b.png")]))
     data = (tmp_path / "a.png").read_bytes()
     assert data == (tmp_path / "b.png").read_bytes()
-    img = np.asarray(Image.open(io.BytesIO(data)).convert("RGB")).astype(int)
+    img = rgb(data)
     assert img.shape == (150, 200, 3)
     bg = (img == [0x12, 0x34, 0x56]).all(axis=2)
     assert bg[0].all() and bg[:, 0].all() and bg[:, -1].all()  # top row, sides
@@ -231,9 +238,9 @@ def test_still_formats_read_back(runner, tmp_path, specs, ext):
     out = tmp_path / f"p.{ext}"
     ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", str(out),
                            "--size", "96x64"]))
-    img = Image.open(out)
-    assert img.size == (96, 64)
-    assert getattr(img, "n_frames", 1) == 1
+    with Image.open(out) as img:
+        assert img.size == (96, 64)
+        assert getattr(img, "n_frames", 1) == 1
 
 
 def test_views_skeleton_and_wireframe_change_the_picture(runner, tmp_path, specs):
@@ -245,7 +252,7 @@ def test_views_skeleton_and_wireframe_change_the_picture(runner, tmp_path, specs
         out = tmp_path / f"{name}.png"
         ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", str(out),
                                "--size", "128x128", *extra]))
-        pics[name] = np.asarray(Image.open(out).convert("RGB")).astype(int)
+        pics[name] = rgb(out)
     for name in pics:
         if name != "plain":
             assert (pics[name] != pics["plain"]).any(), name
@@ -258,14 +265,17 @@ def test_views_skeleton_and_wireframe_change_the_picture(runner, tmp_path, specs
 
 # Animations ---------------------------------------------------------------------------------
 
-def _frames(path):
-    img = Image.open(path)
-    durations = []
-    for k in range(img.n_frames):
-        img.seek(k)
-        img.load()  # WebP reports a frame's duration once it is decoded
-        durations.append(img.info["duration"])
-    return img.n_frames, durations
+def _frames(path, keep=()):
+    """Frame count, per-frame durations (ms) and the frames at indices ``keep``."""
+    with Image.open(path) as img:
+        durations, kept = [], []
+        for k in range(img.n_frames):
+            img.seek(k)
+            img.load()  # WebP reports a frame's duration once it is decoded
+            durations.append(img.info["duration"])
+            if k in keep:
+                kept.append(np.asarray(img.convert("RGB")).astype(int))
+        return img.n_frames, durations, kept
 
 
 @pytest.mark.parametrize("ext,unit", [("gif", 10), ("webp", 1)])
@@ -273,7 +283,7 @@ def test_animation_frame_count_and_duration(runner, tmp_path, specs, ext, unit):
     out = tmp_path / f"walk.{ext}"
     ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(out),
                            "--size", "64x64"]))
-    count, durations = _frames(out)
+    count, durations, _ = _frames(out)
     assert count == 9  # 0.8 s at 10 fps: frames 0..8
     assert all(abs(d - 100) <= unit for d in durations)
     assert abs(sum(durations) - 900) <= unit
@@ -299,6 +309,10 @@ def test_mp4_frame_count_and_rate(runner, tmp_path, specs):
     meta = next(reader)
     reader.close()
     assert frames == 9
+    again = tmp_path / "again.mp4"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(again),
+                           "--size", "64x48"]))
+    assert again.read_bytes() == out.read_bytes()
     assert meta["fps"] == pytest.approx(10.0)
     assert meta["size"] == (64, 48)
     assert seconds == pytest.approx(0.9, abs=0.01)
@@ -311,8 +325,7 @@ def test_frame_template_renders_every_frame_with_one_camera(runner, tmp_path, sp
                            "--size", "64x64", "--background", "white"]))
     files = sorted((tmp_path / "frames").iterdir())
     assert [f.name for f in files] == [f"f_{k:04d}.png" for k in range(9)]
-    first = np.asarray(Image.open(files[0]).convert("RGB"))
-    last = np.asarray(Image.open(files[-1]).convert("RGB"))
+    first, last = rgb(files[0]), rgb(files[-1])
     # the body walks towards the camera while the camera stays: it grows in the picture
     assert ((last != 255).any(axis=2).sum()) > ((first != 255).any(axis=2).sum())
 
@@ -321,14 +334,26 @@ def test_turntable_orbits_a_single_pose(runner, tmp_path, specs):
     out = tmp_path / "turn.gif"
     ok(runner.invoke(cli, ["pose", "tiny", str(specs["cross"]), "-o", str(out),
                            "--view", "turntable", "--size", "48x48"]))
-    count, durations = _frames(out)
+    count, _, pics = _frames(out, keep=(0, 30))
     assert count == 60
-    img = Image.open(out)
-    pics = []
-    for k in (0, 30):
-        img.seek(k)
-        pics.append(np.asarray(img.convert("RGB")).astype(int))
     assert np.abs(pics[0] - pics[1]).sum() > 1000
+
+
+def test_png_to_standard_output(runner, specs):
+    result = ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", "-", "--format",
+                                    "png", "--size", "32x40"]))
+    assert rgb(result.stdout_bytes).shape == (40, 32, 3)
+
+
+def test_batch_pictures_have_the_bytes_pose_writes(runner, tmp_path, specs):
+    (tmp_path / "out").mkdir()
+    ok(runner.invoke(cli, ["batch", "tiny", str(specs["down"]), str(specs["cross"]), "-o",
+                           str(tmp_path / "out" / "{stem}.png"), "-q"]))
+    for name in ("down", "cross"):
+        ok(runner.invoke(cli, ["pose", "tiny", str(specs[name]), "-o",
+                               str(tmp_path / f"{name}.png")]))
+        assert (tmp_path / "out" / f"{name}.png").read_bytes() == \
+            (tmp_path / f"{name}.png").read_bytes()
 
 
 def test_subprocess_png(tmp_path, specs):
@@ -336,7 +361,7 @@ def test_subprocess_png(tmp_path, specs):
     proc = subprocess.run([sys.executable, "-m", "posecli", "pose", "tiny", str(specs["down"]),
                            "-o", str(out), "--size", "64x64"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
-    assert Image.open(out).size == (64, 64)
+    assert rgb(out).shape == (64, 64, 3)
 
 
 # Bad options --------------------------------------------------------------------------------
@@ -388,7 +413,7 @@ def test_bad_skeleton_choice_is_a_usage_error(runner, tmp_path, specs):
 
 def _tiles_of(path, background=(255, 255, 255)):
     """Bounding boxes of the non-background tiles of a sheet, found from its gutters."""
-    img = np.asarray(Image.open(path).convert("RGB")).astype(int)
+    img = rgb(path)
     tile = (img != background).any(axis=2)
     cols = np.flatnonzero(np.diff(np.r_[0, tile.any(axis=0).astype(int), 0]))
     rows = np.flatnonzero(np.diff(np.r_[0, tile.any(axis=1).astype(int), 0]))

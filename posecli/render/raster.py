@@ -40,11 +40,6 @@ class Fragments:
     def covered(self) -> np.ndarray:
         return self.face >= 0
 
-    def bary(self, mask: np.ndarray) -> np.ndarray:
-        """(N, 3) barycentric weights of the samples selected by ``mask``."""
-        b12 = self.bary12[mask]
-        return np.concatenate([1.0 - b12.sum(axis=1, keepdims=True), b12], axis=1)
-
 
 def rasterise(xy: np.ndarray, depth: np.ndarray, faces: np.ndarray, width: int, height: int,
               *, cull: bool = True) -> Fragments:
