@@ -498,3 +498,24 @@ def test_bad_sheet_runs(runner, tmp_path, argv, message, code):
     assert result.exit_code == code, result.output
     assert message in result.stderr
     assert set(tmp_path.rglob("*")) == before
+
+
+def test_rows_drawn_in_bands_match_one_pass(monkeypatch):
+    import posecli.render.scene as scene
+
+    body, verts, _ = posed("tiny", CROSS)
+    options, stage = _stage(verts)
+    one, alpha_one = render_frame(verts, body.faces, stage, options)
+    monkeypatch.setattr(scene, "BAND_SAMPLES", 5000)  # a band of a few rows
+    banded, alpha_banded = render_frame(verts, body.faces, stage, options)
+    assert (one == banded).all() and (alpha_one == alpha_banded).all()
+
+
+def test_rasteriser_shifts_with_the_picture():
+    rng = np.random.default_rng(5)
+    xy = rng.uniform(0, 30, size=(30, 2))
+    faces = rng.integers(0, 30, size=(20, 3))
+    depth = rng.uniform(1, 2, size=30)
+    a = rasterise(xy, depth, faces, 40, 40, cull=False)
+    b = rasterise(xy + [7, 3], depth, faces, 47, 43, cull=False)
+    assert (b.face[3:, 7:] == a.face).all()

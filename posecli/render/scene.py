@@ -16,6 +16,8 @@ from posecli.render.shading import composite, contact_shadow, floor_layer, shade
 
 __all__ = ["Stage", "bounds_of", "plan_stage", "render_frame"]
 
+BAND_SAMPLES = 1 << 23  # samples rasterised at once (about 130 MB of buffers at most)
+
 
 @dataclass(frozen=True)
 class Stage:
@@ -87,16 +89,21 @@ def render_frame(vertices: np.ndarray, faces: np.ndarray, stage: Stage, options:
         image[floor] = _to_bytes(floor_layer(camera, background, stage.ground, stage.centre,
                                              stage.radius, shadow, *floor))
     if body is not None:
-        rows, cols = body
-        shift = np.array([cols.start, rows.start]) * factor
-        frags = rasterise(xy - shift, fine.depth_key(depth), faces,
-                          (cols.stop - cols.start) * factor, (rows.stop - rows.start) * factor,
-                          cull=not two_sided)
         normals = vertex_normals(np.asarray(vertices, dtype=np.float64), faces)
-        rgb, alpha[body] = shade_body(frags, factor, normals, faces, fine, two_sided=two_sided,
-                                      wireframe_xy=xy - shift if options.wireframe else None)
-        under = image[body].astype(np.float32) * np.float32(1 / 255)
-        image[body] = _to_bytes(composite(rgb, alpha[body], under))
+        key = fine.depth_key(depth)
+        rows, cols = body
+        # bands of rows bound the sample buffers for any picture size
+        band = max(1, BAND_SAMPLES // ((cols.stop - cols.start) * factor * factor))
+        for top in range(rows.start, rows.stop, band):
+            part = (slice(top, min(top + band, rows.stop)), cols)
+            shift = np.array([cols.start, top]) * factor
+            frags = rasterise(xy - shift, key, faces, (cols.stop - cols.start) * factor,
+                              (part[0].stop - top) * factor, cull=not two_sided)
+            rgb, alpha[part] = shade_body(frags, factor, normals, faces, fine,
+                                          two_sided=two_sided,
+                                          wireframe_xy=xy - shift if options.wireframe else None)
+            under = image[part].astype(np.float32) * np.float32(1 / 255)
+            image[part] = _to_bytes(composite(rgb, alpha[part], under))
     if options.skeleton != "none" and joints is not None and parents is not None:
         from posecli.render.overlay import draw_skeleton
 
