@@ -519,3 +519,12 @@ def test_rasteriser_shifts_with_the_picture():
     a = rasterise(xy, depth, faces, 40, 40, cull=False)
     b = rasterise(xy + [7, 3], depth, faces, 47, 43, cull=False)
     assert (b.face[3:, 7:] == a.face).all()
+
+
+def test_png_encoder_round_trips_through_pillow():
+    from posecli.render.encode import encode_png
+
+    rng = np.random.default_rng(0)
+    image = rng.integers(0, 256, size=(17, 23, 3), dtype=np.uint8)
+    image[5:9] = 250  # smooth rows too
+    assert (rgb(encode_png(image)) == image).all()

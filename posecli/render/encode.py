@@ -14,8 +14,8 @@ import numpy as np
 
 from posecli.errors import PosecliError
 
-__all__ = ["ANIMATED", "STILL", "encode_animation", "encode_still", "frame_durations",
-           "require"]
+__all__ = ["ANIMATED", "STILL", "encode_animation", "encode_png", "encode_still",
+           "frame_durations", "require"]
 
 STILL = ("png", "jpg", "jpeg", "webp", "gif")
 ANIMATED = ("gif", "webp", "mp4")
@@ -25,6 +25,8 @@ WEBP_QUALITY = 90
 
 def require(fmt: str, target: str) -> None:
     """Fail early, in one line, when the library a format needs is not installed."""
+    if fmt == "png":
+        return
     try:
         import PIL  # noqa: F401
     except ImportError:
@@ -37,17 +39,42 @@ def require(fmt: str, target: str) -> None:
                                "'posecli[video]'") from None
 
 
+def encode_png(image: np.ndarray) -> bytes:
+    """image : (H, W, 3) uint8 -> PNG bytes: 8-bit RGB, every row with the Up filter (the
+    difference from the row above: small numbers on smooth pictures), zlib level 6.
+
+    Written with zlib alone, so a still needs no Pillow import (a few tens of ms of start-up).
+    """
+    import struct
+    import zlib
+
+    h, w = image.shape[:2]
+    rows = np.empty((h, 1 + 3 * w), dtype=np.uint8)
+    rows[:, 0] = 2  # filter type Up
+    flat = image.reshape(h, 3 * w)
+    rows[0, 1:] = flat[0]
+    np.subtract(flat[1:], flat[:-1], out=rows[1:, 1:])  # modulo 256, as PNG defines it
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (struct.pack(">I", len(data)) + kind + data
+                + struct.pack(">I", zlib.crc32(kind + data) & 0xFFFFFFFF))
+
+    header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
+    return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
+            + chunk(b"IDAT", zlib.compress(rows.tobytes(), 6)) + chunk(b"IEND", b""))
+
+
 def encode_still(image: np.ndarray, fmt: str) -> bytes:
     """image : (H, W, 3) uint8 sRGB -> the bytes of one picture file."""
     if fmt == "mp4":
         return encode_animation([image], fmt, 1.0)
+    if fmt == "png":
+        return encode_png(np.ascontiguousarray(image, dtype=np.uint8))
     from PIL import Image
 
     pic = Image.fromarray(image)
     out = io.BytesIO()
-    if fmt == "png":
-        pic.save(out, format="PNG", compress_level=6)
-    elif fmt in ("jpg", "jpeg"):
+    if fmt in ("jpg", "jpeg"):
         pic.save(out, format="JPEG", quality=JPEG_QUALITY)
     elif fmt == "webp":
         pic.save(out, format="WEBP", quality=WEBP_QUALITY, method=4)
