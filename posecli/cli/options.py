@@ -79,8 +79,8 @@ render_options = option_group(
                  "beige), #rrggbb or R,G,B."),
     click.option("--skeleton", "render_skeleton", is_flag=False, flag_value="bones",
                  type=click.Choice(["bones", "labels", "none"]), default=None,
-                 help="Draw the joints and bones over the mesh; '--skeleton labels' names "
-                 "the joints too."),
+                 help="Draw the joints and bones over the mesh; with the value 'labels', "
+                 "name the joints too."),
     click.option("--wireframe", "render_wireframe", is_flag=True,
                  help="Draw the edges of the visible triangles."),
     click.option("--camera", "render_camera", type=click.Choice(["perspective", "ortho"]),

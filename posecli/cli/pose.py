@@ -24,7 +24,8 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf); '-' writes to standard output. "
+              help="Output mesh (.obj, .ply, .glb, .gltf) or picture (.png, .jpg, .webp; "
+              ".gif, .webp, .mp4 animated); '-' writes to standard output. "
               "For several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
               ".glb/.gltf for one animated file.")
 @click.option("--joints", "joints_file", metavar="FILE",
@@ -99,8 +100,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
             raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
         _save_spec(save_spec, read.doc)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
-                      skinned=skinned,
-                      correctives=correctives == "morph", up=up, keypoints=keypoints)
+                      skinned=skinned, correctives=correctives == "morph", up=up,
+                      keypoints=keypoints)
     write_sequence(body, read.seq, plan, joints_file=joints_file)
 
 
