@@ -481,7 +481,18 @@ def test_render_sheet_of_meshes_on_disk(runner, tmp_path, specs):
     assert np.abs(a - c).max() <= 2
 
 
+def test_render_sheet_without_trimesh_is_one_line(runner, tmp_path, monkeypatch):
+    (tmp_path / "x.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    monkeypatch.setitem(sys.modules, "trimesh", None)
+    result = runner.invoke(cli, ["render-sheet", str(tmp_path / "x.obj"), "-o",
+                                 str(tmp_path / "s.png")])
+    assert result.exit_code == 1
+    assert result.stderr.strip().endswith("pip install 'posecli[sheet]'")
+    assert not (tmp_path / "s.png").exists()
+
+
 @pytest.mark.parametrize("argv,message,code", [
+    (["render-sheet", "{d}/notamesh.obj", "-o", "{d}/s.png"], "notamesh.obj: expected a", 1),
     (["render-sheet", "missing.obj", "-o", "{d}/s.png"], "missing.obj: no such mesh file", 1),
     (["render-sheet", "{d}/x.obj", "-o", "{d}/s.gif"], "a contact sheet is a picture", 1),
     (["render-sheet", "{d}/x.obj", "-o", "{d}/no/s.png"], "the output folder", 1),
@@ -492,6 +503,7 @@ def test_render_sheet_of_meshes_on_disk(runner, tmp_path, specs):
 ])
 def test_bad_sheet_runs(runner, tmp_path, argv, message, code):
     (tmp_path / "x.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
+    (tmp_path / "notamesh.obj").write_text("hello\n")
     (tmp_path / "x.yaml").write_text("pose: {}\n")
     before = set(tmp_path.rglob("*"))
     result = runner.invoke(cli, [a.format(d=tmp_path) for a in argv])

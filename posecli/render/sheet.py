@@ -158,8 +158,8 @@ def _read_mesh(path: str) -> tuple[np.ndarray, np.ndarray]:
     try:
         import trimesh
     except ImportError:
-        raise PosecliError(f"{path}: reading meshes needs trimesh: pip install trimesh"
-                           ) from None
+        raise PosecliError(f"{path}: reading meshes needs trimesh: pip install "
+                           "'posecli[sheet]'") from None
     if not Path(path).is_file():
         raise PosecliError(f"{path}: no such mesh file")
     try:
