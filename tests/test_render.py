@@ -540,3 +540,16 @@ def test_png_encoder_round_trips_through_pillow():
     image = rng.integers(0, 256, size=(17, 23, 3), dtype=np.uint8)
     image[5:9] = 250  # smooth rows too
     assert (rgb(encode_png(image)) == image).all()
+
+
+def test_same_picture_at_any_scale_and_degenerate_meshes_draw_nothing():
+    body, verts, _ = posed("tiny", CROSS)
+    options = RenderOptions(width=96, height=96)
+    metres, _ = render_frame(verts, body.faces, plan_stage(bounds_of(verts), options), options)
+    mm = verts * 1000
+    millimetres, _ = render_frame(mm, body.faces, plan_stage(bounds_of(mm), options), options)
+    assert np.abs(metres.astype(int) - millimetres).max() <= 2
+    point = np.zeros((3, 3))
+    flat, alpha = render_frame(point, np.array([[0, 1, 2]]),
+                               plan_stage(bounds_of(point), options), options)
+    assert alpha.max() == 0 and flat.shape == (96, 96, 3)

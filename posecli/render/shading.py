@@ -89,21 +89,22 @@ def contact_shadow(vertices: np.ndarray, faces: np.ndarray, ground: float,
     """A soft darkening of the floor under the body, (cells, cells) in [0, 1].
 
     Drawn from below, the lowest body point over each floor cell gives its height above the
-    ground; the contact term falls off with that height, an occupancy term gives a broad soft
-    shadow, both blurred. Cell (i, j) covers x from centre_x - radius + j * size, z likewise
-    with i.
+    ground; a contact term falls off quickly with that height, a low term slowly, an occupancy
+    term gives a broad soft shadow, each blurred. Heights and blurs are fractions of the floor
+    radius, so the shadow looks the same at any scale (a body in metres, a mesh in millimetres).
+    Cell (i, j) covers x from centre_x - radius + j * size, z likewise with i.
     """
     size = 2 * radius / cells
     xy = np.stack([(vertices[:, 0] - centre[0] + radius) / size,
                    (vertices[:, 2] - centre[1] + radius) / size], axis=1)
     frags = rasterise(xy, vertices[:, 1], faces, cells, cells, cull=False)
-    height = np.where(frags.covered, frags.depth - ground, np.inf)
+    height = np.where(frags.covered, frags.depth - ground, np.inf) / radius
     height = np.maximum(height, 0)
-    contact = np.exp(-height / 0.05)
-    low = np.exp(-height / 0.4)
+    contact = np.exp(-height / 0.06)
+    low = np.exp(-height / 0.45)
     occupied = frags.covered.astype(np.float64)
-    shadow = (0.8 * _blur(contact, 0.035 / size) + 0.35 * _blur(low, 0.08 / size)
-              + 0.2 * _blur(occupied, 0.15 / size))
+    # blurs of 2.5, 6 and 11 cells: about 4, 9 and 17 % of the radius
+    shadow = 0.8 * _blur(contact, 2.5) + 0.35 * _blur(low, 6.0) + 0.2 * _blur(occupied, 11.0)
     return np.clip(shadow, 0.0, 1.0)
 
 
