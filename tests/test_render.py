@@ -144,7 +144,7 @@ def test_silhouette_matches_independently_projected_triangles_ortho_front():
 
 
 def test_silhouette_matches_independently_projected_triangles_perspective():
-    body, verts, _ = posed("makehuman", "pose: {upperarm_l: [0, 0, 1.0]}")
+    body, verts, _ = posed("tiny", CROSS)
     options, stage = _stage(verts)
     _, alpha = render_frame(verts, body.faces, stage, options)
     cam = stage.camera(0)
