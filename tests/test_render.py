@@ -553,3 +553,17 @@ def test_same_picture_at_any_scale_and_degenerate_meshes_draw_nothing():
     flat, alpha = render_frame(point, np.array([[0, 1, 2]]),
                                plan_stage(bounds_of(point), options), options)
     assert alpha.max() == 0 and flat.shape == (96, 96, 3)
+
+
+def test_render_picture_from_python_equals_the_cli(runner, tmp_path, specs):
+    from posecli.render.encode import encode_still
+    from posecli.render.frames import render_picture
+
+    body, verts, joints = posed("tiny", CROSS)
+    image = render_picture(verts.astype(np.float32), body.faces,
+                           RenderOptions(width=80, height=60, skeleton="bones"),
+                           joints=joints, parents=body.parents)
+    out = tmp_path / "p.png"
+    ok(runner.invoke(cli, ["pose", "tiny", str(specs["cross"]), "-o", str(out), "--size",
+                           "80x60", "--skeleton"]))
+    assert encode_still(image, "png") == out.read_bytes()

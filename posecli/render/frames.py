@@ -11,7 +11,7 @@ import numpy as np
 from posecli.render.options import RenderOptions
 from posecli.render.scene import bounds_of, plan_stage, render_frame
 
-__all__ = ["render_sequence"]
+__all__ = ["render_picture", "render_sequence"]
 
 Frames = Iterable[tuple[np.ndarray, np.ndarray | None]]  # (vertices (V, 3), joints (J, 3))
 
@@ -42,3 +42,17 @@ def render_sequence(posed: Callable[[], Frames], count: int, faces: np.ndarray,
     for k, (vertices, joints) in enumerate(posed()):
         yield render_frame(vertices, faces, stage, options, k, joints=joints, parents=parents,
                            names=names, two_sided=two_sided)[0]
+
+
+def render_picture(vertices: np.ndarray, faces: np.ndarray, options: RenderOptions | None = None,
+                   *, joints: np.ndarray | None = None, parents: np.ndarray | None = None,
+                   names: tuple[str, ...] | None = None) -> np.ndarray:
+    """One picture of one posed mesh -> (H, W, 3) uint8 sRGB.
+
+    vertices : (V, 3) metres, Y up, the body facing +Z;  faces : (F, 3) counter-clockwise from
+    outside;  joints : (J, 3) and parents : (J,) for ``options.skeleton``
+    """
+    options = options or RenderOptions()
+    frame = [(np.asarray(vertices, dtype=np.float64), joints)]
+    return next(render_sequence(lambda: frame, 1, np.asarray(faces), options, parents=parents,
+                                names=names))
