@@ -102,9 +102,13 @@ def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float) -> byte
     pics = [Image.fromarray(f) for f in frames]
     out = io.BytesIO()
     if fmt == "gif":
-        palette = _palette(pics[0])
-        pics = [palette] + [p.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG)
-                            for p in pics[1:]]
+        # one palette for the whole animation (no flicker), from up to 4 frames across it
+        picked = pics[:: max(1, len(pics) // 4)][:4]
+        sample = Image.new("RGB", (picked[0].width, picked[0].height * len(picked)))
+        for k, pic in enumerate(picked):
+            sample.paste(pic, (0, k * pic.height))
+        palette = _palette(sample)
+        pics = [p.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG) for p in pics]
         durations = frame_durations(len(pics), fps, 10)
         pics[0].save(out, format="GIF", save_all=True, append_images=pics[1:],
                      duration=durations, loop=0, disposal=1)
