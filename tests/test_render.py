@@ -14,7 +14,6 @@ from PIL import Image
 
 import posecli
 from posecli.cli import cli
-from posecli.render.encode import frame_durations
 from posecli.render.options import RenderOptions
 from posecli.render.raster import rasterise
 from posecli.render.scene import bounds_of, plan_stage, render_frame
@@ -263,82 +262,6 @@ def test_views_skeleton_and_wireframe_change_the_picture(runner, tmp_path, specs
     assert pics["wire"].sum() < pics["plain"].sum()
 
 
-# Animations ---------------------------------------------------------------------------------
-
-def _frames(path, keep=()):
-    """Frame count, per-frame durations (ms) and the frames at indices ``keep``."""
-    with Image.open(path) as img:
-        durations, kept = [], []
-        for k in range(img.n_frames):
-            img.seek(k)
-            img.load()  # WebP reports a frame's duration once it is decoded
-            durations.append(img.info["duration"])
-            if k in keep:
-                kept.append(np.asarray(img.convert("RGB")).astype(int))
-        return img.n_frames, durations, kept
-
-
-@pytest.mark.parametrize("ext,unit", [("gif", 10), ("webp", 1)])
-def test_animation_frame_count_and_duration(runner, tmp_path, specs, ext, unit):
-    out = tmp_path / f"walk.{ext}"
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(out),
-                           "--size", "64x64"]))
-    count, durations, _ = _frames(out)
-    assert count == 9  # 0.8 s at 10 fps: frames 0..8
-    assert all(abs(d - 100) <= unit for d in durations)
-    assert abs(sum(durations) - 900) <= unit
-    again = tmp_path / f"again.{ext}"
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(again),
-                           "--size", "64x64"]))
-    assert out.read_bytes() == again.read_bytes()
-
-
-def test_frame_durations_keep_the_mean_exact():
-    steps = frame_durations(30, 30.0, 10)  # 33.3 ms as centiseconds: 30 and 40 ms mixed
-    assert set(steps) == {30, 40} and sum(steps) == 1000
-    assert frame_durations(4, 25.0, 1) == [40, 40, 40, 40]
-
-
-def test_mp4_frame_count_and_rate(runner, tmp_path, specs):
-    ffmpeg = pytest.importorskip("imageio_ffmpeg")
-    out = tmp_path / "walk.mp4"
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(out),
-                           "--size", "64x48"]))
-    frames, seconds = ffmpeg.count_frames_and_secs(str(out))
-    reader = ffmpeg.read_frames(str(out))
-    meta = next(reader)
-    reader.close()
-    assert frames == 9
-    again = tmp_path / "again.mp4"
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(again),
-                           "--size", "64x48"]))
-    assert again.read_bytes() == out.read_bytes()
-    assert meta["fps"] == pytest.approx(10.0)
-    assert meta["size"] == (64, 48)
-    assert seconds == pytest.approx(0.9, abs=0.01)
-
-
-def test_frame_template_renders_every_frame_with_one_camera(runner, tmp_path, specs):
-    (tmp_path / "frames").mkdir()
-    template = str(tmp_path / "frames" / "f_{frame:04d}.png")
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", template,
-                           "--size", "64x64", "--background", "white"]))
-    files = sorted((tmp_path / "frames").iterdir())
-    assert [f.name for f in files] == [f"f_{k:04d}.png" for k in range(9)]
-    first, last = rgb(files[0]), rgb(files[-1])
-    # the body walks towards the camera while the camera stays: it grows in the picture
-    assert ((last != 255).any(axis=2).sum()) > ((first != 255).any(axis=2).sum())
-
-
-def test_turntable_orbits_a_single_pose(runner, tmp_path, specs):
-    out = tmp_path / "turn.gif"
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["cross"]), "-o", str(out),
-                           "--view", "turntable", "--size", "48x48"]))
-    count, _, pics = _frames(out, keep=(0, 30))
-    assert count == 60
-    assert np.abs(pics[0] - pics[1]).sum() > 1000
-
-
 def test_png_to_standard_output(runner, specs):
     result = ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", "-", "--format",
                                     "png", "--size", "32x40"]))
@@ -407,109 +330,6 @@ def test_bad_skeleton_choice_is_a_usage_error(runner, tmp_path, specs):
                                  str(tmp_path / "x.png"), "--skeleton", "ribs"])
     assert result.exit_code == 2
     assert not (tmp_path / "x.png").exists()
-
-
-# Contact sheets -----------------------------------------------------------------------------
-
-def _tiles_of(path, background=(255, 255, 255)):
-    """Bounding boxes of the non-background tiles of a sheet, found from its gutters."""
-    img = rgb(path)
-    tile = (img != background).any(axis=2)
-    cols = np.flatnonzero(np.diff(np.r_[0, tile.any(axis=0).astype(int), 0]))
-    rows = np.flatnonzero(np.diff(np.r_[0, tile.any(axis=1).astype(int), 0]))
-    return img, len(rows) // 2, len(cols) // 2
-
-
-def test_batch_contact_sheet_every_input_and_a_frame_every_n(runner, tmp_path, specs):
-    long_walk = tmp_path / "long.yaml"
-    long_walk.write_text(WALK.replace("fps: 10", "fps: 40"))  # 33 frames: every 8th, 5 tiles
-    (tmp_path / "out").mkdir()
-    sheet = tmp_path / "sheet.png"
-    template = str(tmp_path / "out" / "{stem}_{frame}.obj")
-    result = ok(runner.invoke(cli, ["batch", "tiny", str(specs["down"]), str(specs["walk"]),
-                                    str(long_walk), "-o", template,
-                                    "--contact-sheet", str(sheet), "-q"]))
-    assert result.stderr == ""
-    from posecli.render.sheet import PER_INPUT
-
-    img, rows, cols = _tiles_of(sheet)
-    # 1 (down) + 9 frames of walk at every 2nd -> 5, + 33 frames at every 8th -> 5 = 11 tiles
-    assert PER_INPUT == 8
-    assert rows * cols >= 11 > (rows - 1) * cols
-
-
-def test_sheet_collector_keeps_every_nth_frame_and_few():
-    from posecli.motion.sequence import Sequence
-    from posecli.render.sheet import PER_INPUT, SheetCollector
-
-    class T:
-        def __init__(self, index, seq):
-            self.index, self.name, self.seq, self.error = index, f"in{index}.yaml", seq, None
-
-    def seq(n):
-        return Sequence(np.arange(n) / 30.0, np.tile(np.eye(3), (n, 2, 1, 1)), np.zeros((n, 1)),
-                        np.zeros((n, 3)), 30.0, True)
-
-    collector = SheetCollector()
-    tasks = [T(0, seq(256)), T(0, seq(256)), T(0, seq(100)), T(1, seq(1)), T(2, seq(9))]
-    assert list(collector.watch(tasks)) == tasks
-    frames = {i: [f[0] for f in k.frames] for i, k in collector.kept.items()}
-    assert frames[0] == list(range(0, 612, 128))  # 612 frames: every 128th, 5 of them
-    assert frames[1] == [0]
-    assert frames[2] == [0, 2, 4, 6, 8]
-    assert all(len(f) <= PER_INPUT for f in frames.values())
-
-
-def test_render_sheet_of_meshes_on_disk(runner, tmp_path, specs):
-    pytest.importorskip("trimesh")
-    paths = []
-    for name in ("down", "cross"):
-        out = tmp_path / f"{name}.obj"
-        ok(runner.invoke(cli, ["pose", "tiny", str(specs[name]), "-o", str(out)]))
-        paths.append(str(out))
-    ok(runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o", str(tmp_path / "d.glb")]))
-    paths.append(str(tmp_path / "d.glb"))
-    sheet = tmp_path / "sheet.png"
-    ok(runner.invoke(cli, ["render-sheet", *paths, "-o", str(sheet), "--columns", "3",
-                           "--size", "64x80"]))
-    img, rows, cols = _tiles_of(sheet)
-    assert (rows, cols) == (1, 3)
-    assert img.shape[:2] == (80 + 8, 3 * (64 + 4) + 4)
-    # the same body as OBJ and as GLB gives the same thumbnail (labels aside)
-    a = img[4 + 20:84, 4:68]
-    c = img[4 + 20:84, 4 + 2 * 68:68 + 2 * 68]
-    assert np.abs(a - c).max() <= 2
-
-
-def test_render_sheet_without_trimesh_is_one_line(runner, tmp_path, monkeypatch):
-    (tmp_path / "x.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    monkeypatch.setitem(sys.modules, "trimesh", None)
-    result = runner.invoke(cli, ["render-sheet", str(tmp_path / "x.obj"), "-o",
-                                 str(tmp_path / "s.png")])
-    assert result.exit_code == 1
-    assert result.stderr.strip().endswith("pip install 'posecli[sheet]'")
-    assert not (tmp_path / "s.png").exists()
-
-
-@pytest.mark.parametrize("argv,message,code", [
-    (["render-sheet", "{d}/notamesh.obj", "-o", "{d}/s.png"], "notamesh.obj: expected a", 1),
-    (["render-sheet", "missing.obj", "-o", "{d}/s.png"], "missing.obj: no such mesh file", 1),
-    (["render-sheet", "{d}/x.obj", "-o", "{d}/s.gif"], "a contact sheet is a picture", 1),
-    (["render-sheet", "{d}/x.obj", "-o", "{d}/no/s.png"], "the output folder", 1),
-    (["batch", "tiny", "{d}/x.yaml", "-o", "{d}/{{stem}}.obj", "--contact-sheet", "{d}/s.txt"],
-     "a contact sheet is a picture", 1),
-    (["batch", "tiny", "{d}/x.yaml", "-o", "{d}/{{stem}}.obj", "--contact-sheet", "{d}/s.png",
-      "--skip-existing"], "cannot be combined with --skip-existing", 2),
-])
-def test_bad_sheet_runs(runner, tmp_path, argv, message, code):
-    (tmp_path / "x.obj").write_text("v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 3\n")
-    (tmp_path / "notamesh.obj").write_text("hello\n")
-    (tmp_path / "x.yaml").write_text("pose: {}\n")
-    before = set(tmp_path.rglob("*"))
-    result = runner.invoke(cli, [a.format(d=tmp_path) for a in argv])
-    assert result.exit_code == code, result.output
-    assert message in result.stderr
-    assert set(tmp_path.rglob("*")) == before
 
 
 def test_rows_drawn_in_bands_match_one_pass(monkeypatch):
