@@ -182,6 +182,19 @@ def test_depth_order_arm_across_chest_front_and_back():
     assert seen["back"] in ("spine1", "spine2", "spine3", "pelvis", "left_collar")
 
 
+def test_symmetric_body_lit_from_the_camera_gives_a_mirror_symmetric_picture(monkeypatch):
+    import posecli.render.shading as shading
+
+    # the default key light comes from the upper left; a light from the camera is symmetric
+    monkeypatch.setattr(shading, "LIGHTS", ((np.array([0.0, 0.3, 1.0]), np.ones(3), 0.2),))
+    body, verts, _ = posed("makehuman", "pose: {}")
+    options = RenderOptions(width=256, height=256, view=(0.0, 0.0), perspective=False)
+    image, _ = render_frame(verts, body.faces, plan_stage(bounds_of(verts), options), options)
+    diff = np.abs(image.astype(int) - image[:, ::-1])
+    assert diff.mean() < 1.0  # levels of 255 over the picture: shading at one sample a pixel
+    assert (diff.max(axis=2) > 40).mean() < 0.005  # a few edge pixels
+
+
 def test_symmetric_body_from_the_front_is_mirror_symmetric():
     body, verts, _ = posed("makehuman", "pose: {}")
     options, stage = _stage(verts, view=(0.0, 0.0), perspective=False)
