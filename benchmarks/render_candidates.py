@@ -57,7 +57,7 @@ def own(vertices, faces):
     return seconds, both, bool((img == again).all())
 
 
-def tinyrenderer(vertices, faces):
+def tinyrenderer(vertices, faces, scale=1):
     import pytinyrenderer as tr
 
     def scene_image(v, f, size):
@@ -74,8 +74,8 @@ def tinyrenderer(vertices, faces):
         light = tr.TinyRenderLight(has_shadow=False)
         return scene.get_camera_image([inst], light, cam)
 
-    seconds, img = best(lambda: scene_image(vertices, faces, SIZE))
-    again = scene_image(vertices, faces, SIZE)
+    seconds, img = best(lambda: scene_image(vertices, faces, SIZE * scale))
+    again = scene_image(vertices, faces, SIZE * scale)
     same = bool(np.array_equal(np.array(img.rgb), np.array(again.rgb)))
     # the crossing triangles as two objects, told apart by the segmentation mask
     v, f = CROSSING
@@ -144,8 +144,11 @@ def main() -> None:
     vertices, faces = body()
     print(f"1024x1024 still of makehuman ({len(faces):,} triangles), best of 3 in this run")
     print(f"{'candidate':<16} {'seconds':>8} {'both halves':>12} {'deterministic':>14}")
+    def tiny_supersampled(v, f):  # rendered 2 x 2 larger: what antialiasing it would cost
+        return tinyrenderer(v, f, scale=2)
+
     for name, fn in (("posecli (numpy)", own), ("pytinyrenderer", tinyrenderer),
-                     ("matplotlib", mpl)):
+                     ("  at 2x2 samples", tiny_supersampled), ("matplotlib", mpl)):
         try:
             seconds, depth_ok, same = fn(vertices, faces)
         except ImportError as exc:
