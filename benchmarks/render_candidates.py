@@ -6,6 +6,8 @@ triangles) with each installed candidate, timed in the same run, plus two checks
 - determinism: two renders give the same pixels.
 
     pip install pytinyrenderer matplotlib     # the candidates measured here (not needed by posecli)
+    pip install vtk                           # optional, 565 MB; its off-screen window needs EGL
+                                              # or OSMesa from the system
     python benchmarks/render_candidates.py
 """
 
@@ -92,6 +94,43 @@ def tinyrenderer(vertices, faces, scale=1):
     return seconds, set(seg[64].tolist()) - {0} == set(ids), same  # 0: background
 
 
+def vtk_offscreen(vertices, faces):
+    import vtkmodules.all as vtk
+    from vtkmodules.util.numpy_support import numpy_to_vtk, numpy_to_vtkIdTypeArray, vtk_to_numpy
+
+    def draw(v, f, size):
+        points = vtk.vtkPoints()
+        points.SetData(numpy_to_vtk(v, deep=True))
+        cells = np.hstack([np.full((len(f), 1), 3), f]).astype(np.int64).ravel()
+        polys = vtk.vtkCellArray()
+        polys.SetCells(len(f), numpy_to_vtkIdTypeArray(cells, deep=True))
+        mesh = vtk.vtkPolyData()
+        mesh.SetPoints(points)
+        mesh.SetPolys(polys)
+        normals = vtk.vtkPolyDataNormals()
+        normals.SetInputData(mesh)
+        mapper = vtk.vtkPolyDataMapper()
+        mapper.SetInputConnection(normals.GetOutputPort())
+        actor = vtk.vtkActor()
+        actor.SetMapper(mapper)
+        renderer = vtk.vtkRenderer()
+        renderer.AddActor(actor)
+        window = vtk.vtkRenderWindow()
+        window.SetOffScreenRendering(1)
+        window.AddRenderer(renderer)
+        window.SetSize(size, size)
+        window.SetMultiSamples(4)
+        renderer.ResetCamera()
+        window.Render()
+        grab = vtk.vtkWindowToImageFilter()
+        grab.SetInput(window)
+        grab.Update()
+        return vtk_to_numpy(grab.GetOutput().GetPointData().GetScalars()).copy()
+
+    seconds, img = best(lambda: draw(vertices, faces, SIZE))
+    return seconds, None, bool((img == draw(vertices, faces, SIZE)).all())
+
+
 def mpl(vertices, faces):
     import matplotlib
 
@@ -148,11 +187,15 @@ def main() -> None:
         return tinyrenderer(v, f, scale=2)
 
     for name, fn in (("posecli (numpy)", own), ("pytinyrenderer", tinyrenderer),
-                     ("  at 2x2 samples", tiny_supersampled), ("matplotlib", mpl)):
+                     ("  at 2x2 samples", tiny_supersampled), ("matplotlib", mpl),
+                     ("vtk off-screen", vtk_offscreen)):
         try:
             seconds, depth_ok, same = fn(vertices, faces)
         except ImportError as exc:
             print(f"{name:<16} not installed ({exc.name})")
+            continue
+        except Exception as exc:  # noqa: BLE001 - a candidate that cannot run here
+            print(f"{name:<16} failed: {type(exc).__name__}: {str(exc)[:80]}")
             continue
         print(f"{name:<16} {seconds:8.3f} {str(depth_ok):>12} {str(same):>14}")
 
