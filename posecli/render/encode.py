@@ -41,7 +41,8 @@ def require(fmt: str, target: str) -> None:
 
 def encode_png(image: np.ndarray) -> bytes:
     """image : (H, W, 3) uint8 -> PNG bytes: 8-bit RGB, every row with the Up filter (the
-    difference from the row above: small numbers on smooth pictures), zlib level 6.
+    difference from the row above: small numbers on smooth pictures), zlib level 4 (half
+    the time of level 6 for 5 % more bytes).
 
     Written with zlib alone, so a still needs no Pillow import (a few tens of ms of start-up).
     """
@@ -61,7 +62,7 @@ def encode_png(image: np.ndarray) -> bytes:
 
     header = struct.pack(">IIBBBBB", w, h, 8, 2, 0, 0, 0)  # 8-bit RGB, no interlace
     return (b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", header)
-            + chunk(b"IDAT", zlib.compress(rows.tobytes(), 6)) + chunk(b"IEND", b""))
+            + chunk(b"IDAT", zlib.compress(rows.tobytes(), 4)) + chunk(b"IEND", b""))
 
 
 def encode_still(image: np.ndarray, fmt: str) -> bytes:

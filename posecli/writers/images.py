@@ -59,12 +59,19 @@ def _pictures(model: BodyModel, seq: Sequence, options, count: int, joints: list
     """The pictures; the posed joints of every frame are appended to ``joints`` (chunks)."""
     from posecli.render.frames import render_sequence
 
+    kept: list = []  # a sequence of one chunk is posed once, not once per pass
+
     def posed() -> Iterator[tuple[np.ndarray, np.ndarray]]:
         fresh = not joints
         for start in range(0, seq.num_frames, CHUNK):
-            part = seq.select(slice(start, start + CHUNK))
-            out = model.forward(pose=part.rotations.astype(model.dtype), betas=part.betas,
-                                transl=part.transl)
+            if kept:
+                out = kept[0]
+            else:
+                part = seq.select(slice(start, start + CHUNK))
+                out = model.forward(pose=part.rotations.astype(model.dtype), betas=part.betas,
+                                    transl=part.transl)
+                if seq.num_frames <= CHUNK:
+                    kept.append(out)
             if fresh:
                 joints.append(out.joints)
             yield from zip(out.vertices, out.joints, strict=True)
