@@ -10,6 +10,8 @@ import sys
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 from PIL import Image
 
 import posecli
@@ -94,6 +96,12 @@ def test_rasteriser_matches_a_plain_per_pixel_z_buffer():
     depth = rng.uniform(1, 10, size=3 * n)
     faces = np.arange(3 * n).reshape(n, 3)
     frags = rasterise(xy, depth, faces, w, h, cull=False)
+    want = plain_z_buffer(xy, depth, faces, w, h)
+    assert (frags.face == want).mean() > 0.999  # a sample exactly on an edge may differ
+
+
+def plain_z_buffer(xy, depth, faces, w, h):
+    """Nearest triangle per pixel centre: a loop over pixels and triangles."""
     want = np.full((h, w), -1)
     for j in range(h):
         for i in range(w):
@@ -101,12 +109,47 @@ def test_rasteriser_matches_a_plain_per_pixel_z_buffer():
             for f, (a, b, c) in enumerate(faces):
                 m = np.array([[xy[b, 0] - xy[a, 0], xy[c, 0] - xy[a, 0]],
                               [xy[b, 1] - xy[a, 1], xy[c, 1] - xy[a, 1]]])
+                if abs(np.linalg.det(m)) < 1e-9:
+                    continue
                 u, v = np.linalg.solve(m, [i + 0.5 - xy[a, 0], j + 0.5 - xy[a, 1]])
-                if u >= 0 and v >= 0 and u + v <= 1:
+                if u >= -1e-9 and v >= -1e-9 and u + v <= 1 + 1e-9:
                     z = depth[a] + u * (depth[b] - depth[a]) + v * (depth[c] - depth[a])
                     if z < best:
                         best, want[j, i] = z, f
-    assert (frags.face == want).mean() > 0.999  # a sample exactly on an edge may differ
+    return want
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 6), st.integers(4, 14), st.integers(4, 14))
+def test_rasteriser_property_random_scenes(seed, n, w, h):
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-3, max(w, h) + 3, size=(3 * n, 2))
+    depth = rng.uniform(1, 10, size=3 * n)
+    faces = np.arange(3 * n).reshape(n, 3)
+    got = rasterise(xy, depth, faces, w, h, cull=False).face
+    want = plain_z_buffer(xy, depth, faces, w, h)
+    assert (got != want).sum() <= 2  # samples within 1e-5 of an edge may go either way
+
+
+@settings(max_examples=50, deadline=None)
+@given(st.floats(-720, 720), st.floats(-90, 90))
+def test_convention_view_basis_is_a_right_handed_rotation(yaw, pitch):
+    from posecli.render.camera import view_basis
+
+    basis = view_basis(yaw, pitch)
+    assert np.allclose(basis @ basis.T, np.eye(3), atol=1e-12)
+    assert np.linalg.det(basis) == pytest.approx(1.0)
+    assert basis[0, 1] == 0.0  # the image's right is horizontal: no roll
+
+
+def test_convention_views_look_where_named():
+    from posecli.render.camera import VIEWS, view_basis
+
+    towards_camera = {name: view_basis(*VIEWS[name])[2] for name in VIEWS}
+    assert np.allclose(towards_camera["front"], [0, 0, 1])  # the bodies face +Z
+    assert np.allclose(towards_camera["left"], [1, 0, 0])  # the body's left is +X
+    assert np.allclose(towards_camera["top"], [0, 1, 0], atol=1e-12)
+    assert np.allclose(view_basis(*VIEWS["top"])[1], [0, 0, -1], atol=1e-12)  # front down
 
 
 def test_interpenetrating_triangles_cross_where_their_depths_cross():
