@@ -1,5 +1,6 @@
 """Animations (GIF, WebP, MP4, frame templates, turntables: frame counts and durations read
-back) and contact sheets (batch --contact-sheet, render-sheet: checked on the sheet's pixels)."""
+back), contact sheets (batch --contact-sheet, render-sheet: checked on the sheet's pixels) and
+bad picture options (one line, no file)."""
 
 from __future__ import annotations
 
@@ -222,3 +223,48 @@ def test_turntable_orbits_a_single_pose(runner, tmp_path, specs):
     count, _, pics = _frames(out, keep=(0, 30))
     assert count == 60
     assert np.abs(pics[0] - pics[1]).sum() > 1000
+
+
+# Bad options --------------------------------------------------------------------------------
+
+BAD = [
+    ("size 0", ["--size", "0x0"], "x.png", "--size: expected each side within 16..8192"),
+    ("size huge", ["--size", "100000x100000"], "x.png", "--size: expected each side"),
+    ("size text", ["--size", "big"], "x.png", "--size: expected WIDTHxHEIGHT"),
+    ("unknown view", ["--view", "sideways"], "x.png", "--view: expected front, back"),
+    ("pitch", ["--view", "0,120"], "x.png", "--view: expected a pitch within"),
+    ("colour", ["--background", "mauve-ish"], "x.png", "--background: expected a colour"),
+    ("png of a timeline", [], "walk.png", "holds one picture, and this input has 9 frames"),
+    ("turntable still", ["--view", "turntable"], "one.jpg", "a turntable has 60 frames"),
+    ("odd mp4", ["--size", "65x64"], "walk.mp4", "needs an even width and height"),
+    ("up z", ["--up", "z"], "x.png", "pictures are drawn Y-up"),
+]
+
+
+@pytest.mark.parametrize("extra,name,message", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
+def test_bad_picture_options(runner, tmp_path, specs, extra, name, message):
+    spec = specs["walk"] if name.startswith("walk") else specs["down"]
+    before = set(tmp_path.rglob("*"))
+    result = runner.invoke(cli, ["pose", "tiny", str(spec), "-o", str(tmp_path / name), *extra])
+    assert result.exit_code == 1, result.output
+    assert result.stderr.startswith("posecli: error: ")
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert message in result.stderr
+    assert set(tmp_path.rglob("*")) == before
+
+
+def test_missing_video_extra_is_one_line(runner, tmp_path, specs, monkeypatch):
+    monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import fails as if absent
+    result = runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o",
+                                 str(tmp_path / "w.mp4")])
+    assert result.exit_code == 1
+    assert "pip install 'posecli[video]'" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1
+    assert not list(tmp_path.glob("w.mp4*"))
+
+
+def test_bad_skeleton_choice_is_a_usage_error(runner, tmp_path, specs):
+    result = runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o",
+                                 str(tmp_path / "x.png"), "--skeleton", "ribs"])
+    assert result.exit_code == 2
+    assert not (tmp_path / "x.png").exists()
