@@ -18,8 +18,10 @@ Rules every write follows (``atomic_write`` and ``write_files``):
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import os
+import signal
 import stat
 import sys
 from collections.abc import Iterable, Mapping
@@ -251,12 +253,34 @@ def _stream(text: str, real: str, data: bytes) -> None:
         os.close(fd)
 
 
+@contextlib.contextmanager
+def _signals_deferred():
+    """Hold Ctrl-C, SIGTERM and SIGHUP from the moment a temporary file is created until it
+    is renamed or removed, so an interrupt never leaves a ``.part`` behind (the signal is
+    delivered as soon as the write is done)."""
+    block = getattr(signal, "pthread_sigmask", None)
+    if block is None:  # pragma: no cover - not POSIX
+        yield
+        return
+    held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
+    previous = block(signal.SIG_BLOCK, held)
+    try:
+        yield
+    finally:
+        block(signal.SIG_SETMASK, previous)
+
+
 def atomic_write(path: str | Path, data: bytes) -> None:
     """Write ``data`` to ``path`` by the rules of this module ('-' is standard output)."""
     if str(path) == "-":
         write_stdout(data)
         return
-    _commit(_prepare(path, data))
+    with _signals_deferred():
+        pending = _prepare(path, data)
+        if pending.tmp is not None:
+            _commit(pending)
+            return
+    _commit(pending)  # a device or FIFO: streamed, and interruptible while it waits
 
 
 def write_files(folder: str | Path, files: Mapping[str, bytes]) -> list[Path]:
@@ -267,6 +291,13 @@ def write_files(folder: str | Path, files: Mapping[str, bytes]) -> list[Path]:
     names = list(files)
     order = names[1:] + names[:1]
     pending: list[_Pending] = []
+    with _signals_deferred():
+        _write_pending(folder, files, order, pending)
+    return [folder / n for n in names]
+
+
+def _write_pending(folder: Path, files: Mapping[str, bytes], order: list[str],
+                   pending: list) -> None:
     try:
         for name in order:
             pending.append(_prepare(folder / name, files[name]))
@@ -281,7 +312,6 @@ def write_files(folder: str | Path, files: Mapping[str, bytes]) -> list[Path]:
     finally:
         for item in pending:
             _abort(item)
-    return [folder / n for n in names]
 
 
 def write_stdout(data: bytes) -> None:

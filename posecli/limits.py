@@ -37,6 +37,9 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "IK_ITERATIONS": (100_000, "iterations of one inverse-kinematics solve"),
     "IK_TARGETS": (10_000, "targets of one inverse-kinematics problem"),
     "INPUTS": (1_000_000, "inputs of one batch run (file list entries, stream documents)"),
+    "ANIMATION_BYTES": (4 * GIB, "bytes of the frames of a GIF or WebP animation, held in "
+                        "memory to encode it (frames x width x height x 3)"),
+    "SHEET_THUMBNAILS": (4096, "thumbnails of one contact sheet"),
 }
 
 

@@ -169,9 +169,12 @@ def test_yaml_example_parses(folder, text, line):
 
 
 def test_python_example_runs(folder, monkeypatch):
-    [code] = [t for lang, t, _ in code_blocks() if lang == "python"]
+    first, *more = [t for lang, t, _ in code_blocks() if lang == "python"]
     monkeypatch.chdir(folder)
     # The arrays the example leaves to the reader: a batch of 2 poses, betas, a translation.
     scope = {"aa": np.zeros((2, 24, 3)), "b": np.array([0.5, -1.0]), "t": np.zeros(3)}
-    exec(compile(code, "README.md", "exec"), scope)
+    exec(compile(first, "README.md", "exec"), scope)
     assert scope["out"].vertices.shape[0] == 2
+    for code in more:  # later examples go on with the same session
+        exec(compile(code, "README.md", "exec"), scope)
+    assert scope["image"].shape == (512, 512, 3)

@@ -17,6 +17,7 @@ from posecli.cli.options import (
     retarget_options,
     scheduler_address,
 )
+from posecli.cli.render_sheet import finish_sheet, start_sheet
 from posecli.errors import PosecliError
 
 __all__ = ["batch"]
@@ -41,6 +42,8 @@ __all__ = ["batch"]
               "(resume an interrupted run).")
 @click.option("--json-report", metavar="FILE", help="Write the run's summary as JSON.")
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
+@click.option("--contact-sheet", metavar="FILE", help="Also write a grid of labelled "
+              "thumbnails of every input (a frame every N for long motions): .png, .jpg, .webp.")
 @mesh_options
 @input_options
 @retarget_options
@@ -48,7 +51,7 @@ __all__ = ["batch"]
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype, bvh_order, bvh_scale, source_model=None, joint_map=None,
+          quiet, dtype, bvh_order, bvh_scale, contact_sheet, source_model=None, joint_map=None,
           contacts=()) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
@@ -62,6 +65,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         posecli batch model.npz --from-list - -o 'out/{stem}_{frame:05d}.ply' -j 2
       posecli batch model.npz - -o 'out/{index:04d}.ply' < poses.jsonl
       posecli batch model.npz motions/*.npz -o 'out/{stem}.glb' --scheduler tcp://scheduler:8786
+      posecli batch tiny poses/*.yaml -o 'out/{stem}.obj' --contact-sheet sheet.png
     """
     import time
 
@@ -98,6 +102,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if json_report:
         check_output(json_report)
 
+    sheet = start_sheet(contact_sheet, skip_existing) if contact_sheet else None
     body = load_model(model, dtype=dtype)
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
@@ -120,6 +125,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         raise PosecliError(bad.error)
     ledger = b.Ledger(fmt)
     tasks = ledger.track(b.tasks_from_plan(body, planned, plan, base, **reading))
+    tasks = sheet.watch(tasks) if sheet else tasks
     if scheduler:
         results = x.run_dask(scheduler, model, dtype, tasks, plan)
     elif jobs > 1:
@@ -143,6 +149,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         atomic_write(json_report, (json.dumps(report.as_dict(), indent=1) + "\n").encode())
     if report.failures and not keep_going:
         raise PosecliError(report.failures[0][1])
+    if sheet:
+        finish_sheet(sheet, body, contact_sheet, report.failures)
     for _, error in report.failures:
         click.echo(f"posecli: failed: {one_line(error)}", err=True)
     if not quiet:

@@ -13,7 +13,8 @@ import click
 
 __all__ = [
     "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
-    "retarget_options", "save_motion_option", "scheduler_address",
+    "render_options", "render_settings", "retarget_options", "save_motion_option",
+    "scheduler_address",
 ]
 
 
@@ -138,3 +139,35 @@ retarget_options = option_group(
 save_motion_option = click.option(
     "--save-motion", metavar="FILE.npz", help="Also write the frames as a motion file of "
     "MODEL (AMASS-style NPZ: poses, trans, betas, mocap_framerate).")
+
+
+# How pictures (.png, .jpg, .webp, .gif, .mp4 outputs) look. The command takes them as
+# ``**render`` and hands them to render_settings.
+render_options = option_group(
+    click.option("--view", "render_view", metavar="VIEW",
+                 help="Picture outputs: front, back, left, right, top, three-quarter (default), "
+                 "turntable (an orbit: an animation), or YAW,PITCH in degrees (e.g. 30,10)."),
+    click.option("--size", "render_size", metavar="WxH",
+                 help="Picture size in pixels (default 1024x1024), e.g. 1024x768."),
+    click.option("--background", "render_background", metavar="COLOUR",
+                 help="Picture background: a name (light, white, black, grey, dark, blue, "
+                 "beige), #rrggbb or R,G,B."),
+    click.option("--skeleton", "render_skeleton", is_flag=False, flag_value="bones",
+                 type=click.Choice(["bones", "labels", "none"]), default=None,
+                 help="Draw the joints and bones over the mesh; with the value 'labels', "
+                 "name the joints too."),
+    click.option("--wireframe", "render_wireframe", is_flag=True,
+                 help="Draw the edges of the visible triangles."),
+    click.option("--camera", "render_camera", type=click.Choice(["perspective", "ortho"]),
+                 default=None, help="Picture projection (default perspective)."),
+)
+
+
+def render_settings(render: dict):
+    """The picture options of a command (its ``render_*`` keyword arguments) as one object."""
+    from posecli.render.options import RenderOptions
+
+    return RenderOptions.from_text(
+        view=render.get("render_view"), size=render.get("render_size"),
+        background=render.get("render_background"), skeleton=render.get("render_skeleton"),
+        wireframe=bool(render.get("render_wireframe")), camera=render.get("render_camera"))

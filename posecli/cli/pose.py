@@ -12,6 +12,8 @@ from posecli.cli.options import (
     input_options,
     mesh_options,
     model_options,
+    render_options,
+    render_settings,
     retarget_options,
     save_motion_option,
 )
@@ -24,10 +26,11 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf, ...) or motion (.bvh); '-' writes "
-              "to standard output. For several frames use a template such as "
-              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.bvh for one animated file. Missing "
-              "folders are created; a device or FIFO is written to, a link written through.")
+              help="Output mesh (.obj, .ply, .glb, .gltf, ...), motion (.bvh) or picture (.png, "
+              ".jpg, .webp; .gif, .webp, .mp4 animated); '-' writes to standard output. For "
+              "several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
+              ".glb/.gltf/.bvh/.gif for one animated file. Missing folders are created; a device "
+              "or FIFO is written to, a link written through.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame).")
@@ -41,10 +44,11 @@ __all__ = ["pose"]
 @retarget_options
 @save_motion_option
 @model_options
+@render_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
          frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale,
-         source_model=None, joint_map=None, contacts=(), save_motion=None) -> None:
+         source_model=None, joint_map=None, contacts=(), save_motion=None, **render) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -63,6 +67,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose makehuman walk.bvh --contacts feet -o walk.glb
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
       posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
+      posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
+      posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
     from posecli.io import check_output
     from posecli.motion.sequence import parse_frames
@@ -92,6 +98,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         _check_points_file(joints_file)
     if output != "-":
         check_output(output.format(frame=0) if "frame" in template_fields(output) else output)
+    pictures = render_settings(render)
     if save_spec:
         check_output(save_spec)
     if save_motion:
@@ -109,8 +116,9 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         click.echo(line, err=True)
     if save_spec and not read.doc:
         raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
-    plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up, keypoints=keypoints,
+    plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
+                      skinned=skinned, correctives=correctives == "morph", up=up,
+                      keypoints=keypoints,
                       bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
     extra = {}

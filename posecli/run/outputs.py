@@ -21,6 +21,7 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
+from posecli.writers.images import IMAGE_FORMATS
 
 __all__ = [ "OutputPlan", "check_distinct", "check_sequence", "frames_forward",
     "output_files", "template_fields", "whole_file", "write_frames", "write_sequence",
@@ -196,7 +197,7 @@ def whole_file(plan: OutputPlan, seq: Sequence) -> bool:
     """Whether the plan writes the whole sequence as one file (a glTF rig or a BVH motion)."""
     from posecli.writers import SEQUENCE_EXPORTERS
 
-    return plan.fmt in SEQUENCE_EXPORTERS or (
+    return plan.fmt in SEQUENCE_EXPORTERS or (plan.fmt in IMAGE_FORMATS and not plan.per_frame) or (
         plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned))
 
 
@@ -213,8 +214,9 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
     source = source or plan.template
     check_sequence(model, seq, source)
     motion = plan.fmt in SEQUENCE_EXPORTERS
-    rig = not motion and whole_file(plan, seq)
-    if seq.num_frames > 1 and not plan.per_frame and not (rig or motion):
+    picture = plan.fmt in IMAGE_FORMATS  # the camera is framed on the whole sequence
+    rig = not (motion or picture) and whole_file(plan, seq)
+    if seq.num_frames > 1 and not plan.per_frame and not (rig or motion or picture):
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
@@ -235,6 +237,13 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
             return _write_rig(model, seq, plan, source)
         if motion:
             return _write_motion(model, seq, plan, joints, written)
+        if picture:
+            from posecli.writers.images import write_pictures
+
+            names, points, files = write_pictures(model, seq, plan, written=written)
+            if joints:
+                _write_joints(names, points, joints, written)
+            return files
         names, points = write_frames(model, seq, targets, plan, source=source,
                                      written=written)
         if joints:
@@ -258,6 +267,14 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     source = source or plan.template
     done: list = [] if written is None else written
     mark = len(done)
+    if plan.fmt in IMAGE_FORMATS:
+        from posecli.writers.images import write_picture_frames
+
+        try:
+            return write_picture_frames(model, seq, targets, plan, written=done)
+        except BaseException:
+            remove_outputs(done[mark:])
+            raise
     names: tuple[str, ...] = model.joint_names
     all_points = []
     try:

@@ -13,13 +13,14 @@ from __future__ import annotations
 from posecli.writers.bvh import SEQUENCE_EXPORTERS
 from posecli.writers.gltf import EXPORTERS as _GLTF
 from posecli.writers.gltf import MULTI_FILE as _GLTF_MULTI
+from posecli.writers.images import EXPORTERS as _IMAGES
 from posecli.writers.mesh import Mesh
 from posecli.writers.obj import EXPORTERS as _OBJ
 from posecli.writers.ply import EXPORTERS as _PLY
 from posecli.writers.trimesh_formats import EXPORTERS as _TRIMESH
 
 # format name -> exporter returning the bytes of one file
-EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_TRIMESH}
+EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_TRIMESH, **_IMAGES}
 # format name -> exporter returning {file name: bytes}, main file first
 MULTI_FILE: dict = {**_GLTF_MULTI}
 FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE, *SEQUENCE_EXPORTERS}))
