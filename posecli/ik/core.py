@@ -5,13 +5,22 @@ Conventions (all arrays float64, metres and radians):
 - The unknowns are the joints' axis-angle rotations ``pose (J, 3)`` relative to their parents,
   the parameters :meth:`posecli.BodyModel.forward` takes. Joints not in ``free`` keep their
   starting rotation. Target positions are in the model frame: world positions minus ``transl``.
-- Limits bound each component of a joint's axis-angle vector in its parent frame:
-  ``lower[j] <= pose[j] <= upper[j]`` with ``-inf`` / ``inf`` for none. A box on the solver's own
-  parameters is exact to enforce (the LM step clips onto it and an active-set rule keeps bound
-  components out of the step; no Euler order or gimbal lock), and a hinge about one axis of the
-  parent frame (SMPL's knees about x, elbows about y) is exactly one component in a range with
-  the others near zero. For large rotations about several axes at once the components are not
-  independent anatomical angles: the box is a practical envelope, not a joint-coupling model.
+- Limits bound each component of a joint's axis-angle vector along the three axes of a fixed
+  limit frame ``B_j`` (orthonormal columns in the parent frame; the identity unless a limits
+  table sets one): ``lower[j] <= B_j^T pose[j] <= upper[j]`` with ``-inf`` / ``inf`` for none.
+  As ``B_j^T r_j`` is a linear change of the solver's own parameters, the box is exact to
+  enforce (the LM step clips onto it and an active-set rule keeps bound components out of the
+  step; no Euler order or gimbal lock), and a hinge about one axis of the limit frame (SMPL's
+  knees about the parent's x; an A-posed elbow about the axis normal to its two bones) is
+  exactly one component in a range with the others near zero. For large rotations about several
+  axes at once the components are not independent anatomical angles: the box is a practical
+  envelope, not a joint-coupling model.
+- Stiffness ``s_j > 0`` (1 for all by default) weighs joint j's share of the motion in LM: the
+  solver works in the scaled parameters ``y_j = sqrt(s_j) B_j^T r_j``, so its damping and its
+  pull towards the start cost ``s_j |r_j - r_j,start|^2`` and each step is the stiffness-weighted
+  least-norm step: a joint of stiffness 10 moves about a tenth as much as one of stiffness 1
+  where either could do the work. The Jacobian in those parameters is the exact analytic one
+  times ``B_j / sqrt(s_j)`` (see :class:`Coordinates`).
 - An effector is a skinned point ``e = sum_k w_k (Rw_{j_k} (p + C f(R) - J_{j_k}) + t_{j_k})``
   over K influences (world rotation ``Rw``, position ``t``, rest joints ``J``, pose feature
   ``f(R)``, corrective directions ``C``). A joint target is the point ``p = J_j`` with the single
@@ -32,8 +41,8 @@ from posecli.kernels.kinematics import forward_kinematics
 from posecli.kernels.rotations import _sinc_and_cosc
 
 __all__ = [
-    "IKOptions", "IKResult", "Skeleton", "Targets", "effector_jacobian", "effector_positions",
-    "left_jacobian",
+    "Coordinates", "IKOptions", "IKResult", "Skeleton", "Targets", "effector_jacobian",
+    "effector_positions", "left_jacobian",
 ]
 
 SOLVERS = ("lm", "ccd")
@@ -47,7 +56,9 @@ class Skeleton:
     levels : from :func:`posecli.kernels.kinematics.tree_levels`
     rest_joints : (J, 3) float, shaped rest joints, metres
     free : (J,) bool, joints that may rotate;  lower, upper : (J, 3) float, axis-angle bounds
-    (radians, parent frame, +-inf for none)
+    (radians, along the limit frame's axes, +-inf for none)
+    frames : (J, 3, 3) float, limit frames (orthonormal columns in the parent frame, det 1);
+    None for the identity;  stiffness : (J,) float > 0, None for all 1
     """
 
     parents: np.ndarray
@@ -56,12 +67,27 @@ class Skeleton:
     free: np.ndarray
     lower: np.ndarray
     upper: np.ndarray
+    frames: np.ndarray | None = None
+    stiffness: np.ndarray | None = None
     # ancestors[k, j]: j is k or one of k's ancestors; depth[j]: level of joint j.
     ancestors: np.ndarray = field(init=False, repr=False)
     depth: np.ndarray = field(init=False, repr=False)
+    framed: np.ndarray = field(init=False, repr=False)  # (J,) bool: frame not the identity
 
     def __post_init__(self) -> None:
         n = len(self.parents)
+        if self.frames is None:
+            object.__setattr__(self, "frames", np.broadcast_to(np.eye(3), (n, 3, 3)))
+        if self.stiffness is None:
+            object.__setattr__(self, "stiffness", np.ones(n))
+        stiffness = np.asarray(self.stiffness, dtype=np.float64)
+        if stiffness.shape != (n,) or not np.all(np.isfinite(stiffness) & (stiffness > 0)):
+            raise PosecliError(f"stiffness: expected {n} finite numbers > 0, found "
+                               f"{stiffness.tolist()}")
+        object.__setattr__(self, "stiffness", stiffness)
+        frames = np.asarray(self.frames, dtype=np.float64)
+        object.__setattr__(self, "frames", frames)
+        object.__setattr__(self, "framed", ~np.all(frames == np.eye(3), axis=(1, 2)))
         anc = np.eye(n, dtype=bool)
         depth = np.zeros(n, dtype=np.int64)
         for d, idx in enumerate(self.levels[1:], start=1):
@@ -79,9 +105,71 @@ class Skeleton:
                    np.ones(n, dtype=bool), np.full((n, 3), -np.inf), np.full((n, 3), np.inf))
 
     def clip(self, pose: np.ndarray) -> np.ndarray:
-        """``pose`` with free joints clipped into the limits."""
+        """``pose (J, 3)`` with free joints clipped into the limits (in their limit frames)."""
         clipped = np.clip(pose, self.lower, self.upper)
+        if np.any(self.framed):
+            f = np.flatnonzero(self.framed)
+            # c[f, a] = sum_b B[f, b, a] r[f, b];  r[f, b] = sum_a B[f, b, a] clip(c)[f, a]
+            c = np.einsum("fba,fb->fa", self.frames[f], pose[f])
+            clipped[f] = np.einsum("fba,fa->fb", self.frames[f],
+                                   np.clip(c, self.lower[f], self.upper[f]))
         return np.where(self.free[:, None], clipped, pose)
+
+    def components(self, pose: np.ndarray) -> np.ndarray:
+        """The limited components ``B_j^T r_j``: pose (..., J, 3) -> (..., J, 3)"""
+        # c[..., j, a] = sum_b B[j, b, a] r[..., j, b]
+        return np.einsum("jba,...jb->...ja", self.frames, pose)
+
+
+@dataclass(frozen=True, eq=False)
+class Coordinates:
+    """The LM solver's unknowns: for the free joints f, ``y_f = sqrt(s_f) B_f^T r_f`` flattened
+    (F free joints -> 3F values), with the limits' box in the same coordinates.
+
+    free : (F,) joint indices;  frames : (F, 3, 3);  scale : (F,) ``sqrt(s_f)``
+    lower, upper : (3F,) bounds of y
+    """
+
+    free: np.ndarray
+    frames: np.ndarray
+    scale: np.ndarray
+    lower: np.ndarray
+    upper: np.ndarray
+    plain: bool  # identity frames and unit stiffness: y is the free joints' pose itself
+
+    @classmethod
+    def of(cls, skeleton: Skeleton) -> Coordinates:
+        free = np.flatnonzero(skeleton.free)
+        frames = skeleton.frames[free]
+        scale = np.sqrt(skeleton.stiffness[free])
+        plain = not np.any(skeleton.framed[free]) and bool(np.all(scale == 1.0))
+        return cls(free, frames, scale, (skeleton.lower[free] * scale[:, None]).ravel(),
+                   (skeleton.upper[free] * scale[:, None]).ravel(), plain)
+
+    def from_pose(self, pose: np.ndarray) -> np.ndarray:
+        """pose (J, 3) -> y (3F,)"""
+        if self.plain:
+            return pose[self.free].ravel()
+        # y[f, a] = scale[f] sum_b B[f, b, a] r[f, b]
+        return (self.scale[:, None] * np.einsum("fba,fb->fa", self.frames,
+                                                pose[self.free])).ravel()
+
+    def to_pose(self, y: np.ndarray, pose: np.ndarray) -> np.ndarray:
+        """A copy of ``pose (J, 3)`` with the free joints set from ``y (3F,)``."""
+        out = pose.copy()
+        c = y.reshape(-1, 3)
+        # r[f, b] = sum_a B[f, b, a] y[f, a] / scale[f]
+        out[self.free] = c if self.plain else np.einsum("fba,fa->fb", self.frames,
+                                                        c / self.scale[:, None])
+        return out
+
+    def jacobian(self, jac: np.ndarray) -> np.ndarray:
+        """Pose Jacobian ``(T, 3, J, 3)`` -> ``d e / d y`` as ``(3T, 3F)``."""
+        sub = jac[:, :, self.free, :]
+        if not self.plain:
+            # d[t, c, f, a] = sum_b jac[t, c, f, b] B[f, b, a] / scale[f]
+            sub = np.einsum("tcfb,fba->tcfa", sub, self.frames / self.scale[:, None, None])
+        return sub.reshape(-1, self.free.size * 3)
 
 
 @dataclass(frozen=True, eq=False)

@@ -1,16 +1,7 @@
-"""Built-in human joint ranges for the SMPL family's body joints (SMPL, SMPL+H, SMPL-X and the
-``tiny`` built-in share these names and their rest frames: T-pose, +Y up, facing +Z).
-
-Ranges bound each axis-angle component in the parent frame (see :mod:`posecli.ik.core`), in degrees
-here. They are approximate envelopes of adult ranges of motion, wide enough for everyday poses,
-narrow where a joint is a hinge: knees bend only about +x (the shin swings back), elbows only
-about y (the forearm swings forward: -y on the left arm, +y on the right), with a few degrees of
-play on the other axes. In these frames positive x bends the spine, neck and head forward and
-tips the toes down; on the left side positive z lifts the arm and spreads the leg.
-
-Right-side ranges are the mirror of the left ones through the body's YZ plane: an axis-angle
-vector ``(x, y, z)`` mirrors to ``(x, -y, -z)``, so x ranges are kept and y, z ranges negated.
-The root (pelvis) and joints not listed (fingers, jaw, eyes) are left free.
+"""Built-in human joint limits and default stiffness, for the models whose joint names a table
+knows: the SMPL family's (:mod:`posecli.ik.limits_smpl`: SMPL, SMPL+H, SMPL-X, ``tiny``) and the
+``makehuman`` body's game-engine rig (:mod:`posecli.ik.limits_makehuman`). A model matching
+neither has no built-in limits (``human_joint_limits`` returns None) and unit stiffness.
 """
 
 from __future__ import annotations
@@ -19,57 +10,46 @@ from collections.abc import Sequence
 
 import numpy as np
 
-__all__ = ["BODY_NAMES", "HUMAN_RANGES_DEG", "human_limits"]
+from posecli.ik import limits_makehuman, limits_smpl
+from posecli.ik.limits_smpl import BODY_NAMES, HUMAN_RANGES_DEG, human_limits
 
-# The 22 body joints every SMPL-family model names alike (SMPL adds left_hand, right_hand).
-BODY_NAMES = (
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2",
-    "left_ankle", "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar",
-    "right_collar", "head", "left_shoulder", "right_shoulder", "left_elbow", "right_elbow",
-    "left_wrist", "right_wrist",
-)
-
-# name -> ((min x, max x), (min y, max y), (min z, max z)), degrees; "left_*" entries are
-# mirrored to "right_*" below.
-_CENTRE_AND_LEFT = {
-    "spine1": ((-20, 30), (-20, 20), (-20, 20)),
-    "spine2": ((-20, 30), (-20, 20), (-20, 20)),
-    "spine3": ((-20, 30), (-20, 20), (-20, 20)),
-    "neck": ((-40, 50), (-60, 60), (-40, 40)),
-    "head": ((-30, 40), (-45, 45), (-30, 30)),
-    "left_hip": ((-125, 30), (-45, 45), (-30, 70)),  # flexion is -x, abduction +z
-    "left_knee": ((0, 150), (-10, 10), (-5, 5)),
-    "left_ankle": ((-25, 55), (-25, 25), (-25, 25)),  # plantar flexion +x
-    "left_foot": ((-50, 30), (-10, 10), (-10, 10)),
-    "left_collar": ((-20, 20), (-20, 20), (-15, 30)),
-    "left_shoulder": ((-90, 90), (-130, 45), (-100, 90)),  # forward -y, up +z
-    "left_elbow": ((-60, 60), (-150, 0), (-10, 10)),
-    "left_wrist": ((-60, 60), (-30, 30), (-70, 70)),
-    "left_hand": ((-15, 15), (-20, 20), (-90, 30)),  # fingers curl down: -z
-}
+__all__ = ["BODY_NAMES", "HUMAN_RANGES_DEG", "default_stiffness", "human_joint_limits",
+           "human_limits", "rig_of"]
 
 
-def _mirror(ranges):
-    (x, (y0, y1), (z0, z1)) = ranges
-    return (x, (-y1, -y0), (-z1, -z0))
-
-
-HUMAN_RANGES_DEG = {
-    **_CENTRE_AND_LEFT,
-    **{name.replace("left_", "right_"): _mirror(r) for name, r in _CENTRE_AND_LEFT.items()
-       if name.startswith("left_")},
-}
-
-
-def human_limits(joint_names: Sequence[str]) -> dict[str, tuple[np.ndarray, np.ndarray]] | None:
-    """``{joint name: (lower (3,), upper (3,))}`` in radians for the named joints of a model
-    whose names include all of :data:`BODY_NAMES`; None for any other model."""
+def rig_of(joint_names: Sequence[str]) -> str | None:
+    """"smpl", "makehuman" or None: which built-in table the names match."""
     names = set(joint_names)
-    if not names.issuperset(BODY_NAMES):
+    if names.issuperset(BODY_NAMES):
+        return "smpl"
+    if names.issuperset(limits_makehuman.MAKEHUMAN_NAMES):
+        return "makehuman"
+    return None
+
+
+def human_joint_limits(joint_names: Sequence[str], rest_joints: np.ndarray
+                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+    """Built-in limits for every joint: (lower (J, 3), upper (J, 3) radians, +-inf for free
+    joints, along the limit frames (J, 3, 3)); None for a model no table knows.
+
+    rest_joints : (J, 3) float, the shaped rest joints (the makehuman frames follow them)
+    """
+    names = list(joint_names)
+    rig = rig_of(names)
+    if rig == "makehuman":
+        return limits_makehuman.makehuman_limits(names, rest_joints)
+    if rig is None:
         return None
-    out = {}
-    for name, ranges in HUMAN_RANGES_DEG.items():
-        if name in names:
-            r = np.radians(np.array(ranges, dtype=np.float64))
-            out[name] = (r[:, 0], r[:, 1])
-    return out
+    n = len(names)
+    lower, upper = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
+    for name, (lo, hi) in human_limits(names).items():
+        lower[names.index(name)], upper[names.index(name)] = lo, hi
+    return lower, upper, np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
+
+
+def default_stiffness(joint_names: Sequence[str]) -> np.ndarray:
+    """(J,) the built-in LM stiffness of the model's rig (trunk 10, neck, head and clavicles 4,
+    the rest 1); all 1 for a model no table knows."""
+    table = {"smpl": limits_smpl.STIFFNESS,
+             "makehuman": limits_makehuman.STIFFNESS}.get(rig_of(joint_names), {})
+    return np.array([table.get(name, 1.0) for name in joint_names])

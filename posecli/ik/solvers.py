@@ -8,7 +8,14 @@ from collections.abc import Callable
 
 import numpy as np
 
-from posecli.ik.core import IKOptions, Skeleton, Targets, _influence_points, _jacobian
+from posecli.ik.core import (
+    Coordinates,
+    IKOptions,
+    Skeleton,
+    Targets,
+    _influence_points,
+    _jacobian,
+)
 from posecli.ik.core import effector_positions as _positions
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 
@@ -24,18 +31,21 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
              jacobian: Callable | None = None) -> tuple[np.ndarray, int]:
     """Levenberg-Marquardt over the axis-angle of every free joint at once.
 
-    Cost ``sum_t w_t |e_t - target_t|^2 + mu |x - x_start|^2`` with the analytic Jacobian; the
-    damping follows the gain ratio (Nielsen's rule); ``mu`` decays after each accepted step.
-    Limits: components at a bound whose gradient points outwards are held for the step (active
-    set), the rest are solved for and the result is clipped into the box.
+    The unknowns are :class:`posecli.ik.core.Coordinates` ``x`` (each free joint's axis-angle
+    in its limit frame, scaled by the root of its stiffness). Cost ``sum_t w_t |e_t -
+    target_t|^2 + mu |x - x_start|^2`` with the analytic Jacobian; the damping ``lambda |s|^2``
+    follows the gain ratio (Nielsen's rule); ``mu`` decays after each accepted step. Both act
+    in ``x``, so both weigh each joint by its stiffness. Limits: components at a bound whose
+    gradient points outwards are held for the step (active set), the rest are solved for and
+    the result is clipped into the box.
 
     jacobian : None for the analytic one, or ``(pose, skeleton, targets) -> (T, 3, J, 3)``
     (a benchmark swaps in finite differences). It is evaluated only at accepted poses.
     """
-    free = np.flatnonzero(skeleton.free)
-    if free.size == 0 or len(targets.positions) == 0:
+    coords = Coordinates.of(skeleton)
+    if coords.free.size == 0 or len(targets.positions) == 0:
         return start, 0
-    lo, hi = skeleton.lower[free].ravel(), skeleton.upper[free].ravel()
+    lo, hi = coords.lower, coords.upper
     sqrt_w = np.sqrt(targets.weights)[:, None]
 
     def evaluate(pose):
@@ -47,10 +57,10 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
     def weighted_jacobian(pose, state):
         jac = (_jacobian(pose, state, skeleton, targets) if jacobian is None
                else jacobian(pose, skeleton, targets))
-        return (sqrt_w[:, :, None, None] * jac)[:, :, free, :].reshape(-1, free.size * 3)
+        return coords.jacobian(sqrt_w[:, :, None, None] * jac)
 
     pose = start.copy()
-    anchor = start[free].ravel()
+    anchor = coords.from_pose(start)
     x = anchor.copy()
     r, err, state = evaluate(pose)
     if np.all(err <= options.tolerance):
@@ -75,8 +85,7 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
         # Gauss-Newton model of the cost: F + 2 g.s + |J s|^2 + mu |s|^2.
         js = jr @ step
         predicted = -(2.0 * gradient @ step + js @ js + mu * step @ step)
-        trial = pose.copy()
-        trial[free] = x_new.reshape(-1, 3)
+        trial = coords.to_pose(x_new, pose)
         r_new, err_new, state = evaluate(trial)
         cost = r @ r + mu * np.sum((x - anchor) ** 2)
         actual = cost - (r_new @ r_new + mu * np.sum((x_new - anchor) ** 2))
@@ -202,7 +211,9 @@ class _CcdJoint:
         parent_r = wr[p] if p >= 0 else np.eye(3)
         local = parent_r.T @ q @ parent_r @ rot[j]
         if self.limited:
-            r_new = np.clip(matrix_to_rotvec(local), skeleton.lower[j], skeleton.upper[j])
+            frame = skeleton.frames[j]
+            r_new = frame @ np.clip(frame.T @ matrix_to_rotvec(local), skeleton.lower[j],
+                                    skeleton.upper[j])
             local = rotvec_to_matrix(r_new)
             pose[j] = r_new
             q = parent_r @ local @ rot[j].T @ parent_r.T  # the world turn actually taken

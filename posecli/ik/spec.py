@@ -10,6 +10,8 @@ ik:
     fingertip: {vertex: 3021, position: [0.5, 1.3, 0.3]}
   fixed: [pelvis]               # joints that keep their starting rotation
   limits: human                 # human, none, or {joint: {min: [3], max: [3], degrees: true}}
+  stiffness: {spine_01: 20}     # LM: per-joint resistance (> 0) over the built-in defaults;
+                                # a number for every joint, none for all 1
   max_iterations: 100
   tolerance: 1.0e-4             # metres
   regularization: 1.0e-3        # pull towards the starting pose (LM), fades as it converges
@@ -29,7 +31,7 @@ import numpy as np
 
 from posecli import limits
 from posecli.ik.core import SOLVERS, IKOptions, IKResult, Skeleton, Targets
-from posecli.ik.limits import human_limits
+from posecli.ik.limits import default_stiffness, human_joint_limits
 from posecli.ik.solve import solve
 from posecli.model.body import BodyModel
 from posecli.motion.spec import (
@@ -46,7 +48,8 @@ from posecli.textdocs import cut, printable
 
 __all__ = ["IKProblem", "format_report", "parse_ik", "solve_keyframes", "solved_pose_spec"]
 
-_KEYS = ("solver", "targets", "fixed", "limits", "max_iterations", "tolerance", "regularization")
+_KEYS = ("solver", "targets", "fixed", "limits", "stiffness", "max_iterations", "tolerance",
+         "regularization")
 _TARGET_KEYS = ("position", "weight", "vertex", "joint")
 _UNSET = object()  # ``limits`` not given: human where the model has the names, else none
 
@@ -133,8 +136,9 @@ def parse_ik(ik: Any, model: BodyModel, *, betas: Any = None, transl: Any = None
         free[joint_index(name, model, ctx.child("fixed").child(i))] = False
 
     limits_given = ik.get("limits", _UNSET)
-    lower, upper, kind = _limits(limits_given, model, names, ctx.child("limits"))
-    skeleton = Skeleton(model.parents, model.levels, rest, free, lower, upper)
+    lower, upper, frames, kind = _limits(limits_given, model, names, rest, ctx.child("limits"))
+    stiffness = _stiffness(ik.get("stiffness", _UNSET), model, names, ctx.child("stiffness"))
+    skeleton = Skeleton(model.parents, model.levels, rest, free, lower, upper, frames, stiffness)
     return IKProblem(skeleton, targets, options, tuple(labels), kind, shift)
 
 
@@ -193,22 +197,43 @@ def _effectors(rows, model, v_shaped, rest) -> Targets:
                    joints=joints, blend=blend, points=points, correctives=correctives)
 
 
-def _limits(raw, model, names, ctx: Context):
+def _stiffness(raw, model, names, ctx: Context) -> np.ndarray:
+    """(J,) stiffness: the rig's defaults, overridden per joint; a number for all; none."""
+    if raw is _UNSET:
+        return default_stiffness(names)
+    if raw is None or raw == "none":
+        return np.ones(len(names))
+    if not isinstance(raw, Mapping):
+        if isinstance(raw, str):
+            raise ctx.error(f"expected a number > 0, none or a mapping joint -> number, found "
+                            f"{kind_of(raw)}")
+        return np.full(len(names), number(raw, ctx, positive=True))
+    out = default_stiffness(names)
+    if "default" in raw and "default" not in names:
+        out[:] = number(raw["default"], ctx.child("default"), positive=True)
+    for name, value in raw.items():
+        if name == "default" and "default" not in names:
+            continue
+        where = ctx.child(name)
+        out[joint_index(name, model, where)] = number(value, where, positive=True)
+    return out
+
+
+def _limits(raw, model, names, rest, ctx: Context):
     n = len(names)
     lower, upper = np.full((n, 3), -np.inf), np.full((n, 3), np.inf)
     if raw is _UNSET:
-        table = human_limits(names)
+        table = human_joint_limits(names, rest)
         raw = "human" if table is not None else "none"
     if raw is None or raw == "none":
-        return lower, upper, "none"
+        return lower, upper, None, "none"
     if raw == "human":
-        table = human_limits(names)
+        table = human_joint_limits(names, rest)
         if table is None:
             raise ctx.error(f"no built-in human limits for model '{model.name}': its joint names "
-                            "are not the SMPL family's; give per-joint ranges or 'none'")
-        for name, (lo, hi) in table.items():
-            lower[names.index(name)], upper[names.index(name)] = lo, hi
-        return lower, upper, "human"
+                            "are neither the SMPL family's nor the makehuman rig's; give "
+                            "per-joint ranges or 'none'")
+        return (*table, "human")
     if not isinstance(raw, Mapping):
         raise ctx.error(f"expected human, none or a mapping joint -> {{min, max}}, found "
                         f"{kind_of(raw)}")
@@ -231,7 +256,7 @@ def _limits(raw, model, names, ctx: Context):
         if np.any(lower[j] > upper[j]):
             raise where.error(f"expected min <= max per component, found min "
                               f"{lower[j].tolist()} and max {upper[j].tolist()}")
-    return lower, upper, "custom"
+    return lower, upper, None, "custom"
 
 
 def format_report(problem: IKProblem, result: IKResult, *, prefix: str = "ik") -> list[str]:
