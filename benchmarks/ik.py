@@ -8,6 +8,10 @@ evaluating the forward pass of the joints again with one parameter nudged (one e
 parameter plus one for forward differences, two per parameter for central ones), the way an
 optimisation-based IK that treats the body model as a black box does.
 
+Then the built-in makehuman body under ``limits: human``: a hand target 20 cm in front of the
+shoulder solved with the default stiffness and with none (every joint 1), the trunk's turn
+(Root, pelvis, spine_01..03, degrees summed) beside the time, the unweighted run the baseline.
+
     python benchmarks/ik.py [--frames 10] [--repeat 3]
 """
 
@@ -127,6 +131,33 @@ def main() -> None:
     print(f"one analytic Jacobian {one * 1e6:.0f} us; one forward-difference Jacobian through "
           f"BodyModel.forward (mesh and correctives, 72 passes) {mesh * 1e3:.1f} ms "
           f"({mesh / one:.0f}x)")
+    makehuman_reach(args.repeat)
+
+
+def makehuman_reach(repeat: int) -> None:
+    from posecli import load_model
+    from posecli.ik.spec import parse_ik
+
+    model = load_model("makehuman", dtype=np.float64)
+    names = model.joint_names
+    shoulder = model.shape(None)[1][names.index("upperarm_l")]
+    ik = {"targets": {"hand_l": (shoulder + [0.0, 0.0, 0.20]).tolist()}, "limits": "human"}
+    figures = {}
+    for label, extra in (("stiffness none", {"stiffness": "none"}), ("default stiffness", {})):
+        problem = parse_ik({**ik, **extra}, model)
+        best = np.inf
+        for _ in range(repeat):
+            began = time.perf_counter()
+            result = problem.solve()
+            best = min(best, time.perf_counter() - began)
+        trunk = sum(np.degrees(np.linalg.norm(result.pose[names.index(n)]))
+                    for n in ("Root", "pelvis", "spine_01", "spine_02", "spine_03"))
+        figures[label] = (best, trunk)
+        print(f"makehuman reach, limits human, {label:<17} {best * 1e3:7.2f} ms, "
+              f"{result.iterations} iterations, error {result.errors[0]:.1e} m, trunk turn "
+              f"{trunk:.1f} deg")
+    (t0, a0), (t1, a1) = figures["stiffness none"], figures["default stiffness"]
+    print(f"default stiffness against none: trunk turn {a1 / a0:.2f}x, time {t1 / t0:.2f}x")
 
 
 if __name__ == "__main__":

@@ -368,6 +368,8 @@ def test_stiffness_changes_the_solution_and_a_scalar_is_uniform(mh, rest):
     assert local.skeleton.stiffness[idx("spine_01")] == 1000
     assert local.skeleton.stiffness[idx("upperarm_l")] == 0.5
     assert local.skeleton.stiffness[idx("spine_02")] == default.skeleton.stiffness[idx("spine_02")]
+    reset = parse_ik({**ik, "stiffness": {"default": 2, "spine_01": 5}}, mh).skeleton.stiffness
+    assert reset[idx("spine_01")] == 5 and np.all(np.delete(reset, idx("spine_01")) == 2)
     a, b = default.solve(), none.solve()
     assert a.converged and b.converged and np.max(np.abs(a.pose - b.pose)) > 0.05
     spine = idx("spine_01")

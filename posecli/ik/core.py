@@ -18,9 +18,9 @@ Conventions (all arrays float64, metres and radians):
 - Stiffness ``s_j > 0`` (1 for all by default) weighs joint j's share of the motion in LM: the
   solver works in the scaled parameters ``y_j = sqrt(s_j) B_j^T r_j``, so its damping and its
   pull towards the start cost ``s_j |r_j - r_j,start|^2`` and each step is the stiffness-weighted
-  least-norm step: a joint of stiffness 10 moves about a tenth as much as one of stiffness 1
-  where either could do the work. The Jacobian in those parameters is the exact analytic one
-  times ``B_j / sqrt(s_j)`` (see :class:`Coordinates`).
+  least-norm step: a joint of stiffness 10 turns about a tenth as far as one of stiffness 1 with
+  the same lever arm, where either could do the work. The Jacobian in those parameters is the
+  exact analytic one times ``B_j / sqrt(s_j)`` (see :class:`Coordinates`).
 - An effector is a skinned point ``e = sum_k w_k (Rw_{j_k} (p + C f(R) - J_{j_k}) + t_{j_k})``
   over K influences (world rotation ``Rw``, position ``t``, rest joints ``J``, pose feature
   ``f(R)``, corrective directions ``C``). A joint target is the point ``p = J_j`` with the single
@@ -82,8 +82,9 @@ class Skeleton:
             object.__setattr__(self, "stiffness", np.ones(n))
         stiffness = np.asarray(self.stiffness, dtype=np.float64)
         if stiffness.shape != (n,) or not np.all(np.isfinite(stiffness) & (stiffness > 0)):
-            raise PosecliError(f"stiffness: expected {n} finite numbers > 0, found "
-                               f"{stiffness.tolist()}")
+            shown = (f"shape {stiffness.shape}" if stiffness.shape != (n,) else
+                     f"{stiffness[~(np.isfinite(stiffness) & (stiffness > 0))][0]!r}")
+            raise PosecliError(f"stiffness: expected {n} finite numbers > 0, found {shown}")
         object.__setattr__(self, "stiffness", stiffness)
         frames = np.asarray(self.frames, dtype=np.float64)
         object.__setattr__(self, "frames", frames)

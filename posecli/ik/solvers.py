@@ -134,7 +134,8 @@ def solve_ccd(skeleton: Skeleton, targets: Targets, start: np.ndarray,
     """Cyclic coordinate descent: each sweep visits the free joints that move some effector,
     deepest first, and turns each about its own position so the effectors it moves come onto
     the lines from it to their targets (for several targets, the weighted least-squares rotation
-    of the moved parts; for one, the smallest rotation). Limits clip each joint's new axis-angle.
+    of the moved parts; for one, the smallest rotation). Limits clip each joint's new axis-angle
+    (in its limit frame). Stiffness plays no part: each step is one joint's best turn.
     """
     pose = start.copy()
     moves = skeleton.ancestors[targets.joints] & (targets.blend[:, :, None] > 0)  # (T, K, J)
