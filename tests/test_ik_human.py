@@ -127,14 +127,12 @@ def right_point(point):
     return point.replace("_l", "_r")
 
 
-@pytest.mark.parametrize("side", ["l", "r"])
-@pytest.mark.parametrize(("joint", "axis", "bound", "point", "direction", "published"),
-                         SIGN_CHECKS)
+@pytest.mark.parametrize(("side", "joint", "axis", "bound", "point", "direction", "published"),
+                         [(side, *check) for check in SIGN_CHECKS for side in "lr"
+                          if side == "l" or check[0].endswith("_l")])
 def test_each_limit_axis_moves_the_body_the_anatomical_way(mh, rest, table, side, joint, axis,
                                                            bound, point, direction, published):
     if side == "r":
-        if not joint.endswith("_l"):
-            pytest.skip("centre joint")
         joint, point, direction = joint[:-2] + "_r", right_point(point), direction * MIRROR
     pose, degrees = pose_at_bound(mh, table, joint, axis, bound)
     assert abs(degrees) >= 10  # a real excursion, not play

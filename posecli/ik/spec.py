@@ -10,6 +10,7 @@ ik:
     fingertip: {vertex: 3021, position: [0.5, 1.3, 0.3]}
   fixed: [pelvis]               # joints that keep their starting rotation
   limits: human                 # human, none, or {joint: {min: [3], max: [3], degrees: true}}
+                                # (a mapping bounds components in the parent frame)
   stiffness: {spine_01: 20}     # LM: per-joint resistance (> 0) over the built-in defaults;
                                 # a number for every joint, none for all 1
   max_iterations: 100
