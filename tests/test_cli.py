@@ -203,7 +203,7 @@ def test_failed_write_leaves_old_file_intact(runner, tmp_path, wave, monkeypatch
     def boom(*args, **kwargs):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr("posecli.io.os.replace", boom)
+    monkeypatch.setattr("posecli.io.write.os.replace", boom)
     result = runner.invoke(cli, ["pose", "tiny", str(wave), "-o", str(out)])
     assert result.exit_code == 1 and "No space left on device" in result.stderr
     assert out.read_bytes() == b"previous"

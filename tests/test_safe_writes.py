@@ -476,7 +476,7 @@ def test_concurrent_skip_existing_runs(tmp_path):
 
 
 def test_only_abandoned_parts_removed(runner, tmp_path, specs):
-    from posecli.io import _host_tag
+    from posecli.io.write import _host_tag
 
     out = tmp_path / "out"
     out.mkdir()
@@ -507,7 +507,7 @@ def test_locked_part_is_live(tmp_path):
     """A temporary file whose lock is held is live, whatever its name says."""
     import fcntl
 
-    from posecli.io import _host_tag, remove_abandoned_parts
+    from posecli.io.write import _host_tag, remove_abandoned_parts
 
     part = tmp_path / f".x.obj.{_host_tag()}-{_dead_pid()}-0badc0de.part"
     part.write_bytes(b"")
@@ -523,7 +523,7 @@ def test_locked_part_is_live(tmp_path):
 def test_temporary_file_is_locked_while_written(tmp_path, monkeypatch):
     import fcntl
 
-    import posecli.io as pio
+    import posecli.io.write as pio
 
     seen = []
     write_all = pio._write_all

@@ -74,6 +74,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     from posecli.readers import load_model
     from posecli.run import batch as b
     from posecli.run import executors as x
+    from posecli.run import plan as plan_mod
     from posecli.run.inputs import Retarget
     from posecli.run.outputs import OutputPlan, template_fields
     from posecli.writers import format_of
@@ -98,7 +99,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if "-" in inputs:
         text, source = read_text("-", what="pose documents")
         items += b.items_from_stream(text, source)
-    base = b.check_template(output, many_inputs=len(items) > 1)
+    base = plan_mod.check_template(output, many_inputs=len(items) > 1)
     if json_report:
         check_output(json_report)
 
@@ -118,13 +119,13 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
                "retarget": Retarget(source_model, joint_map, contacts)}
-    planned = b.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
+    planned = plan_mod.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
                             report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)
     if bad is not None and not keep_going:
         raise PosecliError(bad.error)
     ledger = b.Ledger(fmt)
-    tasks = ledger.track(b.tasks_from_plan(body, planned, plan, base, **reading))
+    tasks = ledger.track(plan_mod.tasks_from_plan(body, planned, plan, base, **reading))
     tasks = sheet.watch(tasks) if sheet else tasks
     if scheduler:
         results = x.run_dask(scheduler, model, dtype, tasks, plan)
