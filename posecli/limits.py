@@ -37,6 +37,7 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "IK_ITERATIONS": (100_000, "iterations of one inverse-kinematics solve"),
     "IK_TARGETS": (10_000, "targets of one inverse-kinematics problem"),
     "INPUTS": (1_000_000, "inputs of one batch run (file list entries, stream documents)"),
+    "COR_WORK": (2_000_000_000, "vertex-triangle terms of a model's centres of rotation"),
 }
 
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import threading
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -179,12 +180,15 @@ def tile_width(plan: ForwardPlan, frames: int) -> int:
 
 def pose_frames(
     plan: ForwardPlan, pose: np.ndarray | None, pose_is_matrix: bool, betas: np.ndarray | None,
-    transl: np.ndarray | None, count: int, chunk: int | None = None,
+    transl: np.ndarray | None, count: int, chunk: int | None = None, skinner: Any = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Pose ``count`` frames, ``chunk`` at a time.
 
     pose : (N, J, 3) axis-angle radians or (N, J, 3, 3) matrices (``pose_is_matrix``), None for
     the rest pose;  betas : (N, S) or None (mean shape);  transl : (N, 3) metres or None
+    skinner : None for linear blend skinning, or another method's kernel (steps 5-6), called
+    per tile as ``skinner(A (n, J, 4, 4), posed (n, 3, w), v0, v1, transl, out (n, w, 3),
+    shape_coeffs (n, 1 + S'))`` with joints in the plan's order (see :mod:`posecli.kernels.dqs`)
     -> vertices (N, V, 3), joints (N, J, 3), transforms (N, J, 4, 4), all in the plan's dtype
     """
     dt = plan.dtype
@@ -200,11 +204,12 @@ def pose_frames(
                     None if pose is None else pose[i0:i1], pose_is_matrix,
                     None if betas is None else betas[i0:i1],
                     None if transl is None else transl[i0:i1],
-                    vertices[i0:i1], joints[i0:i1], transforms[i0:i1])
+                    vertices[i0:i1], joints[i0:i1], transforms[i0:i1], skinner)
     return vertices, joints, transforms
 
 
-def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, joints, transforms):
+def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, joints, transforms,
+                skinner=None):
     ranges, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
     coeffs = ws.coeffs[:n]
     rows = _skeleton(plan, ws, n, rot, coeffs[:, plan.num_correctives:ranges[-1][1]], transl,
@@ -223,6 +228,10 @@ def _pose_chunk(plan, ws, n, pose, pose_is_matrix, betas, transl, vertices, join
             for c in range(3):
                 _product(coeffs, plan.basis, ranges, slice(c * n_v + v0, c * n_v + v1),
                          posed[:, c])
+        if skinner is not None:  # another skinning method from the same transforms
+            skinner(ws.skin[:n], posed, v0, v1, transl, vertices[:, v0:v1],
+                    coeffs[:, plan.num_correctives:ranges[-1][1]])
+            continue
         # Blend and apply a block of frames at a time, so the blended transforms are read back
         # while still in cache.
         step = max(1, _BLOCK_BYTES // (12 * (v1 - v0) * plan.dtype.itemsize))

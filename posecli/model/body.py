@@ -47,6 +47,8 @@ class BodyModel:
     posedirs : (V, 3, P) pose correctives with P = 9 (J - 1), or P = 0 for none
     joint_names : J names;  shape_names : S names;  metadata : free-form, JSON-compatible
     extras : further named arrays a model family carries (hand PCA, landmarks ...), read-only
+    cor_centers : (V, 3) centres of rotation for ``skinning="cor"``, or None (computed from the
+    rest mesh on first use, see :func:`posecli.kernels.cor.cor_centers`)
     """
 
     v_template: np.ndarray
@@ -61,6 +63,7 @@ class BodyModel:
     name: str = "model"
     metadata: Any = field(default_factory=dict)
     extras: Any = field(default_factory=dict)
+    cor_centers: np.ndarray | None = None
     # Derived once: depth levels of the tree and the regressor folded into the shape space,
     # J(betas) = J_regressor @ (v_template + shapedirs . betas) = J_template + J_shapedirs . betas.
     levels: tuple[np.ndarray, ...] = field(init=False, repr=False)
@@ -68,6 +71,8 @@ class BodyModel:
     J_shapedirs: np.ndarray = field(init=False, repr=False)
     # The forward pass's own layout of these arrays, derived on the first forward().
     _plan: ForwardPlan | None = field(init=False, repr=False, default=None)
+    # Kernels of the other skinning methods, made on first use (posecli.model.skinning).
+    _skinners: dict = field(init=False, repr=False, default_factory=dict)
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -84,6 +89,8 @@ class BodyModel:
         for name in ("v_template", "faces", "weights", "parents", "J_regressor", "shapedirs",
                      "posedirs", "J_template", "J_shapedirs"):
             getattr(self, name).flags.writeable = False
+        if self.cor_centers is not None:
+            self.cor_centers.flags.writeable = False
 
     def __repr__(self) -> str:
         return (f"BodyModel({self.name!r}, vertices={self.num_vertices}, faces={self.num_faces}, "
@@ -124,9 +131,11 @@ class BodyModel:
             raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
         cast = {n: getattr(self, n).astype(dtype) for n in
                 ("v_template", "weights", "J_regressor", "shapedirs", "posedirs")}
+        centres = self._skinners.get("centres", self.cor_centers)
         return BodyModel(faces=self.faces, parents=self.parents, joint_names=self.joint_names,
                          shape_names=self.shape_names, name=self.name,
-                         metadata=dict(self.metadata), extras=dict(self.extras), **cast)
+                         metadata=dict(self.metadata), extras=dict(self.extras),
+                         cor_centers=None if centres is None else centres.astype(dtype), **cast)
 
     # Inputs ------------------------------------------------------------------------------
     def pad_betas(self, betas: Any) -> np.ndarray:
@@ -173,16 +182,31 @@ class BodyModel:
         return blend(self.v_template, self.shapedirs, b), blend(self.J_template,
                                                                 self.J_shapedirs, b)
 
+    @property
+    def default_skinning(self) -> str:
+        """The skinning method :meth:`forward` uses unless told: the metadata's ``skinning``,
+        else ``"lbs"``."""
+        return str(self.metadata.get("skinning", "lbs"))
+
+    def centres_of_rotation(self) -> np.ndarray:
+        """(V, 3) centres of rotation for ``skinning="cor"``: the stored ones, else computed
+        from the rest mesh and weights once (and kept)."""
+        from posecli.model.skinning import model_centres
+
+        return model_centres(self)
+
     def forward(self, pose: Any = None, betas: Any = None, transl: Any = None, *,
-                chunk_size: int | None = None) -> ModelOutput:
+                chunk_size: int | None = None, skinning: str | None = None) -> ModelOutput:
         """Pose the model: shape blend shapes, joint regression, pose correctives, forward
-        kinematics, linear blend skinning, then translation.
+        kinematics, skinning, then translation.
 
         pose : (..., J, 3) axis-angle radians, (..., 3 J), or (..., J, 3, 3); None is the rest pose
         betas : (..., <= S) shape coefficients, zero-padded;  transl : (..., 3) metres
         Batch dimensions broadcast; unbatched inputs give unbatched outputs.
         chunk_size : frames computed at a time (default 128); the scratch memory is bounded by
         it, so a long batch needs little more than its outputs.
+        skinning : "lbs" (linear blend), "dqs" (dual quaternions) or "cor" (optimised centres of
+        rotation); None is the model's default (:attr:`default_skinning`).
         """
         if chunk_size is not None and (isinstance(chunk_size, bool) or not
                                        isinstance(chunk_size, (int, np.integer)) or chunk_size < 1):
@@ -192,9 +216,15 @@ class BodyModel:
             object.__setattr__(self, "_plan", make_plan(
                 self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self.weights,
                 self.parents))
+        skinner = None
+        method = self.default_skinning if skinning is None else skinning
+        if method != "lbs":
+            from posecli.model.skinning import skinner_for
+
+            skinner = skinner_for(self, method)
         vertices, joints, transforms = pose_frames(
             self._plan, pose_rows, is_matrix, betas_rows, transl_rows, math.prod(batch),
-            chunk_size)
+            chunk_size, skinner=skinner)
         return ModelOutput(vertices=vertices.reshape(batch + vertices.shape[1:]),
                            joints=joints.reshape(batch + joints.shape[1:]),
                            transforms=transforms.reshape(batch + transforms.shape[1:]))
