@@ -35,6 +35,8 @@ What it builds (see ``posecli/data/MAKEHUMAN.md`` for the user-facing descriptio
 * skinning: ``weights.game_engine.json`` restricted to the body; the few weights that reach a
   joint on the other side of the body (authoring strays below 1 %) are dropped; rows normalised.
 * no pose correctives (P = 0).
+* centres of rotation for ``cor`` skinning, the body's default (``tools/add_cor_centers.py``,
+  which also adds them to an existing file without the wheel).
 
 The NPZ is written with fixed zip entry dates, order and compression level, so a rebuild from
 the same wheel reproduces it bit for bit (given the same zlib).
@@ -262,7 +264,9 @@ def build(wheel: Path) -> bytes:
         _metadata(assets, arrays, faces, errors, strays,
                   float(max(np.abs(fit).max(), np.abs(rest_fit).max()))),
         sort_keys=True, ensure_ascii=True))
-    return write_npz(arrays)
+    from add_cor_centers import add_centres  # centres of rotation for the default skinning
+
+    return write_npz(add_centres(arrays))
 
 
 def _metadata(assets: Assets, arrays: dict, faces: np.ndarray, errors: dict, strays: int,

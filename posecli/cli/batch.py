@@ -40,7 +40,7 @@ __all__ = ["batch"]
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype) -> None:
+          quiet, dtype, skinning=None) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -92,7 +92,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up)
+                      correctives=correctives == "morph", up=up, skinning=skinning)
     report = b.Report()
     # Every input is read and every output planned before the first file is written: a bad
     # input stops the run here (unless --keep-going), two outputs on one file always do.

@@ -47,6 +47,10 @@ mesh_options = option_group(
     click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
                  show_default=True, help="Pose correctives in a skinned glTF: as morph "
                  "targets, or left out."),
+    click.option("--skinning", type=click.Choice(["lbs", "dqs", "cor"]), help="Skinning method "
+                 "of mesh outputs: lbs (linear blend), dqs (dual quaternions) or cor (optimised "
+                 "centres of rotation). Default: the model's own (cor for makehuman, lbs for "
+                 "the SMPL family and tiny). glTF rigs carry lbs only."),
     click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of the written meshes and points: z maps (x, y, z) to "
                  "(x, -z, y) for Z-up consumers (OBJ, PLY and points; glTF is Y-up by "

@@ -35,7 +35,7 @@ __all__ = ["pose"]
 @model_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype) -> None:
+         frame_range, motion_up, keypoints, up, save_spec, dtype, skinning=None) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -90,7 +90,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if save_spec and not read.doc:
         raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
-                      correctives=correctives == "morph", up=up, keypoints=keypoints)
+                      correctives=correctives == "morph", up=up, keypoints=keypoints,
+                      skinning=skinning)
     extra = {save_spec: _spec_bytes(read.doc)} if save_spec else None
     write_sequence(body, read.seq, plan, joints_file=joints_file,
                    source="<stdin>" if spec == "-" else spec, extra=extra)

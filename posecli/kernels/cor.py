@@ -18,7 +18,9 @@ rigidly, exactly as LBS does.
 Per frame (:class:`CentreSkinner`): ``R_i`` is the rotation of the normalised, hemisphere-aligned
 quaternion blend of the joint rotations (as in DQS), and ``v_i' = R_i (v_i - p*_i) + LBS(p*_i)``,
 i.e. ``t_i = LBS(p*_i) - R_i p*_i``. ``LBS(p*_i) = sum_{j, d} A_j[c, d] M[4 j + d, i]`` with
-``M[4 j + d, i] = w_ij [p*_i; 1]_d`` is one matrix product with a basis made once.
+``M[4 j + d, i] = w_ij [p*_i; 1]_d`` is a matrix product with a basis made once (per group of
+vertices with one main influence, over the group's joints only, see
+:class:`posecli.kernels.dqs.InfluenceGroups`).
 
 With shape coefficients the centres move with the joints: ``p*_i(betas) = p*_i + sum_j w_ij
 (J_j(betas) - J_j(0))``, which keeps a centre at its place relative to the bones it lies between
@@ -29,7 +31,13 @@ from __future__ import annotations
 
 import numpy as np
 
-from posecli.kernels.dqs import InfluenceGroups, blend_quats, influence_groups, rotate_rows
+from posecli.kernels.dqs import (
+    InfluenceGroups,
+    blend_quats,
+    grouped_product,
+    influence_groups,
+    rotate_rows,
+)
 from posecli.kernels.rotations import matrix_to_quat
 
 __all__ = ["SIGMA", "CentreSkinner", "cor_centers", "cor_work"]
@@ -121,63 +129,61 @@ class CentreSkinner:
         self.joint_basis = joint_basis
         self._tiles: dict[tuple[int, int], tuple] = {}
 
-    def tile(self, v0: int, v1: int) -> tuple[InfluenceGroups, np.ndarray, np.ndarray]:
-        """Groups, sorted centres (3, n) and the basis M (4 J, n) of a vertex tile, sorted."""
+    def tile(self, v0: int, v1: int) -> tuple[InfluenceGroups, np.ndarray, tuple]:
+        """Groups, sorted centres (3, n) and per group the basis (4 k_g, n_g) of a vertex tile:
+        ``basis[4 a + d, i] = w_ia [p*_i; 1]_d`` over the group's joints ``a``."""
         key = (v0, v1)
         if key not in self._tiles:
-            w = self.weights_t[:, v0:v1]
-            groups = influence_groups(w.T)
-            ws = w[:, groups.order]  # (J, n)
-            centres = self.centres[v0:v1][groups.order].T  # (3, n)
+            groups = influence_groups(self.weights_t[:, v0:v1].T)
+            centres = np.ascontiguousarray(self.centres[v0:v1][groups.order].T)  # (3, n)
             homo = np.concatenate([centres, np.ones((1, centres.shape[1]), centres.dtype)])
-            # basis[4 j + d, i] = w_ij [p*_i; 1]_d
-            basis = (ws[:, None, :] * homo[None]).reshape(4 * w.shape[0], -1)
-            self._tiles[key] = (groups, np.ascontiguousarray(centres), basis)
+            bases = []
+            for g, block in enumerate(groups.weights):
+                part = homo[:, groups.starts[g]:groups.starts[g + 1]]
+                bases.append(np.ascontiguousarray(
+                    (block[:, None, :] * part[None]).reshape(4 * block.shape[0], -1)))
+            self._tiles[key] = (groups, centres, tuple(bases))
         return self._tiles[key]
 
     def __call__(self, skin: np.ndarray, posed: np.ndarray, v0: int, v1: int,
                  transl: np.ndarray | None, out: np.ndarray, shape_coeffs: np.ndarray) -> None:
         """As :class:`posecli.kernels.dqs.DualQuatSkinner`."""
-        groups, centres, basis = self.tile(v0, v1)
+        groups, centres, bases = self.tile(v0, v1)
         dt = posed.dtype
         n_j = skin.shape[1]
         quats = matrix_to_quat(skin[:, :, :3, :3], scalar_first=True).astype(dt, copy=False)
-        # rows[b, c, 4 j + d] = A[b, j, c, d]
-        rows = np.ascontiguousarray(skin[:, :, :3, :].transpose(0, 2, 1, 3)).reshape(
-            skin.shape[0], 3, 4 * n_j)
+        # rows[b, c, 4 p + d] = A[b, joint_p, c, d] over the groups' pairs
+        pairs = skin[:, groups.pair_joint, :3, :]  # (n, K, 3, 4)
+        rows = np.ascontiguousarray(pairs.transpose(0, 2, 1, 3)).reshape(
+            skin.shape[0], 3, 4 * len(groups.pair_joint))
         shift = None
         if shape_coeffs.shape[1] > 1 and np.any(shape_coeffs[:, 1:]):
-            # moved[b, j, c]: J_j(betas) - J_j(0); shift[b, c, i] = sum_j w_ij moved[b, j, c]
+            # moved[b, j, c] = J_j(betas) - J_j(0); shift[b, c, i] = sum_j w_ij moved[b, j, c]
             rest = shape_coeffs[:, 1:] @ self.joint_basis[1:shape_coeffs.shape[1], :3 * n_j]
             ws = self.weights_t[:, v0:v1][:, groups.order]
             shift = np.matmul(rest.reshape(-1, n_j, 3).transpose(0, 2, 1), ws)
+            # rows12[b, 4 c + d, p] = A[b, joint_p, c, d]
+            rows12 = np.ascontiguousarray(pairs.reshape(skin.shape[0], -1, 12).transpose(0, 2, 1))
         n, _, width = posed.shape
-        step = max(1, _BLOCK_BYTES // (8 * width * dt.itemsize))
+        step = max(1, _BLOCK_BYTES // (16 * width * dt.itemsize))
         real = np.empty((min(step, n), 4, width), dtype=dt)
+        lbs = np.empty((min(step, n), 3 if shift is None else 12, width), dtype=dt)
         for b0 in range(0, n, step):
             b1 = min(b0 + step, n)
             part = blend_quats(quats[b0:b1], groups, real[:b1 - b0])
             if shift is None:
-                lbs_centre = rows[b0:b1] @ basis  # (b, 3, n)
-                local = posed[b0:b1][:, :, groups.order] - centres
+                centre = centres
+                lbs_centre = grouped_product(rows[b0:b1], groups, bases, lbs[:b1 - b0])
             else:
-                moved_centres = centres + shift[b0:b1]
-                # lbs[b, c, i] = sum_d A_i[b, c, d] [p*_i; 1]_d with A_i blended by the weights
-                lbs_centre = _lbs_points(skin[b0:b1], ws, moved_centres)
-                local = posed[b0:b1][:, :, groups.order] - moved_centres
+                centre = centres + shift[b0:b1]
+                blended = grouped_product(rows12[b0:b1], groups, groups.weights, lbs[:b1 - b0])
+                # lbs_centre[b, c, i] = sum_d T[b, c, d, i] [p*_i; 1]_d
+                t = blended.reshape(b1 - b0, 3, 4, width)
+                lbs_centre = np.einsum("bcdi,bdi->bci", t[:, :, :3], centre) + t[:, :, 3]
+            local = posed[b0:b1][:, :, groups.order] - centre
             moved, _ = rotate_rows(part, local)
             moved += local
             moved += lbs_centre
             if transl is not None:
                 moved += transl[b0:b1, :, None]
             out[b0:b1][:, groups.order] = moved.transpose(0, 2, 1)
-
-
-def _lbs_points(skin: np.ndarray, weights_t: np.ndarray, points: np.ndarray) -> np.ndarray:
-    """Linear blend skinning of per-frame points: skin (b, J, 4, 4), weights_t (J, n),
-    points (b, 3, n) -> (b, 3, n)."""
-    # blended[b, c, d, i] = sum_j A[b, j, c, d] w_ji
-    b, j = skin.shape[:2]
-    blended = np.matmul(skin[:, :, :3, :].reshape(b, j, 12).transpose(0, 2, 1), weights_t)
-    blended = blended.reshape(b, 3, 4, -1)
-    return np.einsum("bcdi,bdi->bci", blended[:, :, :3], points) + blended[:, :, 3]

@@ -26,7 +26,8 @@ import numpy as np
 
 from posecli.kernels.rotations import matrix_to_quat
 
-__all__ = ["InfluenceGroups", "apply_dual_quats", "blend_quats", "influence_groups",
+__all__ = ["InfluenceGroups", "apply_dual_quats", "blend_quats", "grouped_product",
+           "influence_groups",
            "rigid_to_dual_quat", "rotate_rows"]
 
 # Bytes of blended quaternions made and used at once (a few frames of a whole mesh): the
@@ -108,8 +109,19 @@ def blend_quats(quats: np.ndarray, groups: InfluenceGroups, out: np.ndarray) -> 
     dots = np.einsum("bkc,bkc->bk", real[:, groups.pair_main], real[:, groups.pair_joint])
     flipped = quats[:, groups.pair_joint] * np.where(dots < 0, -1, 1).astype(quats.dtype)[..., None]
     rows = np.ascontiguousarray(flipped.transpose(0, 2, 1))  # (B, C, K)
-    ps, vs = groups.pair_starts, groups.starts
-    for g, block in enumerate(groups.weights):
+    return grouped_product(rows, groups, groups.weights, out)
+
+
+def grouped_product(rows: np.ndarray, groups: InfluenceGroups, blocks: tuple[np.ndarray, ...],
+                    out: np.ndarray) -> np.ndarray:
+    """Group by group, ``out[:, :, group's vertices] = rows[:, :, group's pairs] @ block``.
+
+    rows : (B, C, m K) float, ``m`` columns per pair, pair by pair
+    blocks : G arrays (m k_g, n_g);  out : (B, C, V) float in sorted vertex order, returned
+    """
+    m = rows.shape[2] // max(1, len(groups.pair_joint))
+    ps, vs = m * groups.pair_starts, groups.starts
+    for g, block in enumerate(blocks):
         np.matmul(rows[:, :, ps[g]:ps[g + 1]], block, out=out[:, :, vs[g]:vs[g + 1]])
     return out
 

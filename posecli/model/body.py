@@ -131,7 +131,7 @@ class BodyModel:
             raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
         cast = {n: getattr(self, n).astype(dtype) for n in
                 ("v_template", "weights", "J_regressor", "shapedirs", "posedirs")}
-        centres = self._skinners.get("centres", self.cor_centers)
+        centres = self.known_cor_centers
         return BodyModel(faces=self.faces, parents=self.parents, joint_names=self.joint_names,
                          shape_names=self.shape_names, name=self.name,
                          metadata=dict(self.metadata), extras=dict(self.extras),
@@ -187,6 +187,12 @@ class BodyModel:
         """The skinning method :meth:`forward` uses unless told: the metadata's ``skinning``,
         else ``"lbs"``."""
         return str(self.metadata.get("skinning", "lbs"))
+
+    @property
+    def known_cor_centers(self) -> np.ndarray | None:
+        """The centres of rotation if stored or already computed, else None (never computes)."""
+        return self.cor_centers if self.cor_centers is not None else \
+            self._skinners.get("centres")
 
     def centres_of_rotation(self) -> np.ndarray:
         """(V, 3) centres of rotation for ``skinning="cor"``: the stored ones, else computed

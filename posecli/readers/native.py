@@ -14,6 +14,7 @@ Keys (SMPL-family names; everything but ``v_template``, ``f``, ``weights`` and a
 ``posedirs``        (V, 3, P)     pose correctives, P = 9 (J - 1)
 ``joint_names``     (J,) str      default ``joint_0 ...``
 ``shape_names``     (S,) str      default ``beta_0 ...``
+``cor_centers``     (V, 3) float  centres of rotation for ``skinning="cor"`` (optional)
 ``format_version``  () int        1
 ``metadata``        () str        JSON object: units, up axis, source, licence, and for
                                   the SMPL family ``family``, ``num_shape``,
@@ -231,6 +232,7 @@ def model_from_arrays(
         raise check.fail("posedirs", f"expected shape ({n_verts}, 3, {9 * (n_joints - 1)}) for "
                                      f"{n_joints} joints, found {posedirs.shape}")
     metadata = _metadata(check)
+    centres = check.numeric("cor_centers", (n_verts, 3), required=False)
     dtype = np.dtype(dtype)
     if dtype not in (np.float32, np.float64):
         raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
@@ -248,6 +250,7 @@ def model_from_arrays(
         name=name,
         metadata=metadata,
         extras=extras,
+        cor_centers=None if centres is None else np.array(centres, dtype=dtype),
     )
 
 
@@ -334,6 +337,10 @@ def parse_metadata(text: str, source: str) -> dict[str, Any]:
                            f"({shown(exc, 80)})") from None
     if not isinstance(parsed, dict):
         raise PosecliError(f"{where}: expected a JSON object, found {type(parsed).__name__}")
+    if "skinning" in parsed:
+        from posecli.model.skinning import check_method
+
+        check_method(parsed["skinning"], f"{where}: 'skinning'")
     family = parsed.get("family")
     if family is not None and not isinstance(family, str):
         raise PosecliError(f"{where}: 'family': expected a name (a string), found "
@@ -382,8 +389,11 @@ def listed(keys: Any, count: int = 12) -> str:
 
 def model_to_arrays(model: BodyModel) -> dict[str, np.ndarray]:
     """The native NPZ arrays of ``model`` (a lossless round trip through
-    :func:`model_from_arrays`)."""
+    :func:`model_from_arrays`); centres of rotation are written when the model has them, given
+    or computed."""
+    centres = model.known_cor_centers
     return {
+        **({} if centres is None else {"cor_centers": centres}),
         "format_version": np.array(FORMAT_VERSION, dtype=np.int64),
         "v_template": model.v_template,
         "f": model.faces.astype(np.int32 if model.num_vertices < 2**31 else np.int64),

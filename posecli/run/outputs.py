@@ -100,6 +100,7 @@ class OutputPlan:
     correctives: bool = True
     up: str = "y"
     keypoints: str = "joints"
+    skinning: str | None = None  # None: the model's default
 
     @property
     def per_frame(self) -> bool:
@@ -109,14 +110,14 @@ class OutputPlan:
         return self.template.format(**fields) if fields else self.template
 
 
-def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
-                   ) -> Iterator[tuple[int, Any]]:
+def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK,
+                   skinning: str | None = None) -> Iterator[tuple[int, Any]]:
     """Pose the frames ``chunk`` at a time -> (index of the chunk's first frame, output)."""
     for start in range(0, seq.num_frames, chunk):
         part = seq.select(slice(start, start + chunk))
         with np.errstate(over="ignore", invalid="ignore"):  # found by _check_posed, one line
             out = model.forward(pose=part.rotations.astype(model.dtype), betas=part.betas,
-                                transl=part.transl)
+                                transl=part.transl, skinning=skinning)
         yield start, out
 
 
@@ -197,6 +198,8 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
+    if rig:
+        _check_rig_skinning(model, plan)
     targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
                else [plan.template])
     joints = _joints_targets(joints_file, seq.num_frames) if joints_file and not rig else []
@@ -238,7 +241,7 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     names: tuple[str, ...] = model.joint_names
     all_points = []
     try:
-        for start, out in frames_forward(model, seq):
+        for start, out in frames_forward(model, seq, skinning=plan.skinning):
             vertices, points = out.vertices, out.joints
             if plan.keypoints == "smplx":
                 from posecli.model.families import family_keypoints
@@ -265,6 +268,18 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
         remove_outputs(done[mark:])
         raise
     return tuple(names), np.concatenate(all_points)
+
+
+def _check_rig_skinning(model: BodyModel, plan: OutputPlan) -> None:
+    """A glTF rig plays back linear blend skinning: refuse another method (one line)."""
+    from posecli.model.skinning import check_method
+
+    method = check_method(plan.skinning or model.default_skinning)
+    if method != "lbs":
+        how = "--skinning" if plan.skinning else f"{model.name}'s default skinning"
+        raise PosecliError(f"{plan.template}: {how} {method}: a skinned or animated glTF plays "
+                           "back linear blend skinning only; use --skinning lbs for a rig, or "
+                           "mesh files per frame ('{frame}' in the name)")
 
 
 def _joints_targets(joints_file: str, frames: int) -> list[str]:
