@@ -397,19 +397,77 @@ def test_cli_bad_method_is_a_usage_error_and_no_file(runner, tmp_path):
     assert "xyz" in result.output and not out.exists()
 
 
-@pytest.mark.parametrize("flags", [["--skinned"], []])
-def test_gltf_rig_with_another_method_is_refused(tmp_path, flags):
+@pytest.mark.parametrize("method", ["dqs", "cor"])
+def test_gltf_rig_plays_back_the_method(tmp_path, method):
+    """three.js evaluates the animated rig at the frame times: the method's vertices."""
+    from posecli.writers.gltf_skin import skinned_gltf
+
+    from _gltf import assert_valid, evaluate
+
+    model = model_from_arrays(random_model_arrays(300, 12, 4, seed=3), source="random",
+                              name="random")
+    rng = np.random.default_rng(3)
+    pose = rng.normal(scale=0.7, size=(4, 12, 3))
+    transl = rng.normal(scale=0.2, size=(4, 3))
+    times = np.array([0.0, 0.5, 1.0, 1.5])
+    betas = rng.normal(size=3)
+    path = tmp_path / "rig.glb"
+    path.write_bytes(skinned_gltf(model, betas=betas, rotations=pose, transl=transl,
+                                  times=times, skinning=method))
+    (report,) = assert_valid(path)
+    assert report["numWarnings"] == 0, report["messages"][:5]
+    got = evaluate(path, np.float32(times), tmp_path / "rig.f32")
+    want = model.forward(pose, betas, transl, skinning=method).vertices
+    # float32 offsets, turned by the blended rotations of strongly posed random joints
+    assert np.abs(got - want).max() < 5e-5
+    lbs = model.forward(pose, betas, transl, skinning="lbs").vertices
+    assert np.abs(got - lbs).max() > 1e-3  # the morph targets do carry a difference
+
+
+def test_makehuman_animated_glb_by_the_cli_plays_back_cor(tmp_path):
+    from _gltf import assert_valid, evaluate
+
     anim = tmp_path / "anim.yaml"
     anim.write_text("degrees: true\nfps: 2\nkeyframes:\n  - time: 0\n    pose: {}\n"
-                    "  - time: 1\n    pose:\n      lowerarm_l: [0, 90, 0]\n")
-    source = str(anim) if not flags else spec(tmp_path)
+                    "  - time: 1\n    pose:\n      upperarm_l: [0, 0, 120]\n"
+                    "      hand_l: [0, 80, 0]\n")
+    out = tmp_path / "anim.glb"
+    proc = subprocess.run([sys.executable, "-m", "posecli", "pose", "makehuman", str(anim),
+                           "-o", str(out)], capture_output=True, text=True,
+                          env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert proc.returncode == 0, proc.stderr
+    assert_valid(out)
+    got = evaluate(out, [0.0, 0.5, 1.0], tmp_path / "anim.f32")
+    body = load_model("makehuman")
+    frames = tmp_path / "f_{frame}.obj"
+    proc = subprocess.run([sys.executable, "-m", "posecli", "pose", "makehuman", str(anim),
+                           "-o", str(frames)], capture_output=True, text=True,
+                          env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    assert proc.returncode == 0, proc.stderr
+    for k in range(3):
+        text = (tmp_path / f"f_{k}.obj").read_text().splitlines()
+        verts = np.array([[float(x) for x in line.split()[1:4]] for line in text
+                          if line.startswith("v ")])
+        assert verts.shape == (body.num_vertices, 3)
+        assert np.abs(got[k] - verts).max() < 2e-5
+
+
+def test_gltf_rig_where_linear_blending_collapses_is_refused(tmp_path):
+    arrays = random_model_arrays(40, 2, 0, parents=np.array([-1, 0]), seed=1,
+                                 pose_correctives=False)
+    arrays["weights"] = np.full((40, 2), 0.5)
+    path = tmp_path / "pair.npz"
+    np.savez(path, **arrays)
+    spec_file = tmp_path / "half.yaml"
+    spec_file.write_text("pose:\n  joint_1: [180, 0, 0]\ndegrees: true\n")
     out = tmp_path / "rig.glb"
-    proc = subprocess.run([sys.executable, "-m", "posecli", "pose", "makehuman", source, "-o",
-                           str(out), "--skinning", "dqs", *flags], capture_output=True,
-                          text=True, env={"PYTHONPATH": str(ROOT), "PATH": ""})
+    proc = subprocess.run([sys.executable, "-m", "posecli", "pose", str(path), str(spec_file),
+                           "-o", str(out), "--skinning", "dqs", "--skinned"],
+                          capture_output=True, text=True, env={"PYTHONPATH": str(ROOT),
+                                                               "PATH": ""})
     assert proc.returncode == 1
     lines = proc.stderr.strip().splitlines()
-    assert len(lines) == 1 and "linear blend skinning" in lines[0], proc.stderr
+    assert len(lines) == 1 and "collapses" in lines[0], proc.stderr
     assert not out.exists()
 
 

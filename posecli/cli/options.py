@@ -50,7 +50,8 @@ mesh_options = option_group(
     click.option("--skinning", type=click.Choice(["lbs", "dqs", "cor"]), help="Skinning method "
                  "of mesh outputs: lbs (linear blend), dqs (dual quaternions) or cor (optimised "
                  "centres of rotation). Default: the model's own (cor for makehuman, lbs for "
-                 "the SMPL family and tiny). glTF rigs carry lbs only."),
+                 "the SMPL family and tiny). A glTF rig carries dqs and cor as a morph target per "
+                 "frame."),
     click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of the written meshes and points: z maps (x, y, z) to "
                  "(x, -z, y) for Z-up consumers (OBJ, PLY and points; glTF is Y-up by "

@@ -198,8 +198,6 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "
                            "output for one animated file")
-    if rig:
-        _check_rig_skinning(model, plan)
     targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
                else [plan.template])
     joints = _joints_targets(joints_file, seq.num_frames) if joints_file and not rig else []
@@ -270,18 +268,6 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     return tuple(names), np.concatenate(all_points)
 
 
-def _check_rig_skinning(model: BodyModel, plan: OutputPlan) -> None:
-    """A glTF rig plays back linear blend skinning: refuse another method (one line)."""
-    from posecli.model.skinning import check_method
-
-    method = check_method(plan.skinning or model.default_skinning)
-    if method != "lbs":
-        how = "--skinning" if plan.skinning else f"{model.name}'s default skinning"
-        raise PosecliError(f"{plan.template}: {how} {method}: a skinned or animated glTF plays "
-                           "back linear blend skinning only; use --skinning lbs for a rig, or "
-                           "mesh files per frame ('{frame}' in the name)")
-
-
 def _joints_targets(joints_file: str, frames: int) -> list[str]:
     if "frame" in template_fields(joints_file):
         return [joints_file.format(frame=index) for index in range(frames)]
@@ -320,7 +306,7 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -
     stem = name[: -len(plan.fmt) - 1] if name.lower().endswith("." + plan.fmt) else name
     data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
                         times=seq.times, correctives=plan.correctives,
-                        binary=plan.fmt == "glb", name=stem)
+                        binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
     files = {name: data} if isinstance(data, bytes) else data
     if plan.template == "-":
         write_stdout(next(iter(files.values())))

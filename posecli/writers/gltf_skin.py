@@ -8,6 +8,8 @@ The document holds
 - the shaped rest mesh (``v_shaped``) with ``JOINTS_n``/``WEIGHTS_n`` sets of four influences,
   as many sets as the vertex with the most non-zero weights needs (so skinning is exact);
 - pose correctives as morph targets, weights always in [0, 1] (see :func:`corrective_targets`);
+- for a skinning method other than linear blend (``dqs``, ``cor``), one morph target per frame
+  that carries the difference to linear blend skinning exactly (see :func:`skinning_targets`);
 - one animation, LINEAR, keyed at the frame times: every joint's rotation, the root's
   translation ``J_root + transl`` and the morph weights.
 
@@ -31,9 +33,13 @@ from posecli.model.body import BodyModel
 from posecli.writers.gltf import ARRAY_BUFFER, Document, add_primitive, check_name
 from posecli.writers.mesh import Mesh
 
-__all__ = ["corrective_targets", "joint_influences", "skinned_gltf"]
+__all__ = ["corrective_targets", "joint_influences", "skinned_gltf", "skinning_targets"]
 
 _ORTHONORMAL_TOLERANCE = 1e-4
+# A vertex whose blended rotation part has a determinant below this has collapsed under linear
+# blend skinning: no rest-space offset can carry another method's result there.
+_COLLAPSED = 1e-6
+_SOLVE_FRAMES = 16
 # Row labels of R_j - I in the pose feature, for the morph targets' names.
 _ENTRY = ("xx", "xy", "xz", "yx", "yy", "yz", "zx", "zy", "zz")
 
@@ -115,6 +121,47 @@ def corrective_targets(
     return targets, np.clip(weights, 0.0, 1.0), rest, labels
 
 
+def skinning_targets(
+    model: BodyModel, method: str, rotations: np.ndarray, betas: Any, transl: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+    """Morph targets that turn the rig's linear blend skinning into ``method``'s result.
+
+    glTF adds morph targets to the rest mesh before skinning, so frame t's target is the
+    rest-space offset ``d_v = M_v^-1 (x_v - l_v)``, with ``x`` the method's and ``l`` linear
+    blend skinning's vertices and ``M_v = sum_j w_vj R_j`` the linear part of the vertex's
+    blended transform (the translation does not act on an offset): then
+    ``LBS(v + d) = l + M d = x``. Weights are one-hot at the frame times (between frames the
+    playback blends the two frames' offsets linearly).
+
+    rotations : (T, J, 3, 3);  betas : (<= S,) or None;  transl : (T, 3) metres
+    -> targets (K, V, 3) float64, weights (T, K), rest weights (K,), K names
+    """
+    m64 = model.astype(np.float64)
+    n = rotations.shape[0]
+    weights = np.asarray(m64.weights)
+    offsets = np.zeros((n, model.num_vertices, 3))
+    for f0 in range(0, n, _SOLVE_FRAMES):
+        part = slice(f0, f0 + _SOLVE_FRAMES)
+        skinned = m64.forward(rotations[part], betas, transl[part], skinning=method)
+        linear = m64.forward(rotations[part], betas, transl[part], skinning="lbs")
+        # blend[t, v, c, d] = sum_j w_vj R[t, j, c, d]
+        blend = np.einsum("vj,tjcd->tvcd", weights, linear.transforms[:, :, :3, :3])
+        det = np.linalg.det(blend)
+        if np.any(np.abs(det) < _COLLAPSED):
+            t, v = np.argwhere(np.abs(det) < _COLLAPSED)[0]
+            raise PosecliError(f"skinning '{method}': a glTF rig plays back linear blend "
+                               f"skinning, which collapses vertex {v} at frame {f0 + t}; no "
+                               "morph target can carry the difference: write mesh files, or "
+                               "use --skinning lbs")
+        diff = skinned.vertices - linear.vertices
+        offsets[part] = np.linalg.solve(blend, diff[..., None])[..., 0]
+    moving = np.flatnonzero(np.any(offsets != 0, axis=(1, 2)))
+    hot = np.zeros((n, len(moving)))
+    hot[moving, np.arange(len(moving))] = 1.0
+    return (offsets[moving], hot, np.zeros(len(moving)),
+            [f"skinning_{method}_frame_{t}" for t in moving])
+
+
 def _frames(model: BodyModel, rotations: Any, transl: Any, times: Any):
     """Validated (T, J, 3, 3) rotations, (T, 3) translations and (T,) float32 times."""
     j = model.num_joints
@@ -186,6 +233,7 @@ def _skeleton(doc: Document, model: BodyModel, joints: np.ndarray) -> None:
 def skinned_gltf(
     model: BodyModel, *, betas: Any = None, rotations: Any = None, transl: Any = None,
     times: Any = (0.0,), correctives: bool = True, binary: bool = True, name: str = "body",
+    skinning: str | None = None,
 ) -> bytes | dict[str, bytes]:
     """A skinned glTF of ``model`` shaped by ``betas`` and animated through the frames.
 
@@ -195,8 +243,13 @@ def skinned_gltf(
     transl : (T, 3) or (3,) metres, or None;  times : (T,) seconds, non-negative, increasing
     correctives : write pose correctives as morph targets (when the model has them)
     binary : True -> the bytes of one GLB; False -> ``{"<name>.gltf": ..., "<name>.bin": ...}``
+    skinning : the method the frames reproduce ("lbs", "dqs", "cor"; None: the model's
+    default); other than lbs it rides on morph targets (:func:`skinning_targets`)
     One frame (T = 1) writes the pose into the joint nodes and no animation.
     """
+    from posecli.model.skinning import check_method
+
+    method = check_method(model.default_skinning if skinning is None else skinning)
     rot, transl, times32 = _frames(model, rotations, transl, times)
     if not binary:
         name = check_name(name)
@@ -206,9 +259,12 @@ def skinned_gltf(
     mesh_node = model.num_joints
     primitive = _skinned_primitive(doc, model, v_shaped)
     mesh: dict[str, Any] = {"name": model.name, "primitives": [primitive]}
-    weights = np.zeros((len(times32), 0))
+    morphs = []
     if correctives and model.num_pose_correctives:
-        weights = _corrective_morphs(doc, model, mesh, pose_feature(rot))
+        morphs.append(_corrective_morphs(model, pose_feature(rot)))
+    if method != "lbs":
+        morphs.append(skinning_targets(model, method, rot, betas, transl))
+    weights = _add_morphs(doc, mesh, morphs, len(times32))
     doc.add("meshes", mesh)
     doc.add("nodes", {"name": name, "mesh": 0, "skin": 0})
     root = int(model.levels[0][0])
@@ -241,14 +297,24 @@ def _skinned_primitive(doc: Document, model: BodyModel, v_shaped: np.ndarray) ->
     return primitive
 
 
-def _corrective_morphs(doc: Document, model: BodyModel, mesh: dict[str, Any],
-                       features: np.ndarray) -> np.ndarray:
-    """Morph targets of the pose correctives on the mesh's primitive, named in
-    ``extras.targetNames``, default weights: the rest pose (the pose itself for one frame).
-    Returns the (T, K) weights per frame."""
+def _corrective_morphs(model: BodyModel, features: np.ndarray) -> tuple:
+    """Morph targets of the pose correctives, as :func:`corrective_targets` returns them."""
     names = tuple(f"{model.joint_names[1 + k // 9]}_{_ENTRY[k % 9]}"
                   for k in range(model.num_pose_correctives))
-    targets, weights, rest, labels = corrective_targets(model.posedirs, features, names)
+    return corrective_targets(model.posedirs, features, names)
+
+
+def _add_morphs(doc: Document, mesh: dict[str, Any], morphs: list[tuple], n_frames: int
+                ) -> np.ndarray:
+    """Morph target sets (targets, weights, rest weights, names) on the mesh's primitive, named
+    in ``extras.targetNames``, default weights: the rest pose (the pose itself for one frame).
+    Returns the (T, K) weights per frame."""
+    if not morphs:
+        return np.zeros((n_frames, 0))
+    targets = np.concatenate([m[0] for m in morphs])
+    weights = np.concatenate([m[1] for m in morphs], axis=1)
+    rest = np.concatenate([m[2] for m in morphs])
+    labels = [name for m in morphs for name in m[3]]
     if labels:
         mesh["primitives"][0]["targets"] = [{"POSITION": doc.sparse_accessor(
             t.astype(np.float32), target=ARRAY_BUFFER, bounds=True)} for t in targets]
