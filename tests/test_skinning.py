@@ -477,3 +477,9 @@ def test_static_gltf_of_one_pose_takes_any_method(runner, tmp_path):
                                  "--skinning", "dqs"])
     assert result.exit_code == 0, result.output
     assert out.stat().st_size > 0
+
+
+def test_shipped_centres_are_reproducible():
+    proc = subprocess.run([sys.executable, str(ROOT / "tools" / "add_cor_centers.py"), "--check"],
+                          capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
