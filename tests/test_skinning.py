@@ -483,3 +483,20 @@ def test_shipped_centres_are_reproducible():
     proc = subprocess.run([sys.executable, str(ROOT / "tools" / "add_cor_centers.py"), "--check"],
                           capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
+
+
+@pytest.mark.parametrize("jobs", ["1", "2"])
+def test_batch_takes_the_method(runner, tmp_path, jobs):
+    first = spec(tmp_path)
+    out = tmp_path / "out" / "{stem}.obj"
+    result = runner.invoke(cli, ["batch", "makehuman", first, "-o", str(out), "-q",
+                                 "--skinning", "dqs", "-j", jobs])
+    assert result.exit_code == 0, result.output
+    text = (tmp_path / "out" / "pose.obj").read_text().splitlines()
+    verts = np.array([[float(x) for x in line.split()[1:4]] for line in text
+                      if line.startswith("v ")])
+    body = load_model("makehuman")
+    pose = np.zeros((body.num_joints, 3))
+    pose[body.joint_names.index("lowerarm_l")] = [0, np.pi / 2, 0]
+    np.testing.assert_allclose(verts, body.forward(pose, skinning="dqs").vertices, atol=2e-5)
+    assert np.abs(verts - body.forward(pose, skinning="lbs").vertices).max() > 1e-3
