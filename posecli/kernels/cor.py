@@ -34,9 +34,11 @@ import numpy as np
 from posecli.kernels.dqs import (
     InfluenceGroups,
     blend_quats,
+    gather_sorted,
     grouped_product,
     influence_groups,
     rotate_rows,
+    scatter_sorted,
 )
 from posecli.kernels.rotations import matrix_to_quat
 
@@ -168,6 +170,7 @@ class CentreSkinner:
         step = max(1, _BLOCK_BYTES // (16 * width * dt.itemsize))
         real = np.empty((min(step, n), 4, width), dtype=dt)
         lbs = np.empty((min(step, n), 3 if shift is None else 12, width), dtype=dt)
+        points = np.empty((min(step, n), 3, width), dtype=dt)
         for b0 in range(0, n, step):
             b1 = min(b0 + step, n)
             part = blend_quats(quats[b0:b1], groups, real[:b1 - b0])
@@ -180,10 +183,11 @@ class CentreSkinner:
                 # lbs_centre[b, c, i] = sum_d T[b, c, d, i] [p*_i; 1]_d
                 t = blended.reshape(b1 - b0, 3, 4, width)
                 lbs_centre = np.einsum("bcdi,bdi->bci", t[:, :, :3], centre) + t[:, :, 3]
-            local = posed[b0:b1][:, :, groups.order] - centre
+            local = gather_sorted(posed[b0:b1], groups, points[:b1 - b0])
+            local -= centre
             moved, _ = rotate_rows(part, local)
             moved += local
             moved += lbs_centre
             if transl is not None:
                 moved += transl[b0:b1, :, None]
-            out[b0:b1][:, groups.order] = moved.transpose(0, 2, 1)
+            scatter_sorted(moved, groups, out[b0:b1])

@@ -26,8 +26,8 @@ import numpy as np
 
 from posecli.kernels.rotations import matrix_to_quat
 
-__all__ = ["InfluenceGroups", "apply_dual_quats", "blend_quats", "grouped_product",
-           "influence_groups",
+__all__ = ["InfluenceGroups", "apply_dual_quats", "blend_quats", "gather_sorted",
+           "grouped_product", "influence_groups", "scatter_sorted",
            "rigid_to_dual_quat", "rotate_rows"]
 
 # Bytes of blended quaternions made and used at once (a few frames of a whole mesh): the
@@ -57,7 +57,8 @@ def rigid_to_dual_quat(transforms: np.ndarray) -> np.ndarray:
 class InfluenceGroups:
     """Vertices sorted by main influence, and each group's joints and weights.
 
-    order : (V,) vertex of each sorted position;  mains : (G,) main joint of each group
+    order : (V,) vertex of each sorted position;  inverse : (V,) sorted position of each vertex
+    mains : (G,) main joint of each group
     starts : (G + 1,) sorted positions where the groups start (and the end)
     pair_main, pair_joint : (K,) a group's main joint and one of its joints, group by group
     pair_starts : (G + 1,) where each group's pairs start in those arrays
@@ -65,6 +66,7 @@ class InfluenceGroups:
     """
 
     order: np.ndarray
+    inverse: np.ndarray
     mains: np.ndarray
     starts: np.ndarray
     pair_main: np.ndarray
@@ -88,7 +90,7 @@ def influence_groups(weights: np.ndarray) -> InfluenceGroups:
         pair_joint.extend(joints.tolist())
         pair_starts.append(len(pair_joint))
         blocks.append(np.ascontiguousarray(rows[:, joints].T))
-    return InfluenceGroups(order=order, mains=mains, starts=starts,
+    return InfluenceGroups(order=order, inverse=np.argsort(order), mains=mains, starts=starts,
                            pair_main=np.array(pair_main, dtype=np.int64),
                            pair_joint=np.array(pair_joint, dtype=np.int64),
                            pair_starts=np.array(pair_starts, dtype=np.int64),
@@ -124,6 +126,17 @@ def grouped_product(rows: np.ndarray, groups: InfluenceGroups, blocks: tuple[np.
     for g, block in enumerate(blocks):
         np.matmul(rows[:, :, ps[g]:ps[g + 1]], block, out=out[:, :, vs[g]:vs[g + 1]])
     return out
+
+
+def gather_sorted(points: np.ndarray, groups: InfluenceGroups, out: np.ndarray) -> np.ndarray:
+    """``points (B, 3, V)`` in sorted vertex order, into ``out``."""
+    return np.take(points, groups.order, axis=2, out=out, mode="clip")
+
+
+def scatter_sorted(moved: np.ndarray, groups: InfluenceGroups, out: np.ndarray) -> None:
+    """``out[b, v, c] = moved[b, c, inverse[v]]``: sorted rows (B, 3, V) back to vertex order
+    in ``out (B, V, 3)`` (may be a strided view)."""
+    np.take(moved.transpose(0, 2, 1), groups.inverse, axis=1, out=out, mode="clip")
 
 
 def _cross(a: tuple, b: tuple) -> tuple:
@@ -192,10 +205,11 @@ class DualQuatSkinner:
         n, _, width = posed.shape
         step = max(1, _BLOCK_BYTES // (self.channels * width * posed.dtype.itemsize))
         blended = np.empty((min(step, n), self.channels, width), dtype=posed.dtype)
+        points = np.empty((min(step, n), 3, width), dtype=posed.dtype)
         for b0 in range(0, n, step):
             b1 = min(b0 + step, n)
             part = blend_quats(dq[b0:b1], groups, blended[:b1 - b0])
-            moved = apply_dual_quats(part, posed[b0:b1][:, :, groups.order])
+            moved = apply_dual_quats(part, gather_sorted(posed[b0:b1], groups, points[:b1 - b0]))
             if transl is not None:
                 moved += transl[b0:b1, :, None]
-            out[b0:b1][:, groups.order] = moved.transpose(0, 2, 1)
+            scatter_sorted(moved, groups, out[b0:b1])
