@@ -500,3 +500,22 @@ def test_batch_takes_the_method(runner, tmp_path, jobs):
     pose[body.joint_names.index("lowerarm_l")] = [0, np.pi / 2, 0]
     np.testing.assert_allclose(verts, body.forward(pose, skinning="dqs").vertices, atol=2e-5)
     assert np.abs(verts - body.forward(pose, skinning="lbs").vertices).max() > 1e-3
+
+
+def test_convert_stores_the_centres(runner, tmp_path):
+    source = tmp_path / "small.npz"
+    np.savez(source, **random_model_arrays(30, 5, 2, seed=0, faces=40))
+    plain, with_centres = tmp_path / "plain.npz", tmp_path / "centres.npz"
+    assert runner.invoke(cli, ["convert", str(source), str(plain)]).exit_code == 0
+    result = runner.invoke(cli, ["convert", str(source), str(with_centres), "--cor-centers"])
+    assert result.exit_code == 0, result.output
+    with np.load(plain) as z:
+        assert "cor_centers" not in z.files
+    with np.load(with_centres) as z:
+        model = load_model(str(source), dtype=np.float64)
+        want = cor_centers(model.v_template, model.faces, model.weights)
+        np.testing.assert_allclose(z["cor_centers"], want, atol=1e-12)
+    again = load_model(str(with_centres), dtype=np.float64)
+    np.testing.assert_allclose(again.forward(np.ones((5, 3)) * 0.3, skinning="cor").vertices,
+                               load_model(str(source), dtype=np.float64).forward(
+                                   np.ones((5, 3)) * 0.3, skinning="cor").vertices, atol=1e-9)

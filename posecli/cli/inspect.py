@@ -76,8 +76,10 @@ def _tree_lines(names, parents) -> list[str]:
 @click.argument("source")
 @click.argument("target")
 @click.option("--compress", is_flag=True, help="Deflate the arrays (smaller, slower to load).")
+@click.option("--cor-centers", "cor_centers", is_flag=True, help="Also compute and store the "
+              "centres of rotation that --skinning cor needs (else computed on first use).")
 @_run
-def convert(source, target, compress) -> None:
+def convert(source, target, compress, cor_centers) -> None:
     """Convert the model SOURCE (any readable model: native or smplx NPZ, SMPL-family pkl, a
     built-in name) to posecli's native NPZ TARGET, losslessly. TARGET's missing folders are
     created; a character device or FIFO is written to as it stands.
@@ -89,7 +91,7 @@ def convert(source, target, compress) -> None:
     """
     from posecli.run.convert import convert_model
 
-    convert_model(source, target, compress=compress)
+    convert_model(source, target, compress=compress, cor_centers=cor_centers)
 
 
 @cli.command()

@@ -66,14 +66,18 @@ def _is_stream(path: Path) -> bool:
     return stat.S_ISCHR(mode) or stat.S_ISFIFO(mode)
 
 
-def convert_model(src: str | Path, dst: str | Path, *, compress: bool = False) -> BodyModel:
+def convert_model(src: str | Path, dst: str | Path, *, compress: bool = False,
+                  cor_centers: bool = False) -> BodyModel:
     """Read ``src`` (any readable model file or a built-in name) and write it to ``dst`` as a
-    native NPZ. Returns the model as read (float64)."""
+    native NPZ (with centres of rotation for ``skinning="cor"`` when ``cor_centers``, computed
+    if the source has none). Returns the model as read (float64)."""
     dst = Path(dst)
     if dst.suffix.lower() != ".npz" and not _is_stream(dst):
         raise PosecliError(f"{dst}: expected an output path ending in .npz, found "
                            f"'{dst.suffix or 'no extension'}'")
     check_output(dst)  # missing folders are created when writing
     model, stored = _read_full(src)
+    if cor_centers:
+        model.centres_of_rotation()
     atomic_write(dst, model_npz_bytes(model, float_dtype=stored, compress=compress))
     return model
