@@ -26,8 +26,6 @@ import numpy as np
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT))
 
-from posecli.kernels.rotations import rotvec_to_matrix  # noqa: E402
-
 METHODS = ("lbs", "dqs", "cor")
 
 
@@ -206,5 +204,3 @@ def main(argv: list[str] | None = None) -> int:
 if __name__ == "__main__":
     raise SystemExit(main())
 
-
-__all__ = ["METHODS", "figures", "poses", "rotvec_to_matrix"]
