@@ -10,6 +10,8 @@ without its shape). Measures:
 * wrist ring area: the vertices of the forearm within a 6 mm slab perpendicular to the forearm
   axis, 2.5 cm before the hand_l joint (picked at rest), projected onto the plane perpendicular
   to the posed axis; the area of their 2D convex hull;
+* shoulder ball volume (``--ball``): the body inside an 11 cm ball about the upperarm_l joint
+  (the pivot, so a rigidly turned arm would keep it), by winding numbers on an 8 mm grid;
 * shoulder volume: the faces whose three vertices have more than half their weight on
   upperarm_l and clavicle_l, closed by a fan from the region's boundary to the boundary's
   centroid (the fan adds no volume with that apex), volume by the divergence theorem.
@@ -154,6 +156,28 @@ def region_volume(vertices: np.ndarray, faces: np.ndarray) -> float:
     return float(np.einsum("fi,fi->f", tri[:, 0], np.cross(tri[:, 1], tri[:, 2])).sum() / 6)
 
 
+def sphere_volume(vertices: np.ndarray, faces: np.ndarray, centre: np.ndarray,
+                  radius: float = 0.11, spacing: float = 0.008) -> float:
+    """Volume (m^3) of the body inside a ball about ``centre``: grid points in the ball whose
+    winding number about the closed mesh exceeds 1/2 (solid angles by Van Oosterom and
+    Strackee), times the cell volume. About a pivot joint, a rigid limb keeps this volume."""
+    axis = np.arange(-radius, radius + 1e-12, spacing)
+    grid = np.stack(np.meshgrid(axis, axis, axis, indexing="ij"), -1).reshape(-1, 3)
+    points = centre + grid[np.linalg.norm(grid, axis=1) <= radius]
+    tri = vertices[faces]
+    inside = 0
+    for p0 in range(0, len(points), 256):
+        p = points[p0:p0 + 256]
+        a, b, c = (tri[None, :, k] - p[:, None] for k in range(3))
+        la, lb, lc = (np.linalg.norm(x, axis=2) for x in (a, b, c))
+        det = np.einsum("pfi,pfi->pf", a, np.cross(b, c))
+        den = (la * lb * lc + np.einsum("pfi,pfi->pf", a, b) * lc
+               + np.einsum("pfi,pfi->pf", a, c) * lb + np.einsum("pfi,pfi->pf", b, c) * la)
+        winding = np.arctan2(det, den).sum(axis=1) / (2 * np.pi)
+        inside += int(np.count_nonzero(winding > 0.5))
+    return inside * spacing ** 3
+
+
 def figures(model) -> dict[str, dict[str, float]]:
     """Per measured pose and method, the measure relative to rest (1.0 = unchanged): the elbow
     and wrist rings under both twists, the shoulder volume with the arm overhead."""
@@ -178,9 +202,21 @@ def figures(model) -> dict[str, dict[str, float]]:
     return out
 
 
+def ball_figures(model) -> dict[str, float]:
+    """The shoulder's volume inside an 11 cm ball about upperarm_l, arm overhead, against rest."""
+    rest = model.forward()
+    centre = rest.joints[joint(model, "upperarm_l")]
+    before = sphere_volume(rest.vertices, model.faces, centre)
+    pose = raise_pose(model)
+    return {m: sphere_volume(model.forward(pose, skinning=m).vertices, model.faces, centre)
+            / before for m in METHODS}
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--obj", type=Path, help="folder for OBJ files of every pose and method")
+    parser.add_argument("--ball", action="store_true", help="also the shoulder's volume in a "
+                        "ball about upperarm_l (slow: about a minute)")
     args = parser.parse_args(argv)
     from posecli.readers import load_model
 
@@ -188,6 +224,9 @@ def main(argv: list[str] | None = None) -> int:
     for name, values in figures(model).items():
         text = ", ".join(f"{m} {100 * (v - 1):+.1f} %" for m, v in values.items())
         print(f"{name:<32} {text}")
+    if args.ball:
+        text = ", ".join(f"{m} {100 * (v - 1):+.1f} %" for m, v in ball_figures(model).items())
+        print(f"{'overhead shoulder ball volume':<32} {text}")
     if args.obj:
         from posecli.writers import Mesh, serialize
 
