@@ -95,6 +95,7 @@ def folder(tmp_path_factory) -> Path:
     # The families' exact layouts, without pose correctives (optional, and most of the bytes).
     smpl = family_arrays("smpl", num_betas=10)
     del smpl["posedirs"]
+    _stand_upright(smpl)
     write_pkl(tmp / "SMPL_NEUTRAL.pkl", smpl)
     write_npz(tmp / "SMPLX_NEUTRAL.npz", family_arrays("smplx", num_betas=20), drop=("posedirs",))
     (tmp / "poses").mkdir()
@@ -105,11 +106,21 @@ def folder(tmp_path_factory) -> Path:
         _motion(tmp / "mocap" / f"take{k}.npz", 4, 30.0, seed=10 + k)
     docs = [{"pose": {"left_elbow": [0, -0.5, 0]}}, {"pose": {"neck": [0.2, 0, 0]}}]
     (tmp / "poses.jsonl").write_text("".join(json.dumps(d) + "\n" for d in docs))
-    # Output folders the examples write into. Drop this step once posecli creates the folders
-    # of its outputs itself.
-    for name in ("walk", "out"):
-        (tmp / name).mkdir()
     return tmp
+
+
+def _stand_upright(raw: dict) -> None:
+    """Give a random SMPL-layout model a body's skeleton (tiny's rest joints), so that motion
+    made for it retargets as a real SMPL file's would: each joint's regressor vertices are
+    put around that joint."""
+    joints = humanoid_arrays()["J_regressor"] @ humanoid_arrays()["v_template"]
+    rng = np.random.default_rng(3)
+    v = raw["v_template"] * 0.02
+    for j, row in enumerate(raw["J_regressor"]):
+        support = np.flatnonzero(row)
+        v[support] = joints[j] + 0.005 * rng.standard_normal((support.size, 3))
+    raw["v_template"] = v
+    raw["J"] = raw["J_regressor"] @ v
 
 
 def test_readme_has_examples_of_each_kind():

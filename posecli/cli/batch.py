@@ -52,7 +52,7 @@ __all__ = ["batch"]
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
           quiet, dtype, bvh_order, bvh_scale, contact_sheet, source_model=None, joint_map=None,
-          contacts=()) -> None:
+          contacts=(), skinning=None) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -112,7 +112,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         raise click.UsageError("--bvh-scale applies to BVH inputs or a BVH output")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, bvh_order=bvh_order.upper(),
-                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
+                      skinning=skinning)
     report = b.Report()
     # Every input is read and every output planned before the first file is written: a bad
     # input stops the run here (unless --keep-going), two outputs on one file always do.

@@ -48,7 +48,8 @@ __all__ = ["pose"]
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
          frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale,
-         source_model=None, joint_map=None, contacts=(), save_motion=None, **render) -> None:
+         source_model=None, joint_map=None, contacts=(), save_motion=None, skinning=None,
+         **render) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -120,7 +121,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
                       skinned=skinned, correctives=correctives == "morph", up=up,
                       keypoints=keypoints,
                       bvh_order=bvh_order.upper(),
-                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0)
+                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
+                      skinning=skinning)
     extra = {}
     if save_spec:
         extra[save_spec] = _spec_bytes(read.doc)

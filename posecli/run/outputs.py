@@ -105,6 +105,7 @@ class OutputPlan:
     keypoints: str = "joints"
     bvh_order: str = "ZXY"
     bvh_scale: float = 1.0
+    skinning: str | None = None  # None: the model's default
 
     def __post_init__(self) -> None:
         from posecli.writers import SEQUENCE_EXPORTERS
@@ -121,14 +122,14 @@ class OutputPlan:
         return self.template.format(**fields) if fields else self.template
 
 
-def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK
-                   ) -> Iterator[tuple[int, Any]]:
+def frames_forward(model: BodyModel, seq: Sequence, chunk: int = FRAME_CHUNK,
+                   skinning: str | None = None) -> Iterator[tuple[int, Any]]:
     """Pose the frames ``chunk`` at a time -> (index of the chunk's first frame, output)."""
     for start in range(0, seq.num_frames, chunk):
         part = seq.select(slice(start, start + chunk))
         with np.errstate(over="ignore", invalid="ignore"):  # found by _check_posed, one line
             out = model.forward(pose=part.rotations.astype(model.dtype), betas=part.betas,
-                                transl=part.transl)
+                                transl=part.transl, skinning=skinning)
         yield start, out
 
 
@@ -278,7 +279,7 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     names: tuple[str, ...] = model.joint_names
     all_points = []
     try:
-        for start, out in frames_forward(model, seq):
+        for start, out in frames_forward(model, seq, skinning=plan.skinning):
             vertices, points = out.vertices, out.joints
             if plan.keypoints == "smplx":
                 from posecli.model.families import family_keypoints
@@ -345,7 +346,7 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -
     stem = name[: -len(plan.fmt) - 1] if name.lower().endswith("." + plan.fmt) else name
     data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
                         times=seq.times, correctives=plan.correctives,
-                        binary=plan.fmt == "glb", name=stem)
+                        binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
     files = {name: data} if isinstance(data, bytes) else data
     if plan.template == "-":
         write_stdout(next(iter(files.values())))

@@ -54,8 +54,8 @@ def _export(fmt: str):
 EXPORTERS = {fmt: _export(fmt) for fmt in IMAGE_FORMATS}
 
 
-def _pictures(model: BodyModel, seq: Sequence, options, count: int, joints: list
-              ) -> Iterator[np.ndarray]:
+def _pictures(model: BodyModel, seq: Sequence, options, count: int, joints: list,
+              skinning: str | None = None) -> Iterator[np.ndarray]:
     """The pictures; the posed joints of every frame are appended to ``joints`` (chunks)."""
     from posecli.render.frames import render_sequence
 
@@ -69,7 +69,7 @@ def _pictures(model: BodyModel, seq: Sequence, options, count: int, joints: list
             else:
                 part = seq.select(slice(start, start + CHUNK))
                 out = model.forward(pose=part.rotations.astype(model.dtype), betas=part.betas,
-                                    transl=part.transl)
+                                    transl=part.transl, skinning=skinning)
                 if seq.num_frames <= CHUNK:
                     kept.append(out)
             if fresh:
@@ -112,7 +112,7 @@ def write_pictures(model: BodyModel, seq: Sequence, plan, *, written: list | Non
         limits.check("ANIMATION_BYTES", count * options.width * options.height * 3,
                      f"{target}: {count} frames of {options.width}x{options.height}")
     joints: list = []
-    pictures = _pictures(model, seq, options, count, joints)
+    pictures = _pictures(model, seq, options, count, joints, plan.skinning)
     if plan.per_frame:
         files = [plan.path(frame=k) for k in range(count)]
         for path, image in zip(files, pictures, strict=True):
@@ -145,7 +145,8 @@ def write_picture_frames(model: BodyModel, seq: Sequence, targets: list[str], pl
         raise PosecliError(f"{plan.template}: --view turntable needs one animated output per "
                            "input")
     joints: list = []
-    for target, image in zip(targets, _pictures(model, seq, options, seq.num_frames, joints),
+    for target, image in zip(targets, _pictures(model, seq, options, seq.num_frames, joints,
+                                                   plan.skinning),
                              strict=True):
         data = encode_still(image, plan.fmt)
         if target == "-":
