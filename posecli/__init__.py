@@ -10,6 +10,6 @@ from posecli.errors import PosecliError
 from posecli.model.body import BodyModel, ModelOutput
 from posecli.readers import load_model
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 __all__ = ["BodyModel", "ModelOutput", "PosecliError", "__version__", "load_model"]
