@@ -87,7 +87,7 @@ def plain_fk(text: str) -> tuple[list[str], np.ndarray]:
             rot = [[1.0, 0, 0], [0, 1.0, 0], [0, 0, 1.0]]
             for name in channels:
                 if name.endswith("position"):
-                    local["XYZ".index(name[0])] += row[k]
+                    local["XYZ".index(name[0])] = row[k]  # a position channel replaces the offset
                 else:
                     rot = _mul(rot, _axis(name[0], row[k]))
                 k += 1
@@ -513,8 +513,8 @@ def test_info_notes_an_offset_with_position_channels(tmp_path):
     assert "note:" not in runner.invoke(cli, ["info", str(plain)]).output
     result = runner.invoke(cli, ["info", str(offset)])
     assert "note: 1 joint(s) (hips) have both an OFFSET and position channels" in result.output
-    # posecli adds them (DESIGN.md section 8): the root stands at offset + channels
-    assert np.allclose(read_bvh(offset, scale=1.0).root_positions[1], [1, 181, 0])
+    # as Blender's importer reads it: the root stands at its position channels
+    assert np.allclose(read_bvh(offset, scale=1.0).root_positions[1], [0, 91, 0])
 
 
 def test_bad_bvh_limits(tmp_path, monkeypatch):

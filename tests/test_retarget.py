@@ -770,8 +770,8 @@ def bvh_text(motion: SkeletonMotion, unit: float = 0.01) -> str:
     lines += ["MOTION", f"Frames: {motion.num_frames}", f"Frame Time: {1 / motion.fps:.9f}"]
     angles_deg = np.degrees(matrix_to_euler(motion.rotations, "ZXY"))
     for f in range(motion.num_frames):
-        # the root's position channels add to its offset
-        row = list((motion.root_positions[f] - motion.offsets[motion.root]) / unit)
+        # the root's position channels are its world position (they replace its offset)
+        row = list(motion.root_positions[f] / unit)
         for j in order:
             row += list(angles_deg[f, j])
         lines.append(" ".join(f"{v:.9f}" for v in row))

@@ -7,13 +7,13 @@ positions, different orders on different joints, position channels on any joint)
 ``MOTION``, ``Frames: F``, ``Frame Time: dt`` and F rows of numbers. Keywords and channel names
 are case-insensitive; tabs, spaces and CRLF line ends are all fine.
 
-Convention (DESIGN.md §8): a joint's local transform is ``T(offset + position channels) R`` in
-its parent's frame, where ``R`` is the product of its rotation channels in the order listed
-(``Zrotation Xrotation Yrotation`` means ``R = Rz(a) Rx(b) Ry(c)``, column vectors, degrees).
-That includes the root: its world position is its offset plus its position channels. (Blender's
-importer and bvhio instead let position channels replace the offset; the two agree whenever
-the joints with position channels have zero offsets, as in posecli's own files and the CMU
-conversions.)
+Convention, that of Blender's importer (the reference reader) and bvhio: a joint's local
+transform is ``T(p) R`` in its parent's frame, where ``R`` is the product of its rotation
+channels in the order listed (``Zrotation Xrotation Yrotation`` means ``R = Rz(a) Rx(b)
+Ry(c)``, column vectors, degrees) and ``p`` is its OFFSET with each axis that has a position
+channel replaced by that channel's value. The root's world position is therefore its position
+channels: MotionBuilder-style files that repeat the first frame's root position in its OFFSET
+are read as Blender reads them. The rest skeleton is the OFFSETs.
 
 The hierarchy is parsed line by line (:mod:`posecli.readers.bvh_hierarchy`); the frame rows go
 through one ``np.fromstring`` call and are only looked at line by line when that call finds
@@ -309,14 +309,16 @@ def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
 
 def _offset_note(bvh: BvhFile) -> dict:
     """A note for joints that have both an OFFSET and position channels, the one case where
-    BVH readers differ (posecli adds the two, Blender's importer and bvhio take the channels)."""
+    BVH readers differ (posecli, Blender's importer and bvhio take the channels; some readers
+    add the two)."""
     both = [n for n, off, ch in zip(bvh.names, bvh.offsets, bvh.channels, strict=True)
             if np.any(off != 0) and any(c.endswith("position") for c in ch)]
     if not both:
         return {}
     return {"note": f"{len(both)} joint(s) ({', '.join(both[:3])}{' ...' if len(both) > 3 else ''}"
                     ") have both an OFFSET and position channels: posecli places them at the "
-                    "sum; Blender's importer and bvhio at the position channels alone"}
+                    "position channels, as Blender's importer and bvhio do (the OFFSET is the rest "
+                    "pose only)"}
 
 
 def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
@@ -342,7 +344,7 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
         if at:
             local = np.broadcast_to(offsets[j], (frames, 3)).copy()
             for c, column in zip((c for c in listed if c.endswith("position")), at, strict=True):
-                local[:, "XYZ".index(c[0])] += values[:, column] * scale
+                local[:, "XYZ".index(c[0])] = values[:, column] * scale
             moved[j] = local
     for axes, joints in groups.items():
         # the rotation columns of these joints, in the order listed: (F, n, len(axes))
