@@ -505,6 +505,20 @@ def test_byte_order_mark_and_cr_line_ends():
         assert bvh.names == ("hips", "spine") and bvh.num_frames == 2
 
 
+def test_blender_reads_an_offset_with_position_channels_the_same(tmp_path):
+    """A root whose OFFSET repeats its first position: Blender's importer places it at its
+    position channels, and so does posecli."""
+    pytest.importorskip("bpy")
+    from posecli.kernels.axes import up_axis_rotation
+
+    path = tmp_path / "offset.bvh"
+    path.write_text(GOOD.replace("OFFSET 0 0 0", "OFFSET 1 90 0", 1))
+    names, heads = blender_heads(path)
+    motion = read_bvh(path, scale=1.0)
+    mine = motion.world()[1][:, [motion.names.index(n) for n in names]]
+    assert np.abs(heads @ up_axis_rotation("z") - mine).max() < 1e-4
+
+
 def test_info_notes_an_offset_with_position_channels(tmp_path):
     runner = CliRunner()
     plain, offset = tmp_path / "plain.bvh", tmp_path / "offset.bvh"
