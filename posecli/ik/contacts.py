@@ -24,7 +24,7 @@ import numpy as np
 
 from posecli.ik.core import IKOptions, Skeleton, Targets
 from posecli.ik.solve import solve
-from posecli.kernels.kinematics import forward_kinematics, tree_levels
+from posecli.kernels.kinematics import forward_kinematics, is_below, tree_levels
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = ["ContactResult", "detect_contacts", "hold_goals", "keep_contacts"]
@@ -138,7 +138,7 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     if chains.size == 0:  # only the root is held: no chain can move it
         return ContactResult(rotations.copy(), contacts, goals, 0, np.zeros(contacts.shape))
     top = _meeting(parents, np.where(parents[chains] >= 0, parents[chains], chains))
-    tree = np.array([j for j in path if j == top or _below(parents, int(j), top)])
+    tree = np.array([j for j in path if j == top or is_below(parents, int(j), top)])
     where = {int(j): i for i, j in enumerate(tree)}
     tree_parents = np.array([where.get(int(parents[j]), -1) for j in tree], dtype=np.int64)
     tree_rest = np.asarray(rest, dtype=np.float64)[tree]
@@ -189,14 +189,6 @@ def _closure(parents: np.ndarray, joints: np.ndarray) -> np.ndarray:
             j = int(parents[j])
     return np.array(sorted(keep), dtype=np.int64)
 
-
-def _below(parents: np.ndarray, j: int, ancestor: int) -> bool:
-    j = int(parents[j])
-    while j >= 0:
-        if j == ancestor:
-            return True
-        j = int(parents[j])
-    return False
 
 
 def _meeting(parents: np.ndarray, joints: np.ndarray) -> int:

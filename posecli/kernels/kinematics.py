@@ -16,7 +16,8 @@ import numpy as np
 from posecli.errors import PosecliError
 
 __all__ = [
-    "chain_schedule", "compose_chains", "depth_order", "forward_kinematics", "tree_levels",
+    "chain_schedule", "compose_chains", "depth_order", "forward_kinematics", "is_below",
+    "tree_levels",
 ]
 
 
@@ -140,3 +141,13 @@ def compose_chains(local: np.ndarray, schedule: tuple[tuple[slice | np.ndarray, 
         else:
             local[:, joints] = above @ local[:, joints]
     return local
+
+
+def is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
+    """Whether ``ancestor`` is a proper ancestor of joint ``j`` in the tree ``parents``."""
+    j = int(parents[j])
+    while j >= 0:
+        if j == ancestor:
+            return True
+        j = int(parents[j])
+    return False

@@ -49,7 +49,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from posecli.errors import PosecliError
-from posecli.kernels.kinematics import tree_levels
+from posecli.kernels.kinematics import is_below, tree_levels
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
@@ -126,14 +126,6 @@ def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
     return out
 
 
-def _is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
-    j = int(parents[j])
-    while j >= 0:
-        if j == ancestor:
-            return True
-        j = int(parents[j])
-    return False
-
 
 def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]:
     """Mapped descendants of j that can give its bone direction: the nearest along each
@@ -142,7 +134,7 @@ def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]
     out, stack = [], list(children[j])
     while stack:
         c = stack.pop()
-        if not _is_below(s_par, mapping[c], mapping[j]):
+        if not is_below(s_par, mapping[c], mapping[j]):
             continue
         if (np.linalg.norm(t_rest[c] - t_rest[j]) > 1e-9
                 and np.linalg.norm(s_rest[mapping[c]] - s_rest[mapping[j]]) > 1e-9):

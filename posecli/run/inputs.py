@@ -123,11 +123,7 @@ def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | Non
 
         doc, report = solve_document(doc, model, source)
     seq = sequence_from_spec(doc, model, source)
-    if frames is not None:
-        picked = seq.select(frames)
-        if picked.num_frames == 0:
-            raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
-        seq = picked
+    seq = _pick(seq, frames, source)
     return Input(seq, doc, report)
 
 
@@ -138,11 +134,7 @@ def _bvh_retargeted(motion: SkeletonMotion, model: BodyModel, path: str, *, fps,
     seq, report = retarget_onto(motion, model, retarget, path)
     if fps is not None and fps != seq.fps and seq.num_frames > 1:
         seq = resample(seq, fps)
-    if frames is not None:
-        picked = seq.select(frames)
-        if picked.num_frames == 0:
-            raise PosecliError(f"{path}: --frames selects no frame of {seq.num_frames}")
-        seq = picked
+    seq = _pick(seq, frames, path)
     return Input(seq, {}, report)
 
 
@@ -279,11 +271,7 @@ def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: flo
                       "kept as they are")
     if fps is not None and fps != seq.fps:
         seq = resample(seq, fps)
-    if frames is not None:
-        picked = seq.select(frames)
-        if picked.num_frames == 0:
-            raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
-        seq = picked
+    seq = _pick(seq, frames, source)
     return Input(seq, {}, report)
 
 
@@ -309,3 +297,13 @@ def _fit_shape(model: BodyModel, rest: np.ndarray) -> tuple[np.ndarray, float]:
         betas = np.linalg.lstsq(basis, target.ravel(), rcond=None)[0]
     misfit = (basis @ betas - target.ravel()).reshape(-1, 3)
     return betas, float(np.linalg.norm(misfit, axis=1).max())
+
+
+def _pick(seq: Sequence, frames: slice | None, source: str) -> Sequence:
+    """The frames ``--frames`` selects (all for None); selecting none is an error."""
+    if frames is None:
+        return seq
+    picked = seq.select(frames)
+    if picked.num_frames == 0:
+        raise PosecliError(f"{source}: --frames selects no frame of {seq.num_frames}")
+    return picked
