@@ -34,6 +34,10 @@ RETARGET = ("tests/test_retarget.py",)
 TIMELINE = ("tests/test_animation.py", "tests/test_spec.py")
 IK = ("tests/test_ik.py", "tests/test_ik_human.py")
 FORMATS = ("tests/test_formats.py", "tests/test_gltf.py")
+# forward_kinematics serves IK, contacts and SkeletonMotion (BVH, retargeting); pose_feature
+# serves IK's correctives and the skinned glTF's corrective morphs
+KIN = FWD + ("tests/test_ik.py", "tests/test_bvh.py", "tests/test_retarget.py")
+PFEAT = FWD + ("tests/test_ik.py", "tests/test_gltf_skinned.py")
 GAPS = ("tests/test_mutant_gaps.py",)  # tests written for survivors: added to every mutant
 
 K = "posecli/kernels/"
@@ -91,15 +95,15 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
     # --- kernels/kinematics.py and forward.py
     ("fk_absolute_offset", K + "kinematics.py",
      "offset = joints[..., idx, :] - joints[..., par, :]", "offset = joints[..., idx, :]",
-     "forward_kinematics offsets J_j instead of J_j - J_parent", FWD),
+     "forward_kinematics offsets J_j instead of J_j - J_parent", KIN),
     ("fk_child_before_parent", K + "kinematics.py",
      "world_r[..., idx, :, :] = pr @ rotations[..., idx, :, :]",
      "world_r[..., idx, :, :] = rotations[..., idx, :, :] @ pr",
-     "forward_kinematics composes R_j G_parent", FWD),
+     "forward_kinematics composes R_j G_parent", KIN),
     ("fk_offset_own_rotation", K + "kinematics.py",
      "(pr @ offset[..., None])[..., 0] + world_t[..., par, :]",
      "(world_r[..., idx, :, :] @ offset[..., None])[..., 0] + world_t[..., par, :]",
-     "forward_kinematics turns the offset by the joint's own world rotation", FWD),
+     "forward_kinematics turns the offset by the joint's own world rotation", KIN),
     ("chains_reversed", K + "kinematics.py",
      "np.matmul(above, local[:, joints], out=local[:, joints])",
      "np.matmul(local[:, joints].copy(), above, out=local[:, joints])",
@@ -141,14 +145,14 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
     # --- kernels/blendshapes.py
     ("pose_feature_R", K + "blendshapes.py",
      "rel = rotations[..., 1:, :, :] - eye", "rel = rotations[..., 1:, :, :] + 0 * eye",
-     "pose_feature vec(R) instead of vec(R - I)", FWD),
+     "pose_feature vec(R) instead of vec(R - I)", PFEAT),
     ("pose_feature_root", K + "blendshapes.py",
      "rel = rotations[..., 1:, :, :] - eye", "rel = rotations[..., :-1, :, :] - eye",
-     "pose_feature includes the root", FWD),
+     "pose_feature includes the root", PFEAT),
     ("pose_feature_colmajor", K + "blendshapes.py",
      "rel = rotations[..., 1:, :, :] - eye",
      "rel = np.swapaxes(rotations[..., 1:, :, :], -1, -2) - eye",
-     "pose_feature column-major", FWD),
+     "pose_feature column-major", PFEAT),
     ("blend_coordinate_major", K + "blendshapes.py",
      "flat = coeffs @ dirs.reshape(n * c, k).T",
      "flat = coeffs @ dirs.transpose(1, 0, 2).reshape(n * c, k).T",
