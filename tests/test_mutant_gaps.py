@@ -56,7 +56,8 @@ def _chain_motion():
 def test_bvh_round_trip_of_moving_joint_positions():
     motion = _chain_motion()
     back = bvh_motion(parse_bvh(export_bvh(motion, order="XYZ"), "m.bvh"), scale=1.0)
-    # the written position channels of the moving joint are translation - offset
+    # the written position channels of the moving joint are its translation (they replace
+    # the offset, as Blender's importer reads them)
     text = export_bvh(motion, order="XYZ").decode()
     assert text.count("CHANNELS 6") == 2
     np.testing.assert_allclose(back.world()[1], motion.world()[1], atol=1e-6)

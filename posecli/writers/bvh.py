@@ -8,8 +8,8 @@ joint positions:
 - the root with ``OFFSET 0 0 0`` and 6 channels, ``Xposition Yposition Zposition`` (its world
   position, so readers that add the offset and readers that replace it agree) then the
   rotations; every other joint ``OFFSET`` = its rest offset and 3 rotation channels (6 when the
-  motion moves it relative to its parent: its position channels then hold ``translation -
-  offset``);
+  motion moves it relative to its parent: its position channels then hold its translation, which
+  replaces the offset as Blender's importer and bvhio read it);
 - rotations as Euler angles in degrees in one of the six Tait-Bryan orders (``ZXY`` by default:
   ``Zrotation Xrotation Yrotation``, ``R = Rz Rx Ry``), extracted so that they rebuild the same
   matrix at gimbal lock too;
@@ -144,7 +144,7 @@ def export_bvh(motion: SkeletonMotion, *, order: str = "ZXY", scale: float = 1.0
         lines.append(f"{pad}\tOFFSET {_vec(offset)}")
         if depth == 0 or j in moving:
             lines.append(f"{pad}\tCHANNELS 6 Xposition Yposition Zposition {rot_names}")
-            position = root_positions if depth == 0 else translations[:, j] - offsets[j]
+            position = root_positions if depth == 0 else translations[:, j]
             columns.append(position * scale)
         else:
             lines.append(f"{pad}\tCHANNELS 3 {rot_names}")
