@@ -1,3 +1,4 @@
+import hashlib
 import json
 import os
 import signal
@@ -114,8 +115,8 @@ def test_jobs_2_same_bytes_as_jobs_1(runner, tmp_path, specs):
         result = runner.invoke(cli, ["batch", "tiny", *specs, "-j", jobs, "-q", "-o",
                                      str(tmp_path / f"o{jobs}" / "{stem}_{frame}.glb")])
         assert result.exit_code == 0, result.output
-    one = {p.name: p.read_bytes() for p in (tmp_path / "o1").iterdir()}
-    two = {p.name: p.read_bytes() for p in (tmp_path / "o2").iterdir()}
+    one = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (tmp_path / "o1").iterdir()}
+    two = {p.name: hashlib.sha256(p.read_bytes()).hexdigest() for p in (tmp_path / "o2").iterdir()}
     assert one == two and len(one) == 6
 
 
@@ -223,8 +224,10 @@ def test_dask_cluster_matches_jobs_1(tmp_path, specs):
                                         str(tmp_path / "dask" / "{stem}_{frame}.ply")],
                                 env=_env(), capture_output=True, timeout=300)
     assert remote.returncode == 0, remote.stderr
-    one = {p.name: p.read_bytes() for p in (tmp_path / "local").iterdir()}
-    two = {p.name: p.read_bytes() for p in (tmp_path / "dask").iterdir()}
+    one = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+           for p in (tmp_path / "local").iterdir()}
+    two = {p.name: hashlib.sha256(p.read_bytes()).hexdigest()
+           for p in (tmp_path / "dask").iterdir()}
     assert one == two and len(one) == 2 + 4 + 40
 
 

@@ -87,7 +87,9 @@ def _resume_and_compare(motion, out, complete):
     done = subprocess.run(_argv(motion, out, "--skip-existing"), env=_env(),
                           capture_output=True, timeout=300)
     assert done.returncode == 0, done.stderr
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == complete  # no .part left either
+    files = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert sorted(files) == sorted(complete)  # no .part left either
+    assert [n for n in files if files[n] != complete[n]] == []
 
 
 def test_a_killed_worker_ends_the_run_with_one_line(motion, complete, tmp_path):
@@ -164,7 +166,15 @@ def test_a_lost_dask_worker_is_replaced_and_the_run_completes(motion, complete, 
     os.kill(pids[0], signal.SIGKILL)
     _, stderr = proc.communicate(timeout=120)
     assert proc.returncode == 0, stderr
-    assert {p.name: p.read_bytes() for p in out.iterdir()} == complete
+    # SIGKILL cannot be held off: the killed worker may leave the temporary file it was writing
+    # (named with its pid), which a resume removes as abandoned; every output is whole.
+    parts = sorted(p.name for p in out.iterdir() if p.name.endswith(".part"))
+    assert all(f"-{pids[0]}-" in name for name in parts), parts
+    files = {p.name: p.read_bytes() for p in out.iterdir() if not p.name.endswith(".part")}
+    assert sorted(files) == sorted(complete)
+    assert [n for n in files if files[n] != complete[n]] == []
+    if parts:
+        _resume_and_compare(motion, out, complete)
 
 
 def test_a_task_that_kills_every_dask_worker_ends_the_run_with_one_line(motion, tmp_path,
