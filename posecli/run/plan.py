@@ -25,7 +25,7 @@ from posecli.run.outputs import (
 from posecli.textdocs import cut
 
 __all__ = [
-    "Planned", "SEQ_CACHE_BYTES", "check_template", "plan_inputs", "plan_tasks", "resolve",
+    "Planned", "SEQ_CACHE_BYTES", "check_template", "plan_inputs", "resolve",
     "tasks_from_plan",
 ]
 
@@ -224,19 +224,6 @@ def tasks_from_plan(model, planned: Iterable[Planned], plan: OutputPlan, base: P
             yield Task(index, item.name, seq.select(chosen), tuple(targets[k] for k in chosen))
         if not len(keep):
             yield Task(index, item.name)  # nothing left to do, still counted as an input
-
-
-def plan_tasks(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path, *,
-               fps: float | None = None, frames: slice | None = None, motion_up: str = "y",
-               bvh_scale: float | None = None, skip_existing: bool = False,
-               report: Report | None = None, retarget: Retarget | None = None
-               ) -> Iterator[Task]:
-    """:func:`plan_inputs` then :func:`tasks_from_plan`: the tasks of a whole batch."""
-    reading = {"fps": fps, "frames": frames, "motion_up": motion_up, "bvh_scale": bvh_scale,
-               "retarget": retarget}
-    planned = plan_inputs(model, items, plan, base, skip_existing=skip_existing, report=report,
-                          **reading)
-    yield from tasks_from_plan(model, planned, plan, base, **reading)
 
 
 def _remove_stale_parts(targets: list[str]) -> None:
