@@ -1,9 +1,19 @@
-"""Same input, same bytes: whatever the BLAS threads, the number of jobs, the chunking and the
-scheduler, on an SMPL-sized model (large enough for OpenBLAS to split its products over
-threads)."""
+"""Same input, same bytes: whatever the BLAS, OpenMP and posecli threads, the kernels (compiled or
+NumPy), the jobs and the scheduler, the frames posed beside a frame, the chunking and the offset.
+
+The property holds by construction (posecli/kernels/ordered.py); these tests hold it to account
+in several ways: through real processes with every thread variable at 1, 2, 3 and 8; in-process
+under threadpoolctl limits; on random frame subsets, chunk sizes and offsets (hypothesis); by
+reading the forward pass's own code for any contraction handed to BLAS or to a NumPy reduction;
+against digests pinned in this file, so that a machine whose CPU, BLAS or compiler computes
+another bit fails here; and through the command line for every output format.
+"""
 
 from __future__ import annotations
 
+import ast
+import hashlib
+import json
 import os
 import subprocess
 import sys
@@ -11,127 +21,295 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from posecli.model.smpl_tables import SMPL_JOINT_NAMES
-from posecli.model.synthetic import random_model_arrays
+from posecli.kernels import parallel
+from posecli.model.smpl_tables import SMPL_JOINT_NAMES, SMPL_PARENTS
+from posecli.readers import load_model
 from posecli.readers.native import model_from_arrays
 
 ROOT = Path(__file__).resolve().parent.parent
-FRAMES = 65  # a chunk of 64 frames, then a chunk of one (a product of one row)
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "POSECLI_THREADS")
+METHODS = ("lbs", "dqs", "cor")
 
 
-def _arrays(dtype=np.float32, num_vertices=6890):
-    arrays = random_model_arrays(num_vertices, 24, 10, seed=5)
-    return {k: v.astype(dtype) if v.dtype == np.float64 else v for k, v in arrays.items()}
+# An SMPL-sized model whose every number is exact in float32 (small integers over powers of two),
+# so that it is the same model on every machine, whatever its libm or NumPy.
+def exact_arrays(num_vertices=6890, num_joints=24, num_betas=10, seed=5):
+    rng = np.random.default_rng(seed)
+    v, j = num_vertices, num_joints
+    template = rng.integers(-1024, 1024, size=(v, 3)) / 1024.0
+    weights = np.zeros((v, j))
+    for _ in range(4):  # four influences of integer weight, summing to 64 / 64
+        joint = rng.integers(0, j, size=v)
+        np.add.at(weights, (np.arange(v), joint), 16)
+    weights /= 64.0
+    regressor = np.zeros((j, v))
+    for joint in range(j):
+        regressor[joint, rng.choice(v, size=8, replace=False)] = 1 / 8
+    faces = np.stack([np.arange(v - 2), np.arange(1, v - 1), np.arange(2, v)], axis=1)
+    return {
+        "v_template": template, "f": faces[::2].astype(np.int64), "weights": weights,
+        "kintree_table": np.stack([SMPL_PARENTS, np.arange(j)]).astype(np.int64),
+        "J_regressor": regressor,
+        "shapedirs": rng.integers(-64, 64, size=(v, 3, num_betas)) / 4096.0,
+        "posedirs": rng.integers(-64, 64, size=(v, 3, 9 * (j - 1))) / 4096.0,
+        "joint_names": np.array(SMPL_JOINT_NAMES),
+    }
+
+
+def exact_inputs(count, num_joints=24, num_betas=10, seed=0):
+    rng = np.random.default_rng(seed)
+    pose = rng.integers(-1600, 1600, size=(count, num_joints, 3)) / 4096.0
+    pose[::4, 6:] = 0  # frames with few joints turned, beside dense frames
+    pose[1::7] = 0  # frames at rest
+    betas = rng.integers(-512, 512, size=(count, num_betas)) / 256.0
+    betas[2::5] = 0
+    transl = rng.integers(-256, 256, size=(count, 3)) / 1024.0
+    return pose, betas, transl
+
+
+def digests(count=9) -> dict[str, str]:
+    """SHA-256 of the vertices, joints and transforms of ``count`` frames, per model, dtype and
+    skinning method."""
+    out = {}
+    pose, betas, transl = exact_inputs(count)
+    for name, (model, methods) in exact_models().items():
+        for dtype in ("float32", "float64"):
+            for method in methods:
+                res = model.astype(dtype).forward(pose, betas, transl, skinning=method)
+                out[f"{name}-{dtype}-{method}"] = _digest(res)
+    body = load_model("makehuman")
+    pose, betas, transl = exact_inputs(count, body.num_joints, body.num_betas, seed=1)
+    for method in METHODS:
+        out[f"makehuman-{method}"] = _digest(body.forward(pose, betas, transl, skinning=method))
+    return out
+
+
+def exact_models() -> dict:
+    """name -> (model, skinning methods): SMPL-sized (its centres of rotation would take long to
+    compute in every process) and a small one for ``cor``."""
+    return {"smpl": (model_from_arrays(exact_arrays(), source="exact", dtype=np.float32),
+                     ("lbs", "dqs")),
+            "small": (model_from_arrays(exact_arrays(600), source="exact", dtype=np.float32),
+                      ("cor",))}
+
+
+def _digest(res) -> str:
+    h = hashlib.sha256()
+    for a in (res.vertices, res.joints, res.transforms):
+        h.update(np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:24]
+
+
+# Computed once and written here; a machine that computes any other bit fails. They change only
+# when the documented order of operations changes (then write the new ones, and say why).
+PINNED = {
+    "smpl-float32-lbs": "db67e1f5dd3a4610d4fa4e40",
+    "smpl-float32-dqs": "13033762ce62372ac9e89596",
+    "smpl-float64-lbs": "4e5520fa94f2e32f587c9b5b",
+    "smpl-float64-dqs": "758e9d7f90ea347f9999157d",
+    "small-float32-cor": "c6358c9ddcffc2a43190b308",
+    "small-float64-cor": "e86364af7bd1ca44bf5dfb9f",
+    "makehuman-lbs": "04572bc2cf32d00b27f04c3f",
+    "makehuman-dqs": "e44516c5221825d626de1e00",
+    "makehuman-cor": "b056aab1787c271bb3c47b82",
+}
 
 
 @pytest.fixture(scope="module")
-def smpl32():
-    return model_from_arrays(_arrays(), source="synthetic", dtype=np.float32)
+def here():
+    return digests()
 
 
-def _inputs(n, seed=0, dtype=np.float32):
-    rng = np.random.default_rng(seed)
-    pose = rng.normal(scale=0.4, size=(n, 24, 3))
-    pose[::4, 6:] = 0  # frames with few joints turned: the sparse path, beside dense frames
-    pose[1::7] = 0  # frames at rest
-    betas = rng.normal(size=(n, 10))
-    transl = rng.normal(scale=0.2, size=(n, 3))
-    return pose.astype(dtype), betas.astype(dtype), transl.astype(dtype)
+def test_pinned_digests_hold_on_this_machine(here):
+    assert here == PINNED
 
 
-def _arrays_of(out):
-    return out.vertices, out.joints, out.transforms
+@pytest.mark.parametrize("threads", [1, 2, 3, 8])
+def test_every_thread_variable_gives_the_same_bytes(here, threads):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), **{k: str(threads) for k in THREAD_VARS}}
+    assert _child(env) == here
 
 
-def _threads(n):
+def test_numpy_kernels_give_the_compiled_kernels_bytes(here):
+    env = {**os.environ, "PYTHONPATH": str(ROOT), "POSECLI_KERNELS": "numpy"}
+    assert _child(env) == here
+
+
+def _child(env) -> dict:
+    code = ("import json, sys; sys.path.insert(0, 'tests'); "
+            "from test_determinism import digests; print(json.dumps(digests()))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, env=env, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    return json.loads(done.stdout)
+
+
+# In-process: thread limits, companions, chunks and offsets --------------------------------------
+@pytest.fixture(scope="module")
+def models():
+    return {method: model for model, methods in exact_models().values() for method in methods}
+
+
+FRAMES = 70
+_reference: dict = {}
+
+
+def _alone(model, method, dtype):
+    """Every frame posed on its own, one thread: the reference the others must equal."""
+    key = (method, dtype)
+    if key not in _reference:
+        m = model.astype(dtype)
+        pose, betas, transl = exact_inputs(FRAMES)
+        parallel.set_threads(1)
+        try:
+            frames = [m.forward(pose[k], betas[k], transl[k], skinning=method)
+                      for k in range(FRAMES)]
+        finally:
+            parallel.set_threads(parallel._default())
+        _reference[key] = tuple(np.stack([getattr(f, a) for f in frames])
+                                for a in ("vertices", "joints", "transforms"))
+    return _reference[key]
+
+
+@settings(max_examples=25, deadline=None)
+@given(data=st.data())
+def test_a_frame_has_the_same_bits_in_any_company(models, data):
+    method = data.draw(st.sampled_from(METHODS))
+    dtype = data.draw(st.sampled_from(["float32", "float64"]))
+    frames = data.draw(st.lists(st.integers(0, FRAMES - 1), min_size=1, max_size=30))
+    chunk = data.draw(st.one_of(st.none(), st.integers(1, 40)))
+    threads = data.draw(st.sampled_from([1, 2, 3, 8]))
+    blas = data.draw(st.sampled_from([1, 2]))
+    pose, betas, transl = exact_inputs(FRAMES)
+    model = models[method]
+    want = _alone(model, method, dtype)
     from threadpoolctl import threadpool_limits
 
-    return threadpool_limits(limits=n)
+    parallel.set_threads(threads)
+    try:
+        with threadpool_limits(limits=blas):
+            got = model.astype(dtype).forward(pose[frames], betas[frames], transl[frames],
+                                              skinning=method, chunk_size=chunk)
+    finally:
+        parallel.set_threads(parallel._default())
+    for a, b in zip((got.vertices, got.joints, got.transforms), want, strict=True):
+        assert a.tobytes() == b[frames].tobytes()
 
 
-@pytest.mark.parametrize("dtype", [np.float32, np.float64])
-def test_frame_alone_in_a_chunk_and_in_a_long_run_agree_bit_for_bit(smpl32, dtype):
-    model = smpl32.astype(dtype)
-    pose, betas, transl = _inputs(200, dtype=dtype)
-    with _threads(2):
-        whole = model.forward(pose, betas, transl, chunk_size=256)
-    for k in (0, 1, 4, 63, 64, 130, 199):
-        with _threads(1):
-            alone = model.forward(pose[k], betas[k], transl[k])
-        for a, b in zip(_arrays_of(alone), _arrays_of(whole), strict=True):
-            np.testing.assert_array_equal(a, b[k])
-    for chunk, threads, start in ((64, 1, 0), (64, 2, 37), (1, 2, 170), (7, 1, 11)):
-        with _threads(threads):
-            part = model.forward(pose[start:], betas[start:], transl[start:], chunk_size=chunk)
-        for a, b in zip(_arrays_of(part), _arrays_of(whole), strict=True):
-            np.testing.assert_array_equal(a, b[start:])
-
-
-def test_no_betas_no_pose_and_rest_frames_agree_alone_and_batched(smpl32):
-    pose, betas, transl = _inputs(40)
+def test_no_betas_no_pose_and_rest_frames_agree_alone_and_batched(models):
+    smpl32 = models["lbs"]
+    pose, betas, transl = exact_inputs(12)
     for p, b in ((None, betas), (pose, None), (None, None)):
         batched = smpl32.forward(p, b, transl)
-        for k in (0, 1, 39):
+        for k in (0, 1, 11):
             alone = smpl32.forward(None if p is None else p[k], None if b is None else b[k],
                                    transl[k])
-            np.testing.assert_array_equal(alone.vertices, batched.vertices[k])
+            assert alone.vertices.tobytes() == batched.vertices[k].tobytes()
+    zeros = smpl32.forward(pose, np.zeros((12, 10)), transl)
+    assert zeros.vertices.tobytes() == smpl32.forward(pose, None, transl).vertices.tobytes()
 
 
-def test_odd_sizes_and_a_long_contraction_agree_alone_and_batched():
-    # 701 vertices (not a multiple of a micro-kernel), 54 joints: 477 + 1 + 30 coefficients,
-    # more than one contracted block.
-    arrays = random_model_arrays(701, 54, 30, seed=2)
-    model = model_from_arrays(arrays, source="synthetic", dtype=np.float64)
-    rng = np.random.default_rng(1)
-    pose = rng.normal(scale=0.3, size=(50, 54, 3))
-    pose[::3, 20:] = 0
-    betas = rng.normal(size=(50, 30))
-    with _threads(2):
-        whole = model.forward(pose, betas)
-    assert len(model._plan.blocks) == 3
-    for k in (0, 3, 49):
-        with _threads(1):
-            np.testing.assert_array_equal(model.forward(pose[k], betas[k]).vertices,
-                                          whole.vertices[k])
+# The code itself: no contraction of the forward pass goes to BLAS or to a NumPy reduction -------
+FORWARD_MODULES = ["kernels/forward.py", "kernels/ordered.py", "kernels/dqs.py", "kernels/cor.py",
+                   "kernels/blendshapes.py", "kernels/kinematics.py", "kernels/geometry.py"]
+FORWARD_FUNCTIONS = {"kernels/rotations.py": ["rotvec_to_matrix", "matrix_to_quat"],
+                     "model/body.py": ["forward", "shape", "__post_init__"]}
+# Calls whose order of summation is a library's: BLAS products and NumPy's reductions.
+FORBIDDEN = {"matmul", "dot", "vdot", "inner", "outer", "tensordot", "einsum", "sum", "mean",
+             "prod", "cumsum", "cumprod", "average", "norm", "solve", "lstsq", "inv", "trace",
+             "reduce", "cross"}
+# Plan-time uses on integers or in NumPy's own fixed-order code, each with its reason.
+ALLOWED = {
+    ("kernels/ordered.py", "cumsum"): "integer offsets of the compressed rows",
+    ("kernels/ordered.py", "prod"): "the integer element count of a shape",
+    ("model/body.py", "prod"): "math.prod of the batch shape",
+}
 
 
-# Through the command ---------------------------------------------------------------------
-def _env(threads=None):
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    if threads is not None:
-        env["OPENBLAS_NUM_THREADS"] = str(threads)
-    return env
+def _forbidden_calls(path: str, functions: list[str] | None) -> list[str]:
+    tree = ast.parse((ROOT / "posecli" / path).read_text())
+    roots = [tree] if functions is None else [
+        node for node in ast.walk(tree) if isinstance(node, ast.FunctionDef)
+        and node.name in functions]
+    assert functions is None or len(roots) == len(functions)
+    found = []
+    for root in roots:
+        for node in ast.walk(root):
+            if isinstance(node, ast.BinOp) and isinstance(node.op, ast.MatMult):
+                found.append(f"{path}:{node.lineno}: @")
+            elif isinstance(node, ast.Call):
+                name = node.func.attr if isinstance(node.func, ast.Attribute) else \
+                    getattr(node.func, "id", "")
+                if name in FORBIDDEN and (path, name) not in ALLOWED:
+                    found.append(f"{path}:{node.lineno}: {name}()")
+    return found
+
+
+def test_the_forward_pass_hands_no_contraction_to_blas_or_a_numpy_reduction():
+    found = [f for m in FORWARD_MODULES for f in _forbidden_calls(m, None)]
+    found += [f for m, fns in FORWARD_FUNCTIONS.items() for f in _forbidden_calls(m, fns)]
+    assert found == []
+
+
+def test_the_scan_finds_what_it_looks_for(tmp_path, monkeypatch):
+    (tmp_path / "posecli" / "kernels").mkdir(parents=True)
+    (tmp_path / "posecli" / "kernels" / "bad.py").write_text(
+        "import numpy as np\n"
+        "def f(a, b):\n    return a @ b + np.einsum('ij->i', a) + a.sum(axis=0)\n")
+    monkeypatch.setattr(sys.modules[__name__], "ROOT", tmp_path)
+    assert len(_forbidden_calls("kernels/bad.py", None)) == 3
+
+
+# Through the command line, every format -------------------------------------------------------
+FORMATS = ("ply", "obj", "glb", "bvh", "png")
+INPUTS = ["spec0.yaml", "spec1.yaml", "walk.npz"]
 
 
 @pytest.fixture(scope="module")
 def workspace(tmp_path_factory):
-    """An SMPL-sized model, one-frame pose specs (all joints, half, two turned) and a 65-frame
+    """The exact model, two one-frame pose specs (all joints turned, two joints) and a 6-frame
     motion, in one folder."""
     here = tmp_path_factory.mktemp("determinism")
-    arrays = _arrays()
-    arrays["joint_names"] = np.array(SMPL_JOINT_NAMES)
-    np.savez(here / "model.npz", **arrays)
-    rng = np.random.default_rng(3)
-    np.savez(here / "walk.npz", poses=rng.normal(scale=0.3, size=(FRAMES, 72)),
-             trans=rng.normal(scale=0.1, size=(FRAMES, 3)), betas=rng.normal(size=10),
+    np.savez(here / "model.npz", **exact_arrays())
+    pose, betas, transl = exact_inputs(6, seed=3)
+    np.savez(here / "walk.npz", poses=pose.reshape(6, 72), trans=transl, betas=betas[0],
              mocap_framerate=np.array(30.0))
-    names = SMPL_JOINT_NAMES[1:]
-    for k, turned in enumerate((names, names[::2], ["left_elbow", "neck"])):
-        lines = [f"  {name}: {{axis_angle: {rng.normal(scale=0.4, size=3).round(3).tolist()}}}"
-                 for name in turned]
-        (here / f"spec{k}.yaml").write_text("betas: [0.5, -1.2, 0.3]\ntransl: [0.1, 0.2, 0.3]\n"
-                                            "pose:\n" + "\n".join(lines) + "\n")
+    for k, turned in enumerate((SMPL_JOINT_NAMES[1:], ["left_elbow", "neck"])):
+        lines = [f"  {name}: {{axis_angle: {pose[k, j].tolist()}}}"
+                 for j, name in enumerate(SMPL_JOINT_NAMES) if name in turned]
+        (here / f"spec{k}.yaml").write_text("betas: [0.5, -1.25, 0.375]\ntransl: [0.125, 0, 0]"
+                                            "\npose:\n" + "\n".join(lines) + "\n")
     return here
 
 
-INPUTS = ["spec0.yaml", "spec1.yaml", "spec2.yaml", "walk.npz"]
+def _env(threads=1):
+    return {**os.environ, "PYTHONPATH": str(ROOT), **{k: str(threads) for k in THREAD_VARS}}
 
 
-def _batch(cwd, out, *extra, threads=None):
-    (cwd / out.split("/")[0]).mkdir(exist_ok=True)
-    done = subprocess.run([sys.executable, "-m", "posecli", "batch", "model.npz", *INPUTS,
-                           "-o", out + "/{stem}_{frame:03d}.ply", "-q", *extra],
+def _template(fmt):
+    return "{stem}." + fmt if fmt in ("glb", "bvh") else "{stem}_{frame:02d}." + fmt
+
+
+def _extra(fmt):
+    return ["--normals"] if fmt == "obj" else []
+
+
+def _inputs(fmt):
+    """(model, inputs) of a format: pictures of the small built-in body (the exact model's
+    random triangles would take long to draw), one animated file per motion."""
+    if fmt == "png":
+        return "tiny", ["spec0.yaml", "spec1.yaml"]
+    return "model.npz", [i for i in INPUTS if fmt not in ("glb", "bvh") or i == "walk.npz"]
+
+
+def _batch(cwd, out, fmt, *extra, threads=1):
+    (cwd / out).mkdir(exist_ok=True)
+    model, inputs = _inputs(fmt)
+    done = subprocess.run([sys.executable, "-m", "posecli", "batch", model, *inputs,
+                           "-o", f"{out}/{_template(fmt)}", "-q", *_extra(fmt), *extra],
                           cwd=cwd, env=_env(threads), capture_output=True, timeout=300)
     assert done.returncode == 0, done.stderr
     return _files(cwd / out)
@@ -142,19 +320,34 @@ def _files(folder):
 
 
 def _differing(a, b):
-    assert a.keys() == b.keys()
+    assert a.keys() == b.keys() and a
     return sorted(name for name in a if a[name] != b[name])
 
 
 @pytest.fixture(scope="module")
 def reference(workspace):
-    return _batch(workspace, "one", threads=1)
+    return {fmt: _batch(workspace, f"one-{fmt}", fmt) for fmt in FORMATS}
 
 
-def test_blas_threads_and_jobs_give_the_same_bytes(workspace, reference):
-    assert len(reference) == 3 + FRAMES
-    assert _differing(_batch(workspace, "two", threads=2), reference) == []
-    assert _differing(_batch(workspace, "jobs", "--jobs", "2", threads=2), reference) == []
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_threads_and_jobs_give_the_same_bytes(workspace, reference, fmt):
+    assert _differing(_batch(workspace, f"two-{fmt}", fmt, threads=2), reference[fmt]) == []
+    assert _differing(_batch(workspace, f"jobs-{fmt}", fmt, "--jobs", "2", threads=2),
+                      reference[fmt]) == []
+
+
+@pytest.mark.parametrize("fmt", FORMATS)
+def test_pose_writes_the_bytes_batch_writes_under_any_threads(workspace, reference, fmt,
+                                                              tmp_path):
+    model, inputs = _inputs(fmt)
+    name = inputs[-1] if fmt in ("glb", "bvh") else inputs[0]  # a motion, else a spec
+    out = tmp_path / _template(fmt).format(stem=Path(name).stem, frame=0)
+    for threads in (1, 2):
+        done = subprocess.run([sys.executable, "-m", "posecli", "pose", model, name,
+                               "-o", str(out), *_extra(fmt)], cwd=workspace,
+                              env=_env(threads), capture_output=True, timeout=300)
+        assert done.returncode == 0, done.stderr
+        assert out.read_bytes() == reference[fmt][out.name]
 
 
 def test_dask_workers_elsewhere_write_the_same_bytes_where_the_command_runs(
@@ -167,6 +360,8 @@ def test_dask_workers_elsewhere_write_the_same_bytes_where_the_command_runs(
             distributed.Client(cluster) as client:
         client.run(os.chdir, str(elsewhere))  # workers run in another folder
         assert set(client.run(os.getcwd).values()) == {str(elsewhere)}
-        files = _batch(workspace, "dask", "--scheduler", cluster.scheduler_address)
+        for fmt in FORMATS:
+            files = _batch(workspace, f"dask-{fmt}", fmt, "--scheduler",
+                           cluster.scheduler_address)
+            assert _differing(files, reference[fmt]) == [], fmt
     assert list(elsewhere.iterdir()) == []  # relative template and model resolved here
-    assert _differing(files, reference) == []

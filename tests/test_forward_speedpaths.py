@@ -14,10 +14,10 @@ import pytest
 
 import posecli.kernels.forward as pipeline
 from posecli.errors import PosecliError
-from posecli.kernels.blendshapes import blend, coefficient_basis
+from posecli.kernels import ordered, parallel
+from posecli.kernels.blendshapes import blend
 from posecli.kernels.kinematics import chain_schedule, compose_chains, depth_order, tree_levels
 from posecli.kernels.rotations import rotvec_to_matrix
-from posecli.kernels.skinning import apply_blended, blend_transforms
 from posecli.model.body import BodyModel
 from posecli.model.synthetic import random_model_arrays
 from posecli.readers.native import model_from_arrays
@@ -115,17 +115,16 @@ def test_pointer_jumping_composes_like_the_recursion(tree):
     rng = np.random.default_rng(2)
     rot = rotvec_to_matrix(rng.normal(size=(3, n, 3)))
     joints = rng.normal(size=(3, n, 3))
-    local = np.zeros((3, n, 4, 4))
-    local[:, :, :3, :3] = rot
+    local = np.zeros((3, n, 3, 4))
+    local[:, :, :, :3] = rot
     has_parent = parents >= 0
     offsets = joints.copy()
     offsets[:, has_parent] -= joints[:, parents[has_parent]]
-    local[:, :, :3, 3] = offsets
-    local[:, :, 3, 3] = 1
+    local[:, :, :, 3] = offsets
     got = compose_chains(local, chain_schedule(parents))
     for b in range(3):
-        np.testing.assert_allclose(got[b], np.stack(world_transforms(rot[b], joints[b], parents)),
-                                   atol=1e-12)
+        want = np.stack(world_transforms(rot[b], joints[b], parents))
+        np.testing.assert_allclose(got[b], want[:, :3], atol=1e-12)
     depth = max(len(tree_levels(parents)) - 1, 0)
     assert len(chain_schedule(parents)) == (depth).bit_length()
 
@@ -146,30 +145,46 @@ def test_chain_schedule_refuses_a_cycle():
         chain_schedule(np.array([-1, 2, 1]))
 
 
-def test_coefficient_basis_is_one_product_for_both_blend_shapes():
+def test_shape_blend_is_base_plus_each_direction_in_turn():
     m = build(num_vertices=30, num_joints=4, num_betas=5)
-    rng = np.random.default_rng(3)
-    feature, betas = rng.normal(size=(2, 27)), rng.normal(size=(2, 5))
-    basis = coefficient_basis(m.v_template, m.shapedirs, m.posedirs)
-    got = np.concatenate([feature, np.ones((2, 1)), betas], axis=1) @ basis
-    want = blend(blend(m.v_template, m.shapedirs, betas), m.posedirs, feature)
-    np.testing.assert_allclose(got.reshape(2, 3, 30).transpose(0, 2, 1), want, atol=1e-13)
+    betas = np.random.default_rng(3).normal(size=(2, 5))
+    got = blend(m.v_template, m.shapedirs, betas)
+    for b in range(2):
+        want = m.v_template.copy()
+        for k in range(5):  # the documented order, term by term
+            want = want + m.shapedirs[:, :, k] * betas[b, k]
+        np.testing.assert_array_equal(got[b], want + 0.0)
 
 
-def test_blend_and_apply_match_a_vertex_loop():
+def test_blend_product_matches_a_column_loop():
+    rng = np.random.default_rng(4)
+    rows, base = rng.normal(size=(9, 70)), rng.normal(size=70)
+    panels = ordered.pack_panels(base, rows)
+    coeffs = rng.normal(size=(5, 9))
+    cols = np.array([2, 0, 7, 8], dtype=np.int64)
+    out = ordered.blend(panels, coeffs, cols, np.empty((5, panels.padded)))
+    for b in range(5):
+        want = base.copy()
+        for q in cols:
+            want = want + coeffs[b, q] * rows[q]
+        np.testing.assert_array_equal(out[b, :70], want)
+
+
+def test_skinning_kernel_matches_a_vertex_loop():
     rng = np.random.default_rng(4)
     n, v, j = 3, 25, 6
     a = rng.normal(size=(n, j, 3, 4))
-    w = rng.random((v, j))
+    w = rng.random((v, j)) * (rng.random((v, j)) < 0.6)
+    w[:, 1] += 0.1
     p = rng.normal(size=(n, v, 3))
-    rows = np.ascontiguousarray(a.transpose(0, 2, 3, 1)).reshape(n, 12, j)
-    blended = blend_transforms(rows, np.ascontiguousarray(w.T), np.empty((n, 12, v)))
-    out = np.empty((n, v, 3))
-    apply_blended(blended, np.ascontiguousarray(p.transpose(0, 2, 1)), out)
+    t = rng.normal(size=(n, 3))
+    out = ordered.lbs(a.reshape(n, j, 12), ordered.influences(w), p.reshape(n, 3 * v), t,
+                      np.empty((n, v, 3)))
     for b in range(n):
         for k in range(v):
-            t = sum(w[k, i] * a[b, i] for i in range(j))
-            np.testing.assert_allclose(out[b, k], t[:, :3] @ p[b, k] + t[:, 3], atol=1e-13)
+            m = sum(w[k, i] * a[b, i] for i in range(j))
+            np.testing.assert_allclose(out[b, k], m[:, :3] @ p[b, k] + m[:, 3] + t[b],
+                                       atol=1e-13)
 
 
 # The whole forward pass ---------------------------------------------------------------------------
@@ -249,39 +264,28 @@ def test_joints_at_rest_are_left_out_exactly(moving, with_betas):
                                                            chunk_size=1).vertices, atol=1e-12)
 
 
-@pytest.mark.parametrize(("moving", "spans"), [
-    ([], [(207, 218)]),
-    ([1], [(9, 18), (207, 218)]),
-    ([1, 2, 3, 5], [(9, 36), (45, 54), (207, 218)]),
-    ([22], [(198, 218)]),
-    (list(range(12, 23)), [(108, 218)]),
+@pytest.mark.parametrize(("moving", "columns"), [
+    ([], []),
+    ([1], [(19, 28)]),
+    ([1, 2, 3, 5], [(19, 46), (55, 64)]),
+    ([22], [(208, 217)]),
+    (list(range(12, 23)), [(118, 217)]),
 ])
-def test_only_live_columns_are_read(moving, spans):
-    model = MODELS["smpl-tree"]()
-    plan = model._plan or pipeline.make_plan(model.v_template, model.shapedirs, model.posedirs,
-                                             model.J_regressor, model.weights, model.parents)
-    live = np.zeros(218, dtype=bool)
-    live[207:] = True
-    for j in moving:  # feature blocks (joint j + 1)
-        live[9 * j:9 * j + 9] = True
-    coeffs = np.arange(2 * 218, dtype=float).reshape(2, 218)
-    (a, rows), = pipeline._parts(plan, coeffs, live)
-    expected = np.concatenate([np.arange(lo, hi) for lo, hi in spans])
-    np.testing.assert_array_equal(a, coeffs[:, expected])
-    np.testing.assert_array_equal(plan.basis[rows], plan.basis[expected])
-
-
-def test_rest_joints_really_skip_their_correctives(monkeypatch):
-    model = MODELS["smpl-tree"]()
+@pytest.mark.parametrize("with_betas", [True, False])
+def test_only_live_columns_are_read(monkeypatch, moving, columns, with_betas):
+    model = MODELS["smpl-tree"]()  # 10 betas, then 9 feature columns per joint 1..23
     seen = []
-    product = pipeline._product
-    monkeypatch.setattr(pipeline, "_product", lambda parts, *a: seen.append(
-        [c.shape[1] for c, _ in parts]) or product(parts, *a))
+    product = ordered.blend
+    monkeypatch.setattr(ordered, "blend", lambda panels, coeffs, cols, *a: seen.append(
+        cols.tolist()) or product(panels, coeffs, cols, *a))
     pose = np.zeros((2, 24, 3))
-    pose[0, 4] = [0.3, 0, 0]
-    pose[1, 5] = [0, 0.2, 0]
-    model.forward(pose, np.ones(10))
-    assert seen == [[18 + 11]]  # joints 4 and 5: feature blocks 3 and 4, then [1, betas]
+    for k, j in enumerate(moving):  # joint j + 1 turned in one of the two frames
+        pose[k % 2, j + 1] = [0.1, 0.2, 0.3]
+    betas = np.ones((2, 10)) if with_betas else None
+    model.forward(pose, betas)
+    want = (list(range(10)) if with_betas else []) + \
+        [c for lo, hi in columns for c in range(lo, hi)]
+    assert seen == [want]
 
 
 @pytest.mark.parametrize("chunk", [1, 2, 3, 5, 11, 64])
@@ -296,22 +300,22 @@ def test_chunked_equals_unchunked(chunk):
     check(part, forward_batch(model, pose, betas, transl))
 
 
-@pytest.mark.parametrize("width", [16, 32, 48, 64])
-@pytest.mark.parametrize("block", [1, 2, 5])
-def test_vertex_tiles_and_frame_blocks_inside_a_chunk(monkeypatch, width, block):
-    model = MODELS["unsorted-parents"]()  # 50 vertices (64 padded): partial last tiles
-    chunk = 5
-    monkeypatch.setattr(pipeline, "_TILE_BYTES", 15 * chunk * 8 * width)
-    monkeypatch.setattr(pipeline, "_BLOCK_BYTES", 12 * 8 * min(width, 50) * block)
-    assert pipeline.tile_width(model.astype(np.float64)._plan or pipeline.make_plan(
-        model.v_template, model.shapedirs, model.posedirs, model.J_regressor, model.weights,
-        model.parents), chunk) == width
-    for which in ("all", "no-pose", "no-betas"):
-        pose, betas, transl = inputs(model, (7,))
-        pose = None if which == "no-pose" else pose
-        betas = None if which == "no-betas" else betas
-        out = model.forward(pose, betas, transl, chunk_size=chunk)
-        check(out, forward_batch(model, pose, betas, transl))
+@pytest.mark.parametrize("threads", [2, 3, 7])
+@pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
+def test_columns_and_vertices_split_over_threads_give_the_same_bits(monkeypatch, threads, method):
+    model = MODELS["unsorted-parents"]()
+    pose, betas, transl = inputs(model, (3,))
+    whole = model.forward(pose, betas, transl, skinning=method)
+    monkeypatch.setattr(pipeline, "_MIN_SPLIT", 1)
+    parallel.set_threads(threads)
+    try:
+        for k in range(3):  # one frame at a time: its columns and vertices are split
+            part = model.forward(pose[k], betas[k], transl[k], skinning=method)
+            np.testing.assert_array_equal(part.vertices, whole.vertices[k])
+        frames = model.forward(pose, betas, transl, skinning=method, chunk_size=1)
+    finally:
+        parallel.set_threads(parallel._default())
+    np.testing.assert_array_equal(frames.vertices, whole.vertices)
 
 
 @pytest.mark.parametrize("name", ["smpl-tree", "unsorted-parents", "weights-not-normalised"])
@@ -335,6 +339,7 @@ def test_outputs_are_fresh_arrays_and_inputs_untouched():
     assert a.vertices.flags.c_contiguous and a.vertices.flags.writeable
     np.testing.assert_array_equal(a.transforms[..., 3, :], np.broadcast_to([0, 0, 0, 1],
                                                                             (2, 24, 4)))
+    assert not np.signbit(a.vertices[a.vertices == 0]).any()
 
 
 def test_concurrent_callers_do_not_share_scratch():

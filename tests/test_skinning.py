@@ -13,8 +13,10 @@ from scipy.spatial.transform import Rotation
 
 from posecli.cli import cli
 from posecli.errors import PosecliError
+from posecli.kernels import parallel
 from posecli.kernels.cor import cor_centers
 from posecli.kernels.dqs import DualQuatSkinner
+from posecli.kernels.ordered import influences
 from posecli.model.synthetic import random_model_arrays
 from posecli.readers import load_model
 from posecli.readers.native import model_from_arrays, model_to_arrays
@@ -224,18 +226,18 @@ def test_dqs_equals_lbs_where_the_influences_share_one_transform():
     share = rng.random(n_v)
     weights[np.arange(n_v), 2 * pair] = share
     weights[np.arange(n_v), 2 * pair + 1] = 1 - share
-    skinner = DualQuatSkinner(weights.T.copy())
+    skinner = DualQuatSkinner(influences(weights))
     b = 7
     a = np.zeros((b, 2 * pairs, 4, 4))
     a[..., 3, 3] = 1
     rot = Rotation.random(b * pairs, random_state=6).as_matrix().reshape(b, pairs, 3, 3)
     a[:, 0::2, :3, :3] = a[:, 1::2, :3, :3] = rot
     a[:, 0::2, :3, 3] = a[:, 1::2, :3, 3] = rng.normal(size=(b, pairs, 3))
-    points = rng.normal(size=(b, 3, n_v))
+    points = rng.normal(size=(b, n_v, 3))
     out = np.empty((b, n_v, 3))
-    skinner(a, points, 0, n_v, None, out, np.ones((b, 1)))
-    # lbs[b, v, c] = sum_j w_vj (A[b, j, c, :3] p[b, :, v] + A[b, j, c, 3])
-    lbs = (np.einsum("vj,bjcd,bdv->bvc", weights, a[:, :, :3, :3], points)
+    skinner(a[:, :, :3], points.reshape(b, 3 * n_v), None, None, out, 0, n_v)
+    # lbs[b, v, c] = sum_j w_vj (A[b, j, c, :3] p[b, v, :] + A[b, j, c, 3])
+    lbs = (np.einsum("vj,bjcd,bvd->bvc", weights, a[:, :, :3, :3], points)
            + np.einsum("vj,bjc->bvc", weights, a[:, :, :3, 3]))
     np.testing.assert_allclose(out, lbs, atol=1e-9)
 
@@ -272,9 +274,14 @@ def test_batches_chunks_translation_and_tiles_agree(method, monkeypatch):
     np.testing.assert_allclose(full.vertices, no_t.vertices + transl[..., None, :], atol=1e-9)
     import posecli.kernels.forward as fwd
 
-    monkeypatch.setattr(fwd, "_TILE_BYTES", 15 * 8 * 16 * 10)  # tiles of 16 vertices
-    tiled = make_model(80, 6, 3, seed=9).forward(pose, betas, transl, skinning=method)
-    np.testing.assert_allclose(tiled.vertices, full.vertices, atol=1e-9)
+    monkeypatch.setattr(fwd, "_MIN_SPLIT", 1)  # vertex ranges split over the threads
+    parallel.set_threads(3)
+    try:
+        split = make_model(80, 6, 3, seed=9).forward(pose[0, 0], betas[0, 0], transl[0, 0],
+                                                     skinning=method)
+    finally:
+        parallel.set_threads(parallel._default())
+    np.testing.assert_array_equal(split.vertices, full.vertices[0, 0])
 
 
 def test_lbs_is_unchanged_by_the_argument():

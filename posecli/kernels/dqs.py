@@ -1,38 +1,29 @@
-"""Dual-quaternion skinning (Kavan, Collins, Zara and O'Sullivan 2007/2008), pure array kernels.
+"""Dual-quaternion skinning (Kavan, Collins, Zara and O'Sullivan 2007/2008), pure array kernels,
+every value in the fixed order of :mod:`posecli.kernels.ordered`.
 
 Conventions: quaternions are scalar first, ``(w, x, y, z)``; a unit dual quaternion is the
 8-vector ``[real | dual]`` with ``real = q`` (the rotation) and ``dual = (0, t) q / 2`` (``t`` the
 translation), so it maps a point ``p`` to ``R(q) p + t``.
 
-Per vertex ``v`` with weights ``w_vj`` and main (largest-weight, first on ties) influence
-``m(v)``:
+Per vertex ``v`` with influences ``j_1 < j_2 < ...`` (weights ``w_k``) and main (largest-weight,
+first on ties) influence ``m(v)``:
 
-1. each joint's rigid skinning transform ``A_j = G_j [I | -J_j]`` becomes a unit dual
-   quaternion ``d_j``;
-2. ``s_vj = sign(real(d_j) . real(d_m(v)))`` (+1 for 0) puts every influence in the hemisphere
-   of the main one, and ``b_v = sum_j w_vj s_vj d_j``;
-3. ``b_v / |real(b_v)|`` is applied to the posed (corrected) rest vertex.
-
-Vertices are grouped by their main influence (:class:`InfluenceGroups`): within a group the
-signs depend on the frame and the joint only, so step 2 is one small matrix product per group
-over the group's joints, not a dense product over all joints.
+1. each joint's rigid skinning transform ``A_j = G_j [I | -J_j]`` (rotation and translation)
+   becomes a unit dual quaternion ``d_j``;
+2. ``s_k = sign(real(d_{j_k}) . real(d_m))`` (+1 for 0) puts every influence in the hemisphere
+   of the main one, and ``b = s_1 w_1 d_{j_1} + s_2 w_2 d_{j_2} + ...`` (in that order);
+3. ``b / |real(b)|`` is applied to the posed (corrected) rest vertex.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numpy as np
 
+from posecli.kernels.ordered import Influences
 from posecli.kernels.rotations import matrix_to_quat
 
-__all__ = ["InfluenceGroups", "apply_dual_quats", "blend_quats", "gather_sorted",
-           "grouped_product", "influence_groups", "scatter_sorted",
-           "rigid_to_dual_quat", "rotate_rows"]
-
-# Bytes of blended quaternions made and used at once (a few frames of a whole mesh): the
-# element-wise steps then run on data still in cache.
-_BLOCK_BYTES = 4 << 20
+__all__ = ["DualQuatSkinner", "apply_dual_quats", "blend_rows", "main_influence",
+           "rigid_to_dual_quat", "rotate"]
 
 
 def rigid_to_dual_quat(transforms: np.ndarray) -> np.ndarray:
@@ -47,96 +38,51 @@ def rigid_to_dual_quat(transforms: np.ndarray) -> np.ndarray:
     out = np.empty(a.shape[:-2] + (8,), dtype=np.result_type(a.dtype, np.float32))
     out[..., :4] = q
     # dual = (0, t) q / 2 = (-t . v, w t + t x v) / 2 with q = (w, v)
-    v = q[..., 1:]
-    out[..., 4] = -0.5 * np.sum(t * v, axis=-1)
-    out[..., 5:] = 0.5 * (q[..., :1] * t + np.cross(t, v))
+    w, (vx, vy, vz) = q[..., 0], (q[..., 1], q[..., 2], q[..., 3])
+    tx, ty, tz = t[..., 0], t[..., 1], t[..., 2]
+    out[..., 4] = -0.5 * ((tx * vx + ty * vy) + tz * vz)
+    out[..., 5] = 0.5 * (w * tx + (ty * vz - tz * vy))
+    out[..., 6] = 0.5 * (w * ty + (tz * vx - tx * vz))
+    out[..., 7] = 0.5 * (w * tz + (tx * vy - ty * vx))
     return out
 
 
-@dataclass(frozen=True, eq=False)
-class InfluenceGroups:
-    """Vertices sorted by main influence, and each group's joints and weights.
+def main_influence(infl: Influences) -> np.ndarray:
+    """(V,) the joint of each vertex's largest weight (the first of equal ones)."""
+    counts = np.diff(infl.offsets)
+    best = np.full(infl.num_vertices, -1.0)
+    main = np.zeros(infl.num_vertices, dtype=np.int64)
+    for k in range(int(counts.max(initial=0))):
+        has = counts > k
+        pos = infl.offsets[:-1][has] + k
+        w = infl.weights[pos]
+        better = w > best[has]
+        idx = np.flatnonzero(has)[better]
+        best[idx] = w[better]
+        main[idx] = infl.joints[pos[better]]
+    return main
 
-    order : (V,) vertex of each sorted position;  inverse : (V,) sorted position of each vertex
-    mains : (G,) main joint of each group
-    starts : (G + 1,) sorted positions where the groups start (and the end)
-    pair_main, pair_joint : (K,) a group's main joint and one of its joints, group by group
-    pair_starts : (G + 1,) where each group's pairs start in those arrays
-    weights : G arrays (k_g, n_g), weight of the group's pair joints for its vertices
+
+def blend_rows(rows: np.ndarray, infl: Influences, main: np.ndarray, verts: np.ndarray,
+               first: np.ndarray, m: int) -> np.ndarray:
+    """``b_v = s_1 w_1 d_{j_1} + ... + s_m w_m d_{j_m}`` for a group of vertices with ``m``
+    influences each, ``s_k`` the sign of ``real(d_{j_k}) . real(d_main)`` (+1 for 0).
+
+    rows : (n, J, C) float, C = 4 (quaternions) or 8 (dual quaternions), real part first
+    verts, first : (g,) the group's vertices and their first influence's position
+    -> (n, g, C) float
     """
-
-    order: np.ndarray
-    inverse: np.ndarray
-    mains: np.ndarray
-    starts: np.ndarray
-    pair_main: np.ndarray
-    pair_joint: np.ndarray
-    pair_starts: np.ndarray
-    weights: tuple[np.ndarray, ...]
-
-
-def influence_groups(weights: np.ndarray) -> InfluenceGroups:
-    """The groups of ``weights : (V, J)`` (non-negative) for :func:`blend_quats`."""
-    w = np.asarray(weights)
-    main = np.argmax(w, axis=1)
-    order = np.argsort(main, kind="stable")
-    mains, starts = np.unique(main[order], return_index=True)
-    starts = np.append(starts, len(order))
-    pair_main, pair_joint, pair_starts, blocks = [], [], [0], []
-    for g, m in enumerate(mains.tolist()):
-        rows = w[order[starts[g]:starts[g + 1]]]
-        joints = np.flatnonzero(np.any(rows != 0, axis=0))
-        pair_main.extend([m] * len(joints))
-        pair_joint.extend(joints.tolist())
-        pair_starts.append(len(pair_joint))
-        blocks.append(np.ascontiguousarray(rows[:, joints].T))
-    return InfluenceGroups(order=order, inverse=np.argsort(order), mains=mains, starts=starts,
-                           pair_main=np.array(pair_main, dtype=np.int64),
-                           pair_joint=np.array(pair_joint, dtype=np.int64),
-                           pair_starts=np.array(pair_starts, dtype=np.int64),
-                           weights=tuple(blocks))
-
-
-def blend_quats(quats: np.ndarray, groups: InfluenceGroups, out: np.ndarray) -> np.ndarray:
-    """Hemisphere-aligned weighted sums of per-joint (dual) quaternions, in sorted vertex order.
-
-    ``out[b, c, i] = sum_j w_vj s_bvj quats[b, j, c]`` for the vertex ``v = order[i]``, with
-    ``s_bvj`` the sign of ``quats[b, j, :4] . quats[b, m(v), :4]`` (+1 for 0).
-
-    quats : (B, J, C) float, C = 4 (quaternions) or 8 (dual quaternions), real part first
-    out : (B, C, V) float, written and returned
-    """
-    real = quats[..., :4]
-    # dots[b, k] = sum_c real[b, main_k, c] real[b, joint_k, c]
-    dots = np.einsum("bkc,bkc->bk", real[:, groups.pair_main], real[:, groups.pair_joint])
-    flipped = quats[:, groups.pair_joint] * np.where(dots < 0, -1, 1).astype(quats.dtype)[..., None]
-    rows = np.ascontiguousarray(flipped.transpose(0, 2, 1))  # (B, C, K)
-    return grouped_product(rows, groups, groups.weights, out)
-
-
-def grouped_product(rows: np.ndarray, groups: InfluenceGroups, blocks: tuple[np.ndarray, ...],
-                    out: np.ndarray) -> np.ndarray:
-    """Group by group, ``out[:, :, group's vertices] = rows[:, :, group's pairs] @ block``.
-
-    rows : (B, C, m K) float, ``m`` columns per pair, pair by pair
-    blocks : G arrays (m k_g, n_g);  out : (B, C, V) float in sorted vertex order, returned
-    """
-    m = rows.shape[2] // max(1, len(groups.pair_joint))
-    ps, vs = m * groups.pair_starts, groups.starts
-    for g, block in enumerate(blocks):
-        np.matmul(rows[:, :, ps[g]:ps[g + 1]], block, out=out[:, :, vs[g]:vs[g + 1]])
+    ref = rows[:, main[verts], :4]
+    out = None
+    for k in range(m):
+        pos = first + k
+        d = rows[:, infl.joints[pos]]
+        dot = ((d[..., 0] * ref[..., 0] + d[..., 1] * ref[..., 1]) + d[..., 2] * ref[..., 2]) \
+            + d[..., 3] * ref[..., 3]
+        weight = np.where(dot < 0, -infl.weights[pos], infl.weights[pos])
+        term = weight[..., None] * d
+        out = term if out is None else out + term
     return out
-
-
-def gather_sorted(points: np.ndarray, groups: InfluenceGroups, out: np.ndarray) -> np.ndarray:
-    """``points (B, 3, V)`` in sorted vertex order, into ``out``."""
-    return np.take(points, groups.order, axis=2, out=out, mode="clip")
-
-
-def scatter_sorted(moved: np.ndarray, groups: InfluenceGroups, out: np.ndarray) -> None:
-    """``out[b, v, c] = moved[b, c, inverse[v]]``: sorted rows (B, 3, V) back to vertex order
-    in ``out (B, V, 3)`` (may be a strided view)."""
-    np.take(moved.transpose(0, 2, 1), groups.inverse, axis=1, out=out, mode="clip")
 
 
 def _cross(a: tuple, b: tuple) -> tuple:
@@ -145,71 +91,65 @@ def _cross(a: tuple, b: tuple) -> tuple:
     return ay * bz - az * by, az * bx - ax * bz, ax * by - ay * bx
 
 
-def rotate_rows(real: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Rotations of unnormalised quaternions applied to points, by coordinate rows.
+def rotate(real: np.ndarray, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rotations of unnormalised quaternions applied to points.
 
-    real : (B, 4, V) float ``(w, x, y, z)``, non-zero;  points : (B, 3, V) float
-    -> (rotated - points) (B, 3, V), and ``2 / |real|^2`` (B, V)
+    real : (..., 4) float ``(w, x, y, z)``, non-zero;  points : (..., 3) float
+    -> (rotated - points) (..., 3), and ``2 / |real|^2`` (...)
     ``R(q / |q|) p = p + 2 v x (v x p + w p) / |q|^2`` with ``q = (w, v)``.
     """
-    w, v = real[:, 0], (real[:, 1], real[:, 2], real[:, 3])
-    scale = 2.0 / np.einsum("bcv,bcv->bv", real, real)
-    p = (points[:, 0], points[:, 1], points[:, 2])
+    w, v = real[..., 0], (real[..., 1], real[..., 2], real[..., 3])
+    norm2 = ((w * w + v[0] * v[0]) + v[1] * v[1]) + v[2] * v[2]
+    scale = 2.0 / norm2
+    p = (points[..., 0], points[..., 1], points[..., 2])
     c = tuple(x + w * pc for x, pc in zip(_cross(v, p), p, strict=True))
     e = _cross(v, c)
-    return np.stack([x * scale for x in e], axis=1), scale
+    return np.stack([x * scale for x in e], axis=-1), scale
 
 
 def apply_dual_quats(blended: np.ndarray, points: np.ndarray) -> np.ndarray:
     """Blended dual quaternions (normalised here by their real parts' norms) applied to points.
 
-    blended : (B, 8, V) float;  points : (B, 3, V) float  ->  (B, 3, V) float
-    ``t = 2 (w d_v - d_w v + v x d_v) / |q|^2`` with real ``q = (w, v)`` and dual ``(d_w, d_v)``.
+    blended : (..., 8) float;  points : (..., 3) float  ->  (..., 3) float
+    ``R p + t`` with ``t = 2 (w d_v - d_w v + v x d_v) / |q|^2`` for real ``q = (w, v)`` and dual
+    ``(d_w, d_v)``, summed as ``(p + (R p - p)) + t``.
     """
-    moved, scale = rotate_rows(blended[:, :4], points)
-    w, v = blended[:, 0], (blended[:, 1], blended[:, 2], blended[:, 3])
-    dw, dv = blended[:, 4], (blended[:, 5], blended[:, 6], blended[:, 7])
+    moved, scale = rotate(blended[..., :4], points)
+    w, v = blended[..., 0], (blended[..., 1], blended[..., 2], blended[..., 3])
+    dw, dv = blended[..., 4], (blended[..., 5], blended[..., 6], blended[..., 7])
     cross = _cross(v, dv)
+    out = points + moved
     for c in range(3):
-        moved[:, c] += (w * dv[c] - dw * v[c] + cross[c]) * scale
-    moved += points
-    return moved
+        out[..., c] += ((w * dv[c] - dw * v[c]) + cross[c]) * scale
+    return out
 
 
 class DualQuatSkinner:
     """The ``skinner`` of :func:`posecli.kernels.forward.pose_frames` for DQS.
 
-    weights_t : (J, V) float skinning weights in the plan's joint order (the plan's
-    ``weights_t`` without its row of ones)
+    infl : the plan's influences (plan joint numbers)
     """
 
-    channels = 8
+    def __init__(self, infl: Influences) -> None:
+        self.infl = infl
+        self.main = main_influence(infl)
 
-    def __init__(self, weights_t: np.ndarray) -> None:
-        self.weights_t = weights_t
-        self._groups: dict[tuple[int, int], InfluenceGroups] = {}
-
-    def groups(self, v0: int, v1: int) -> InfluenceGroups:
-        """Groups of the vertex tile ``v0:v1`` (cached: tiles repeat from chunk to chunk)."""
-        key = (v0, v1)
-        if key not in self._groups:
-            self._groups[key] = influence_groups(self.weights_t[:, v0:v1].T)
-        return self._groups[key]
-
-    def __call__(self, skin: np.ndarray, posed: np.ndarray, v0: int, v1: int,
-                 transl: np.ndarray | None, out: np.ndarray, shape_coeffs: np.ndarray) -> None:
-        """skin : (n, J, 4, 4) ``A_j`` (no translation);  posed : (n, 3, w) posed rest vertices
-        of the tile;  transl : (n, 3) or None;  out : (n, w, 3) the tile's output vertices."""
-        groups = self.groups(v0, v1)
+    def __call__(self, skin: np.ndarray, posed: np.ndarray, rest: np.ndarray,
+                 transl: np.ndarray | None, out: np.ndarray, v0: int, v1: int) -> None:
+        """skin : (n, J, 3, 4) ``A_j``;  posed : (n, L) posed rest vertices (x, y, z in turn)
+        rest : (n, J, 3) rest joints (unused);  transl : (n, 3) or None
+        out : (n, V, 3), vertices ``v0:v1`` written"""
+        infl = self.infl
         dq = rigid_to_dual_quat(skin).astype(posed.dtype, copy=False)
-        n, _, width = posed.shape
-        step = max(1, _BLOCK_BYTES // (self.channels * width * posed.dtype.itemsize))
-        blended = np.empty((min(step, n), self.channels, width), dtype=posed.dtype)
-        points = np.empty((min(step, n), 3, width), dtype=posed.dtype)
-        for b0 in range(0, n, step):
-            b1 = min(b0 + step, n)
-            part = blend_quats(dq[b0:b1], groups, blended[:b1 - b0])
-            moved = apply_dual_quats(part, gather_sorted(posed[b0:b1], groups, points[:b1 - b0]))
+        points = posed[:, :3 * infl.num_vertices].reshape(posed.shape[0], -1, 3)
+        for m, verts, first in infl.groups:
+            keep = (verts >= v0) & (verts < v1)
+            verts, first = verts[keep], first[keep]
+            if not verts.size:
+                continue
+            moved = apply_dual_quats(blend_rows(dq, infl, self.main, verts, first, m),
+                                     points[:, verts])
             if transl is not None:
-                moved += transl[b0:b1, :, None]
-            scatter_sorted(moved, groups, out[b0:b1])
+                moved += transl[:, None, :]
+            moved += 0.0
+            out[:, verts] = moved

@@ -14,6 +14,7 @@ from __future__ import annotations
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.kernels.ordered import apply3, compose, matmul3
 
 __all__ = [
     "chain_schedule", "compose_chains", "depth_order", "forward_kinematics", "is_below",
@@ -88,9 +89,9 @@ def forward_kinematics(
         par = parents[idx]
         offset = joints[..., idx, :] - joints[..., par, :]
         pr = world_r[..., par, :, :]
-        world_r[..., idx, :, :] = pr @ rotations[..., idx, :, :]
-        # t_j = R_parent (J_j - J_parent) + t_parent
-        world_t[..., idx, :] = (pr @ offset[..., None])[..., 0] + world_t[..., par, :]
+        world_r[..., idx, :, :] = matmul3(pr, rotations[..., idx, :, :])
+        # t_j = R_parent (J_j - J_parent) + t_parent, each row ((r0 o0 + r1 o1) + r2 o2) + t
+        world_t[..., idx, :] = apply3(pr, offset) + world_t[..., par, :]
     return world_r, world_t
 
 
@@ -129,17 +130,15 @@ def depth_order(parents: np.ndarray) -> np.ndarray:
 
 def compose_chains(local: np.ndarray, schedule: tuple[tuple[slice | np.ndarray, np.ndarray], ...],
                    ) -> np.ndarray:
-    """World transforms ``G_j = L_root ... L_parent(j) L_j`` from local ones, in place.
+    """World transforms ``G_j = L_root ... L_parent(j) L_j`` from local ones, in place, each
+    product in the fixed order of :func:`posecli.kernels.ordered.compose`.
 
-    local : (B, J, 4, 4) float, each joint's transform relative to its parent's frame
+    local : (B, J, 3, 4) float, each joint's rigid transform relative to its parent's frame
     schedule : from :func:`chain_schedule`  ->  the same array, now holding world transforms
     """
     for joints, ancestors in schedule:
         above = np.take(local, ancestors, axis=1)
-        if isinstance(joints, slice):
-            np.matmul(above, local[:, joints], out=local[:, joints])
-        else:
-            local[:, joints] = above @ local[:, joints]
+        local[:, joints] = compose(above, local[:, joints])
     return local
 
 

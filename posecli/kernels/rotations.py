@@ -17,6 +17,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from posecli.kernels.ordered import sincos
+
 __all__ = [
     "euler_to_matrix",
     "matrix_to_quat",
@@ -65,64 +67,41 @@ def _sinc_and_cosc(theta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 
 def rotvec_to_matrix(rotvec: np.ndarray, *, out: np.ndarray | None = None) -> np.ndarray:
     """Rodrigues' formula ``R = I + sin(t) K + (1 - cos t) K^2``, ``K = [r / t]x``, ``t = |r|``,
-    evaluated in few numpy calls; ``R(0) = I`` exactly and a Taylor series below ``1e-4`` rad.
+    in a fixed order of float64 operations (the same bits on every machine, see
+    :mod:`posecli.kernels.ordered`), then rounded to the input's dtype; ``R(0) = I`` exactly and
+    a Taylor series below ``1e-4`` rad.
 
-    Goes through the unit quaternion ``q = (cos(t/2), sin(t/2) r / t)``: every entry of ``R`` is
-    a quadratic form in ``q``, so ``R`` is one small product of ``q q^T`` with a constant matrix
-    of 0s and 1s (no ``1 - cos t`` cancellation either).
+    Goes through the unit quaternion ``(w, v) = (cos(t/2), sin(t/2) r / t)``, in which
+    ``R = I + 2 w [v]x + 2 [v]x^2`` (no ``1 - cos t`` cancellation):
+    ``R_ii = 1 - 2 (v_j^2 + v_k^2)``, ``R_ij = 2 (v_i v_j - w v_k)``, ``R_ji = 2 (v_i v_j + w v_k)``
+    for ``(i, j, k)`` cyclic.
 
     rotvec : (..., 3) float, radians  ->  (..., 3, 3) float, same dtype
     out : C-contiguous (..., 3, 3) array to write into, or None for a new one
     """
     rotvec = np.asarray(rotvec)
-    r = rotvec.reshape(-1, 3)
-    m = r.shape[0]
-    t2 = np.add.reduce(r * r, axis=1)
+    r = rotvec.reshape(-1, 3).astype(np.float64, copy=False)
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    t2 = (x * x + y * y) + z * z
     theta = np.sqrt(t2)
     small = theta < _SMALL_ANGLE
-    any_small = bool(small.any())
-    safe = np.where(small, 1.0, theta).astype(r.dtype) if any_small else theta
-    half = 0.5 * safe
-    q = np.empty((m, 4), dtype=r.dtype)
-    np.cos(half, out=q[:, 0])
-    s = np.sin(half)
-    s /= safe  # sin(t/2) / t
-    if any_small:
-        s2 = t2[small]
-        s[small] = 0.5 - s2 / 48.0 + s2 * s2 / 3840.0
-        q[small, 0] = np.cos(0.5 * theta[small])
-    np.multiply(r, s[:, None], out=q[:, 1:])
+    safe = np.where(small, 1.0, theta)
+    s, w = sincos(0.5 * theta)
+    # sin(t/2) / t, by its series near 0
+    ratio = np.where(small, (0.5 - t2 / 48.0) + (t2 * t2) / 3840.0, s / safe)
+    vx, vy, vz = x * ratio, y * ratio, z * ratio
     if out is None:
         out = np.empty(rotvec.shape + (3,), dtype=rotvec.dtype)
-    # out[i, 3 a + b] = sum_{k, l} q[i, k] q[i, l] _QUAT_MAP[4 k + l, 3 a + b]
-    products = q[:, :, None] * q[:, None, :]
-    np.matmul(products.reshape(m, 16), _QUAT_MAP.astype(r.dtype, copy=False),
-              out=out.reshape(m, 9))
+    m = out.reshape(-1, 9)
+    xx, yy, zz = vx * vx, vy * vy, vz * vz
+    xy, xz, yz = vx * vy, vx * vz, vy * vz
+    wx, wy, wz = w * vx, w * vy, w * vz
+    entries = (1.0 - 2.0 * (yy + zz), 2.0 * (xy - wz), 2.0 * (xz + wy),
+               2.0 * (xy + wz), 1.0 - 2.0 * (xx + zz), 2.0 * (yz - wx),
+               2.0 * (xz - wy), 2.0 * (yz + wx), 1.0 - 2.0 * (xx + yy))
+    for k, e in enumerate(entries):
+        m[:, k] = e + 0.0
     return out
-
-
-def _quaternion_map() -> np.ndarray:
-    """(16, 9): ``vec(R) = vec(q q^T) @ map`` for a unit quaternion ``q = (w, x, y, z)``, from
-    ``R = (w^2 - |v|^2) I + 2 v v^T + 2 w [v]x`` with ``v = (x, y, z)``."""
-    w, x, y, z = range(4)
-    terms = {
-        (0, 0): [(1, w, w), (1, x, x), (-1, y, y), (-1, z, z)],
-        (1, 1): [(1, w, w), (-1, x, x), (1, y, y), (-1, z, z)],
-        (2, 2): [(1, w, w), (-1, x, x), (-1, y, y), (1, z, z)],
-        (0, 1): [(1, x, y), (-1, w, z)], (1, 0): [(1, x, y), (1, w, z)],
-        (0, 2): [(1, x, z), (1, w, y)], (2, 0): [(1, x, z), (-1, w, y)],
-        (1, 2): [(1, y, z), (-1, w, x)], (2, 1): [(1, y, z), (1, w, x)],
-    }
-    out = np.zeros((4, 4, 3, 3))
-    for (i, j), entry in terms.items():
-        for sign, a, b in entry:  # 2 q_a q_b as q_a q_b + q_b q_a
-            out[a, b, i, j] += sign
-            if a != b:
-                out[b, a, i, j] += sign
-    return out.reshape(16, 9)
-
-
-_QUAT_MAP = _quaternion_map()
 
 
 def quat_to_matrix(quat: np.ndarray, *, scalar_first: bool = False) -> np.ndarray:
@@ -178,8 +157,10 @@ def matrix_to_quat(matrix: np.ndarray, *, scalar_first: bool = False) -> np.ndar
     stacked = np.stack(cands, axis=0)  # (4, ..., 4): index 0 for w, 1 + i for axis i
     index = np.where(choice == 3, 0, choice + 1)
     q = np.take_along_axis(stacked, index[None, ..., None], axis=0)[0]
-    q = q / np.linalg.norm(q, axis=-1, keepdims=True)
-    q = np.where(q[..., 3:4] < 0, -q, q)
+    norm = np.sqrt(((q[..., 0] * q[..., 0] + q[..., 1] * q[..., 1]) + q[..., 2] * q[..., 2])
+                   + q[..., 3] * q[..., 3])
+    q = q / norm[..., None]
+    q = np.where(q[..., 3:4] < 0, -q, q) + 0.0
     if scalar_first:
         q = np.roll(q, 1, axis=-1)
     return q

@@ -18,6 +18,7 @@ from posecli.errors import PosecliError
 from posecli.kernels.blendshapes import blend
 from posecli.kernels.forward import ForwardPlan, make_plan, pose_frames
 from posecli.kernels.kinematics import tree_levels
+from posecli.kernels.ordered import regress
 from posecli.kernels.rotations import rotvec_to_matrix
 
 __all__ = ["BodyModel", "ModelOutput"]
@@ -81,11 +82,12 @@ class BodyModel:
         for array in self.extras.values():
             array.flags.writeable = False
         put(self, "levels", tree_levels(self.parents))
-        put(self, "J_template", self.J_regressor @ self.v_template)
-        # J_shapedirs[j, c, s] = sum_v J_regressor[j, v] shapedirs[v, c, s]
-        v, c, s = self.shapedirs.shape
-        folded = self.J_regressor @ self.shapedirs.reshape(v, c * s)
-        put(self, "J_shapedirs", folded.reshape(self.J_regressor.shape[0], c, s))
+        # J_template[j, c] = sum_v J_regressor[j, v] v_template[v, c], J_shapedirs[j, c, s]
+        # likewise with shapedirs[v, c, s], in the fixed order of ordered.regress.
+        folded = regress(self.J_regressor, np.concatenate(
+            [self.v_template[:, :, None], self.shapedirs], axis=2))  # (J, 3, 1 + S)
+        put(self, "J_template", np.ascontiguousarray(folded[:, :, 0]))
+        put(self, "J_shapedirs", np.ascontiguousarray(folded[:, :, 1:]))
         for name in ("v_template", "faces", "weights", "parents", "J_regressor", "shapedirs",
                      "posedirs", "J_template", "J_shapedirs"):
             getattr(self, name).flags.writeable = False
@@ -220,8 +222,8 @@ class BodyModel:
         batch, pose_rows, is_matrix, betas_rows, transl_rows = self._frames(pose, betas, transl)
         if self._plan is None:
             object.__setattr__(self, "_plan", make_plan(
-                self.v_template, self.shapedirs, self.posedirs, self.J_regressor, self.weights,
-                self.parents))
+                self.v_template, self.shapedirs, self.posedirs, self.J_template,
+                self.J_shapedirs, self.weights, self.parents))
         skinner = None
         method = self.default_skinning if skinning is None else skinning
         if method != "lbs":

@@ -56,14 +56,13 @@ def skinner_for(model: Any, method: str) -> Any:
     kernel = model._skinners.get(method)
     if kernel is None:
         plan = model._plan
-        weights_t = plan.weights_t[:plan.num_joints]
         if method == "dqs":
             from posecli.kernels.dqs import DualQuatSkinner
 
-            kernel = DualQuatSkinner(weights_t)
+            kernel = DualQuatSkinner(plan.influences)
         else:
             from posecli.kernels.cor import CentreSkinner
 
-            kernel = CentreSkinner(weights_t, model_centres(model), plan.joint_basis)
+            kernel = CentreSkinner(plan.influences, model_centres(model), plan.joint_template)
         model._skinners[method] = kernel
     return kernel

@@ -104,8 +104,11 @@ def _init_worker(model_arg: str, dtype: str, parent: int) -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent handles Ctrl-C
     _exit_with_parent(parent)
-    # One BLAS thread per worker process: N workers on N cores, not N times the BLAS pool
-    # (the forward pass gives the same bits whatever the thread count).
+    # One thread per worker process, posecli's and BLAS's: N workers on N cores (the bits are
+    # the same whatever the thread count).
+    from posecli.kernels import parallel
+
+    parallel.set_threads(1)
     _WORKER["limits"] = threadpool_limits(limits=1)
     _model_for(model_arg, dtype)
 

@@ -1,0 +1,106 @@
+"""posecli's own threads: the forward pass splits its work over them, never over BLAS's.
+
+Work is split into pieces whose results do not depend on how it was split (whole frames, or
+whole vertices and whole columns of one frame, each computed by the same fixed-order code, see
+:mod:`posecli.kernels.ordered`), so the thread count changes the speed, never the bits. The
+compiled kernels release the GIL; NumPy's element-wise loops do too for large arrays.
+
+``POSECLI_THREADS`` sets the count (default: the CPUs this process may run on, at most 8);
+:func:`set_threads` changes it, as batch workers do (one thread each, the workers being the
+parallelism there).
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+
+__all__ = ["run", "set_threads", "thread_count"]
+
+_MAX_DEFAULT = 8
+_state: dict = {"count": None, "pool": None}
+_lock = threading.Lock()
+_inside = threading.local()
+
+
+def _default() -> int:
+    text = os.environ.get("POSECLI_THREADS", "").strip()
+    if text.isascii() and text.isdigit() and 0 < len(text) <= 3 and int(text) > 0:
+        return int(text)
+    try:
+        cpus = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        cpus = os.cpu_count() or 1
+    return max(1, min(cpus, _MAX_DEFAULT))
+
+
+def thread_count() -> int:
+    """Threads the forward pass may use (1: the caller's thread only)."""
+    if _state["count"] is None:
+        _state["count"] = _default()
+    return _state["count"]
+
+
+def set_threads(count: int) -> None:
+    """Use ``count`` threads from now on (at least 1)."""
+    with _lock:
+        _state["count"] = max(1, int(count))
+        pool = _state["pool"]
+        _state["pool"] = None
+    if pool is not None:
+        pool.shutdown(wait=False)
+
+
+def _forget_pool() -> None:
+    """In a forked child: the parent's pool threads do not exist here."""
+    _state["pool"] = None
+    global _lock
+    _lock = threading.Lock()
+
+
+if hasattr(os, "register_at_fork"):
+    os.register_at_fork(after_in_child=_forget_pool)
+
+
+def _pool(size: int) -> ThreadPoolExecutor:
+    with _lock:
+        pool = _state["pool"]
+        if pool is None or pool._max_workers != size:  # noqa: SLF001
+            pool = _state["pool"] = ThreadPoolExecutor(size, thread_name_prefix="posecli")
+        return pool
+
+
+def _mark(task: Callable[[], None]) -> Callable[[], None]:
+    def run_inside() -> None:
+        _inside.active = True
+        try:
+            task()
+        finally:
+            _inside.active = False
+    return run_inside
+
+
+def run(tasks: Sequence[Callable[[], None]]) -> None:
+    """Run ``tasks`` (independent, each writing its own part of the outputs) and wait for all;
+    the first exception is raised. The caller's thread takes a share; from inside a task they
+    run one after the other (no nested pools)."""
+    if len(tasks) <= 1 or thread_count() == 1 or getattr(_inside, "active", False):
+        for task in tasks:
+            task()
+        return
+    pool = _pool(thread_count() - 1)
+    futures = [pool.submit(_mark(task)) for task in tasks[1:]]
+    error = None
+    try:
+        _mark(tasks[0])()
+    except BaseException as exc:  # wait for the others before raising
+        error = exc
+    for future in futures:
+        try:
+            future.result()
+        except BaseException as exc:
+            error = error or exc
+    if error is not None:
+        raise error

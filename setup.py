@@ -1,0 +1,29 @@
+"""Build of posecli's one compiled module, the fixed-order kernels of the forward pass.
+
+The module is optional: where it cannot be built, posecli runs the same arithmetic in NumPy
+(posecli/kernels/ordered.py), giving the same bytes, only slower. Its flags forbid what would
+change the bits from one machine to another: fused multiply-adds and reassociation.
+"""
+
+from setuptools import Extension, setup
+from setuptools.command.build_ext import build_ext
+
+FLAGS = {
+    "msvc": ["/O2", "/fp:precise"],
+    "unix": ["-O3", "-ffp-contract=off", "-fno-fast-math", "-fno-finite-math-only"],
+}
+
+
+class BuildOrdered(build_ext):
+    def build_extensions(self) -> None:
+        flags = FLAGS.get(self.compiler.compiler_type, FLAGS["unix"])
+        for ext in self.extensions:
+            ext.extra_compile_args = list(flags)
+        super().build_extensions()
+
+
+setup(
+    ext_modules=[Extension("posecli.kernels._ordered", ["posecli/kernels/_ordered.c"],
+                           depends=["posecli/kernels/_ordered_kernels.h"], optional=True)],
+    cmdclass={"build_ext": BuildOrdered},
+)
