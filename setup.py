@@ -16,14 +16,18 @@ FLAGS = {
 
 class BuildOrdered(build_ext):
     def build_extensions(self) -> None:
-        flags = FLAGS.get(self.compiler.compiler_type, FLAGS["unix"])
+        kind = self.compiler.compiler_type
         for ext in self.extensions:
-            ext.extra_compile_args = list(flags)
+            ext.extra_compile_args = list(FLAGS.get(kind, FLAGS["unix"]))
+            if kind != "msvc":
+                ext.libraries = ["m"]
         super().build_extensions()
 
 
 setup(
     ext_modules=[Extension("posecli.kernels._ordered", ["posecli/kernels/_ordered.c"],
-                           depends=["posecli/kernels/_ordered_kernels.h"], optional=True)],
+                           depends=["posecli/kernels/_ordered_kernels.h",
+                                    "posecli/kernels/_ordered_skeleton.h",
+                                    "posecli/kernels/_ordered_skinning.h"], optional=True)],
     cmdclass={"build_ext": BuildOrdered},
 )

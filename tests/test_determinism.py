@@ -106,15 +106,15 @@ def _digest(res) -> str:
 # Computed once and written here; a machine that computes any other bit fails. They change only
 # when the documented order of operations changes (then write the new ones, and say why).
 PINNED = {
-    "smpl-float32-lbs": "db67e1f5dd3a4610d4fa4e40",
-    "smpl-float32-dqs": "13033762ce62372ac9e89596",
-    "smpl-float64-lbs": "4e5520fa94f2e32f587c9b5b",
-    "smpl-float64-dqs": "758e9d7f90ea347f9999157d",
-    "small-float32-cor": "c6358c9ddcffc2a43190b308",
-    "small-float64-cor": "e86364af7bd1ca44bf5dfb9f",
-    "makehuman-lbs": "04572bc2cf32d00b27f04c3f",
-    "makehuman-dqs": "e44516c5221825d626de1e00",
-    "makehuman-cor": "b056aab1787c271bb3c47b82",
+    "smpl-float32-lbs": "328806c4f836125ef810522c",
+    "smpl-float32-dqs": "169d9b8959ef38a19695fdca",
+    "smpl-float64-lbs": "c0ee41994c5318f1434a017d",
+    "smpl-float64-dqs": "02ef8297aaaebd95feede834",
+    "small-float32-cor": "7314bcca1d10df429874aab9",
+    "small-float64-cor": "d0607fedb8fed7c3b4d0a6fa",
+    "makehuman-lbs": "1d597784e3ab1c4443af5ac6",
+    "makehuman-dqs": "75a835c725e6a66e9aa9df74",
+    "makehuman-cor": "4e2425d9f0f7ff9456917e8b",
 }
 
 

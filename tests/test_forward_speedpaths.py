@@ -150,10 +150,10 @@ def test_shape_blend_is_base_plus_each_direction_in_turn():
     betas = np.random.default_rng(3).normal(size=(2, 5))
     got = blend(m.v_template, m.shapedirs, betas)
     for b in range(2):
-        want = m.v_template.copy()
-        for k in range(5):  # the documented order, term by term
+        want = np.zeros_like(m.v_template)
+        for k in range(5):  # the documented order, term by term, the template last
             want = want + m.shapedirs[:, :, k] * betas[b, k]
-        np.testing.assert_array_equal(got[b], want + 0.0)
+        np.testing.assert_array_equal(got[b], want + m.v_template)
 
 
 def test_blend_product_matches_a_column_loop():
@@ -164,10 +164,10 @@ def test_blend_product_matches_a_column_loop():
     cols = np.array([2, 0, 7, 8], dtype=np.int64)
     out = ordered.blend(panels, coeffs, cols, np.empty((5, panels.padded)))
     for b in range(5):
-        want = base.copy()
+        want = np.zeros(70)
         for q in cols:
             want = want + coeffs[b, q] * rows[q]
-        np.testing.assert_array_equal(out[b, :70], want)
+        np.testing.assert_array_equal(out[b, :70], want + base)
 
 
 def test_skinning_kernel_matches_a_vertex_loop():
@@ -178,7 +178,9 @@ def test_skinning_kernel_matches_a_vertex_loop():
     w[:, 1] += 0.1
     p = rng.normal(size=(n, v, 3))
     t = rng.normal(size=(n, 3))
-    out = ordered.lbs(a.reshape(n, j, 12), ordered.influences(w), p.reshape(n, 3 * v), t,
+    columns = np.zeros((n, j, 4, 4))
+    columns[..., :3] = a.transpose(0, 1, 3, 2)  # the kernel's layout: by columns
+    out = ordered.lbs(columns.reshape(n, j, 16), ordered.influences(w), p.reshape(n, 3 * v), t,
                       np.empty((n, v, 3)))
     for b in range(n):
         for k in range(v):

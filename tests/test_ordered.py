@@ -73,7 +73,7 @@ def test_compiled_lbs_equals_numpy_bit_for_bit(vertices, joints, frames, dtype, 
     w = rng.random((vertices, joints)) * (rng.random((vertices, joints)) < 0.4)
     w[np.arange(vertices), rng.integers(0, joints, vertices)] += 0.5
     infl = ordered.influences(w.astype(dtype))
-    skin = rng.normal(size=(frames, joints, 12)).astype(dtype)
+    skin = rng.normal(size=(frames, joints, 16)).astype(dtype)
     posed = rng.normal(size=(frames, 3 * vertices + 5)).astype(dtype)
     transl = rng.normal(size=(frames, 3)).astype(dtype) if translate else None
     v0 = data.draw(st.integers(0, vertices))
@@ -110,13 +110,13 @@ def test_a_frame_alone_and_among_others_in_the_compiled_blend(variant):
                            np.zeros((1, 8)), 2, 3, 1, 0, 1, True),
     lambda: compiled.blend(np.zeros((2, 3)), np.array([0]), np.zeros((1, 3, 8)), np.zeros(8),
                            np.zeros((2, 8)), 2, 3, 1, 0, 2, True),
-    lambda: compiled.lbs(np.zeros((1, 2, 12)), np.array([0, 1]), np.array([2]), np.ones(1),
+    lambda: compiled.lbs(np.zeros((1, 2, 16)), np.array([0, 1]), np.array([2]), np.ones(1),
                          np.zeros((1, 3)), b"", np.zeros((1, 1, 3)), 1, 2, 1, 3, 0, 1, False,
                          True),
-    lambda: compiled.lbs(np.zeros((1, 2, 12)), np.array([0, 0]), np.array([0]), np.ones(1),
+    lambda: compiled.lbs(np.zeros((1, 2, 16)), np.array([0, 0]), np.array([0]), np.ones(1),
                          np.zeros((1, 3)), b"", np.zeros((1, 1, 3)), 1, 2, 1, 3, 0, 1, False,
                          True),
-    lambda: compiled.lbs(np.zeros((1, 2, 12)), np.array([0, 1]), np.array([0]), np.ones(1),
+    lambda: compiled.lbs(np.zeros((1, 2, 16)), np.array([0, 1]), np.array([0]), np.ones(1),
                          np.zeros((1, 2)), b"", np.zeros((1, 1, 3)), 1, 2, 1, 3, 0, 1, False,
                          True),
 ], ids=["column", "short-out", "panels", "joint", "no-influence", "short-posed"])

@@ -10,8 +10,9 @@ __all__ = ["blend", "pose_feature"]
 
 def blend(base: np.ndarray, dirs: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     """``base + dirs . coeffs``, that is
-    ``out[..., v, c] = ((base[v, c] + dirs[v, c, 0] coeffs[..., 0]) + dirs[v, c, 1] coeffs[..., 1])
-    + ...``, each product rounded before it is added, then ``+ 0``.
+    ``out[..., v, c] = ((dirs[v, c, 0] coeffs[..., 0] + dirs[v, c, 1] coeffs[..., 1]) + ...)
+    + base[v, c]``, each product rounded before it is added, the base last (as
+    :func:`posecli.kernels.ordered.blend`).
 
     Used for shape blend shapes (dirs ``(V, 3, S)``, betas) and the folded joint regression
     (``(J, 3, S)``); the forward pass itself runs the same order in
@@ -22,10 +23,10 @@ def blend(base: np.ndarray, dirs: np.ndarray, coeffs: np.ndarray) -> np.ndarray:
     """
     coeffs = np.asarray(coeffs)
     dtype = np.result_type(base, dirs, coeffs)
-    out = np.empty(coeffs.shape[:-1] + base.shape[-2:], dtype=dtype)
-    out[...] = base
+    out = np.zeros(np.broadcast_shapes(coeffs.shape[:-1] + (1, 1), base.shape), dtype=dtype)
     for k in range(dirs.shape[2]):
         out += coeffs[..., k, None, None] * dirs[:, :, k]
+    out += base
     out += 0.0
     return out
 

@@ -35,7 +35,7 @@ from __future__ import annotations
 import numpy as np
 
 from posecli.kernels.dqs import blend_rows, main_influence, rotate
-from posecli.kernels.ordered import Influences, exp, tree_sum
+from posecli.kernels.ordered import Influences, compiled_module, exp, tree_sum
 from posecli.kernels.rotations import matrix_to_quat
 
 __all__ = ["SIGMA", "CentreSkinner", "cor_centers", "cor_work"]
@@ -130,20 +130,35 @@ class CentreSkinner:
     def __init__(self, infl: Influences, centres: np.ndarray, joint_template: np.ndarray) -> None:
         self.infl = infl
         self.main = main_influence(infl)
-        self.centres = np.asarray(centres, dtype=joint_template.dtype)
+        self.centres = np.ascontiguousarray(centres, dtype=joint_template.dtype)
         self.joint_template = joint_template
 
-    def __call__(self, skin: np.ndarray, posed: np.ndarray, rest: np.ndarray,
-                 transl: np.ndarray | None, out: np.ndarray, v0: int, v1: int) -> None:
-        """As :class:`posecli.kernels.dqs.DualQuatSkinner`; ``rest`` moves the centres."""
-        infl = self.infl
+    def prepare(self, skin: np.ndarray, rest: np.ndarray, dtype: np.dtype) -> tuple:
+        """Once per chunk, as :meth:`posecli.kernels.dqs.DualQuatSkinner.prepare`: the joints'
+        quaternions (n, J, 4), transforms (n, J, 12) and moved rest joints (n, J, 3) or None."""
         n, n_j = skin.shape[:2]
-        quats = matrix_to_quat(skin[..., :3], scalar_first=True).astype(posed.dtype, copy=False)
-        flat = skin.reshape(n, n_j, 12)
-        points = posed[:, :3 * infl.num_vertices].reshape(n, -1, 3)
+        quats = np.ascontiguousarray(matrix_to_quat(skin[..., :3], scalar_first=True),
+                                     dtype=dtype)
+        flat = np.ascontiguousarray(skin, dtype=dtype).reshape(n, n_j, 12)
         shift = rest - self.joint_template
-        if not np.any(shift):
-            shift = None
+        return quats, flat, (np.ascontiguousarray(shift) if np.any(shift) else None)
+
+    def __call__(self, state: tuple, posed: np.ndarray, transl: np.ndarray | None,
+                 out: np.ndarray, v0: int, v1: int) -> None:
+        """As :class:`posecli.kernels.dqs.DualQuatSkinner`, ``state`` from :meth:`prepare`."""
+        infl = self.infl
+        quats, flat, shift = state
+        n, n_j = quats.shape[:2]
+        dt = posed.dtype
+        module = compiled_module()
+        if module is not None:
+            module.cor(quats, flat, infl.offsets, infl.joints, infl.weights, self.main,
+                       self.centres, b"" if shift is None else shift,
+                       posed, b"" if transl is None else transl, out, n, n_j,
+                       infl.num_vertices, posed.shape[1], v0, v1, shift is not None,
+                       transl is not None, dt == np.float64)
+            return
+        points = posed[:, :3 * infl.num_vertices].reshape(n, -1, 3)
         for m, verts, first in infl.groups:
             keep = (verts >= v0) & (verts < v1)
             verts, first = verts[keep], first[keep]

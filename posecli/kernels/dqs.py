@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from posecli.kernels.ordered import Influences
+from posecli.kernels.ordered import Influences, compiled_module
 from posecli.kernels.rotations import matrix_to_quat
 
 __all__ = ["DualQuatSkinner", "apply_dual_quats", "blend_rows", "main_influence",
@@ -134,13 +134,23 @@ class DualQuatSkinner:
         self.infl = infl
         self.main = main_influence(infl)
 
-    def __call__(self, skin: np.ndarray, posed: np.ndarray, rest: np.ndarray,
-                 transl: np.ndarray | None, out: np.ndarray, v0: int, v1: int) -> None:
-        """skin : (n, J, 3, 4) ``A_j``;  posed : (n, L) posed rest vertices (x, y, z in turn)
-        rest : (n, J, 3) rest joints (unused);  transl : (n, 3) or None
-        out : (n, V, 3), vertices ``v0:v1`` written"""
+    def prepare(self, skin: np.ndarray, rest: np.ndarray, dtype: np.dtype) -> np.ndarray:
+        """Once per chunk: skin (n, J, 3, 4) ``A_j``, rest (n, J, 3) rest joints (unused)
+        -> the joints' unit dual quaternions (n, J, 8)."""
+        return np.ascontiguousarray(rigid_to_dual_quat(skin), dtype=dtype)
+
+    def __call__(self, dq: np.ndarray, posed: np.ndarray, transl: np.ndarray | None,
+                 out: np.ndarray, v0: int, v1: int) -> None:
+        """dq : from :meth:`prepare`;  posed : (n, L) posed rest vertices (x, y, z in turn)
+        transl : (n, 3) or None;  out : (n, V, 3), vertices ``v0:v1`` written"""
         infl = self.infl
-        dq = rigid_to_dual_quat(skin).astype(posed.dtype, copy=False)
+        module = compiled_module()
+        if module is not None:
+            n, n_j = dq.shape[:2]
+            module.dqs(dq, infl.offsets, infl.joints, infl.weights, self.main, posed,
+                       b"" if transl is None else transl, out, n, n_j, infl.num_vertices,
+                       posed.shape[1], v0, v1, transl is not None, posed.dtype == np.float64)
+            return
         points = posed[:, :3 * infl.num_vertices].reshape(posed.shape[0], -1, 3)
         for m, verts, first in infl.groups:
             keep = (verts >= v0) & (verts < v1)

@@ -10,10 +10,10 @@ depth and a pointer-jumping schedule for the tree. :func:`pose_frames` then pose
 frames beside it):
 
 1. ``R_j`` by Rodrigues (:func:`posecli.kernels.rotations.rotvec_to_matrix`), unless given;
-2. ``v_posed = v_template + sum_s beta_s S_s + sum_p f_p P_p`` with ``f = vec(R_j - I)`` for
-   joints 1..J-1 (row-major), the terms in that order; columns zero in every frame of a chunk
-   are left out, which is exact (see :mod:`posecli.kernels.ordered`);
-3. rest joints ``J = J_template + sum_s beta_s J_s`` (the regressor folded into the shape space:
+2. ``v_posed = (sum_s beta_s S_s + sum_p f_p P_p) + v_template`` with ``f = vec(R_j - I)`` for
+   joints 1..J-1 (row-major), the terms in that order from zero, the template last; columns
+   zero in every frame of a chunk are left out, which is exact (see :mod:`posecli.kernels.ordered`);
+3. rest joints ``J = (sum_s beta_s J_s) + J_template`` (the regressor folded into the shape space:
    regressed from the shaped mesh, before the correctives), then ``[R_j | J_j - J_parent]``;
 4. world transforms ``G_j = G_parent [R_j | J_j - J_parent]``, in ``log2(depth)`` steps;
 5. ``A_j = G_j [I | -J_j]``: ``t_A = G_t - ((R_0 J_x + R_1 J_y) + R_2 J_z)``;
@@ -27,6 +27,7 @@ splits its columns and vertices instead. Scratch memory is bounded by the chunk,
 from __future__ import annotations
 
 import threading
+from itertools import accumulate
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -57,6 +58,8 @@ class ForwardPlan:
     parents : (J,) in plan order;  schedule : from :func:`posecli.kernels.kinematics.chain_schedule`
     influences : the weights, with plan joint numbers
     order : (J,) model joint of each plan joint, or None when they agree;  inverse : its inverse
+    steps : the schedule flattened for the compiled skeleton: ``(starts (steps + 1,), joints,
+    ancestors)``, int64
     """
 
     panels: ordered.Panels
@@ -71,6 +74,7 @@ class ForwardPlan:
     num_correctives: int
     order: np.ndarray | None
     inverse: np.ndarray | None
+    steps: tuple[np.ndarray, np.ndarray, np.ndarray]
     _local: threading.local = field(default_factory=threading.local, repr=False)
 
     @property
@@ -92,7 +96,9 @@ class _Workspace:
         self.coeffs = np.zeros((n, q), dtype=dt)
         self.posed = np.empty((n, plan.panels.padded), dtype=dt)
         self.local = np.empty((n, j, 3, 4), dtype=dt)
-        self.skin = np.empty((n, j, 3, 4), dtype=dt)
+        # A_j by columns, (n, J, 4 columns, 4): [..., d, c] = entry (c, d), [..., 3] = 0
+        self.skin = np.zeros((n, j, 4, 4), dtype=dt)
+        self.rest = np.empty((n, j, 3), dtype=dt)
 
 
 def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarray,
@@ -116,11 +122,17 @@ def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarra
     dirs = J_shapedirs[order].transpose(2, 0, 1).astype(dt)  # (S, J, 3)
     identity = np.array_equal(order, np.arange(n_j))
     infl = ordered.influences(weights.astype(dt, copy=False), None if identity else position)
-    for a in (joint_template, dirs, sorted_parents):
+    schedule = chain_schedule(sorted_parents)
+    flat = [np.arange(n_j)[j] for j, _ in schedule]
+    steps = (np.array(list(accumulate([len(j) for j in flat], initial=0)), dtype=np.int64),
+             np.concatenate(flat + [np.zeros(0, np.int64)]).astype(np.int64),
+             np.concatenate([a for _, a in schedule] + [np.zeros(0, np.int64)]).astype(np.int64))
+    dirs = np.ascontiguousarray(dirs)
+    for a in (joint_template, dirs, sorted_parents, *steps):
         a.flags.writeable = False
-    return ForwardPlan(panels=panels, joint_template=joint_template,
-                       joint_dirs=np.ascontiguousarray(dirs), parents=sorted_parents,
-                       schedule=chain_schedule(sorted_parents), influences=infl,
+    return ForwardPlan(panels=panels, joint_template=joint_template, joint_dirs=dirs,
+                       parents=sorted_parents.astype(np.int64), steps=steps,
+                       schedule=schedule, influences=infl,
                        num_vertices=n_v, num_joints=n_j, num_betas=s, num_correctives=p,
                        order=None if identity else order, inverse=None if identity else position)
 
@@ -138,9 +150,10 @@ def pose_frames(
 
     pose : (N, J, 3) axis-angle radians or (N, J, 3, 3) matrices (``pose_is_matrix``), None for
     the rest pose;  betas : (N, S) or None (mean shape);  transl : (N, 3) metres or None
-    skinner : None for linear blend skinning, or another method's kernel (step 6), called as
-    ``skinner(skin (n, J, 3, 4), posed (n, L), rest (n, J, 3), transl, out (n, V, 3), v0, v1)``
-    with joints in the plan's order (see :mod:`posecli.kernels.dqs`)
+    skinner : None for linear blend skinning, or another method's kernel (step 6): per chunk
+    ``state = skinner.prepare(skin (n, J, 3, 4), rest (n, J, 3), dtype)``, then
+    ``skinner(state, posed (n, L), transl, out (n, V, 3), v0, v1)`` per range of vertices,
+    joints in the plan's order (see :mod:`posecli.kernels.dqs`)
     -> vertices (N, V, 3), joints (N, J, 3), transforms (N, J, 4, 4), all in the plan's dtype
     """
     dt = plan.dtype
@@ -184,74 +197,105 @@ def _sequence(tasks):
 def _pose_chunk(plan, n, pose, pose_is_matrix, betas, transl, vertices, joints, transforms,
                 skinner, split):
     ws = plan.workspace(n)
-    cols, rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
+    if ordered.compiled_module() is not None:
+        skin, rest = _skeleton_compiled(plan, ws, n, pose, pose_is_matrix, betas, transl, joints,
+                                        transforms)
+    else:
+        rot = _coefficients(plan, ws, n, pose, pose_is_matrix, betas)
+        skin, rest = _skeleton(plan, ws, n, rot, betas, transl, joints, transforms)
     coeffs = ws.coeffs[:n]
+    # Columns zero in every frame are left out (exact, see posecli.kernels.ordered).
+    cols = np.flatnonzero(np.any(coeffs != 0, axis=0)).astype(np.int64)
     posed = ws.posed[:n]
-    count = plan.panels.packed.shape[0]
-    pieces = _split(split, count, n * len(cols) * plan.panels.width * count)
-    parallel.run([_call(ordered.blend, plan.panels, coeffs, cols, posed, a, b)
-                  for a, b in pieces])
-    skin, rest = _skeleton(plan, ws, n, rot, betas, transl, joints, transforms)
-    n_v = plan.num_vertices
-    pieces = _split(split, n_v, n * n_v * 40)
-    if skinner is not None:
-        parallel.run([_call(skinner, skin, posed, rest, transl, vertices, a, b)
-                      for a, b in pieces])
-        return
-    flat = skin.reshape(n, plan.num_joints, 12)
-    parallel.run([_call(ordered.lbs, flat, plan.influences, posed, transl, vertices, a, b)
-                  for a, b in pieces])
+    if skinner is None:
+        flat = skin.reshape(n, plan.num_joints, 16)
+    else:
+        state = skinner.prepare(skin[..., :3].transpose(0, 1, 3, 2), rest, plan.dtype)
+
+    def piece(p0: int, p1: int, v0: int, v1: int):
+        def run() -> None:
+            ordered.blend(plan.panels, coeffs, cols, posed, p0, p1)
+            if skinner is None:
+                ordered.lbs(flat, plan.influences, posed, transl, vertices, v0, v1)
+            else:
+                skinner(state, posed, transl, vertices, v0, v1)
+        return run
+
+    work = n * (len(cols) * plan.panels.padded + 40 * plan.num_vertices)
+    parallel.run([piece(*cut) for cut in _cuts(plan, split, work)])
 
 
-def _split(threads: int, size: int, work: int) -> list[tuple[int, int]]:
-    """``0:size`` cut into up to ``threads`` ranges when the work is worth it."""
-    parts = max(1, min(threads, work // _MIN_SPLIT, size))
-    edges = [k * size // parts for k in range(parts + 1)]
-    return list(zip(edges[:-1], edges[1:], strict=True))
-
-
-def _call(fn, *args):
-    return lambda: fn(*args)
+def _cuts(plan: ForwardPlan, threads: int, work: int) -> list[tuple[int, int, int, int]]:
+    """Panels ``p0:p1`` of the blend and the vertices ``v0:v1`` they hold, cut into up to
+    ``threads`` pieces when the work is worth it: each piece blends its columns, then skins its
+    vertices (cuts fall every 3 panels, on a vertex's first coordinate)."""
+    count, width, n_v = plan.panels.packed.shape[0], plan.panels.width, plan.num_vertices
+    triples = -(-count // 3)
+    parts = max(1, min(threads, work // _MIN_SPLIT, triples))
+    edges = [3 * (k * triples // parts) for k in range(parts + 1)]
+    edges[-1] = count
+    return [(p0, p1, min(p0 * width // 3, n_v), n_v if p1 == count else p1 * width // 3)
+            for p0, p1 in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def _coefficients(plan, ws, n, pose, pose_is_matrix, betas):
-    """Step 1: ``coeffs = [betas, vec(R_j - I)]`` in ``ws.coeffs``; returns the columns that
-    are non-zero in some frame, and the rotations (n, J, 3, 3) in the plan's joint order (or
-    None at rest)."""
+    """Step 1: ``coeffs = [betas, vec(R_j - I)]`` in ``ws.coeffs`` (zeros where not given);
+    returns the rotations (n, J, 3, 3) in the plan's joint order, or None at rest."""
     s, p = plan.num_betas, plan.num_correctives
     coeffs = ws.coeffs[:n]
-    parts = []
-    if betas is not None and s:
-        coeffs[:, :s] = betas
-        parts.append(np.flatnonzero(np.any(betas != 0, axis=0)))
+    coeffs[:, :s] = 0 if betas is None else betas
     if pose is None:
-        rot = None
+        coeffs[:, s:] = 0
+        return None
+    rot = pose.astype(plan.dtype, copy=False) if pose_is_matrix else \
+        rotvec_to_matrix(pose).astype(plan.dtype, copy=False)
+    if p:  # the feature follows the model's joint numbers, joint 0 left out
+        np.subtract(rot[:, 1:].reshape(n, p), np.eye(3, dtype=plan.dtype).ravel()[None].repeat(
+            p // 9, axis=0).ravel(), out=coeffs[:, s:])
+    return rot if plan.order is None else np.take(rot, plan.order, axis=1)
+
+
+def _skeleton_compiled(plan, ws, n, pose, pose_is_matrix, betas, transl, joints, transforms):
+    """Steps 1 and 3-5 in the compiled module, the same bits as :func:`_coefficients` and
+    :func:`_skeleton`; returns ``(skin (n, J, 4, 4) by columns, rest (n, J, 3))``, plan order."""
+    dt = plan.dtype
+    if pose is None:
+        mode, rot = 0, b""
+    elif pose_is_matrix:
+        mode, rot = 2, np.ascontiguousarray(pose, dtype=dt)
     else:
-        rot = pose.astype(plan.dtype, copy=False) if pose_is_matrix else \
-            rotvec_to_matrix(pose).astype(plan.dtype, copy=False)
-        if p:  # the feature follows the model's joint numbers, joint 0 left out
-            feature = coeffs[:, s:]
-            np.subtract(rot[:, 1:].reshape(n, p), np.tile(np.eye(3, dtype=plan.dtype).ravel(),
-                                                          p // 9), out=feature)
-            moving = np.any(feature.reshape(n, p // 9, 9) != 0, axis=(0, 2))
-            parts.append(s + np.flatnonzero(np.repeat(moving, 9)))
-        if plan.order is not None:
-            rot = np.take(rot, plan.order, axis=1)
-    cols = np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, dtype=np.int64)
-    return cols, rot
+        mode, rot = 1, np.ascontiguousarray(pose, dtype=np.float64)
+    b = b"" if betas is None else np.ascontiguousarray(betas, dtype=dt)
+    t = b"" if transl is None else np.ascontiguousarray(transl, dtype=dt)
+    order = plan.order if plan.order is not None else _identity(plan.num_joints)
+    skin, rest = ws.skin[:n], ws.rest[:n]
+    ordered.compiled_module().skeleton(
+        mode, rot, b, t, plan.joint_template, plan.joint_dirs, plan.parents, order, *plan.steps,
+        ws.coeffs[:n], skin, rest, transforms, joints, n, plan.num_joints, plan.num_betas,
+        plan.num_correctives > 0, betas is not None, transl is not None, dt == np.float64)
+    return skin, rest
+
+
+_IDENTITIES: dict[int, np.ndarray] = {}
+
+
+def _identity(n: int) -> np.ndarray:
+    if n not in _IDENTITIES:
+        _IDENTITIES[n] = np.arange(n, dtype=np.int64)
+    return _IDENTITIES[n]
 
 
 def _skeleton(plan, ws, n, rot, betas, transl, joints, transforms):
     """Steps 3-5: writes the joints and world transforms (model order, translation included);
-    returns the skinning transforms ``A (n, J, 3, 4)`` and the rest joints ``(n, J, 3)``, both
-    in plan order."""
+    returns the skinning transforms ``A`` by columns ``(n, J, 4, 4)`` (see ``_Workspace``) and the
+    rest joints ``(n, J, 3)``, both in plan order."""
     n_j, dt = plan.num_joints, plan.dtype
-    # rest[b, j, c] = J_template[j, c] + beta_0 J_0[j, c] + beta_1 J_1[j, c] + ...
-    rest = np.empty((n, n_j, 3), dtype=dt)
-    rest[...] = plan.joint_template
+    # rest[b, j, c] = ((beta_0 J_0[j, c] + beta_1 J_1[j, c]) + ...) + J_template[j, c]
+    rest = np.zeros((n, n_j, 3), dtype=dt)
     if betas is not None:
         for q in np.flatnonzero(np.any(betas != 0, axis=0)).tolist():
             rest += betas[:, q, None, None] * plan.joint_dirs[q]
+    rest += plan.joint_template
     world = ws.local[:n]
     if rot is None:
         world[:, :, :, :3] = np.eye(3, dtype=dt)
@@ -264,12 +308,13 @@ def _skeleton(plan, ws, n, rot, betas, transl, joints, transforms):
     compose_chains(world, plan.schedule)
     # A_j = G_j [I | -J_j]: t_A = G_t - ((R_0 J_x + R_1 J_y) + R_2 J_z)
     skin = ws.skin[:n]
-    skin[...] = world
+    columns = skin[..., :3].transpose(0, 1, 3, 2)  # (n, J, 3, 4) view
+    columns[...] = world
     moved = world[..., 0] * rest[..., None, 0]
     moved += world[..., 1] * rest[..., None, 1]
     moved += world[..., 2] * rest[..., None, 2]
-    skin[..., 3] -= moved
-    skin += 0.0
+    columns[..., 3] -= moved
+    columns += 0.0
     # Outputs in the model's joint order, with the translation.
     out = transforms if plan.order is None else np.empty((n, n_j, 4, 4), dtype=dt)
     out[:, :, :3] = world

@@ -8,13 +8,15 @@ multiply-adds), a NumPy reduction (whose pairwise blocking and vector width are 
 library ``sin``/``cos`` (whose last bit differs between libm builds and NumPy's SIMD paths).
 
 - :func:`sincos`: Cody-Waite reduction by pi/2 and fdlibm's minimax polynomials, in float64.
-- :func:`blend`: ``out[b, w] = base[w] + c[b, q_1] B[q_1, w] + c[b, q_2] B[q_2, w] + ...``, the
-  terms in the order of the columns ``q`` given, each product rounded before it is added.
+- :func:`blend`: ``out[b, w] = ((0 + c[b, q_1] B[q_1, w]) + c[b, q_2] B[q_2, w] + ...) + base[w]``,
+  the terms in the order of the columns ``q`` given, each product rounded before it is added, the
+  large constant (the template) last, so that only one sum rounds at its magnitude.
 - :func:`lbs`: ``T = w_1 A_{j_1} + w_2 A_{j_2} + ...`` over a vertex's influences in increasing
   joint order, then ``out_c = ((T_c0 x + T_c1 y) + T_c2 z) + T_c3``, then ``+ transl_c``.
 - :func:`compose`: products of 3x4 rigid transforms, each entry ``(a0 b0 + a1 b1) + a2 b2``.
 
-Every output ends with ``+ 0``, which turns ``-0`` into ``+0``. That makes leaving out a term whose
+Every output ends with ``+ 0`` (or the blend's ``+ base``, ``+0`` where the base is zero), which
+turns ``-0`` into ``+0``. That makes leaving out a term whose
 coefficient is zero exact (it could only change the sign of a zero), so the columns of joints at
 rest can be skipped in one chunk of frames and not in another with the same result.
 
@@ -31,10 +33,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PANEL_BYTES", "Influences", "Panels", "apply3", "blend", "compose", "exp", "influences",
-           "kernels_in_use", "lbs", "matmul3", "pack_panels", "regress", "sincos", "tree_sum"]
+__all__ = ["PANEL_BYTES", "Influences", "Panels", "apply3", "blend", "compiled_module", "compose",
+           "exp", "influences", "kernels_in_use", "lbs", "matmul3", "pack_panels", "regress",
+           "sincos", "tree_sum"]
 
-# Columns of a packed basis come in panels of 64 bytes (16 float32 or 8 float64): one cache line.
+# Columns of a packed basis come in panels of 64 bytes (16 float32 or 8 float64): one cache line
+# a row (measured faster than panels of 256 bytes, at one frame and at many).
 PANEL_BYTES = 64
 
 # fdlibm (k_sin.c, k_cos.c, e_rem_pio2.c): pi/2 in three parts (the first two with 33 bits, so
@@ -228,8 +232,8 @@ def pack_panels(base: np.ndarray, rows: np.ndarray) -> Panels:
 
 def blend(panels: Panels, coeffs: np.ndarray, cols: np.ndarray, out: np.ndarray,
           p0: int = 0, p1: int | None = None) -> np.ndarray:
-    """``out[b, w] = base[w] + sum_i coeffs[b, cols[i]] rows[cols[i], w]`` in the order of
-    ``cols``, for the columns of panels ``p0:p1``.
+    """``out[b, w] = (sum_i coeffs[b, cols[i]] rows[cols[i], w]) + base[w]``, the sum in the
+    order of ``cols`` starting from zero, for the columns of panels ``p0:p1``.
 
     coeffs : (n, Q) C-contiguous, the panels' dtype;  cols : (k,) int64, in [0, Q)
     out : (n, panels W) C-contiguous, written (only panels p0:p1) and returned
@@ -247,7 +251,7 @@ def blend(panels: Panels, coeffs: np.ndarray, cols: np.ndarray, out: np.ndarray,
 def _blend_numpy(panels, coeffs, cols, out, p0, p1):
     width = panels.width
     view = out.reshape(out.shape[0], -1, width)[:, p0:p1]
-    view[...] = panels.base.reshape(-1, width)[p0:p1]
+    view[...] = 0
     if view.size == 0:
         return out
     term = np.empty_like(view)
@@ -255,7 +259,7 @@ def _blend_numpy(panels, coeffs, cols, out, p0, p1):
         # term[b, p, e] = coeffs[b, q] packed[p, q, e]
         np.multiply(coeffs[:, q, None, None], panels.packed[None, p0:p1, q, :], out=term)
         view += term
-    view += 0.0
+    view += panels.base.reshape(-1, width)[p0:p1]
     return out
 
 
@@ -303,7 +307,8 @@ def lbs(skin: np.ndarray, infl: Influences, posed: np.ndarray, transl: np.ndarra
         out: np.ndarray, v0: int = 0, v1: int | None = None) -> np.ndarray:
     """Linear blend skinning of vertices ``v0:v1`` in the order stated in the module docstring.
 
-    skin : (n, J, 12) C-contiguous rows of ``A_j = G_j [I | -J_j]`` (entry ``4 c + d``)
+    skin : (n, J, 16) C-contiguous, ``A_j = G_j [I | -J_j]`` by columns: entry ``(c, d)`` at
+    ``4 d + c``, zero at ``4 d + 3``
     posed : (n, L) C-contiguous with ``L >= 3 V``, the posed rest vertices ``x, y, z`` in turn
     transl : (n, 3) C-contiguous or None;  out : (n, V, 3) C-contiguous, written and returned
     """
@@ -332,10 +337,11 @@ def _lbs_numpy(skin, infl, posed, transl, out, v0, v1):
         for k in range(1, m):
             t += infl.weights[first + k][None, :, None] * skin[:, infl.joints[first + k]]
         p = points[:, verts]
-        moved = t[..., 0::4] * p[..., 0:1]
-        moved += t[..., 1::4] * p[..., 1:2]
-        moved += t[..., 2::4] * p[..., 2:3]
-        moved += t[..., 3::4]
+        # moved[b, i, c] = ((T[c, 0] x + T[c, 1] y) + T[c, 2] z) + T[c, 3]
+        moved = t[..., 0:3] * p[..., 0:1]
+        moved += t[..., 4:7] * p[..., 1:2]
+        moved += t[..., 8:11] * p[..., 2:3]
+        moved += t[..., 12:15]
         if transl is not None:
             moved += transl[:, None, :]
         moved += 0.0
@@ -366,7 +372,7 @@ def _self_check(module) -> bool:
         w = rng.random((41, 6)) * (rng.random((41, 6)) < 0.5)
         w[:, 2] += 0.1
         infl = influences(w.astype(dtype))  # any non-negative weights
-        skin = rng.normal(size=(3, 6, 12)).astype(dtype)
+        skin = rng.normal(size=(3, 6, 16)).astype(dtype)
         posed = rng.normal(size=(3, 130)).astype(dtype)
         transl = rng.normal(size=(3, 3)).astype(dtype)
         for t in (None, transl):
@@ -392,6 +398,11 @@ def _load_compiled():
 
 
 _compiled = _load_compiled()
+
+
+def compiled_module():
+    """The compiled module ``posecli.kernels._ordered`` when in use, else None."""
+    return _compiled
 
 
 def kernels_in_use() -> str:

@@ -133,7 +133,9 @@ class BodyModel:
             raise PosecliError(f"dtype: expected float32 or float64, found {dtype}")
         cast = {n: getattr(self, n).astype(dtype) for n in
                 ("v_template", "weights", "J_regressor", "shapedirs", "posedirs")}
-        centres = self.known_cor_centers
+        # Only stored centres carry over: computed ones are a function of the model's own
+        # arrays, so the new model computes its own (the same bytes whatever came before).
+        centres = self.cor_centers
         return BodyModel(faces=self.faces, parents=self.parents, joint_names=self.joint_names,
                          shape_names=self.shape_names, name=self.name,
                          metadata=dict(self.metadata), extras=dict(self.extras),
