@@ -27,8 +27,8 @@ splits its columns and vertices instead. Scratch memory is bounded by the chunk,
 from __future__ import annotations
 
 import threading
-from itertools import accumulate
 from dataclasses import dataclass, field
+from itertools import accumulate
 from typing import Any
 
 import numpy as np
