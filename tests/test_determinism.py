@@ -241,9 +241,12 @@ def _forbidden_calls(path: str, functions: list[str] | None) -> list[str]:
             if isinstance(node, ast.BinOp) and isinstance(node.op, ast.MatMult):
                 found.append(f"{path}:{node.lineno}: @")
             elif isinstance(node, ast.Call):
-                name = node.func.attr if isinstance(node.func, ast.Attribute) else \
-                    getattr(node.func, "id", "")
-                if name in FORBIDDEN and (path, name) not in ALLOWED:
+                # np.sum(...), x.sum(...), np.linalg.norm(...); a bare sum() is Python's own
+                # (integers here, and left to right on floats)
+                attribute = isinstance(node.func, ast.Attribute)
+                name = node.func.attr if attribute else getattr(node.func, "id", "")
+                if name in FORBIDDEN and (attribute or name != "sum") and \
+                        (path, name) not in ALLOWED:
                     found.append(f"{path}:{node.lineno}: {name}()")
     return found
 

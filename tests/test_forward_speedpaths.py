@@ -159,7 +159,7 @@ def test_shape_blend_is_base_plus_each_direction_in_turn():
 def test_blend_product_matches_a_column_loop():
     rng = np.random.default_rng(4)
     rows, base = rng.normal(size=(9, 70)), rng.normal(size=70)
-    panels = ordered.pack_panels(base, rows)
+    panels = ordered.pack_panels(base, rows.T)
     coeffs = rng.normal(size=(5, 9))
     cols = np.array([2, 0, 7, 8], dtype=np.int64)
     out = ordered.blend(panels, coeffs, cols, np.empty((5, panels.padded)))

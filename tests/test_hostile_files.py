@@ -87,6 +87,17 @@ def model_members(**replace: bytes) -> dict[str, bytes]:
     return members
 
 
+def flip_byte(path: Path, member: str, at: int) -> Path:
+    """Change one byte of a stored member's data (its CRC then fails)."""
+    with zipfile.ZipFile(path) as archive:
+        info = archive.getinfo(member)
+    raw = bytearray(path.read_bytes())
+    names, extra = struct.unpack("<HH", raw[info.header_offset + 26:info.header_offset + 30])
+    raw[info.header_offset + 30 + names + extra + at] ^= 0x40
+    path.write_bytes(bytes(raw))
+    return path
+
+
 def declare_size(path: Path, size: int) -> Path:
     """Rewrite every member's declared uncompressed size (local and central headers)."""
     data = bytearray(path.read_bytes())
@@ -216,6 +227,10 @@ CASES = {
         t / "m.npz", "v_template", npy_header((1_000_000, 3)), 24_000_128, 24_000_128)),
         {"POSECLI_MAX_DECOMPRESSED_BYTES": "1000000"}),
     "archive claims a billion members": lambda t: (info(_many_members(t / "m.npz")), {}),
+    "stored member with one byte changed": lambda t: (pose(flip_byte(write_zip(
+        t / "m.npz", model_members(), zipfile.ZIP_STORED), "posedirs.npy", 200)), {}),
+    "deflated member with one byte changed": lambda t: (pose(flip_byte(write_zip(
+        t / "m.npz", model_members()), "v_template.npy", 130)), {}),
     "100,000 joints": lambda t: (info(write_zip(t / "m.npz", model_members(
         parents=npy(np.arange(-1, 99_999)), weights=npy_header((20, 100_000), "<f4"),
         J_regressor=npy_header((100_000, 20), "<f4")))), {}),

@@ -45,7 +45,7 @@ def variant(request):
 def test_compiled_blend_equals_numpy_bit_for_bit(rows, columns, frames, dtype, seed, data):
     rng = np.random.default_rng(seed)
     panels = ordered.pack_panels(rng.normal(size=columns).astype(dtype),
-                                 rng.normal(size=(rows, columns)).astype(dtype))
+                                 rng.normal(size=(columns, rows)).astype(dtype))
     coeffs = rng.normal(size=(frames, rows)).astype(dtype)
     coeffs[:, rng.random(rows) < 0.3] = 0
     cols = np.array(data.draw(st.lists(st.integers(0, rows - 1), max_size=2 * rows)),
@@ -93,7 +93,7 @@ def test_a_frame_alone_and_among_others_in_the_compiled_blend(variant):
     """The rows kernels (6 and 3 frames at a time) and the one-row kernel agree."""
     rng = np.random.default_rng(1)
     panels = ordered.pack_panels(rng.normal(size=999).astype(np.float32),
-                                 rng.normal(size=(50, 999)).astype(np.float32))
+                                 rng.normal(size=(999, 50)).astype(np.float32))
     coeffs = rng.normal(size=(13, 50)).astype(np.float32)
     cols = np.arange(50, dtype=np.int64)
     many = ordered.blend(panels, coeffs, cols, np.empty((13, panels.padded), np.float32))
@@ -139,7 +139,7 @@ def test_a_compiled_module_that_differs_by_one_bit_is_not_used():
 
 
 def test_convention_outputs_have_no_negative_zero():
-    panels = ordered.pack_panels(np.array([-0.0, 1.0]), np.array([[0.0, -1.0]]))
+    panels = ordered.pack_panels(np.array([-0.0, 1.0]), np.array([[0.0], [-1.0]]))
     out = ordered.blend(panels, np.array([[1.0]]), np.array([0]), np.empty((1, 8)))
     assert not np.signbit(out[0, 0]) and out[0, 1] == 0 and not np.signbit(out[0, 1])
 

@@ -169,7 +169,10 @@ render_options = option_group(
 
 
 def render_settings(render: dict):
-    """The picture options of a command (its ``render_*`` keyword arguments) as one object."""
+    """The picture options of a command (its ``render_*`` keyword arguments) as one object, or
+    None when none is given (the pictures' defaults; nothing imported for a mesh output)."""
+    if not any(render.values()):
+        return None
     from posecli.render.options import RenderOptions
 
     return RenderOptions.from_text(

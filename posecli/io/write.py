@@ -115,10 +115,13 @@ def _host_tag() -> str:
     """This machine and boot, as a name part: the host name (letters, digits, '-') and the
     start of the kernel's boot id."""
     if not _HOST:
-        import socket
+        if hasattr(os, "uname"):
+            name = os.uname().nodename  # what gethostname() returns, without importing socket
+        else:
+            import socket
 
-        host = "".join(c if c.isascii() and c.isalnum() or c == "-" else "-"
-                       for c in socket.gethostname())[:40]
+            name = socket.gethostname()
+        host = "".join(c if c.isascii() and c.isalnum() or c == "-" else "-" for c in name)[:40]
         _HOST.append(f"{host or 'host'}-{_boot_id()}")
     return _HOST[0]
 

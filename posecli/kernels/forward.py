@@ -113,11 +113,11 @@ def make_plan(v_template: np.ndarray, shapedirs: np.ndarray, posedirs: np.ndarra
     order = depth_order(parents)
     position = np.argsort(order)
     sorted_parents = np.where(parents[order] < 0, -1, position[np.maximum(parents[order], 0)])
-    # rows[q, 3 v + c]: shapedirs[v, c, q] for q < S, then posedirs[v, c, q - S]
-    rows = np.empty((s + p, n_v, 3), dtype=dt)
-    rows[:s] = shapedirs.transpose(2, 0, 1)
-    rows[s:] = posedirs.transpose(2, 0, 1)
-    panels = ordered.pack_panels(v_template.reshape(-1).astype(dt), rows.reshape(s + p, 3 * n_v))
+    # Basis rows q over the columns 3 v + c: shapedirs[v, c, q] for q < S, then
+    # posedirs[v, c, q - S]; the template is the base.
+    panels = ordered.pack_panels(v_template.reshape(-1).astype(dt),
+                                 shapedirs.reshape(3 * n_v, s).astype(dt, copy=False),
+                                 posedirs.reshape(3 * n_v, p).astype(dt, copy=False))
     joint_template = np.ascontiguousarray(J_template[order], dtype=dt)
     dirs = J_shapedirs[order].transpose(2, 0, 1).astype(dt)  # (S, J, 3)
     identity = np.array_equal(order, np.arange(n_j))

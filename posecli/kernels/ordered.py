@@ -212,16 +212,27 @@ def _aligned_empty(shape: tuple[int, ...], dtype: np.dtype) -> np.ndarray:
     return raw[start:start + count * dtype.itemsize].view(dtype).reshape(shape)
 
 
-def pack_panels(base: np.ndarray, rows: np.ndarray) -> Panels:
-    """Pack ``base (N,)`` and ``rows (Q, N)`` (one dtype, float32 or float64) for :func:`blend`."""
-    dtype = rows.dtype
+def pack_panels(base: np.ndarray, *blocks: np.ndarray) -> Panels:
+    """Pack ``base (N,)`` and the rows of ``blocks`` (each ``(N, k_i)``: value ``[n, q]`` of row
+    ``q`` at column ``n``; their rows one after the other, one dtype, float32 or float64) for
+    :func:`blend`, in one copy."""
+    dtype = blocks[0].dtype if blocks else np.asarray(base).dtype
     width = PANEL_BYTES // dtype.itemsize
-    q, n = rows.shape
+    n = base.shape[0]
+    q = sum(b.shape[1] for b in blocks)
     count = -(-n // width)
+    full = n // width
     packed = _aligned_empty((count, q, width), dtype)
-    padded = np.zeros((q, count * width), dtype=dtype)
-    padded[:, :n] = rows
-    packed[:] = padded.reshape(q, count, width).transpose(1, 0, 2)
+    if count > full:
+        packed[full] = 0
+    row = 0
+    for block in blocks:
+        k = block.shape[1]
+        # packed[p, row + j, e] = block[p W + e, j]
+        packed[:full, row:row + k] = block[:full * width].reshape(full, width, k).transpose(0, 2, 1)
+        if count > full:
+            packed[full, row:row + k, :n - full * width] = block[full * width:].T
+        row += k
     flat = np.zeros(count * width, dtype=dtype)
     flat[:n] = base
     flat += 0.0
@@ -356,7 +367,7 @@ def _self_check(module) -> bool:
     rng = np.random.default_rng(12345)
     for dtype in (np.float32, np.float64):
         rows = rng.normal(size=(37, 203)).astype(dtype)
-        panels = pack_panels(rng.normal(size=203).astype(dtype), rows)
+        panels = pack_panels(rng.normal(size=203).astype(dtype), rows.T)
         cols = np.array([0, 3, 4, 5, 17, 36, 1], dtype=np.int64)
         for n in (1, 2, 3, 5, 6, 7, 13):
             coeffs = rng.normal(size=(n, 37)).astype(dtype)

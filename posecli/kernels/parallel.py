@@ -13,9 +13,9 @@ parallelism there).
 from __future__ import annotations
 
 import os
+import queue
 import threading
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
 
 __all__ = ["run", "set_threads", "thread_count"]
 
@@ -50,13 +50,13 @@ def set_threads(count: int) -> None:
         pool = _state["pool"]
         _state["pool"] = None
     if pool is not None:
-        pool.shutdown(wait=False)
+        pool.shutdown()
 
 
 def _forget_pool() -> None:
     """In a forked child: the parent's pool threads do not exist here."""
-    _state["pool"] = None
     global _lock
+    _state["pool"] = None
     _lock = threading.Lock()
 
 
@@ -64,22 +64,48 @@ if hasattr(os, "register_at_fork"):
     os.register_at_fork(after_in_child=_forget_pool)
 
 
-def _pool(size: int) -> ThreadPoolExecutor:
+class _Pool:
+    """Worker threads taking tasks from one queue (lighter to start and to import than
+    concurrent.futures, which a one-pose command would otherwise pay for)."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.queue: queue.SimpleQueue = queue.SimpleQueue()
+        for k in range(size):
+            threading.Thread(target=self._work, name=f"posecli-{k}", daemon=True).start()
+
+    def _work(self) -> None:
+        _inside.active = True
+        while True:
+            item = self.queue.get()
+            if item is None:
+                return
+            task, box = item
+            try:
+                task()
+            except BaseException as exc:  # handed to the caller
+                box.append(exc)
+            box.append(None)
+            box[0].set()
+
+    def submit(self, task: Callable[[], None]) -> list:
+        box: list = [threading.Event()]
+        self.queue.put((task, box))
+        return box
+
+    def shutdown(self) -> None:
+        for _ in range(self.size):
+            self.queue.put(None)
+
+
+def _pool(size: int) -> _Pool:
     with _lock:
         pool = _state["pool"]
-        if pool is None or pool._max_workers != size:  # noqa: SLF001
-            pool = _state["pool"] = ThreadPoolExecutor(size, thread_name_prefix="posecli")
+        if pool is None or pool.size != size:
+            if pool is not None:
+                pool.shutdown()
+            pool = _state["pool"] = _Pool(size)
         return pool
-
-
-def _mark(task: Callable[[], None]) -> Callable[[], None]:
-    def run_inside() -> None:
-        _inside.active = True
-        try:
-            task()
-        finally:
-            _inside.active = False
-    return run_inside
 
 
 def run(tasks: Sequence[Callable[[], None]]) -> None:
@@ -91,16 +117,17 @@ def run(tasks: Sequence[Callable[[], None]]) -> None:
             task()
         return
     pool = _pool(thread_count() - 1)
-    futures = [pool.submit(_mark(task)) for task in tasks[1:]]
+    boxes = [pool.submit(task) for task in tasks[1:]]
     error = None
+    _inside.active = True
     try:
-        _mark(tasks[0])()
+        tasks[0]()
     except BaseException as exc:  # wait for the others before raising
         error = exc
-    for future in futures:
-        try:
-            future.result()
-        except BaseException as exc:
-            error = error or exc
+    finally:
+        _inside.active = False
+    for box in boxes:
+        box[0].wait()
+        error = error or box[1]
     if error is not None:
         raise error

@@ -246,10 +246,48 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
         if layout is None:
             arrays[key] = PickledMember(path, key)
             continue
+        source = f"{path}: key '{shown(key)}'"
         with archive.open(info) as member:
             _header(member, "")
-            arrays[key] = _data(member, *layout, f"{path}: key '{shown(key)}'")
+            skip = member.tell()
+            if info.compress_type != zipfile.ZIP_STORED:
+                arrays[key] = _data(member, *layout, source)
+                continue
+        arrays[key] = _stored_data(archive, info, skip, *layout, source)
     return arrays
+
+
+def _stored_data(archive: zipfile.ZipFile, info: zipfile.ZipInfo, skip: int,
+                 shape: tuple[int, ...], fortran: bool, dtype: np.dtype, nbytes: int,
+                 source: str) -> np.ndarray:
+    """The data of a stored (uncompressed) member read straight into the array, one copy, its
+    CRC checked over the whole member; ``skip`` is the length of its ``.npy`` header."""
+    if skip + nbytes != info.file_size:
+        raise PosecliError(f"{source}: the member holds more bytes than its header declares "
+                           f"({nbytes:,})")
+    handle = archive.fp
+    handle.seek(info.header_offset)
+    local = handle.read(30)
+    if len(local) < 30 or local[:4] != b"PK\x03\x04":
+        raise PosecliError(f"{source}: expected a ZIP member, found a damaged local header")
+    names, extra = struct.unpack("<HH", local[26:30])
+    handle.seek(info.header_offset + 30 + names + extra)
+    crc = zlib.crc32(handle.read(skip))
+    buffer = np.empty(nbytes, dtype=np.uint8)
+    view, got = memoryview(buffer), 0
+    while got < nbytes:
+        count = handle.readinto(view[got:got + _CHUNK])
+        if not count:
+            raise PosecliError(f"{source}: the header declares {nbytes:,} bytes of data, "
+                               f"the member holds {got:,} (truncated)")
+        got += count
+    if zlib.crc32(buffer, crc) != info.CRC:
+        raise PosecliError(f"{source}: expected the member's CRC-32 {info.CRC:08x}, found "
+                           "another (a damaged file)")
+    flat = buffer.view(dtype) if nbytes else np.zeros(0, dtype=dtype)
+    if fortran:
+        return flat.reshape(shape[::-1]).transpose()
+    return flat.reshape(shape)
 
 
 def _data(member: Any, shape: tuple[int, ...], fortran: bool, dtype: np.dtype, nbytes: int,
