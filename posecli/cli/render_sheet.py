@@ -60,7 +60,9 @@ def render_sheet(files, output, columns, **render) -> None:
     from posecli.render.sheet import mesh_thumbnails
 
     _check_sheet_path(output)
-    options = render_settings(render)
+    from posecli.render.options import RenderOptions
+
+    options = render_settings(render) or RenderOptions()
     size = (options.width, options.height) if render.get("render_size") else None
     _write_sheet(output, mesh_thumbnails(list(files), options, size), columns)
 
