@@ -10,6 +10,7 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.ik.core import IKOptions, IKResult, Skeleton, Targets, effector_positions
+from posecli.kernels.parallel import one_blas_thread
 
 __all__ = ["solve", "solve_sequence"]
 
@@ -34,7 +35,8 @@ def solve(skeleton: Skeleton, targets: Targets, pose0: np.ndarray | None = None,
     start = skeleton.clip(start)
     began = time.perf_counter()
     run = {"lm": solve_lm, "ccd": solve_ccd}[options.solver]
-    pose, iterations = run(skeleton, targets, start, options)
+    with one_blas_thread():  # the same sums whatever the machine's thread count
+        pose, iterations = run(skeleton, targets, start, options)
     positions = effector_positions(pose, skeleton, targets)
     errors = np.linalg.norm(positions - targets.positions, axis=-1)
     return IKResult(pose=pose, positions=positions, errors=errors, iterations=iterations,

@@ -16,8 +16,9 @@ import os
 import queue
 import threading
 from collections.abc import Callable, Sequence
+from typing import Any
 
-__all__ = ["run", "set_threads", "thread_count"]
+__all__ = ["one_blas_thread", "run", "set_threads", "thread_count"]
 
 _MAX_DEFAULT = 8
 _state: dict = {"count": None, "pool": None}
@@ -51,6 +52,18 @@ def set_threads(count: int) -> None:
         _state["pool"] = None
     if pool is not None:
         pool.shutdown()
+
+
+def one_blas_thread() -> Any:
+    """A context in which BLAS and LAPACK run on one thread (for the parts of posecli that still
+    call them: the solves of inverse kinematics and fitting), so their sums do not depend on the
+    thread count; threadpoolctl's controller is made once."""
+    controller = _state.get("blas")
+    if controller is None:
+        from threadpoolctl import ThreadpoolController
+
+        controller = _state["blas"] = ThreadpoolController()
+    return controller.limit(limits=1, user_api="blas")
 
 
 def _forget_pool() -> None:
