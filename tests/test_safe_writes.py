@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import stat
 import subprocess
 import sys
@@ -605,3 +606,25 @@ def test_devices_in_a_real_process(tmp_path, specs):
     proc = _posecli("pose", "tiny", specs["walk"], "-o", str(null), "-f", "glb")
     assert proc.returncode == 0 and proc.stderr == b""
     assert snapshot(tmp_path) == before
+
+
+@pytest.mark.skipif(not hasattr(signal, "pthread_kill"), reason="POSIX threads")
+def test_a_signal_another_thread_takes_waits_for_the_write():
+    """The kernel may hand Ctrl-C to any thread (BLAS's, posecli's); its Python handler then runs
+    in the main thread whatever the main thread's mask: the write still finishes first."""
+    from posecli.io import write as w
+
+    steps = []
+
+    def other():
+        signal.pthread_kill(threading.get_ident(), signal.SIGINT)
+
+    with pytest.raises(KeyboardInterrupt):
+        with w._signals_deferred():
+            thread = threading.Thread(target=other)
+            thread.start()
+            thread.join()
+            for _ in range(1000):  # bytecodes: where the main thread runs pending handlers
+                pass
+            steps.append("written")
+    assert steps == ["written"]

@@ -253,9 +253,10 @@ def _skew(v: np.ndarray) -> np.ndarray:
 
 
 def _rodrigues(rotvec: np.ndarray, *, jacobian: bool = False):
-    """Rotation matrices exactly as :func:`posecli.kernels.rotations.rotvec_to_matrix` computes them
-    (same series, same operations), and with ``jacobian`` also :func:`left_jacobian`, sharing
-    ``[r]x`` and its square. rotvec : (..., 3)  ->  R (..., 3, 3)[, J_l (..., 3, 3)]"""
+    """Rotation matrices by Rodrigues' formula ``I + a [r]x + b [r]x^2`` (the same rotations as
+    :func:`posecli.kernels.rotations.rotvec_to_matrix` to rounding: the forward pass computes its
+    own, in its fixed order), and with ``jacobian`` also :func:`left_jacobian`, sharing ``[r]x``
+    and its square. rotvec : (..., 3)  ->  R (..., 3, 3)[, J_l (..., 3, 3)]"""
     t = np.linalg.norm(rotvec, axis=-1)
     a, b = _sinc_and_cosc(t)
     k = _skew(rotvec)

@@ -24,6 +24,7 @@ import os
 import signal
 import stat
 import sys
+import threading
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -256,21 +257,44 @@ def _stream(text: str, real: str, data: bytes) -> None:
         os.close(fd)
 
 
+_HELD = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM", "SIGHUP")
+              if hasattr(signal, name))
+
+
 @contextlib.contextmanager
 def _signals_deferred():
     """Hold Ctrl-C, SIGTERM and SIGHUP from the moment a temporary file is created until it
     is renamed or removed, so an interrupt never leaves a ``.part`` behind (the signal is
-    delivered as soon as the write is done)."""
-    block = getattr(signal, "pthread_sigmask", None)
-    if block is None:  # pragma: no cover - not POSIX
-        yield
+    delivered as soon as the write is done).
+
+    In the main thread the signals' Python handlers are swapped for one that only notes them:
+    a signal the kernel hands to any other thread of the process (BLAS's, posecli's) still runs
+    its Python handler in the main thread, whatever the main thread's signal mask, so a mask
+    alone would not hold it. In other threads (where handlers cannot be set) the thread's own
+    mask holds them."""
+    if threading.current_thread() is not threading.main_thread():
+        block = getattr(signal, "pthread_sigmask", None)
+        if block is None:  # pragma: no cover - not POSIX
+            yield
+            return
+        previous = block(signal.SIG_BLOCK, set(_HELD))
+        try:
+            yield
+        finally:
+            block(signal.SIG_SETMASK, previous)
         return
-    held = {signal.SIGINT, signal.SIGTERM, signal.SIGHUP}
-    previous = block(signal.SIG_BLOCK, held)
+    noted: list[int] = []
+    handlers = {}
+    for number in _HELD:
+        if signal.getsignal(number) is not None:  # None: a handler set outside Python, kept
+            handlers[number] = signal.signal(number, lambda signum, frame: noted.append(signum))
     try:
         yield
     finally:
-        block(signal.SIG_SETMASK, previous)
+        for number, handler in handlers.items():
+            signal.signal(number, handler)
+        for number in noted:
+            signal.raise_signal(number)  # now, with the command's own handler
 
 
 def atomic_write(path: str | Path, data: bytes) -> None:

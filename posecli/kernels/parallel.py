@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import os
 import queue
+import signal
 import threading
 from collections.abc import Callable, Sequence
 from typing import Any
@@ -89,6 +90,11 @@ class _Pool:
 
     def _work(self) -> None:
         _inside.active = True
+        # Signals go to the main thread alone, which holds them while it writes a file (see
+        # posecli.io.write): a worker that took one would interrupt it mid-write.
+        if hasattr(signal, "pthread_sigmask"):
+            signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM,
+                                                      getattr(signal, "SIGHUP", signal.SIGTERM)})
         while True:
             item = self.queue.get()
             if item is None:
