@@ -1,0 +1,1 @@
+"""Bodies from joint positions: keypoint layouts, the fitting problem and its solver."""

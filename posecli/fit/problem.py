@@ -1,0 +1,207 @@
+"""The fitting problem's pieces: a body's keypoints and their derivatives, batched over frames.
+
+Conventions (float64, metres, radians): each frame's unknowns are ``z = [r (J, 3), t (3,)]``,
+the axis-angle rotation of every joint relative to its parent (as :meth:`posecli.BodyModel.
+forward` takes them) and the translation; one shape ``betas (S,)`` serves the whole sequence.
+A keypoint is a weighted sum of atoms (joints and skinned vertices, see
+:class:`posecli.fit.layouts.KeypointMap`); an atom's position and its derivatives come from
+:mod:`posecli.ik.core` (the analytic Jacobian of inverse kinematics), plus ``t``.
+
+Everything an atom's position depends on besides the rotations (the rest joints, the shaped
+vertices) is linear in the betas, so for fixed rotations keypoints are an affine function of the
+betas: :meth:`Body.shape_jacobian` evaluates it exactly from unit betas.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from posecli.fit.layouts import KeypointMap
+from posecli.ik.core import Skeleton, Targets, _influence_points, _jacobian
+from posecli.ik.limits import default_stiffness, human_joint_limits
+
+__all__ = ["Body"]
+
+
+@dataclass(frozen=True, eq=False)
+class Body:
+    """A model at one shape, ready to evaluate a layout's keypoints.
+
+    skeleton : the IK skeleton at the shape (limits, stiffness);  targets : one per atom
+    matrix : (K, A) keypoints from atoms
+    """
+
+    model: object
+    kmap: KeypointMap
+    betas: np.ndarray
+    skeleton: Skeleton
+    targets: Targets
+    matrix: np.ndarray
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        kinds = np.array([kind == "joint" for kind, _ in self.kmap.atoms])
+        put(self, "_kinds", kinds)
+        put(self, "_joint_slots", np.flatnonzero(kinds))
+        put(self, "_joint_atoms", np.array([i for kind, i in self.kmap.atoms if kind == "joint"],
+                                           dtype=np.int64))
+        put(self, "_vertex_slots", np.flatnonzero(~kinds))
+        put(self, "_vertex_rows", np.flatnonzero(~kinds))
+        t = self.targets
+        rows = self._vertex_rows
+        put(self, "_vertex_targets", Targets(t.positions[rows], t.weights[rows], t.joints[rows],
+                                             t.blend[rows], t.points[rows],
+                                             t.correctives[rows]))
+        # a layout whose keypoints are single atoms: rows of the Jacobian, not a product
+        m = self.matrix
+        single = (np.count_nonzero(m, axis=1) == 1) & (m.max(axis=1) == 1)
+        put(self, "_selection", np.argmax(m, axis=1) if single.all() else None)
+
+    @classmethod
+    def at(cls, model, kmap: KeypointMap, betas: np.ndarray, *, limited: bool = True) -> Body:
+        betas = np.asarray(betas, dtype=np.float64)
+        v_shaped, rest = _shaped(model, betas)
+        limits = human_joint_limits(model.joint_names, rest) if limited else None
+        n = model.num_joints
+        if limits is None:
+            lower, upper, frames = np.full((n, 3), -np.inf), np.full((n, 3), np.inf), None
+        else:
+            lower, upper, frames = limits
+        lower, upper = lower.copy(), upper.copy()
+        root = int(np.flatnonzero(np.asarray(model.parents) < 0)[0])
+        lower[root], upper[root] = -np.inf, np.inf  # the root turns freely
+        skeleton = Skeleton(np.asarray(model.parents), model.levels, rest, np.ones(n, bool),
+                            lower, upper, frames, default_stiffness(model.joint_names))
+        return cls(model, kmap, betas, skeleton, _atom_targets(model, kmap, v_shaped, rest),
+                   kmap.matrix)
+
+    def _atoms(self, state, transl):
+        """Atom positions (F, A, 3) from the forward state: joints' world positions, vertices
+        skinned (their targets come after the joints' in ``self.targets``)."""
+        wt, x = state[2], state[3]
+        kinds = self._kinds
+        atoms = np.empty((wt.shape[0], len(kinds), 3))
+        if self._joint_atoms.size:
+            atoms[:, self._joint_slots] = wt[:, self._joint_atoms]
+        if self._vertex_slots.size:
+            # atoms[f, a, c] = sum_k blend[a, k] x[f, a, k, c] over the vertex targets
+            atoms[:, self._vertex_slots] = np.einsum(
+                "ak,fakc->fac", self.targets.blend[self._vertex_rows],
+                x[:, self._vertex_rows])
+        return atoms + transl[:, None, :]
+
+    def keypoints(self, pose: np.ndarray, transl: np.ndarray) -> np.ndarray:
+        """pose (F, J, 3), transl (F, 3) -> keypoints (F, K, 3)."""
+        state = _influence_points(pose, self.skeleton, self.targets)
+        return self.matrix @ self._atoms(state, transl)
+
+    def joints(self, pose: np.ndarray, transl: np.ndarray) -> np.ndarray:
+        """World joint positions (F, J, 3)."""
+        return _influence_points(pose, self.skeleton, self.targets)[2] + transl[:, None, :]
+
+    def linearised(self, pose: np.ndarray, transl: np.ndarray, *, joints: bool = False):
+        """Keypoints (F, K, 3) and their Jacobian (F, K, 3, N) in ``z = [r, t]`` (N = 3 J + 3);
+        with ``joints`` also the world joints (F, J, 3) and their Jacobian (F, J, 3, N)."""
+        state = _influence_points(pose, self.skeleton, self.targets, jacobian=True)
+        f, n = pose.shape[:2]
+        jj = _joint_jacobian(pose, state, self.skeleton)  # (F, J, 3, N)
+        jac = np.empty((f, len(self._kinds), 3, 3 * n + 3))
+        if self._joint_atoms.size:
+            jac[:, self._joint_slots] = jj[:, self._joint_atoms]
+        if self._vertex_slots.size:
+            vt = self._vertex_targets
+            sub = (state[0], state[1], state[2], state[3][:, self._vertex_rows], state[4])
+            jv = _jacobian(pose, sub, self.skeleton, vt)  # (F, Av, 3, J, 3)
+            jac[:, self._vertex_slots, :, :-3] = jv.reshape(f, -1, 3, 3 * n)
+            jac[:, self._vertex_slots, :, -3:] = np.eye(3)
+        points = self.matrix @ self._atoms(state, transl)
+        if self._selection is not None:
+            out = jac[:, self._selection]
+        else:
+            # out[f, k, c, m] = sum_a matrix[k, a] jac[f, a, c, m]
+            out = np.einsum("ka,fa...->fk...", self.matrix, jac)
+        if not joints:
+            return points, out
+        return points, out, state[2] + transl[:, None, :], jj
+
+    def shape_jacobian(self, pose: np.ndarray, transl: np.ndarray) -> tuple[np.ndarray,
+                                                                             np.ndarray]:
+        """Keypoints at betas 0 (F, K, 3) and ``d keypoints / d betas`` (F, K, 3, S), exact for
+        the fixed rotations ``pose``."""
+        base = Body.at(self.model, self.kmap, np.zeros_like(self.betas), limited=False)
+        x0 = base.keypoints(pose, transl)
+        cols = []
+        for s in range(len(self.betas)):
+            unit = np.zeros_like(self.betas)
+            unit[s] = 1.0
+            cols.append(Body.at(self.model, self.kmap, unit, limited=False).keypoints(
+                pose, transl) - x0)
+        jac = np.stack(cols, axis=-1) if cols else np.zeros(x0.shape + (0,))
+        return x0, jac
+
+
+def _shaped(model, betas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Shaped rest vertices (V, 3) and joints (J, 3) in float64 (shape blend shapes and the
+    folded regressor, the same as :meth:`posecli.BodyModel.shape`)."""
+    dirs = np.asarray(model.shapedirs, dtype=np.float64)
+    jdirs = np.asarray(model.J_shapedirs, dtype=np.float64)
+    v = np.asarray(model.v_template, dtype=np.float64) + dirs[:, :, :len(betas)] @ betas
+    j = np.asarray(model.J_template, dtype=np.float64) + jdirs[:, :, :len(betas)] @ betas
+    return v, j
+
+
+def _atom_targets(model, kmap: KeypointMap, v_shaped: np.ndarray, rest: np.ndarray) -> Targets:
+    """One effector per atom: a joint (one influence) or a skinned vertex with its pose
+    correctives (as :mod:`posecli.ik.spec` builds vertex targets)."""
+    weights = np.asarray(model.weights, dtype=np.float64)
+    infl = [np.flatnonzero(weights[i]) if kind == "vertex" else np.array([i])
+            for kind, i in kmap.atoms]
+    k = max(len(i) for i in infl)
+    a = len(kmap.atoms)
+    joints, blend = np.zeros((a, k), dtype=np.int64), np.zeros((a, k))
+    points = np.zeros((a, 3))
+    correctives = np.zeros((a, 3, model.num_pose_correctives))
+    for row, ((kind, i), idx) in enumerate(zip(kmap.atoms, infl, strict=True)):
+        joints[row, :len(idx)] = idx
+        if kind == "vertex":
+            blend[row, :len(idx)] = weights[i, idx]
+            points[row] = v_shaped[i]
+            correctives[row] = model.posedirs[i]
+        else:
+            blend[row, 0] = 1.0
+            points[row] = rest[i]
+    return Targets(positions=np.zeros((a, 3)), weights=np.ones(a), joints=joints, blend=blend,
+                   points=points, correctives=correctives)
+
+
+def _joint_jacobian(pose, state, skeleton) -> np.ndarray:
+    """``d (world joint j) / d z`` (F, J, 3, N): joint j moves with the rotation of each of its
+    proper ancestors a as ``[t_a - x_j]x w_a`` (see :func:`posecli.ik.core.effector_jacobian`),
+    and with the translation; evaluated for the (joint, ancestor) pairs only."""
+    rot, wr, wt, x, jl = state
+    f, n = pose.shape[:2]
+    pj, pa = _pairs(skeleton)
+    lever = wt[:, pa] - wt[:, pj]  # (F, P, 3): t_a - x_j
+    parent_r = np.where((skeleton.parents < 0)[:, None, None], np.eye(3),
+                        wr[:, np.maximum(skeleton.parents, 0)])
+    axes = (parent_r @ jl)[:, pa]  # (F, P, 3, 3): world angular step per unit of r_a
+    lx, ly, lz = lever[..., 0, None], lever[..., 1, None], lever[..., 2, None]
+    # rows of [lever]x axes: (ly a_z - lz a_y, lz a_x - lx a_z, lx a_y - ly a_x)
+    block = np.stack([ly * axes[..., 2, :] - lz * axes[..., 1, :],
+                      lz * axes[..., 0, :] - lx * axes[..., 2, :],
+                      lx * axes[..., 1, :] - ly * axes[..., 0, :]], axis=2)  # (F, P, 3, 3)
+    # jac[f, j, c, a, b] = block[f, p, c, b] for the pair p = (j, a); "joint" n is the
+    # translation, z = [r (J, 3), t (3,)] as (J + 1, 3)
+    jac = np.zeros((f, n, 3, n + 1, 3))
+    jac.transpose(1, 3, 0, 2, 4)[pj, pa] = block.transpose(1, 0, 2, 3)
+    jac[:, :, :, n, :] = np.eye(3)
+    return jac.reshape(f, n, 3, 3 * n + 3)
+
+
+def _pairs(skeleton) -> tuple[np.ndarray, np.ndarray]:
+    """Every (joint, proper ancestor) pair of the tree, as two index arrays."""
+    anc = skeleton.ancestors.copy()
+    np.fill_diagonal(anc, False)
+    return np.nonzero(anc)
