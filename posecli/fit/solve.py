@@ -62,7 +62,8 @@ _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
 class FitOptions:
     """shape: "fit" (from the keypoints) or "fixed" (``betas``, zeros if None);
     smooth: the smoothness weight at a keypoint noise of 2 cm; lambda is it times (noise /
-    2 cm)^2, the noise measured from the keypoints (0: no smoothing);  iterations: LM steps per stage;
+    2 cm)^2, the noise measured from the keypoints (0: no smoothing);
+    iterations: LM steps per stage;
     robust: sigma in metres (0: plain least squares);  stiffness: alpha (m^2 per rad^2);
     twist: tau;  shape_prior: gamma (m^2 per unit beta^2);  limits: kappa (m^2 per rad^2 of
     excess over the human limits; 0: none)"""
