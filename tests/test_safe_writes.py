@@ -273,11 +273,19 @@ def test_pose_collision_between_frames(runner, tmp_path, specs):
                 "frames 0 and 2 would both be written")
 
 
-def test_joints_without_frame_refused_before_any_mesh(runner, tmp_path, specs):
-    run_refused(runner, tmp_path, ["pose", "tiny", specs["walk"], "-o",
-                                   str(tmp_path / "out" / "f_{frame}.obj"), "--joints",
-                                   str(tmp_path / "out" / "joints.json")],
-                "5 frames need '{frame}' in the joints file name")
+def test_joints_without_frame_is_one_file_of_every_frame(runner, tmp_path, specs):
+    from posecli.readers.keypoints import read_keypoints
+
+    for suffix in ("json", "npy", "csv"):
+        joints = tmp_path / "out" / f"joints.{suffix}"
+        result = runner.invoke(cli, ["pose", "tiny", specs["walk"], "-o",
+                                     str(tmp_path / "out" / "f_{frame}.obj"), "--joints",
+                                     str(joints)])
+        assert result.exit_code == 0, result.output
+        kp = read_keypoints(str(joints))
+        assert kp.positions.shape == (5, 24, 3)
+        if suffix != "npy":
+            assert kp.names[:2] == ("pelvis", "left_hip")
 
 
 @pytest.mark.parametrize("jobs", ["1", "2"])

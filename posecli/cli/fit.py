@@ -54,7 +54,7 @@ def _betas(ctx, param, value):
               "the start of --shape fit, the shape of --shape fixed.")
 @click.option("--smooth", type=click.FloatRange(0, 1e9), default=10.0, show_default=True,
               help="Weight of the joints' accelerations over time (0: frames fitted alone).")
-@click.option("--iterations", type=click.IntRange(0, 10_000), default=10, show_default=True,
+@click.option("--iterations", type=click.IntRange(0, 10_000), default=20, show_default=True,
               help="Levenberg-Marquardt steps per stage.")
 @click.option("--robust", type=click.FloatRange(0, 100), default=0.15, show_default=True,
               metavar="METRES", help="Scale of the robust cost (Geman-McClure): keypoints "

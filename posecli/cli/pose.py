@@ -33,10 +33,12 @@ __all__ = ["pose"]
               "or FIFO is written to, a link written through.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
-              "'{frame}' in the name for one file per frame).")
-@click.option("--keypoints", type=click.Choice(["joints", "smplx"]), default="joints",
-              show_default=True, help="What --joints writes: the model's joints, or those plus "
-              "the family's extra keypoints as smplx appends them (SMPL 45, SMPL-X 127 ...).")
+              "'{frame}' in the name for one file per frame, else one file of every frame).")
+@click.option("--keypoints", type=click.Choice(["joints", "smplx", "smpl24", "smpl22", "h36m17",
+                                               "coco17", "mediapipe33", "openpose25"]),
+              default="joints", show_default=True, help="What --joints writes: the model's "
+              "joints, those plus the family's extra keypoints as smplx appends them (SMPL 45, "
+              "SMPL-X 127 ...), or a keypoint layout as `posecli fit --layout` reads it.")
 @click.option("--save-spec", metavar="FILE", help="Also write the solved pose (after IK) as a "
               "plain pose spec that reproduces it exactly.")
 @mesh_options

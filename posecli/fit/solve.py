@@ -55,6 +55,7 @@ _TORSO = ("hips", "l_thigh", "r_thigh", "spine", "spine1", "chest", "neck", "l_c
 # The smoothness weight is relative to the noise the keypoints show: lambda = smooth (noise /
 # this)^2, so exact keypoints are met exactly and noisy ones are smoothed (see _noise).
 _REFERENCE_NOISE = 0.02  # metres
+_UNMEASURED_NOISE = 0.001  # metres: keyframes too sparse to show their noise
 _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
 
 
@@ -71,7 +72,7 @@ class FitOptions:
     shape: str = "fit"
     betas: np.ndarray | None = None
     smooth: float = 10.0
-    iterations: int = 10
+    iterations: int = 20
     robust: float = 0.15
     stiffness: float = 1e-6
     twist: float = 1e-4
@@ -149,6 +150,9 @@ def fit(model, kmap: KeypointMap, positions: np.ndarray, confidence: np.ndarray,
             betas = _shape_for_rotations(body, pose, transl, y, trusted, options)
             body = Body.at(model, kmap, betas, limited=options.limits > 0)
         pose, transl = _frames(body, pose, transl, y, conf, options, None)
+        if options.shape == "fit" and model.num_betas:
+            body, pose, transl = _jointly(body, pose, transl, y, conf, options)
+            betas = body.betas
         stages["frames"] = time.perf_counter() - began
         if options.smooth > 0 and len(y) >= 3:
             noise = _noise(y, conf)
@@ -267,11 +271,14 @@ def _align(body: Body, pose, transl, y, conf) -> np.ndarray:
                 place[:, j] = rest[j] + transl
             else:
                 place[:, j] = place[:, p] + np.einsum("fab,b->fa", world[:, p], rest[j] - rest[p])
-            here = y[:, key[j]] if j in key else place[:, j]
+            here = place[:, j]
+            if j in key:  # the keypoint where it is there, else where the chain puts it
+                here = np.where((conf[:, key[j]] > 0)[:, None], np.nan_to_num(y[:, key[j]]),
+                                here)
             kids = [c for c in np.flatnonzero(sk.parents == j).tolist() if c in key]
             if p >= 0 and kids:
                 bones = np.stack([rest[c] - rest[j] for c in kids])  # (C, 3) rest, parent frame
-                seen = np.stack([y[:, key[c]] - here for c in kids], axis=1)  # (F, C, 3)
+                seen = np.stack([np.nan_to_num(y[:, key[c]]) - here for c in kids], axis=1)
                 # in the parent's frame: G_parent^T (observed bone)
                 local = np.einsum("fba,fcb->fca", world[:, p], seen)
                 w = np.stack([conf[:, key[c]] for c in kids], axis=1)
@@ -511,16 +518,85 @@ def _shape_for_rotations(body, pose, transl, y, conf, options) -> np.ndarray:
 
 
 def _noise(y, conf) -> float:
-    """The keypoints' noise, metres, from their own roughness: the median over keypoints and
-    frames of ``|y_{t-1} - 2 y_t + y_{t+1}|^2`` (where all three are present) over 6, the root
-    of it. A noise of standard deviation s per coordinate adds ``6 s^2`` there on average,
-    smooth motion sampled at a usual rate much less; an outlier moves the median little."""
-    ok = (conf[:-2] > 0) & (conf[1:-1] > 0) & (conf[2:] > 0)
-    if not ok.any():
-        return _REFERENCE_NOISE
-    acc = np.nan_to_num(y[:-2] - 2 * y[1:-1] + y[2:])
-    per = (acc * acc).sum(axis=2)[ok] / 3.0  # per coordinate
-    return float(np.sqrt(np.median(per) / 6.0))
+    """The keypoints' noise, metres per coordinate, from their own roughness.
+
+    White noise of deviation s gives third differences ``y_{t+2h} - 3 y_{t+h} + 3 y_t -
+    y_{t-h}`` of variance ``20 s^2`` per coordinate at any spacing ``h``; a smooth motion's
+    third difference grows with ``h^3``, its square with ``h^6``. So with ``m_h`` the median
+    (over keypoints and frames, robust to outliers) of the squared third difference averaged
+    over the coordinates, ``(64 m_1 - m_2) / 63`` keeps the noise and removes the motion's
+    share (0.789: the median of that average over its mean, for Gaussian noise)."""
+    def median(h: int) -> float | None:
+        span = 3 * h
+        if len(y) <= span:
+            return None
+        ok = (conf[:-span] > 0) & (conf[h:len(y) - 2 * h] > 0) & \
+            (conf[2 * h:len(y) - h] > 0) & (conf[span:] > 0)
+        if not ok.any():
+            return None
+        third = np.nan_to_num(y[span:] - 3 * y[2 * h:len(y) - h] + 3 * y[h:len(y) - 2 * h]
+                              - y[:-span])
+        return float(np.median((third * third).sum(axis=2)[ok] / 3.0))
+
+    m1, m2 = median(1), median(2)
+    if m1 is None:  # too few frames in a row to tell: taken as clean keypoints
+        return _UNMEASURED_NOISE
+    share = m1 if m2 is None else max(0.0, (64.0 * m1 - m2) / 63.0)
+    return float(np.sqrt(share / (20.0 * 0.789)))
+
+
+def _jointly(body, pose, transl, y, conf, options):
+    """Gauss-Newton steps on every frame and the shape at once. The normal matrix is block
+    diagonal in the frames with a dense border for ``beta``: the frames are eliminated (a Schur
+    complement), ``beta`` solved, then each frame's step."""
+    model, kmap = body.model, body.kmap
+    prior = _priors(body, options)
+    cols = _columns(body)
+    sigma, kappa, gamma = options.robust, options.limits, options.shape_prior
+    f, n = pose.shape[:2]
+
+    def cost(b, p, t):
+        return float(_frame_cost(b, p, t, y, conf, prior, sigma, kappa).sum()
+                     + gamma * b.betas @ b.betas)
+
+    current = cost(body, pose, transl)
+    damping = 1e-4
+    for _ in range(max(1, options.iterations // 2)):
+        h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa)
+        pts, jz = body.linearised(pose, transl)
+        _, jb = body.shape_jacobian(pose, transl)  # (F, K, 3, S)
+        d = pts - np.nan_to_num(y)
+        w = np.repeat(conf * _robust((d * d).sum(axis=2), sigma)[1], 3, axis=1)  # (F, 3K)
+        a = jz.reshape(f, -1, 3 * n + 3)[:, :, cols]
+        bmat = jb.reshape(f, -1, jb.shape[-1])
+        wb = bmat * w[:, :, None]
+        coupling = np.matmul(np.swapaxes(a, 1, 2), wb)  # (F, M, S)
+        hbb = np.einsum("frs,frq->sq", wb, bmat) + gamma * np.eye(bmat.shape[2])
+        gb = np.einsum("frs,fr->s", wb, d.reshape(f, -1)) + gamma * body.betas
+        h = h + (damping * np.einsum("fnn->fn", h) + 1e-12)[:, :, None] * np.eye(len(cols))
+        solved = np.linalg.solve(h, np.concatenate([g[..., None], coupling], axis=2))
+        hinv_g, hinv_c = solved[..., 0], solved[..., 1:]
+        schur = hbb * (1 + damping) - np.einsum("fms,fmq->sq", coupling, hinv_c)
+        rhs = -gb + np.einsum("fms,fm->s", coupling, hinv_g)
+        step_b = np.linalg.solve(schur, rhs)
+        step_z = -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+        full = np.zeros((f, 3 * n + 3))
+        full[:, cols] = step_z
+        trial_body = Body.at(model, kmap, body.betas + step_b, limited=kappa > 0)
+        trial_pose = pose + full[:, :3 * n].reshape(f, n, 3)
+        trial_t = transl + full[:, 3 * n:]
+        trial = cost(trial_body, trial_pose, trial_t)
+        if trial < current:
+            gain = current - trial
+            body, pose, transl, current = trial_body, trial_pose, trial_t, trial
+            damping = max(damping / 3.0, 1e-9)
+            if gain <= 1e-9 * current:
+                break
+        else:
+            damping *= 4.0
+            if damping > 1e6:
+                break
+    return body, pose, transl
 
 
 # Stage 4: the whole sequence -----------------------------------------------------------------

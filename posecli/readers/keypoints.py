@@ -121,11 +121,37 @@ def _finish(path, data, names, fps, scale, up) -> Keypoints:
 
 def _npy(path):
     data = read_bytes(path, what="keypoint file")
+    _check_npy_header(data, path)
     try:
         arr = np.load(io.BytesIO(data), allow_pickle=False)
     except (ValueError, OSError, EOFError) as exc:
         raise PosecliError(f"{path}: expected a .npy array, found {shown(exc, 80)}") from None
+    if arr.dtype.names is not None:  # one frame as `posecli pose --joints` writes it
+        if set(arr.dtype.names) != {"name", "position"} or arr.ndim != 1:
+            raise PosecliError(f"{path}: expected numbers or (name, position) records, found "
+                               f"fields {', '.join(arr.dtype.names)}")
+        return arr["position"], [str(n) for n in arr["name"]], None, None
     return arr, None, None, None
+
+
+def _check_npy_header(data: bytes, path) -> None:
+    """The shape a .npy header claims, against the frame bound and the bytes that follow it,
+    before anything is allocated."""
+    stream = io.BytesIO(data)
+    try:
+        version = np.lib.format.read_magic(stream)
+        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
+                  else np.lib.format.read_array_header_2_0)
+        shape, _, dtype = reader(stream, max_header_size=65536)
+    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
+        raise PosecliError(f"{path}: expected a .npy array, found a malformed header "
+                           f"({shown(exc, 60)})") from None
+    if shape:
+        limits.check("FRAMES", shape[0], f"{path}: frames")
+    need = math.prod(shape) * dtype.itemsize
+    if need > len(data) - stream.tell():
+        raise PosecliError(f"{path}: the header declares shape {shown(shape)} ({need:,} bytes), "
+                           f"the file holds {len(data) - stream.tell():,}")
 
 
 def _npz(path):
@@ -162,6 +188,8 @@ def _json(path):
     if isinstance(doc, dict) and "frames" in doc:
         fps, units = doc.get("fps"), doc.get("units")
         doc = doc["frames"]
+        if isinstance(doc, list) and doc and all(isinstance(f, dict) for f in doc):
+            doc = [{"points": f} for f in doc]
     elif isinstance(doc, dict):
         units = doc.get("units")
         doc = [doc]

@@ -243,12 +243,12 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
 
             names, points, files = write_pictures(model, seq, plan, written=written)
             if joints:
-                _write_joints(names, points, joints, written)
+                _write_joints(names, points, joints, written, seq.fps)
             return files
         names, points = write_frames(model, seq, targets, plan, source=source,
                                      written=written)
         if joints:
-            _write_joints(names, points, joints, written)
+            _write_joints(names, points, joints, written, seq.fps)
     except BaseException:
         remove_outputs(written)
         raise
@@ -285,6 +285,11 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
                 from posecli.model.families import family_keypoints
 
                 names, points = family_keypoints(model, vertices, points)
+            elif plan.keypoints != "joints":  # a keypoint layout (posecli.fit.layouts)
+                from posecli.fit.layouts import resolve
+
+                kmap = resolve(plan.keypoints, model)
+                names, points = kmap.names, kmap.points(points, vertices)
             if plan.up != "y":
                 from posecli.kernels.axes import up_axis_convert
 
@@ -309,19 +314,22 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
 
 
 def _joints_targets(joints_file: str, frames: int) -> list[str]:
+    """One points file per frame with '{frame}' in the name, else one file for all frames."""
     if "frame" in template_fields(joints_file):
         return [joints_file.format(frame=index) for index in range(frames)]
-    if frames == 1:
-        return [joints_file]
-    raise PosecliError(f"{joints_file}: {frames} frames need '{{frame}}' in the joints "
-                       "file name")
+    return [joints_file]
 
 
 def _write_joints(names: tuple[str, ...], points: np.ndarray, targets: list[str],
-                  written: list) -> None:
+                  written: list, fps: float | None = None) -> None:
     from posecli.io import atomic_write
-    from posecli.writers.points import export_points
+    from posecli.writers.points import export_point_frames, export_points
 
+    if len(targets) == 1 and len(points) > 1:  # every frame in one file
+        fmt = Path(targets[0]).suffix.lower().lstrip(".")
+        atomic_write(targets[0], export_point_frames(names, points, fmt, fps))
+        written.append(targets[0])
+        return
     for target, frame_points in zip(targets, points, strict=True):
         fmt = Path(target).suffix.lower().lstrip(".")
         atomic_write(target, export_points(names, frame_points, fmt))
@@ -388,5 +396,5 @@ def _write_motion(model: BodyModel, seq: Sequence, plan: OutputPlan, joints: lis
             from posecli.kernels.axes import up_axis_convert
 
             points = up_axis_convert(points, plan.up)
-        _write_joints(model.joint_names, points, joints, written)
+        _write_joints(model.joint_names, points, joints, written, seq.fps)
     return [] if plan.template == "-" else [plan.template]

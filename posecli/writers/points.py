@@ -42,4 +42,36 @@ def export_points(names: Sequence[str], points: np.ndarray, fmt: str) -> bytes:
     raise ValueError(f"unknown point format {fmt!r}")
 
 
+def export_point_frames(names: Sequence[str], points: np.ndarray, fmt: str,
+                        fps: float | None = None) -> bytes:
+    """names : K names;  points : (F, K, 3) float, metres  ->  one file of every frame.
+
+    ``json``: ``{"units": "m", "fps": ..., "names": [...], "frames": [{name: [x, y, z]}, ...]}``;
+    ``npy``: a plain ``(F, K, 3)`` float32 array (the names in the layout or the model);
+    ``csv``: ``frame,name,x,y,z`` rows. :mod:`posecli.readers.keypoints` reads all three.
+    """
+    pts = np.asarray(points, dtype=np.float64)
+    if fmt == "json":
+        frames = [",\n".join(f"  {json.dumps(n)}: [{p[0]:.9g}, {p[1]:.9g}, {p[2]:.9g}]"
+                             for n, p in zip(names, frame, strict=True)) for frame in pts]
+        head = {"units": "m", **({"fps": fps} if fps else {}), "names": list(names)}
+        return (json.dumps(head)[:-1] + ', "frames": [\n'
+                + ",\n".join("{\n" + f + "\n}" for f in frames) + "\n]}\n").encode()
+    if fmt == "npy":
+        buf = io.BytesIO()
+        np.save(buf, pts.astype(np.float32), allow_pickle=False)
+        return buf.getvalue()
+    if fmt == "csv":
+        import csv
+
+        buf = io.StringIO()
+        writer = csv.writer(buf, lineterminator="\n")
+        writer.writerow(["frame", "name", "x", "y", "z"])
+        writer.writerows([t, n, f"{p[0]:.9g}", f"{p[1]:.9g}", f"{p[2]:.9g}"]
+                         for t, frame in enumerate(pts) for n, p in zip(names, frame,
+                                                                        strict=True))
+        return buf.getvalue().encode()
+    raise ValueError(f"unknown point format {fmt!r}")
+
+
 POINT_FORMATS = ("json", "npy", "csv")
