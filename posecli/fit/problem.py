@@ -126,20 +126,40 @@ class Body:
             return points, out
         return points, out, state[2] + transl[:, None, :], jj
 
-    def shape_jacobian(self, pose: np.ndarray, transl: np.ndarray) -> tuple[np.ndarray,
-                                                                             np.ndarray]:
-        """Keypoints at betas 0 (F, K, 3) and ``d keypoints / d betas`` (F, K, 3, S), exact for
-        the fixed rotations ``pose``."""
-        base = Body.at(self.model, self.kmap, np.zeros_like(self.betas), limited=False)
-        x0 = base.keypoints(pose, transl)
-        cols = []
-        for s in range(len(self.betas)):
-            unit = np.zeros_like(self.betas)
-            unit[s] = 1.0
-            cols.append(Body.at(self.model, self.kmap, unit, limited=False).keypoints(
-                pose, transl) - x0)
-        jac = np.stack(cols, axis=-1) if cols else np.zeros(x0.shape + (0,))
-        return x0, jac
+    def shape_jacobian(self, pose: np.ndarray, transl: np.ndarray) -> np.ndarray:
+        """``d keypoints / d betas`` (F, K, 3, S) for the fixed rotations ``pose``: exact, as the
+        keypoints are linear in the betas for fixed rotations. With ``D`` the folded regressor's
+        directions, a joint moves by ``dT_j = dT_parent + Rw_parent (D_j - D_parent)`` (the
+        root by ``D_root``), a skinned vertex by ``sum_k w_k (Rw_k (S_v - D_k) + dT_k)`` with
+        ``S_v`` its shape directions."""
+        model, sk = self.model, self.skeleton
+        state = _influence_points(pose, sk, self.targets)
+        wr = state[1]
+        f, n = pose.shape[:2]
+        s = len(self.betas)
+        dirs = np.asarray(model.J_shapedirs, dtype=np.float64)[:, :, :s]  # (J, 3, S)
+        dt = np.zeros((f, n, 3, s))
+        for level in sk.levels:
+            for j in level.tolist():
+                p = int(sk.parents[j])
+                if p < 0:
+                    dt[:, j] = dirs[j]
+                else:
+                    # dt[f, j] = dt[f, p] + Rw[f, p] (D_j - D_p)
+                    dt[:, j] = dt[:, p] + wr[:, p] @ (dirs[j] - dirs[p])
+        atoms = np.zeros((f, len(self._kinds), 3, s))
+        if self._joint_atoms.size:
+            atoms[:, self._joint_slots] = dt[:, self._joint_atoms]
+        if self._vertex_slots.size:
+            vt = self._vertex_targets
+            sdirs = np.asarray(model.shapedirs, dtype=np.float64)[:, :, :s]
+            vids = np.array([i for kind, i in self.kmap.atoms if kind == "vertex"])
+            # per influence: w (Rw_k (S_v - D_k) + dT_k)
+            rel = sdirs[vids][:, None] - dirs[vt.joints]  # (Av, Kv, 3, S)
+            moved = np.einsum("fakcd,akds->fakcs", wr[:, vt.joints], rel) + dt[:, vt.joints]
+            atoms[:, self._vertex_slots] = np.einsum("ak,fakcs->facs", vt.blend, moved)
+        # out[f, k, c, s] = sum_a matrix[k, a] atoms[f, a, c, s]
+        return np.einsum("ka,facs->fkcs", self.matrix, atoms)
 
 
 def _shaped(model, betas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -373,8 +373,10 @@ def _excess(body: Body, pose: np.ndarray) -> np.ndarray:
     """How far each limited component lies beyond its limits (F, J, 3): ``c - upper`` above,
     ``c - lower`` below, 0 within, for the components ``c = B_j^T r_j``."""
     sk = body.skeleton
-    # c[f, j, a] = sum_b B[j, b, a] r[f, j, b]
-    c = np.einsum("jba,fjb->fja", sk.frames, pose)
+    c = pose.copy()
+    framed = np.flatnonzero(sk.framed)
+    if framed.size:  # c[f, j, a] = sum_b B[j, b, a] r[f, j, b]
+        c[:, framed] = np.einsum("jba,fjb->fja", sk.frames[framed], pose[:, framed])
     return np.where(c > sk.upper, c - sk.upper, np.where(c < sk.lower, c - sk.lower, 0.0))
 
 
@@ -382,7 +384,7 @@ def _frame_cost(body, pose, transl, y, conf, prior, sigma, kappa):
     d = body.keypoints(pose, transl) - np.nan_to_num(y)
     rho, _ = _robust((d * d).sum(axis=2), sigma)
     r = pose.reshape(len(pose), -1)
-    cost = (conf * rho).sum(axis=1) + np.einsum("fn,nm,fm->f", r, prior, r)
+    cost = (conf * rho).sum(axis=1) + ((r @ prior) * r).sum(axis=1)
     if kappa:
         e = _excess(body, pose)
         cost = cost + kappa * (e * e).sum(axis=(1, 2))
@@ -429,11 +431,12 @@ def _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa):
         e = _excess(body, pose)
         on = (e != 0).astype(float)
         frames = body.skeleton.frames
-        # blocks[f, j] = kappa sum_a on[f, j, a] B[j, :, a] B[j, :, a]^T
-        blocks = kappa * np.einsum("fja,jba,jca->fjbc", on, frames, frames)
-        grad = kappa * np.einsum("fja,jba->fjb", e, frames)
-        for j in range(n):
-            extra_h[:, 3 * j:3 * j + 3, 3 * j:3 * j + 3] += blocks[:, j]
+        # blocks[f, j] = kappa sum_a on[f, j, a] B[j, :, a] B[j, :, a]^T;  grad = kappa B e
+        blocks = kappa * np.matmul(frames[None] * on[:, :, None, :], np.swapaxes(frames, 1, 2))
+        grad = kappa * np.matmul(frames[None], e[..., None])[..., 0]
+        diag = extra_h.reshape(f, n, 3, n, 3)
+        for j in np.flatnonzero(on.any(axis=(0, 2))).tolist():
+            diag[:, j, :, j, :] += blocks[:, j]
         extra_g += grad.reshape(f, -1)
     h[:, :len(rot), :len(rot)] += extra_h[:, rot][:, :, rot]
     g[:, :len(rot)] += extra_g[:, rot]
@@ -501,7 +504,8 @@ def _lm(body, pose, transl, y, conf, prior, options):
 def _shape_for_rotations(body, pose, transl, y, conf, options) -> np.ndarray:
     """``beta`` by weighted linear least squares for the fitted rotations (and translations),
     iteratively reweighted by the robust cost of its own residuals."""
-    x0, jac = body.shape_jacobian(pose, transl)  # (F, K, 3), (F, K, 3, S)
+    jac = body.shape_jacobian(pose, transl)  # (F, K, 3, S): keypoints are linear in beta
+    x0 = body.keypoints(pose, transl) - jac @ body.betas
     a = jac.reshape(-1, jac.shape[-1])
     b = (np.nan_to_num(y) - x0).reshape(-1)
     weights = conf
@@ -561,10 +565,10 @@ def _jointly(body, pose, transl, y, conf, options):
 
     current = cost(body, pose, transl)
     damping = 1e-4
-    for _ in range(max(1, options.iterations // 2)):
+    for _ in range(max(1, options.iterations // 4)):
         h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa)
         pts, jz = body.linearised(pose, transl)
-        _, jb = body.shape_jacobian(pose, transl)  # (F, K, 3, S)
+        jb = body.shape_jacobian(pose, transl)  # (F, K, 3, S)
         d = pts - np.nan_to_num(y)
         w = np.repeat(conf * _robust((d * d).sum(axis=2), sigma)[1], 3, axis=1)  # (F, 3K)
         a = jz.reshape(f, -1, 3 * n + 3)[:, :, cols]
@@ -617,7 +621,7 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
 
     cost = total(pose, transl)
     damping = 1e-3
-    for _ in range(max(1, options.iterations)):
+    for _ in range(max(3, options.iterations // 3)):
         h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa)
         _, _, joints, jj = body.linearised(pose, transl, joints=True)
         jj = jj[..., cols]
@@ -649,20 +653,19 @@ def _add_smoothness(h, g, joints, jj, lam):
     f = len(joints)
     p = jj.reshape(f, -1, jj.shape[-1])  # (F, 3J, N)
     acc = (joints[:-2] - 2 * joints[1:-1] + joints[2:]).reshape(f - 2, -1)  # (F - 2, 3J)
-    coef = (1.0, -2.0, 1.0)
+    pt = np.swapaxes(p, 1, 2)
     # products P_u^T P_v for v - u = 0, 1, 2
-    same = np.einsum("frn,frm->fnm", p, p)
-    next1 = np.einsum("frn,frm->fnm", p[:-1], p[1:])
-    next2 = np.einsum("frn,frm->fnm", p[:-2], p[2:])
+    same = np.matmul(pt, p)
+    # the residual of frame s + 1 is p_s - 2 p_{s+1} + p_{s+2}: coefficients (1, -2, 1)
+    for shift, coef in ((0, 1.0), (1, -2.0), (2, 1.0)):
+        frames = slice(shift, f - 2 + shift)
+        h[frames] += lam * coef * coef * same[frames]
+        g[frames] += lam * coef * np.matmul(pt[frames], acc[..., None])[..., 0]
+    next1 = np.matmul(pt[:-1], p[1:])  # P_t^T P_{t+1}
     off1 = np.zeros_like(next1)
-    off2 = lam * coef[0] * coef[2] * next2
-    for s in range(f - 2):  # the residual of frame s + 1 involves frames s, s + 1, s + 2
-        for i in range(3):
-            u = s + i
-            h[u] += lam * coef[i] * coef[i] * same[u]
-            g[u] += lam * coef[i] * (p[u].T @ acc[s])
-        off1[s] += lam * coef[0] * coef[1] * next1[s]
-        off1[s + 1] += lam * coef[1] * coef[2] * next1[s + 1]
+    off1[:-1] += lam * 1.0 * -2.0 * next1[:-1]  # residual s: frames (s, s + 1)
+    off1[1:] += lam * -2.0 * 1.0 * next1[1:]  # residual s: frames (s + 1, s + 2)
+    off2 = lam * np.matmul(pt[:-2], p[2:])  # residual s: frames (s, s + 2)
     return off1, off2
 
 
