@@ -66,7 +66,9 @@ class FitOptions:
     2 cm)^2, the noise measured from the keypoints (0: no smoothing);
     iterations: LM steps per stage;
     robust: sigma in metres (0: plain least squares);  stiffness: alpha (m^2 per rad^2);
-    twist: tau;  shape_prior: gamma (m^2 per unit beta^2);  limits: kappa (m^2 per rad^2 of
+    twist: tau;  shape_prior: gamma (m^2 per unit beta^2, per frame with keypoints: the
+    prior keeps its weight against the data however long the sequence);  limits: kappa (m^2 per
+    rad^2 of
     excess over the human limits; 0: none)"""
 
     shape: str = "fit"
@@ -210,7 +212,8 @@ def _shape_from_lengths(model, kmap, y, conf, betas, options) -> np.ndarray:
         b = b + step
         if np.linalg.norm(step) < 1e-10:
             break
-    return b
+    bound = _beta_bound(model)
+    return np.clip(b, -bound, bound)
 
 
 # Stage 2: the root by Procrustes -------------------------------------------------------------
@@ -501,6 +504,18 @@ def _lm(body, pose, transl, y, conf, prior, options):
     return pose, transl
 
 
+def _beta_bound(model) -> float:
+    """How far a shape coefficient may go: a model whose shape parameters are sliders (its
+    metadata lists them, as ``makehuman``'s, whose linear targets hold within -1..1) 1, else 5
+    (SMPL-family betas are standard deviations)."""
+    return 1.0 if "shape_parameters" in getattr(model, "metadata", {}) else 5.0
+
+
+def _gamma(options: FitOptions, conf: np.ndarray) -> float:
+    """The shape prior's weight for a whole sequence: gamma per frame with keypoints."""
+    return options.shape_prior * max(1, int(np.count_nonzero(conf.sum(axis=1) > 0)))
+
+
 def _shape_for_rotations(body, pose, transl, y, conf, options) -> np.ndarray:
     """``beta`` by weighted linear least squares for the fitted rotations (and translations),
     iteratively reweighted by the robust cost of its own residuals."""
@@ -512,13 +527,14 @@ def _shape_for_rotations(body, pose, transl, y, conf, options) -> np.ndarray:
     betas = body.betas
     for _ in range(4):
         w = np.repeat(weights, 3, axis=1).reshape(-1)
-        h = (a * w[:, None]).T @ a + options.shape_prior * np.eye(a.shape[1])
+        h = (a * w[:, None]).T @ a + _gamma(options, conf) * np.eye(a.shape[1])
         betas = np.linalg.solve(h, (a * w[:, None]).T @ b)
         if options.robust <= 0:
             break
         d = (a @ betas - b).reshape(conf.shape + (3,))
         weights = conf * _robust((d * d).sum(axis=2), options.robust)[1]
-    return betas
+    bound = _beta_bound(body.model)
+    return np.clip(betas, -bound, bound)
 
 
 def _noise(y, conf) -> float:
@@ -556,7 +572,7 @@ def _jointly(body, pose, transl, y, conf, options):
     model, kmap = body.model, body.kmap
     prior = _priors(body, options)
     cols = _columns(body)
-    sigma, kappa, gamma = options.robust, options.limits, options.shape_prior
+    sigma, kappa, gamma = options.robust, options.limits, _gamma(options, conf)
     f, n = pose.shape[:2]
 
     def cost(b, p, t):
@@ -586,7 +602,9 @@ def _jointly(body, pose, transl, y, conf, options):
         step_z = -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
         full = np.zeros((f, 3 * n + 3))
         full[:, cols] = step_z
-        trial_body = Body.at(model, kmap, body.betas + step_b, limited=kappa > 0)
+        bound = _beta_bound(model)
+        trial_body = Body.at(model, kmap, np.clip(body.betas + step_b, -bound, bound),
+                             limited=kappa > 0)
         trial_pose = pose + full[:, :3 * n].reshape(f, n, 3)
         trial_t = transl + full[:, 3 * n:]
         trial = cost(trial_body, trial_pose, trial_t)
