@@ -412,11 +412,12 @@ def _frames(body, pose, transl, y, conf, options, progress) -> tuple[np.ndarray,
     return pose, transl
 
 
-def _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa):
+def _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, lin=None):
     """Per frame: H (F, M, M) and g (F, M) of the IRLS-weighted Gauss-Newton model in the
-    unknowns ``cols`` (M of the N)."""
+    unknowns ``cols`` (M of the N); ``lin`` the keypoints and their Jacobian if already known
+    (from :meth:`Body.linearised`)."""
     f, n = pose.shape[:2]
-    pts, jac = body.linearised(pose, transl)
+    pts, jac = body.linearised(pose, transl) if lin is None else lin[:2]
     d = pts - np.nan_to_num(y)
     _, w = _robust((d * d).sum(axis=2), sigma)
     w = w * conf  # (F, K)
@@ -582,8 +583,8 @@ def _jointly(body, pose, transl, y, conf, options):
     current = cost(body, pose, transl)
     damping = 1e-4
     for _ in range(max(1, options.iterations // 4)):
-        h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa)
-        pts, jz = body.linearised(pose, transl)
+        pts, jz = lin = body.linearised(pose, transl)
+        h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, lin)
         jb = body.shape_jacobian(pose, transl)  # (F, K, 3, S)
         d = pts - np.nan_to_num(y)
         w = np.repeat(conf * _robust((d * d).sum(axis=2), sigma)[1], 3, axis=1)  # (F, 3K)
@@ -640,9 +641,9 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
     cost = total(pose, transl)
     damping = 1e-3
     for _ in range(max(3, options.iterations // 3)):
-        h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa)
-        _, _, joints, jj = body.linearised(pose, transl, joints=True)
-        jj = jj[..., cols]
+        lin = body.linearised(pose, transl, joints=True)
+        h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, lin)
+        joints, jj = lin[2], lin[3][..., cols]
         off = _add_smoothness(h, g, joints, jj, lam)
         diag = np.einsum("fnn->fn", h)
         h = h + (damping * diag + 1e-12)[:, :, None] * np.eye(len(cols))
