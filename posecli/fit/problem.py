@@ -58,6 +58,26 @@ class Body:
         m = self.matrix
         single = (np.count_nonzero(m, axis=1) == 1) & (m.max(axis=1) == 1)
         put(self, "_selection", np.argmax(m, axis=1) if single.all() else None)
+        moving = np.flatnonzero(self._movable())
+        n = len(self.skeleton.parents)
+        put(self, "moving", moving)
+        put(self, "columns", np.concatenate([(3 * moving[:, None] + np.arange(3)).ravel(),
+                                             3 * n + np.arange(3)]))
+
+    def _movable(self) -> np.ndarray:
+        """(J,) bool: the joints whose rotation moves some keypoint (the others stay at rest)."""
+        sk, model = self.skeleton, self.model
+        n = len(sk.parents)
+        moves = np.zeros(n, dtype=bool)
+        for kind, i in self.kmap.atoms:
+            if kind == "joint":
+                moves |= sk.ancestors[i] & (np.arange(n) != i)
+            else:
+                for j in np.flatnonzero(np.asarray(model.weights)[i]):
+                    moves |= sk.ancestors[j]
+                if model.num_pose_correctives:
+                    moves[:] = True
+        return moves
 
     @classmethod
     def at(cls, model, kmap: KeypointMap, betas: np.ndarray, *, limited: bool = True) -> Body:
@@ -102,19 +122,21 @@ class Body:
         return _influence_points(pose, self.skeleton, self.targets)[2] + transl[:, None, :]
 
     def linearised(self, pose: np.ndarray, transl: np.ndarray, *, joints: bool = False):
-        """Keypoints (F, K, 3) and their Jacobian (F, K, 3, N) in ``z = [r, t]`` (N = 3 J + 3);
-        with ``joints`` also the world joints (F, J, 3) and their Jacobian (F, J, 3, N)."""
+        """Keypoints (F, K, 3) and their Jacobian (F, K, 3, M) in the unknowns ``z[columns]`` of
+        ``z = [r, t]`` (the moving joints' rotations and the translation, M of 3 J + 3); with
+        ``joints`` also the world joints (F, J, 3) and their Jacobian (F, J, 3, M)."""
         state = _influence_points(pose, self.skeleton, self.targets, jacobian=True)
-        f, n = pose.shape[:2]
-        jj = _joint_jacobian(pose, state, self.skeleton)  # (F, J, 3, N)
-        jac = np.empty((f, len(self._kinds), 3, 3 * n + 3))
+        f = pose.shape[0]
+        m = len(self.columns)
+        jj = _joint_jacobian(pose, state, self.skeleton, self.moving)  # (F, J, 3, M)
+        jac = np.empty((f, len(self._kinds), 3, m))
         if self._joint_atoms.size:
             jac[:, self._joint_slots] = jj[:, self._joint_atoms]
         if self._vertex_slots.size:
             vt = self._vertex_targets
             sub = (state[0], state[1], state[2], state[3][:, self._vertex_rows], state[4])
             jv = _jacobian(pose, sub, self.skeleton, vt)  # (F, Av, 3, J, 3)
-            jac[:, self._vertex_slots, :, :-3] = jv.reshape(f, -1, 3, 3 * n)
+            jac[:, self._vertex_slots, :, :-3] = jv[:, :, :, self.moving].reshape(f, -1, 3, m - 3)
             jac[:, self._vertex_slots, :, -3:] = np.eye(3)
         points = self.matrix @ self._atoms(state, transl)
         if self._selection is not None:
@@ -196,13 +218,18 @@ def _atom_targets(model, kmap: KeypointMap, v_shaped: np.ndarray, rest: np.ndarr
                    points=points, correctives=correctives)
 
 
-def _joint_jacobian(pose, state, skeleton) -> np.ndarray:
-    """``d (world joint j) / d z`` (F, J, 3, N): joint j moves with the rotation of each of its
-    proper ancestors a as ``[t_a - x_j]x w_a`` (see :func:`posecli.ik.core.effector_jacobian`),
-    and with the translation; evaluated for the (joint, ancestor) pairs only."""
+def _joint_jacobian(pose, state, skeleton, moving) -> np.ndarray:
+    """``d (world joint j) / d z`` (F, J, 3, 3 M + 3) in the rotations of the joints ``moving``
+    (M, ascending) and the translation: joint j moves with the rotation of each of its proper
+    ancestors a as ``[t_a - x_j]x w_a`` (see :func:`posecli.ik.core.effector_jacobian`), and with
+    the translation; evaluated for the (joint, moving ancestor) pairs only."""
     rot, wr, wt, x, jl = state
     f, n = pose.shape[:2]
+    slot = np.full(n, -1)
+    slot[moving] = np.arange(len(moving))
     pj, pa = _pairs(skeleton)
+    keep = slot[pa] >= 0
+    pj, pa = pj[keep], pa[keep]
     lever = wt[:, pa] - wt[:, pj]  # (F, P, 3): t_a - x_j
     parent_r = np.where((skeleton.parents < 0)[:, None, None], np.eye(3),
                         wr[:, np.maximum(skeleton.parents, 0)])
@@ -212,12 +239,13 @@ def _joint_jacobian(pose, state, skeleton) -> np.ndarray:
     block = np.stack([ly * axes[..., 2, :] - lz * axes[..., 1, :],
                       lz * axes[..., 0, :] - lx * axes[..., 2, :],
                       lx * axes[..., 1, :] - ly * axes[..., 0, :]], axis=2)  # (F, P, 3, 3)
-    # jac[f, j, c, a, b] = block[f, p, c, b] for the pair p = (j, a); "joint" n is the
-    # translation, z = [r (J, 3), t (3,)] as (J + 1, 3)
-    jac = np.zeros((f, n, 3, n + 1, 3))
-    jac.transpose(1, 3, 0, 2, 4)[pj, pa] = block.transpose(1, 0, 2, 3)
-    jac[:, :, :, n, :] = np.eye(3)
-    return jac.reshape(f, n, 3, 3 * n + 3)
+    # jac[f, j, c, slot a, b] = block[f, p, c, b] for the pair p = (j, a); slot M is the
+    # translation
+    m = len(moving)
+    jac = np.zeros((f, n, 3, m + 1, 3))
+    jac.transpose(1, 3, 0, 2, 4)[pj, slot[pa]] = block.transpose(1, 0, 2, 3)
+    jac[:, :, :, m, :] = np.eye(3)
+    return jac.reshape(f, n, 3, 3 * m + 3)
 
 
 def _pairs(skeleton) -> tuple[np.ndarray, np.ndarray]:

@@ -56,6 +56,7 @@ _TORSO = ("hips", "l_thigh", "r_thigh", "spine", "spine1", "chest", "neck", "l_c
 # this)^2, so exact keypoints are met exactly and noisy ones are smoothed (see _noise).
 _REFERENCE_NOISE = 0.02  # metres
 _UNMEASURED_NOISE = 0.001  # metres: keyframes too sparse to show their noise
+_RTOL, _ATOL = 1e-6, 1e-10  # a frame has converged when a step gains less (squared metres)
 _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
 
 
@@ -414,21 +415,21 @@ def _frames(body, pose, transl, y, conf, options, progress) -> tuple[np.ndarray,
 
 def _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, lin=None):
     """Per frame: H (F, M, M) and g (F, M) of the IRLS-weighted Gauss-Newton model in the
-    unknowns ``cols`` (M of the N); ``lin`` the keypoints and their Jacobian if already known
-    (from :meth:`Body.linearised`)."""
+    unknowns ``cols = body.columns`` (M of the N); ``lin`` the keypoints and their Jacobian if
+    already known (from :meth:`Body.linearised`)."""
     f, n = pose.shape[:2]
     pts, jac = body.linearised(pose, transl) if lin is None else lin[:2]
     d = pts - np.nan_to_num(y)
     _, w = _robust((d * d).sum(axis=2), sigma)
     w = w * conf  # (F, K)
-    jm = jac.reshape(f, -1, 3 * n + 3)[:, :, cols]
+    jm = jac.reshape(f, -1, len(cols))
     weighted = jm * np.repeat(w, 3, axis=1)[:, :, None]  # (F, 3K, M)
     # h[f] = J_f^T W_f J_f,  g[f] = J_f^T W_f d_f
     h = np.matmul(weighted.transpose(0, 2, 1), jm)
     g = np.matmul(weighted.transpose(0, 2, 1), d.reshape(f, -1, 1))[..., 0]
     r = pose.reshape(f, -1)
     rot = cols[cols < 3 * n]
-    extra_h = np.broadcast_to(prior, (f,) + prior.shape).copy()
+    h[:, :len(rot), :len(rot)] += prior[np.ix_(rot, rot)]
     extra_g = r @ prior
     if kappa:
         # the excess e = c - bound on violated components: d e_a / d r_j = B[j, :, a]
@@ -438,42 +439,20 @@ def _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, li
         # blocks[f, j] = kappa sum_a on[f, j, a] B[j, :, a] B[j, :, a]^T;  grad = kappa B e
         blocks = kappa * np.matmul(frames[None] * on[:, :, None, :], np.swapaxes(frames, 1, 2))
         grad = kappa * np.matmul(frames[None], e[..., None])[..., 0]
-        diag = extra_h.reshape(f, n, 3, n, 3)
+        slot = {int(c) // 3: 3 * i for i, c in enumerate(rot[::3])}  # joint -> its first row
         for j in np.flatnonzero(on.any(axis=(0, 2))).tolist():
-            diag[:, j, :, j, :] += blocks[:, j]
+            if j in slot:
+                k = slot[j]
+                h[:, k:k + 3, k:k + 3] += blocks[:, j]
         extra_g += grad.reshape(f, -1)
-    h[:, :len(rot), :len(rot)] += extra_h[:, rot][:, :, rot]
     g[:, :len(rot)] += extra_g[:, rot]
     return h, g
-
-
-def movable(body: Body) -> np.ndarray:
-    """(J,) bool: the joints whose rotation moves some keypoint (the others stay at rest)."""
-    sk, kmap, model = body.skeleton, body.kmap, body.model
-    n = len(sk.parents)
-    moves = np.zeros(n, dtype=bool)
-    for kind, i in kmap.atoms:
-        if kind == "joint":
-            moves |= sk.ancestors[i] & (np.arange(n) != i)
-        else:
-            for j in np.flatnonzero(np.asarray(model.weights)[i]):
-                moves |= sk.ancestors[j]
-            if model.num_pose_correctives:
-                moves[:] = True
-    return moves
-
-
-def _columns(body: Body) -> np.ndarray:
-    """The unknowns solved for: the movable joints' rotations and the translation."""
-    joints = np.flatnonzero(movable(body))
-    n = len(body.skeleton.parents)
-    return np.concatenate([(3 * joints[:, None] + np.arange(3)).ravel(), 3 * n + np.arange(3)])
 
 
 def _lm(body, pose, transl, y, conf, prior, options):
     f, n = pose.shape[:2]
     sigma = options.robust
-    cols = _columns(body)
+    cols = body.columns
     kappa = options.limits
     cost = _frame_cost(body, pose, transl, y, conf, prior, sigma, kappa)
     damping = np.full(f, 1e-3)
@@ -498,9 +477,12 @@ def _lm(body, pose, transl, y, conf, prior, options):
         damping[take] = np.maximum(damping[take] / 3.0, 1e-9)
         damping[idx[~better]] *= 4.0
         # converged: the cost stopped moving (relative 1e-10) or no step helps any more
+        # or a step no longer changes it (a rejected step within the same tolerance of it)
         done = np.zeros(f, dtype=bool)
-        done[take] = (cost_before - cost[take]) <= 1e-6 * cost_before + 1e-14
-        done[idx[~better]] = damping[idx[~better]] > 1e8
+        done[take] = (cost_before - cost[take]) <= _RTOL * cost_before + _ATOL
+        worse = idx[~better]
+        done[worse] = (damping[worse] > 1e8) | (trial[~better] - cost[worse]
+                                                <= _RTOL * cost[worse] + _ATOL)
         live &= ~done
     return pose, transl
 
@@ -572,7 +554,7 @@ def _jointly(body, pose, transl, y, conf, options):
     complement), ``beta`` solved, then each frame's step."""
     model, kmap = body.model, body.kmap
     prior = _priors(body, options)
-    cols = _columns(body)
+    cols = body.columns
     sigma, kappa, gamma = options.robust, options.limits, _gamma(options, conf)
     f, n = pose.shape[:2]
 
@@ -588,7 +570,7 @@ def _jointly(body, pose, transl, y, conf, options):
         jb = body.shape_jacobian(pose, transl)  # (F, K, 3, S)
         d = pts - np.nan_to_num(y)
         w = np.repeat(conf * _robust((d * d).sum(axis=2), sigma)[1], 3, axis=1)  # (F, 3K)
-        a = jz.reshape(f, -1, 3 * n + 3)[:, :, cols]
+        a = jz.reshape(f, -1, len(cols))
         bmat = jb.reshape(f, -1, jb.shape[-1])
         wb = bmat * w[:, :, None]
         coupling = np.matmul(np.swapaxes(a, 1, 2), wb)  # (F, M, S)
@@ -613,7 +595,7 @@ def _jointly(body, pose, transl, y, conf, options):
             gain = current - trial
             body, pose, transl, current = trial_body, trial_pose, trial_t, trial
             damping = max(damping / 3.0, 1e-9)
-            if gain <= 1e-9 * current:
+            if gain <= _RTOL * current + f * _ATOL:
                 break
         else:
             damping *= 4.0
@@ -629,7 +611,7 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
     prior = _priors(body, options)
     lam = options.smooth
     sigma = options.robust
-    cols = _columns(body)
+    cols = body.columns
     kappa = options.limits
 
     def total(p, t):
@@ -643,7 +625,7 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
     for _ in range(max(3, options.iterations // 3)):
         lin = body.linearised(pose, transl, joints=True)
         h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, lin)
-        joints, jj = lin[2], lin[3][..., cols]
+        joints, jj = lin[2], lin[3]
         off = _add_smoothness(h, g, joints, jj, lam)
         diag = np.einsum("fnn->fn", h)
         h = h + (damping * diag + 1e-12)[:, :, None] * np.eye(len(cols))
