@@ -41,12 +41,14 @@ def smpl_sized():
 
 
 def motion(body, frames: int):
+    """The CMU walk played forward and back as often as ``frames`` needs: continuous, so the
+    temporal term sees a real motion (a clip repeated with jumps would be smoothed across
+    them)."""
     seq = read_input(str(WALK), body, retarget=Retarget(None, None, ())).seq
-    pose = matrix_to_rotvec(seq.rotations)
+    pose, transl = matrix_to_rotvec(seq.rotations), seq.transl
     reps = -(-frames // len(pose))
-    pose = np.concatenate([pose] * reps)[:frames]
-    transl = np.concatenate([seq.transl + [0, 0, k] for k in range(reps)])[:frames]
-    return pose, transl
+    order = np.concatenate([np.arange(len(pose))[::1 if k % 2 == 0 else -1] for k in range(reps)])
+    return pose[order[:frames]], transl[order[:frames]]
 
 
 def rate(body, layout, frames, smooth):
