@@ -362,3 +362,51 @@ def test_nothing_to_write_is_a_usage_error(runner, tmp_path):
     np.save(tmp_path / "kp.npy", np.zeros((2, 22, 3)))
     done = runner.invoke(cli, ["fit", "tiny", str(tmp_path / "kp.npy")])
     assert done.exit_code == 2 and "nothing to write" in done.output
+
+
+# batch --fit ---------------------------------------------------------------------------------
+def test_batch_fits_keypoint_files_as_fit_does(runner, loop, tmp_path):
+    kp = np.load(loop / "kp.npy") if (loop / "kp.npy").exists() else None
+    if kp is None:
+        pytest.skip("needs the loop test's keypoints")
+    for name, frames in (("a", slice(None)), ("b", slice(5, 15))):
+        (tmp_path / name).mkdir()
+        np.save(tmp_path / name / "kp.npy", kp[frames])
+        done = runner.invoke(cli, ["fit", "tiny", str(tmp_path / name / "kp.npy"), "--layout",
+                                   "h36m17", "--fps", "25", "-o", str(tmp_path / name /
+                                                                     "kp.glb")])
+        assert done.exit_code == 0, done.output
+    paths = [str(tmp_path / n / "kp.npy") for n in ("a", "b")]
+    for jobs in ("1", "2"):
+        out = tmp_path / f"out{jobs}"
+        done = runner.invoke(cli, ["batch", "tiny", *paths, "--fit", "h36m17", "--fps", "25",
+                                   "-o", str(out / "{index}" / "{stem}.glb"), "-j", jobs, "-q"])
+        assert done.exit_code == 0, done.output
+        for i, n in enumerate(("a", "b")):
+            assert (out / str(i) / "kp.glb").read_bytes() == \
+                (tmp_path / n / "kp.glb").read_bytes()
+    # --frames picks keypoint frames before the fit: the 5..15 of the whole file is file b
+    done = runner.invoke(cli, ["batch", "tiny", paths[0], "--fit", "h36m17", "--fps", "25",
+                               "--frames", "5:15", "-o", str(tmp_path / "c_{frame}.ply"),
+                               "-q"])
+    assert done.exit_code == 0, done.output
+    assert len(list(tmp_path.glob("c_*.ply"))) == 10
+
+
+def test_batch_fit_bad_inputs(runner, tmp_path):
+    np.save(tmp_path / "good.npy", np.zeros((2, 22, 3)))
+    np.save(tmp_path / "bad.npy", np.zeros((2, 5, 3)))
+    args = ["batch", "tiny", str(tmp_path / "good.npy"), str(tmp_path / "bad.npy"), "--fit",
+            "smpl22", "-o", str(tmp_path / "out" / "{stem}_{frame}.obj"), "-q"]
+    done = runner.invoke(cli, args)
+    assert done.exit_code == 1
+    lines = done.output.strip().splitlines()
+    assert len(lines) == 1 and "bad.npy: 5 keypoints per frame, the layout smpl22 has 22" \
+        in lines[0]
+    assert not (tmp_path / "out").exists()
+    done = runner.invoke(cli, args + ["--keep-going"])
+    assert done.exit_code == 1 and sorted(p.name for p in (tmp_path / "out").iterdir()) == \
+        ["good_0.obj", "good_1.obj"]
+    done = runner.invoke(cli, ["batch", "tiny", str(tmp_path / "good.npy"), "--units", "cm",
+                               "-o", str(tmp_path / "x.obj")])
+    assert done.exit_code == 2 and "--units applies to keypoint inputs" in done.output

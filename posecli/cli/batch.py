@@ -44,6 +44,12 @@ __all__ = ["batch"]
 @click.option("-q", "--quiet", is_flag=True, help="No progress bar and no summary.")
 @click.option("--contact-sheet", metavar="FILE", help="Also write a grid of labelled "
               "thumbnails of every input (a frame every N for long motions): .png, .jpg, .webp.")
+@click.option("--fit", "fit_layout", metavar="LAYOUT", help="The inputs are keypoint files "
+              "(.npy, .npz, .json, .csv, .bvh joint positions): fit MODEL to each, LAYOUT as "
+              "for `posecli fit --layout` (auto: from the keypoints' names or count); --fps "
+              "and --motion-up are the keypoints'.")
+@click.option("--units", type=click.Choice(["m", "cm", "mm"]), help="With --fit: units of "
+              "the keypoint coordinates (default: the file's, else m).")
 @mesh_options
 @input_options
 @retarget_options
@@ -51,8 +57,8 @@ __all__ = ["batch"]
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype, bvh_order, bvh_scale, contact_sheet, source_model=None, joint_map=None,
-          contacts=(), skinning=None) -> None:
+          quiet, dtype, bvh_order, bvh_scale, contact_sheet, fit_layout, units,
+          source_model=None, joint_map=None, contacts=(), skinning=None) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -66,6 +72,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
       posecli batch model.npz - -o 'out/{index:04d}.ply' < poses.jsonl
       posecli batch model.npz motions/*.npz -o 'out/{stem}.glb' --scheduler tcp://scheduler:8786
       posecli batch tiny poses/*.yaml -o 'out/{stem}.obj' --contact-sheet sheet.png
+      posecli batch makehuman clips/*.npy --fit smpl22 --fps 20 -o 'out/{stem}.glb'
     """
     import time
 
@@ -90,6 +97,13 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     fmt = format_of(output.replace("{ext}", fmt or ""), fmt)
     if skinned and fmt not in ("glb", "gltf"):
         raise click.UsageError("--skinned writes glTF: use a .glb or .gltf template")
+    if units and not fit_layout:
+        raise click.UsageError("--units applies to keypoint inputs: give --fit LAYOUT")
+    fitting = None
+    if fit_layout:
+        from posecli.run.fitting import FitRequest
+
+        fitting = FitRequest(layout=fit_layout, units=units)
 
     paths = [p for p in inputs if p != "-"]
     if from_list:
@@ -107,7 +121,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     body = load_model(model, dtype=dtype)
     if up == "z" and fmt in ("glb", "gltf"):
         raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
-    bvh_in = any(i.path and Path(i.path).suffix.lower() == ".bvh" for i in items)
+    bvh_in = not fitting and any(i.path and Path(i.path).suffix.lower() == ".bvh"
+                                 for i in items)
     if bvh_scale is not None and not bvh_in and fmt != "bvh":
         raise click.UsageError("--bvh-scale applies to BVH inputs or a BVH output")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
@@ -119,7 +134,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     # input stops the run here (unless --keep-going), two outputs on one file always do.
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
-               "retarget": Retarget(source_model, joint_map, contacts)}
+               "retarget": Retarget(source_model, joint_map, contacts, fitting)}
     planned = plan_mod.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
                             report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)

@@ -14,9 +14,6 @@ from posecli.errors import PosecliError
 
 __all__ = ["fit"]
 
-_BY_COUNT = {22: "smpl22", 24: "smpl24", 25: "openpose25", 33: "mediapipe33"}
-
-
 def _betas(ctx, param, value):
     if value is None:
         return None
@@ -86,12 +83,10 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
       posecli fit tiny kp.json --layout h36m17 --fps 50 -o walk.glb --save-motion fit.npz
       posecli fit model.npz markers.csv --layout markers.yaml --units mm -o 'out/{frame}.ply'
     """
-    from posecli.fit.layouts import layout_names, resolve, resolve_user
     from posecli.fit.solve import FitOptions
-    from posecli.fit.solve import fit as solve
     from posecli.io import check_output
     from posecli.readers import load_model
-    from posecli.readers.keypoints import read_keypoints
+    from posecli.run.fitting import FitRequest, prepare, solve
     from posecli.run.outputs import OutputPlan, template_fields, write_sequence
     from posecli.writers import format_of
 
@@ -114,108 +109,37 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
     if save_motion and Path(save_motion).suffix.lower() != ".npz":
         raise click.UsageError(f"--save-motion writes an NPZ motion file: {save_motion} does "
                                "not end in .npz")
-    body = load_model(model, dtype="float64")
-    kp = read_keypoints(keypoints, units=units, up=kp_up)
-    kmap = _layout(layout, body, kp, keypoints, layout_names, resolve, resolve_user)
-    count = kp.positions.shape[1]
-    if count != len(kmap.names):
-        raise PosecliError(f"{keypoints}: {count} keypoints per frame, the layout {kmap.layout} "
-                           f"has {len(kmap.names)}")
-    positions, confidence = _ordered(kp, kmap, keypoints)
-    if betas is not None and len(betas) > body.num_betas:
-        raise PosecliError(f"--betas: {body.name} has {body.num_betas} shape coefficients, "
-                           f"found {len(betas)}")
-    start = None if betas is None else body.pad_betas(betas).astype(float)
-    options = FitOptions(shape=shape, betas=start, smooth=smooth, iterations=iterations,
-                         robust=robust, limits=0.0 if no_limits else FitOptions.limits)
-    with _Progress(kp.num_frames) as progress:
-        result = solve(body, kmap, positions, confidence, options, progress=progress.update)
-    rate = fps or kp.fps or 30.0
-    click.echo(_report_line(kp.num_frames, result, body), err=True)
-    seq = _sequence(body, result, rate)
+    body = load_model(model, dtype=dtype)  # fitted in float64 from it, as `batch --fit` does
+    options = FitOptions(shape=shape, betas=None if betas is None else tuple(betas),
+                         smooth=smooth, iterations=iterations, robust=robust,
+                         limits=0.0 if no_limits else FitOptions.limits)
+    request = FitRequest(layout=layout, units=units, up=kp_up, fps=fps, options=options)
+    prepared = prepare(keypoints, body, request)
+    with _Progress(prepared.num_frames) as progress:
+        fitted = solve(prepared, options, progress=progress.update)
+    result, seq, rate = fitted.result, fitted.seq, fitted.fps
+    click.echo(_report_line(prepared.num_frames, result), err=True)
     extras = {}
     if save_motion:
         from posecli.writers.motion import motion_npz
 
         extras[save_motion] = motion_npz(seq)
     if json_report:
-        extras[json_report] = _json_report(result, kmap, rate).encode()
+        extras[json_report] = _json_report(result, fitted.kmap, rate).encode()
     if output is None:
         from posecli.io import atomic_write
 
         for path, data in extras.items():
             atomic_write(path, data)
         return
-    model_out = body.astype(dtype)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals,
                                     "render": render_settings(render)},
                       skinned=skinned, correctives=correctives == "morph", up=up,
                       bvh_order=bvh_order.upper(), skinning=skinning)
-    write_sequence(model_out, seq, plan, source=keypoints, extra=extras or None)
+    write_sequence(body, seq, plan, source=keypoints, extra=extras or None)
 
 
-def _layout(layout, body, kp, source, layout_names, resolve, resolve_user):
-    if layout == "auto":
-        return resolve(_guess(body, kp, source), body)
-    if layout in layout_names():
-        return resolve(layout, body)
-    if Path(layout).suffix.lower() in (".yaml", ".yml"):
-        from posecli.io import read_text
-        from posecli.textdocs import load_yaml
-
-        text, where = read_text(layout, what="layout file")
-        return resolve_user(load_yaml(text, where), body, layout)
-    raise PosecliError(f"--layout: expected one of {', '.join(layout_names())} or a .yaml "
-                       f"file, found {layout!r}")
-
-
-def _guess(body, kp, source) -> str:
-    from posecli.fit.layouts import LAYOUTS
-
-    count = kp.positions.shape[1]
-    if kp.names is not None:
-        if set(kp.names) <= set(body.joint_names):
-            return "joints"
-        for name, table in LAYOUTS.items():
-            if set(kp.names) <= {n for n, _ in table}:
-                return name
-    if count == body.num_joints and kp.names is None:
-        return "joints"
-    if count in _BY_COUNT:
-        return _BY_COUNT[count]
-    raise PosecliError(f"{source}: {count} keypoints per frame: give --layout (17 could be "
-                       "h36m17 or coco17)" if count == 17 else
-                       f"{source}: {count} keypoints per frame match no built-in layout: "
-                       "give --layout")
-
-
-def _ordered(kp, kmap, source):
-    """The keypoints in the layout's order (by name when the file names them)."""
-    if kp.names is None or tuple(kp.names) == kmap.names:
-        return kp.positions, kp.confidence
-    index = {n: i for i, n in enumerate(kp.names)}
-    missing = [n for n in kmap.names if n not in index]
-    if missing:
-        raise PosecliError(f"{source}: the layout {kmap.layout} needs {', '.join(missing[:5])}"
-                           f"{' ...' if len(missing) > 5 else ''}, which the file does not name")
-    order = [index[n] for n in kmap.names]
-    return kp.positions[:, order], kp.confidence[:, order]
-
-
-def _sequence(body, result, fps):
-    import numpy as np
-
-    from posecli.kernels.rotations import rotvec_to_matrix
-    from posecli.motion.sequence import Sequence
-
-    frames = len(result.pose)
-    return Sequence(times=np.arange(frames) / fps, rotations=rotvec_to_matrix(result.pose),
-                    betas=np.broadcast_to(result.betas, (frames, len(result.betas))).copy(),
-                    transl=result.transl, fps=fps if frames > 1 else None,
-                    animated=frames > 1)
-
-
-def _report_line(frames, result, body) -> str:
+def _report_line(frames, result) -> str:
     shape = ", ".join(f"{b:.2f}" for b in result.betas[:10])
     more = " ..." if len(result.betas) > 10 else ""
     return (f"fit: {frames} frames, keypoint error mean {1000 * result.mpjpe:.1f} mm, 95th "

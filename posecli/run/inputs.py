@@ -44,11 +44,14 @@ class Retarget:
     source_model : the model (name or file) a motion file or pose spec was made for, or None
     joint_map : a YAML file ``target joint: source joint`` (or null), or None
     contacts : groups to hold where the source is in contact: "feet", "hands"
+    fit : the inputs are keypoint files (joint positions): the model is fitted to them as
+        this :class:`posecli.run.fitting.FitRequest` says, or None
     """
 
     source_model: str | None = None
     joint_map: str | None = None
     contacts: tuple[str, ...] = ()
+    fit: object | None = None
 
     @property
     def asked(self) -> bool:
@@ -65,6 +68,8 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
     from posecli.motion.spec import load_document
 
     retarget = retarget or Retarget()
+    if retarget.fit is not None:
+        return _fitted(path, model, retarget, fps=fps, frames=frames, motion_up=motion_up)
     suffix = "" if path == "-" else Path(path).suffix.lower()
     if retarget.source_model:
         if suffix == ".bvh":
@@ -91,6 +96,28 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                            "pose specs")
     text, source = read_text(path, what="pose spec")
     return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
+
+
+def _fitted(path: str, model: BodyModel, retarget: Retarget, *, fps, frames,
+            motion_up) -> Input:
+    """A keypoint file -> the frames of the model fitted to it (``frames`` picks keypoint
+    frames before the fit; ``fps`` and ``motion_up`` are the keypoints')."""
+    from dataclasses import replace
+
+    from posecli.run.fitting import prepare, solve
+
+    if retarget.asked:
+        raise PosecliError(f"{path}: --fit fits the model to keypoints: --source-model, --map "
+                           "and --contacts apply to motions")
+    request = replace(retarget.fit, fps=fps or retarget.fit.fps, up=motion_up)
+    prepared = prepare(path, model, request)
+    if frames is not None:
+        prepared = replace(prepared, positions=prepared.positions[frames],
+                           confidence=prepared.confidence[frames])
+        if not prepared.num_frames:
+            raise PosecliError(f"{path}: --frames selects none of its "
+                               f"{len(prepared.positions)} frames")
+    return Input(solve(prepared, request.options).seq, {}, [])
 
 
 def has_ik(doc: dict) -> bool:
