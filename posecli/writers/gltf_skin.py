@@ -22,6 +22,7 @@ animation: the joint nodes carry the pose and the mesh's default morph weights i
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,7 +34,8 @@ from posecli.model.body import BodyModel
 from posecli.writers.gltf import ARRAY_BUFFER, Document, add_primitive, check_name
 from posecli.writers.mesh import Mesh
 
-__all__ = ["corrective_targets", "joint_influences", "skinned_gltf", "skinning_targets"]
+__all__ = ["Rig", "corrective_targets", "joint_influences", "prepare_rig", "skinned_gltf",
+           "skinning_targets"]
 
 _ORTHONORMAL_TOLERANCE = 1e-4
 # A vertex whose blended rotation part has a determinant below this has collapsed under linear
@@ -163,7 +165,8 @@ def skinning_targets(
 
 
 def _frames(model: BodyModel, rotations: Any, transl: Any, times: Any):
-    """Validated (T, J, 3, 3) rotations, (T, 3) translations and (T,) float32 times."""
+    """Validated (T, J, 3, 3) rotations, (T, 3) translations and (T,) times (float64, strictly
+    increasing in float32 too)."""
     j = model.num_joints
     rot = None if rotations is None else model.pose_to_matrices(rotations).astype(np.float64)
     if rot is not None and rot.ndim != 4:
@@ -198,7 +201,7 @@ def _frames(model: BodyModel, rotations: Any, transl: Any, times: Any):
     if t32[0] < 0 or np.any(np.diff(t32) <= 0):
         raise PosecliError(f"times: expected non-negative, strictly increasing seconds (as "
                            f"float32), found {tm[:6].tolist()}")
-    return rot, t, t32
+    return rot, t, tm
 
 
 def _quaternions(rot: np.ndarray) -> np.ndarray:
@@ -230,6 +233,61 @@ def _skeleton(doc: Document, model: BodyModel, joints: np.ndarray) -> None:
                       "joints": list(range(model.num_joints)), "skeleton": int(model.levels[0][0])})
 
 
+@dataclass(frozen=True)
+class Rig:
+    """What a skinned, animated file of a model holds, whatever its format.
+
+    rotations : (T, J, 3, 3) float64, each joint relative to its parent
+    transl : (T, 3) float64 metres;  times : (T,) float64 seconds (strictly increasing in float32)
+    v_shaped : (V, 3) float64 shaped rest mesh;  joints : (J, 3) float64 its joints
+    quats : (T, J, 4) float32 unit quaternions xyzw of ``rotations``, continuous in time
+    targets : (K, V, 3) float64 blend shapes, added to the rest mesh before skinning
+    weights : (T, K) float64 their weights per frame;  rest : (K,) their weights at rest
+    labels : (K,) their names;  method : the skinning method the frames reproduce
+    """
+
+    rotations: np.ndarray
+    transl: np.ndarray
+    times: np.ndarray
+    v_shaped: np.ndarray
+    joints: np.ndarray
+    quats: np.ndarray
+    targets: np.ndarray
+    weights: np.ndarray
+    rest: np.ndarray
+    labels: list[str]
+    method: str
+
+
+def prepare_rig(
+    model: BodyModel, *, betas: Any = None, rotations: Any = None, transl: Any = None,
+    times: Any = (0.0,), correctives: bool = True, skinning: str | None = None,
+) -> Rig:
+    """Validate the frames and compute what a rig of them holds (arguments as
+    :func:`skinned_gltf` takes them): the shaped rest mesh and joints, the rotations as
+    quaternions, and the blend shapes with their weights per frame (pose correctives when
+    asked and the model has them, then the difference of a method other than lbs)."""
+    from posecli.model.skinning import check_method
+
+    method = check_method(model.default_skinning if skinning is None else skinning)
+    rot, transl, seconds = _frames(model, rotations, transl, times)
+    v_shaped, joints = (a.astype(np.float64) for a in model.shape(betas))
+    morphs = []
+    if correctives and model.num_pose_correctives:
+        morphs.append(_corrective_morphs(model, pose_feature(rot)))
+    if method != "lbs":
+        morphs.append(skinning_targets(model, method, rot, betas, transl))
+    n_frames, n_verts = len(seconds), model.num_vertices
+    return Rig(
+        rotations=rot, transl=transl, times=seconds, v_shaped=v_shaped, joints=joints,
+        quats=_quaternions(rot),
+        targets=np.concatenate([m[0] for m in morphs]) if morphs else np.zeros((0, n_verts, 3)),
+        weights=(np.concatenate([m[1] for m in morphs], axis=1) if morphs
+                 else np.zeros((n_frames, 0))),
+        rest=np.concatenate([m[2] for m in morphs]) if morphs else np.zeros(0),
+        labels=[name for m in morphs for name in m[3]], method=method)
+
+
 def skinned_gltf(
     model: BodyModel, *, betas: Any = None, rotations: Any = None, transl: Any = None,
     times: Any = (0.0,), correctives: bool = True, binary: bool = True, name: str = "body",
@@ -247,36 +305,29 @@ def skinned_gltf(
     default); other than lbs it rides on morph targets (:func:`skinning_targets`)
     One frame (T = 1) writes the pose into the joint nodes and no animation.
     """
-    from posecli.model.skinning import check_method
-
-    method = check_method(model.default_skinning if skinning is None else skinning)
-    rot, transl, times32 = _frames(model, rotations, transl, times)
     if not binary:
         name = check_name(name)
-    v_shaped, joints = (a.astype(np.float64) for a in model.shape(betas))
+    rig = prepare_rig(model, betas=betas, rotations=rotations, transl=transl, times=times,
+                      correctives=correctives, skinning=skinning)
+    times32 = rig.times.astype(np.float32)
     doc = Document()
-    _skeleton(doc, model, joints)
+    _skeleton(doc, model, rig.joints)
     mesh_node = model.num_joints
-    primitive = _skinned_primitive(doc, model, v_shaped)
+    primitive = _skinned_primitive(doc, model, rig.v_shaped)
     mesh: dict[str, Any] = {"name": model.name, "primitives": [primitive]}
-    morphs = []
-    if correctives and model.num_pose_correctives:
-        morphs.append(_corrective_morphs(model, pose_feature(rot)))
-    if method != "lbs":
-        morphs.append(skinning_targets(model, method, rot, betas, transl))
-    weights = _add_morphs(doc, mesh, morphs, len(times32))
+    _add_morphs(doc, mesh, rig)
     doc.add("meshes", mesh)
     doc.add("nodes", {"name": name, "mesh": 0, "skin": 0})
     root = int(model.levels[0][0])
-    root_translation = joints[root] + transl
-    quats = _quaternions(rot)
+    root_translation = rig.joints[root] + rig.transl
+    quats = rig.quats
     if len(times32) == 1:
         for j, node in enumerate(doc.json["nodes"][:mesh_node]):
             if np.any(quats[0, j, :3] != 0):
                 node["rotation"] = quats[0, j].tolist()
         doc.json["nodes"][root]["translation"] = root_translation[0].tolist()
     else:
-        _animation(doc, times32, quats, root, root_translation, weights, mesh_node)
+        _animation(doc, times32, quats, root, root_translation, rig.weights, mesh_node)
     doc.json["scenes"] = [{"nodes": [mesh_node, root]}]
     doc.json["scene"] = 0
     return doc.glb() if binary else doc.gltf(name)
@@ -304,24 +355,15 @@ def _corrective_morphs(model: BodyModel, features: np.ndarray) -> tuple:
     return corrective_targets(model.posedirs, features, names)
 
 
-def _add_morphs(doc: Document, mesh: dict[str, Any], morphs: list[tuple], n_frames: int
-                ) -> np.ndarray:
-    """Morph target sets (targets, weights, rest weights, names) on the mesh's primitive, named
-    in ``extras.targetNames``, default weights: the rest pose (the pose itself for one frame).
-    Returns the (T, K) weights per frame."""
-    if not morphs:
-        return np.zeros((n_frames, 0))
-    targets = np.concatenate([m[0] for m in morphs])
-    weights = np.concatenate([m[1] for m in morphs], axis=1)
-    rest = np.concatenate([m[2] for m in morphs])
-    labels = [name for m in morphs for name in m[3]]
-    if labels:
+def _add_morphs(doc: Document, mesh: dict[str, Any], rig: Rig) -> None:
+    """The rig's blend shapes as morph targets of the mesh's primitive, named in
+    ``extras.targetNames``, default weights: the rest pose (the pose itself for one frame)."""
+    if rig.labels:
         mesh["primitives"][0]["targets"] = [{"POSITION": doc.sparse_accessor(
-            t.astype(np.float32), target=ARRAY_BUFFER, bounds=True)} for t in targets]
-        default = weights[0] if len(weights) == 1 else rest
+            t.astype(np.float32), target=ARRAY_BUFFER, bounds=True)} for t in rig.targets]
+        default = rig.weights[0] if len(rig.weights) == 1 else rig.rest
         mesh["weights"] = default.astype(np.float32).tolist()
-        mesh["extras"] = {"targetNames": labels}
-    return weights
+        mesh["extras"] = {"targetNames": list(rig.labels)}
 
 
 def _animation(doc: Document, times: np.ndarray, quats: np.ndarray, root: int,
