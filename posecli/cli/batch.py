@@ -77,7 +77,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     from posecli.run import plan as plan_mod
     from posecli.run.inputs import Retarget
     from posecli.run.outputs import OutputPlan, template_fields
-    from posecli.writers import format_of
+    from posecli.writers import SKINNED_FORMATS, format_of
 
     if "-" in inputs and from_list == "-":
         raise click.UsageError("standard input cannot hold both a file list and pose documents")
@@ -88,8 +88,9 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     if "ext" in template_fields(output) and not fmt:
         raise click.UsageError("--format is required when the template has {ext}")
     fmt = format_of(output.replace("{ext}", fmt or ""), fmt)
-    if skinned and fmt not in ("glb", "gltf"):
-        raise click.UsageError("--skinned writes glTF: use a .glb or .gltf template")
+    if skinned and fmt not in SKINNED_FORMATS:
+        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc or "
+                               ".usdz template")
 
     paths = [p for p in inputs if p != "-"]
     if from_list:

@@ -35,7 +35,8 @@ def _betas(ctx, param, value):
 @click.argument("model")
 @click.argument("keypoints")
 @click.option("-o", "--output", metavar="FILE", help="Output: a mesh per frame "
-              "('out/frame_{frame:04d}.obj'), an animated or skinned .glb/.gltf, a .bvh, "
+              "('out/frame_{frame:04d}.obj'), an animated or skinned .glb/.gltf, a USD rig "
+              "(.usda/.usdc/.usdz), a .bvh, "
               "pictures (.png per frame, .gif/.webp/.mp4 animated) -- as `posecli pose` writes.")
 @click.option("--layout", default="auto", show_default=True, metavar="NAME|FILE.yaml",
               help="What the keypoints are: joints (the model's own), smpl24, smpl22 (HumanML3D, "

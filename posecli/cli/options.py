@@ -49,17 +49,17 @@ mesh_options = option_group(
     click.option("--skinned", is_flag=True, help="Write single poses as skinned glTF rigs "
                  "(re-posable) instead of static meshes."),
     click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
-                 show_default=True, help="Pose correctives in a skinned glTF: as morph "
-                 "targets, or left out."),
+                 show_default=True, help="Pose correctives in a skinned glTF or a USD "
+                 "rig: as morph targets (blend shapes), or left out."),
     click.option("--skinning", type=click.Choice(["lbs", "dqs", "cor"]), help="Skinning method "
                  "of mesh outputs: lbs (linear blend), dqs (dual quaternions) or cor (optimised "
                  "centres of rotation). Default: the model's own (cor for makehuman, lbs for "
-                 "the SMPL family and tiny). A glTF rig carries dqs and cor as a morph target per "
-                 "frame."),
+                 "the SMPL family and tiny). A glTF or USD rig carries dqs and cor as a morph "
+                 "target (blend shape) per frame."),
     click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of the written meshes and points: z maps (x, y, z) to "
-                 "(x, -z, y) for Z-up consumers (OBJ, PLY, BVH and points; glTF is Y-up by "
-                 "definition)."),
+                 "(x, -z, y) for Z-up consumers (OBJ, PLY, BVH, USD and points; glTF is Y-up "
+                 "by definition)."),
     click.option("--bvh-order", type=click.Choice(_ORDERS, case_sensitive=False), default="ZXY",
                  show_default=True, help="Rotation order of the channels of a BVH output "
                  "(ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)."),

@@ -26,10 +26,11 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf, ...), motion (.bvh) or picture (.png, "
-              ".jpg, .webp; .gif, .webp, .mp4 animated); '-' writes to standard output. For "
-              "several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
-              ".glb/.gltf/.bvh/.gif for one animated file. Missing folders are created; a device "
+              help="Output mesh (.obj, .ply, .glb, .gltf, ...), rig (.usda, .usdc, .usdz), motion "
+              "(.bvh) or picture (.png, .jpg, .webp; .gif, .webp, .mp4 animated); '-' writes to "
+              "standard output. For several frames use a template such as "
+              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.usda/.usdc/.usdz/.bvh/.gif for one "
+              "animated file. Missing folders are created; a device "
               "or FIFO is written to, a link written through.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
@@ -70,6 +71,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose makehuman walk.bvh --contacts feet -o walk.glb
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
       posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
+      posecli pose makehuman configs/makehuman_wave.yaml -o wave.usdz --up z
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
       posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
@@ -78,7 +80,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     from posecli.readers import load_model
     from posecli.run.inputs import Retarget, read_input
     from posecli.run.outputs import OutputPlan, template_fields, write_sequence
-    from posecli.writers import format_of
+    from posecli.writers import SKINNED_FORMATS, format_of
 
     if output == "-" and not fmt:
         raise click.UsageError("--format is required when the output is '-' (standard output)")
@@ -87,8 +89,9 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     fmt = format_of(output, fmt)
     if output == "-" and fmt == "gltf":
         raise click.UsageError("a .gltf is several files: use --format glb for standard output")
-    if skinned and fmt not in ("glb", "gltf"):
-        raise click.UsageError("--skinned writes glTF: use a .glb or .gltf output")
+    if skinned and fmt not in SKINNED_FORMATS:
+        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc or "
+                               ".usdz output")
     unknown = template_fields(output) - {"frame"}
     if unknown:
         raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "

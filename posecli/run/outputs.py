@@ -108,9 +108,9 @@ class OutputPlan:
     skinning: str | None = None  # None: the model's default
 
     def __post_init__(self) -> None:
-        from posecli.writers import SEQUENCE_EXPORTERS
+        from posecli.writers import RIG_EXPORTERS, SEQUENCE_EXPORTERS
 
-        if self.fmt in SEQUENCE_EXPORTERS and self.per_frame:
+        if (self.fmt in SEQUENCE_EXPORTERS or self.fmt in RIG_EXPORTERS) and self.per_frame:
             raise PosecliError(f"{self.template}: a .{self.fmt} file holds the whole motion: "
                                "expected an output name without {frame}")
 
@@ -195,10 +195,13 @@ def output_files(target: str, fmt: str) -> list[str]:
 
 
 def whole_file(plan: OutputPlan, seq: Sequence) -> bool:
-    """Whether the plan writes the whole sequence as one file (a glTF rig or a BVH motion)."""
-    from posecli.writers import SEQUENCE_EXPORTERS
+    """Whether the plan writes the whole sequence as one file (a glTF or USD rig, a BVH
+    motion)."""
+    from posecli.writers import RIG_EXPORTERS, SEQUENCE_EXPORTERS
 
-    return plan.fmt in SEQUENCE_EXPORTERS or (plan.fmt in IMAGE_FORMATS and not plan.per_frame) or (
+    if plan.fmt in SEQUENCE_EXPORTERS or plan.fmt in RIG_EXPORTERS:
+        return True
+    return (plan.fmt in IMAGE_FORMATS and not plan.per_frame) or (
         plan.fmt in ("glb", "gltf") and not plan.per_frame and (seq.animated or plan.skinned))
 
 
@@ -337,14 +340,15 @@ def _write_joints(names: tuple[str, ...], points: np.ndarray, targets: list[str]
 
 
 def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -> list[str]:
-    """One skinned (and, for a timeline, animated) glTF of the whole sequence."""
+    """One skinned (and, for a timeline, animated) glTF or USD file of the whole sequence."""
     from posecli.io import write_files, write_stdout
+    from posecli.writers import RIG_EXPORTERS
     from posecli.writers.gltf_skin import skinned_gltf
 
     betas = seq.betas[0]
     if seq.num_frames > 1 and not np.allclose(seq.betas, betas):
-        raise PosecliError(f"{plan.template}: an animated glTF has one body shape, but the "
-                           "shape changes over the frames; write frame files instead")
+        raise PosecliError(f"{plan.template}: an animated .{plan.fmt} has one body shape, but "
+                           "the shape changes over the frames; write frame files instead")
     with np.errstate(over="ignore", invalid="ignore"):
         v_shaped, joints = (np.asarray(a, dtype=np.float64) for a in model.shape(betas))
         root = joints[None, :, :] + np.asarray(seq.transl, dtype=np.float64)[:, None, :]
@@ -352,9 +356,15 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -
     _check_posed(source, 0, root, root)
     name = "-" if plan.template == "-" else Path(plan.template).name
     stem = name[: -len(plan.fmt) - 1] if name.lower().endswith("." + plan.fmt) else name
-    data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
-                        times=seq.times, correctives=plan.correctives,
-                        binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
+    if plan.fmt in RIG_EXPORTERS:
+        data = RIG_EXPORTERS[plan.fmt](
+            model, fmt=plan.fmt, betas=betas, rotations=seq.rotations, transl=seq.transl,
+            times=seq.times, fps=seq.fps, correctives=plan.correctives, skinning=plan.skinning,
+            up=plan.up, name=stem if stem != "-" else "body")
+    else:
+        data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
+                            times=seq.times, correctives=plan.correctives,
+                            binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
     files = {name: data} if isinstance(data, bytes) else data
     if plan.template == "-":
         write_stdout(next(iter(files.values())))

@@ -5,7 +5,9 @@ is several files (``.gltf`` + ``.bin``) registers in ``MULTI_FILE`` as
 ``export(mesh, name=..., **options) -> {file name: bytes}`` with the main file first.
 :func:`posecli.io.write_files` writes them atomically. A format that holds a whole motion rather
 than a mesh (``.bvh``) registers in ``SEQUENCE_EXPORTERS`` as ``export(skeleton_motion,
-**options) -> bytes``; :mod:`posecli.run.outputs` sends sequences there.
+**options) -> bytes``; :mod:`posecli.run.outputs` sends sequences there. A format that holds a
+whole skinned, animated body (USD) registers in ``RIG_EXPORTERS`` as ``export(model, *, fmt,
+betas, rotations, transl, times, fps, correctives, skinning, up, name) -> bytes``.
 """
 
 from __future__ import annotations
@@ -18,17 +20,23 @@ from posecli.writers.mesh import Mesh
 from posecli.writers.obj import EXPORTERS as _OBJ
 from posecli.writers.ply import EXPORTERS as _PLY
 from posecli.writers.trimesh_formats import EXPORTERS as _TRIMESH
+from posecli.writers.usd import EXPORTERS as _USD
 
 # format name -> exporter returning the bytes of one file
 EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_TRIMESH, **_IMAGES}
 # format name -> exporter returning {file name: bytes}, main file first
 MULTI_FILE: dict = {**_GLTF_MULTI}
-FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE, *SEQUENCE_EXPORTERS}))
+# format name -> exporter of a whole rig (model and frames) returning the bytes of one file
+RIG_EXPORTERS: dict = {**_USD}
+FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE, *SEQUENCE_EXPORTERS, *RIG_EXPORTERS}))
+# formats that always hold a skinned rig, or do with --skinned
+SKINNED_FORMATS = frozenset({"glb", "gltf", *RIG_EXPORTERS})
 # formats written by an optional dependency: checked before any work is done
 NEEDS_TRIMESH = frozenset(_TRIMESH)
+NEEDS_USD = frozenset(_USD)
 
-__all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "NEEDS_TRIMESH", "SEQUENCE_EXPORTERS", "Mesh",
-           "format_of", "serialize"]
+__all__ = ["EXPORTERS", "FORMATS", "MULTI_FILE", "NEEDS_TRIMESH", "NEEDS_USD", "RIG_EXPORTERS",
+           "SEQUENCE_EXPORTERS", "SKINNED_FORMATS", "Mesh", "format_of", "serialize"]
 
 
 def format_of(path: str, explicit: str | None = None) -> str:
@@ -57,6 +65,10 @@ def _available(fmt: str, path: str) -> str:
         from posecli.writers.trimesh_formats import check_available
 
         check_available(fmt, path)
+    if fmt in NEEDS_USD:
+        from posecli.writers.usd import check_available as check_usd
+
+        check_usd(fmt, path)
     return fmt
 
 
