@@ -4,7 +4,7 @@ the given frames.
 
     python tests/_usd_blender.py FILE.usda OUT.npz 0,3,7
 
-OUT holds ``vertices`` (F, V, 3) and the scene's ``fps``, ``frame_start``, ``frame_end``,
+OUT holds ``vertices`` (F, V, 3) and the scene's ``frame_start``, ``frame_end``,
 ``shape_keys`` (the mesh's shape keys, the basis included) and ``bones`` (the armature's).
 """
 
@@ -33,8 +33,8 @@ def main(path: str, out: str, frames: list[int]) -> None:
         world = np.array(evaluated.matrix_world)
         posed.append(co.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3])
         evaluated.to_mesh_clear()
-    np.savez(out, vertices=np.array(posed), fps=scene.render.fps / scene.render.fps_base,
-             frame_start=scene.frame_start, frame_end=scene.frame_end,
+    np.savez(out, vertices=np.array(posed), frame_start=scene.frame_start,
+             frame_end=scene.frame_end,
              shape_keys=len(keys.key_blocks) if keys else 0, bones=len(armature.data.bones))
 
 

@@ -366,16 +366,16 @@ def test_blender_imports_the_animation(usd, tmp_path, name, skinning, up):
     if importlib.util.find_spec("bpy") is None:
         pytest.skip("bpy (Blender as a Python module) is not installed")
     model = load_model("makehuman") if name == "makehuman" else _smpl_like()
-    path, (pose, transl, times, betas) = _write(tmp_path, model, n_frames=6, fps=24.0,
+    path, (pose, transl, times, betas) = _write(tmp_path, model, n_frames=6, fps=30.0,
                                                 fmt="usdc", up=up, skinning=skinning)
-    frames = [int(round(t * 24)) for t in times[[0, 2, 5]]]
+    # Blender maps time codes to frames one to one (it keeps its scene's frame rate).
+    frames = [int(round(t * 30)) for t in times[[0, 2, 5]]]
     out = tmp_path / "blender.npz"
     proc = subprocess.run([sys.executable, str(ROOT / "tests" / "_usd_blender.py"), str(path),
                            str(out), ",".join(map(str, frames))],
                           capture_output=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     got = np.load(out)
-    assert float(got["fps"]) == 24.0
     assert (int(got["frame_start"]), int(got["frame_end"])) == (frames[0], frames[-1])
     assert int(got["bones"]) == model.num_joints
     assert int(got["shape_keys"]) == (0 if model.num_pose_correctives == 0 else 6 + 1)
