@@ -383,3 +383,20 @@ def test_blender_imports_the_animation(usd, tmp_path, name, skinning, up):
                                             skinning=skinning).vertices
     # Blender is Z-up: it turns a Y-up stage into its own frame as --up z does.
     assert np.abs(got["vertices"] - _to_z_up(want)).max() < TOLERANCE
+
+
+def test_examples_in_the_engines_page_run(usd, tmp_path, monkeypatch):
+    """Every `posecli` line of the USD section of docs/engines.md runs and writes a valid file."""
+    import shlex
+
+    text = (ROOT / "docs" / "engines.md").read_text().split("## USD", 1)[1].split("\n## ", 1)[0]
+    commands = [line for line in text.splitlines() if line.startswith("posecli ")]
+    assert len(commands) >= 3
+    monkeypatch.chdir(tmp_path)
+    for command in commands:
+        argv = [a.replace("configs/", str(ROOT / "configs") + "/")
+                for a in shlex.split(command)[1:]]
+        result = CliRunner().invoke(cli, argv)
+        assert result.exit_code == 0, (command, result.output)
+        output = argv[argv.index("-o") + 1]
+        assert _validation_errors(tmp_path / output) == [], command
