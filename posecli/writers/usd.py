@@ -39,6 +39,7 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.kernels.axes import up_axis_rotation
+from posecli.kernels.rotations import matrix_to_quat, quat_multiply
 from posecli.model.body import BodyModel
 from posecli.writers.gltf_skin import Rig, joint_influences, prepare_rig
 from posecli.writers.mesh import Mesh
@@ -189,42 +190,25 @@ def _animation(stage, skel, model: BodyModel, rig: Rig, order, paths, rotate, co
     translations = np.broadcast_to(rest_t, (n_frames, n, 3)).copy()
     root_world = rig.joints[order][is_root][None] + rig.transl[:, None, :]
     translations[:, is_root] = root_world @ rotate.T
-    turn = _matrix_quat(rotate)
-    quats[:, is_root] = _quat_product(turn, quats[:, is_root])
+    quats[:, is_root] = quat_multiply(matrix_to_quat(rotate), quats[:, is_root])
     translate_attr = anim.CreateTranslationsAttr()
     rotate_attr = anim.CreateRotationsAttr()
     anim.CreateScalesAttr(Vt.Vec3hArray([Gf.Vec3h(1.0, 1.0, 1.0)] * n))
-    one = n_frames == 1
-    for k in range(n_frames):
-        at = Usd.TimeCode.Default() if one else Usd.TimeCode(float(codes[k]))
+    # One frame: default values (a posed rig at any time); more: a sample at each time code.
+    stamps = ([Usd.TimeCode.Default()] if n_frames == 1
+              else [Usd.TimeCode(float(code)) for code in codes])
+    for k, at in enumerate(stamps):
         translate_attr.Set(Vt.Vec3fArray.FromNumpy(translations[k].astype(np.float32)), at)
         rotate_attr.Set(Vt.QuatfArray([Gf.Quatf(float(q[3]), float(q[0]), float(q[1]),
                                                 float(q[2])) for q in quats[k]]), at)
     if rig.labels:
         anim.CreateBlendShapesAttr(Vt.TokenArray(_shape_names(rig)))
         weights_attr = anim.CreateBlendShapeWeightsAttr()
-        for k in range(n_frames):
-            at = Usd.TimeCode.Default() if one else Usd.TimeCode(float(codes[k]))
+        for k, at in enumerate(stamps):
             weights_attr.Set(Vt.FloatArray.FromNumpy(rig.weights[k].astype(np.float32)), at)
     binding = UsdSkel.BindingAPI(skel.GetPrim())
     binding.CreateAnimationSourceRel().SetTargets([anim.GetPath()])
     return anim
-
-
-def _matrix_quat(rotation: np.ndarray) -> np.ndarray:
-    from posecli.kernels.rotations import matrix_to_quat
-
-    return matrix_to_quat(rotation)
-
-
-def _quat_product(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Hamilton product ``a b`` of xyzw quaternions (broadcasting)."""
-    ax, ay, az, aw = np.moveaxis(a, -1, 0)
-    bx, by, bz, bw = np.moveaxis(np.asarray(b), -1, 0)
-    return np.stack([aw * bx + ax * bw + ay * bz - az * by,
-                     aw * by - ax * bz + ay * bw + az * bx,
-                     aw * bz + ax * by - ay * bx + az * bw,
-                     aw * bw - ax * bx - ay * by - az * bz], axis=-1)
 
 
 def _shape_names(rig: Rig) -> list[str]:
