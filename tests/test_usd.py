@@ -313,6 +313,23 @@ def test_cli_walk(usd, tmp_path):
     assert b"BlendShape" not in out.read_bytes()
 
 
+def test_cli_batch_one_rig_per_input_and_skinned_single_pose(usd, tmp_path):
+    from pxr import Usd
+
+    result = CliRunner().invoke(cli, ["batch", "tiny", str(ROOT / "configs/walk.yaml"),
+                                      str(ROOT / "configs/wave.yaml"), "-o",
+                                      str(tmp_path / "out" / "{stem}.usdc")])
+    assert result.exit_code == 0, result.output
+    walk, wave = (Usd.Stage.Open(str(tmp_path / "out" / f"{s}.usdc")) for s in ("walk", "wave"))
+    assert (walk.GetStartTimeCode(), walk.GetEndTimeCode()) == (0.0, 60.0)
+    assert wave.GetStartTimeCode() == wave.GetEndTimeCode() == 0.0  # a single pose
+    single = tmp_path / "wave.usda"
+    result = CliRunner().invoke(cli, ["pose", "tiny", str(ROOT / "configs/wave.yaml"), "-o",
+                                      str(single), "--skinned"])
+    assert result.exit_code == 0, result.output
+    assert _validation_errors(single) == []
+
+
 @pytest.mark.parametrize("argv, code, message", [
     (["-o", "{tmp}/walk_{{frame}}.usda"], 1, "holds the whole motion"),
     (["-o", "{tmp}/walk.usda", "--format", "usdc"], 1, "expected an extension matching"),
