@@ -96,14 +96,16 @@ def joint_paths(model: BodyModel) -> tuple[np.ndarray, list[str]]:
     return order, [paths[int(j)] for j in order]
 
 
-def _matrices(rotation: np.ndarray, translation: np.ndarray, gf) -> Any:
+def _matrices(rotation: np.ndarray, translation: np.ndarray) -> Any:
     """(N, 3, 3) rotations and (N, 3) translations -> a VtMatrix4dArray (row vectors: USD's
     matrices are the transposes of posecli's column-vector [R | t])."""
+    from pxr import Gf, Vt
+
     m = np.zeros((len(translation), 4, 4))
     m[:, :3, :3] = np.swapaxes(rotation, 1, 2)
     m[:, 3, :3] = translation
     m[:, 3, 3] = 1.0
-    return [gf.Matrix4d(*row.ravel().tolist()) for row in m]
+    return Vt.Matrix4dArray([Gf.Matrix4d(*row.ravel().tolist()) for row in m])
 
 
 def skinned_usd(
@@ -124,9 +126,9 @@ def skinned_usd(
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise PosecliError(f"fps: expected a positive frame rate, found {fps!r}")
     rotate = up_axis_rotation(up)
+    _require_pxr()
     rig = prepare_rig(model, betas=betas, rotations=rotations, transl=transl, times=times,
                       correctives=correctives, skinning=skinning)
-    _require_pxr()
     from pxr import Tf, Usd, UsdGeom, UsdSkel
 
     stage = Usd.Stage.CreateInMemory()
@@ -149,17 +151,17 @@ def skinned_usd(
 
 def _skeleton(stage, root, model: BodyModel, rig: Rig, order, paths, rotate):
     """The Skeleton prim: joints, world bind transforms, local rest transforms."""
-    from pxr import Gf, UsdSkel, Vt
+    from pxr import UsdSkel, Vt
 
     skel = UsdSkel.Skeleton.Define(stage, root.GetPath().AppendChild("Skeleton"))
     skel.CreateJointsAttr(Vt.TokenArray(paths))
     skel.CreateJointNamesAttr(Vt.TokenArray([model.joint_names[j] for j in order]))
     n = model.num_joints
     joints = rig.joints[order]
-    bind = _matrices(np.broadcast_to(rotate, (n, 3, 3)), joints @ rotate.T, Gf)
-    skel.CreateBindTransformsAttr(Vt.Matrix4dArray(bind))
+    skel.CreateBindTransformsAttr(_matrices(np.broadcast_to(rotate, (n, 3, 3)),
+                                            joints @ rotate.T))
     local_rot, local_t = _rest_locals(model, rig.joints, order, rotate)
-    skel.CreateRestTransformsAttr(Vt.Matrix4dArray(_matrices(local_rot, local_t, Gf)))
+    skel.CreateRestTransformsAttr(_matrices(local_rot, local_t))
     UsdSkel.BindingAPI.Apply(skel.GetPrim())
     return skel
 
