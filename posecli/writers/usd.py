@@ -30,19 +30,15 @@ returned as bytes; :mod:`posecli.io` writes it.
 from __future__ import annotations
 
 import importlib.util
-import os
-import tempfile
-from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from posecli.errors import PosecliError
-from posecli.kernels.axes import up_axis_rotation
-from posecli.kernels.rotations import matrix_to_quat, quat_multiply
-from posecli.model.body import BodyModel
-from posecli.writers.gltf_skin import Rig, joint_influences, prepare_rig
-from posecli.writers.mesh import Mesh
+
+if TYPE_CHECKING:  # the rest is imported when a USD file is written, off the start-up path
+    from posecli.model.body import BodyModel
+    from posecli.writers.gltf_skin import Rig
 
 __all__ = ["EXTRA", "USD_FORMATS", "check_available", "joint_paths", "skinned_usd"]
 
@@ -125,6 +121,9 @@ def skinned_usd(
         raise PosecliError(f"USD output: expected one of {', '.join(USD_FORMATS)}, found {fmt!r}")
     if fps is not None and not (np.isfinite(fps) and fps > 0):
         raise PosecliError(f"fps: expected a positive frame rate, found {fps!r}")
+    from posecli.kernels.axes import up_axis_rotation
+    from posecli.writers.gltf_skin import prepare_rig
+
     rotate = up_axis_rotation(up)
     _require_pxr()
     rig = prepare_rig(model, betas=betas, rotations=rotations, transl=transl, times=times,
@@ -183,6 +182,8 @@ def _animation(stage, skel, model: BodyModel, rig: Rig, order, paths, rotate, co
     (default values for one frame), bound as the skeleton's animation source."""
     from pxr import Gf, Usd, UsdSkel, Vt
 
+    from posecli.kernels.rotations import matrix_to_quat, quat_multiply
+
     anim = UsdSkel.Animation.Define(stage, skel.GetPath().AppendChild("Animation"))
     anim.CreateJointsAttr(Vt.TokenArray(paths))
     n_frames, n = len(codes), model.num_joints
@@ -222,6 +223,9 @@ def _shape_names(rig: Rig) -> list[str]:
 def _mesh(stage, root, skel, anim, model: BodyModel, rig: Rig, order, rotate) -> None:
     """The shaped rest mesh bound to the skeleton, with its blend shapes."""
     from pxr import Gf, UsdGeom, UsdSkel, Vt
+
+    from posecli.writers.gltf_skin import joint_influences
+    from posecli.writers.mesh import Mesh
 
     mesh = UsdGeom.Mesh.Define(stage, root.GetPath().AppendChild("Body"))
     points = (rig.v_shaped @ rotate.T).astype(np.float32)
@@ -272,18 +276,21 @@ def _blend_shapes(stage, mesh, binding, rig: Rig, rotate) -> None:
 
 def _serialise(stage, fmt: str) -> bytes:
     """The stage as the bytes of a .usda, .usdc or .usdz file."""
+    import tempfile
+    from pathlib import Path
+
     from pxr import Sdf, UsdUtils
 
     layer = stage.GetRootLayer()
     if fmt == "usda":
         return layer.ExportToString().encode("utf-8")
     with tempfile.TemporaryDirectory(prefix="posecli-usd-") as folder:
-        crate = os.path.join(folder, "body.usdc")
+        crate = str(Path(folder) / "body.usdc")
         if not layer.Export(crate):
             raise PosecliError("USD output: usd-core could not write the .usdc layer")
         if fmt == "usdc":
             return Path(crate).read_bytes()
-        package = os.path.join(folder, "body.usdz")
+        package = str(Path(folder) / "body.usdz")
         if not UsdUtils.CreateNewUsdzPackage(Sdf.AssetPath(crate), package):
             raise PosecliError("USD output: usd-core could not pack the .usdz")
         return Path(package).read_bytes()
