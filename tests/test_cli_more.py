@@ -2,6 +2,7 @@
 and --save-spec."""
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,3 +171,19 @@ def test_ik_bad_target_names_file_and_key(runner, tmp_path):
     assert result.exit_code == 1
     assert result.stderr.startswith(f"posecli: error: {spec}: ik.targets.left_wristt")
     assert "left_wrist" in result.stderr
+
+
+
+@pytest.mark.parametrize("rig", ["walk.glb", "walk.usda"])
+def test_joints_beside_a_rig_output(runner, tmp_path, rig):
+    """--joints with an animated rig output writes the points it writes beside frame files."""
+    if rig.endswith(".usda"):
+        pytest.importorskip("pxr")
+    walk = str(Path(__file__).resolve().parents[1] / "configs" / "walk.yaml")
+    for out, points in ((rig, "a.json"), ("f_{frame}.ply", "b.json")):
+        done = runner.invoke(cli, ["pose", "tiny", walk, "-o", str(tmp_path / out), "--joints",
+                                   str(tmp_path / points), "--keypoints", "h36m17"])
+        assert done.exit_code == 0, done.output
+    a = json.loads((tmp_path / "a.json").read_text())
+    assert a == json.loads((tmp_path / "b.json").read_text())
+    assert len(a["names"]) == 17 and len(a["frames"]) == 61

@@ -226,7 +226,7 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                            "output for one animated file")
     targets = ([plan.path(frame=k) for k in range(seq.num_frames)] if plan.per_frame
                else [plan.template])
-    joints = _joints_targets(joints_file, seq.num_frames) if joints_file and not rig else []
+    joints = _joints_targets(joints_file, seq.num_frames) if joints_file else []
     check_distinct(targets, source)
     check_distinct(joints, source)
     extra = extra or {}
@@ -238,7 +238,10 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
             atomic_write(path, data)
             written.append(path)
         if rig:
-            return _write_rig(model, seq, plan, source)
+            files = _write_rig(model, seq, plan, source, written)
+            if joints:
+                _write_joints(*_rig_points(model, seq, plan), joints, written, seq.fps)
+            return files
         if motion:
             return _write_motion(model, seq, plan, joints, written)
         if picture:
@@ -283,21 +286,7 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     all_points = []
     try:
         for start, out in frames_forward(model, seq, skinning=plan.skinning):
-            vertices, points = out.vertices, out.joints
-            if plan.keypoints == "smplx":
-                from posecli.model.families import family_keypoints
-
-                names, points = family_keypoints(model, vertices, points)
-            elif plan.keypoints != "joints":  # a keypoint layout (posecli.fit.layouts)
-                from posecli.fit.layouts import resolve
-
-                kmap = resolve(plan.keypoints, model)
-                names, points = kmap.names, kmap.points(points, vertices)
-            if plan.up != "y":
-                from posecli.kernels.axes import up_axis_convert
-
-                vertices = up_axis_convert(vertices, plan.up)
-                points = up_axis_convert(points, plan.up)
+            names, vertices, points = _plan_points(model, out, plan)
             chunk = targets[start:start + vertices.shape[0]]
             _check_posed(source, start, vertices, points, chunk)
             for k in range(vertices.shape[0]):
@@ -314,6 +303,37 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
         remove_outputs(done[mark:])
         raise
     return tuple(names), np.concatenate(all_points)
+
+
+def _plan_points(model: BodyModel, out, plan: OutputPlan):
+    """A chunk of posed frames -> the names of the plan's points (joints, the family's
+    keypoints or a layout's), the vertices and the points, both in the plan's up axis."""
+    vertices, points = out.vertices, out.joints
+    names: tuple[str, ...] = model.joint_names
+    if plan.keypoints == "smplx":
+        from posecli.model.families import family_keypoints
+
+        names, points = family_keypoints(model, vertices, points)
+    elif plan.keypoints != "joints":  # a keypoint layout (posecli.fit.layouts)
+        from posecli.fit.layouts import resolve
+
+        kmap = resolve(plan.keypoints, model)
+        names, points = kmap.names, kmap.points(points, vertices)
+    if plan.up != "y":
+        from posecli.kernels.axes import up_axis_convert
+
+        vertices = up_axis_convert(vertices, plan.up)
+        points = up_axis_convert(points, plan.up)
+    return tuple(names), vertices, points
+
+
+def _rig_points(model: BodyModel, seq: Sequence, plan: OutputPlan):
+    """The plan's points of every frame of a rig output (which poses no mesh frames itself)."""
+    names, chunks = model.joint_names, []
+    for _, out in frames_forward(model, seq, skinning=plan.skinning):
+        names, _, points = _plan_points(model, out, plan)
+        chunks.append(points)
+    return names, np.concatenate(chunks)
 
 
 def _joints_targets(joints_file: str, frames: int) -> list[str]:
@@ -339,8 +359,10 @@ def _write_joints(names: tuple[str, ...], points: np.ndarray, targets: list[str]
         written.append(target)
 
 
-def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -> list[str]:
-    """One skinned (and, for a timeline, animated) glTF or USD file of the whole sequence."""
+def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str,
+               written: list) -> list[str]:
+    """One skinned (and, for a timeline, animated) glTF or USD file of the whole sequence
+    (the files written are appended to ``written``)."""
     from posecli.io import write_files, write_stdout
     from posecli.writers import RIG_EXPORTERS
     from posecli.writers.gltf_skin import skinned_gltf
@@ -369,7 +391,7 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -
     if plan.template == "-":
         write_stdout(next(iter(files.values())))
         return []
-    write_files(Path(plan.template).parent, files)
+    written.extend(write_files(Path(plan.template).parent, files))
     return [plan.template]
 
 
