@@ -56,7 +56,8 @@ _TORSO = ("hips", "l_thigh", "r_thigh", "spine", "spine1", "chest", "neck", "l_c
 # this)^2, so exact keypoints are met exactly and noisy ones are smoothed (see _noise).
 _REFERENCE_NOISE = 0.02  # metres
 _UNMEASURED_NOISE = 0.001  # metres: keyframes too sparse to show their noise
-_RTOL, _ATOL = 1e-6, 1e-10  # a frame has converged when a step gains less (squared metres)
+_RTOL, _ATOL = 1e-3, 1e-10  # a frame has converged when a step gains less (squared metres)
+_WIDE_STEPS = 3  # steps of the first, wide pass: a start for the second, not a solve
 _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
 
 
@@ -139,7 +140,8 @@ def fit(model, kmap: KeypointMap, positions: np.ndarray, confidence: np.ndarray,
         stages["root"] = time.perf_counter() - began
         # Graduated: first with a wide robust scale (close to least squares, which an outlier
         # pulls but cannot capture), then the frames again at the scale asked for.
-        wide = replace(options, robust=4.0 * options.robust)
+        wide = replace(options, robust=4.0 * options.robust,
+                       iterations=min(options.iterations, _WIDE_STEPS))
         pose, transl = _frames(body, pose, transl, y, conf, wide, progress)
         # Second round: keypoints the first found far off (outliers) count by their robust
         # weight in a fresh start, then the shape for the rotations found, then the frames.
@@ -455,7 +457,7 @@ def _lm(body, pose, transl, y, conf, prior, options):
     cols = body.columns
     kappa = options.limits
     cost = _frame_cost(body, pose, transl, y, conf, prior, sigma, kappa)
-    damping = np.full(f, 1e-3)
+    damping = np.full(f, 1e-4)
     live = conf.sum(axis=1) > 0
     for _ in range(options.iterations):
         if not live.any():
@@ -463,8 +465,7 @@ def _lm(body, pose, transl, y, conf, prior, options):
         idx = np.flatnonzero(live)
         h, g = _normal_equations(body, pose[idx], transl[idx], y[idx], conf[idx], prior, sigma,
                                  cols, kappa)
-        diag = np.einsum("fnn->fn", h)
-        h = h + (damping[idx, None] * diag + 1e-12)[:, :, None] * np.eye(len(cols))
+        h = h + (damping[idx, None] * _damping_scale(h) + 1e-12)[:, :, None] * np.eye(len(cols))
         step = np.zeros((len(idx), 3 * n + 3))
         step[:, cols] = -np.linalg.solve(h, g[..., None])[..., 0]
         trial_pose = pose[idx] + step[:, :3 * n].reshape(-1, n, 3)
@@ -485,6 +486,15 @@ def _lm(body, pose, transl, y, conf, prior, options):
                                                 <= _RTOL * cost[worse] + _ATOL)
         live &= ~done
     return pose, transl
+
+
+def _damping_scale(h: np.ndarray) -> np.ndarray:
+    """(F, M) what the damping multiplies: the normal matrices' diagonals plus their mean. The
+    diagonal alone (Marquardt's scaling) leaves directions the keypoints hardly see (a twist
+    held by its prior alone) nearly undamped, so a step far along them is refused and the
+    damping grows for every direction; the mean bounds the damping from below."""
+    diag = np.einsum("fnn->fn", h)
+    return diag + diag.mean(axis=1, keepdims=True)
 
 
 def _beta_bound(model) -> float:
