@@ -40,6 +40,8 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "ANIMATION_BYTES": (4 * GIB, "bytes of the frames of a GIF or WebP animation, held in "
                         "memory to encode it (frames x width x height x 3)"),
     "SHEET_THUMBNAILS": (4096, "thumbnails of one contact sheet"),
+    "FBX_NODES": (20_000_000, "node records of one FBX file"),
+    "FBX_KEYS": (100_000_000, "keys of the animation curves of one FBX file, in all"),
     "COR_WORK": (2_000_000_000, "vertex-triangle terms of a model's centres of rotation"),
 }
 
