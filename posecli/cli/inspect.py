@@ -24,7 +24,9 @@ def info(model, as_json, bvh_scale) -> None:
 
     MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`), or a
     motion file (.bvh): its joint tree with channel orders, frames, frame rate, height, and the
-    units and up axis it seems to use.
+    units and up axis it seems to use; or a binary FBX animation (.fbx): its joint tree with
+    the animated channels and rotation orders, the stack played, frames, frame rate, height,
+    and the units and axes its GlobalSettings state.
     """
     from posecli.model.families import describe_family
     from posecli.readers import load_model
@@ -34,6 +36,9 @@ def info(model, as_json, bvh_scale) -> None:
         return
     if bvh_scale is not None:
         raise click.UsageError("--bvh-scale applies to BVH files")
+    if Path(model).suffix.lower() == ".fbx":
+        _fbx_info(model, as_json)
+        return
 
     body = load_model(model)
     facts = body.describe()
@@ -87,17 +92,30 @@ def _bvh_info(path: str, as_json: bool, scale: float | None) -> None:
     from posecli.readers.bvh import describe_bvh, read_bvh_file
 
     bvh = read_bvh_file(path)
-    facts = describe_bvh(bvh, scale=scale)
+    notes = [" ".join(c) if c else "(no channels)" for c in bvh.channels]
+    _motion_info(describe_bvh(bvh, scale=scale), as_json, notes)
+
+
+def _fbx_info(path: str, as_json: bool) -> None:
+    from posecli.readers.fbx import describe_fbx, read_fbx_file
+
+    facts = describe_fbx(read_fbx_file(path))
+    notes = [f"{''.join(c) or '-'} {order}" for c, order in
+             zip(facts["channels_per_joint"], facts["rotation_orders"], strict=True)]
+    _motion_info(facts, as_json, notes, "animated T R S, rotation order")
+
+
+def _motion_info(facts: dict, as_json: bool, notes: list[str], what: str = "channels") -> None:
+    """Print what a motion file's describe function found, and its joint tree with notes."""
     if as_json:
         click.echo(json.dumps(facts, indent=1))
         return
     for key, value in facts.items():
-        if key not in ("joint_names", "parents", "channels_per_joint"):
-            click.echo(f"{key}: {value}")
-    click.echo("joint tree (channels):")
-    notes = [" ".join(c) if c else "(no channels)" for c in bvh.channels]
-    for line in _tree_lines(bvh.names, bvh.parents, notes):
-        click.echo(f"  {line}")
+        if key not in ("joint_names", "parents", "channels_per_joint", "rotation_orders"):
+            click.echo(one_line(f"{key}: {value}", None))
+    click.echo(f"joint tree ({what}):")
+    for line in _tree_lines(facts["joint_names"], facts["parents"], notes):
+        click.echo(f"  {one_line(line, None)}")
 
 
 @cli.command()

@@ -48,19 +48,23 @@ class Array:
     data: bytes
     where: str
 
-    def decode(self, bound: str, per_item: int = 1) -> np.ndarray:
-        """The values, after checking ``count * per_item`` against the limit ``bound``."""
-        limits.check(bound, self.count * per_item, f"{self.where}: array of {self.count:,}")
+    def decode(self, bound: str) -> np.ndarray:
+        """The values, after checking their count against the limit ``bound``."""
+        limits.check(bound, self.count, f"{self.where}: array")
         size = self.count * self.dtype.itemsize
-        limits.check("ARRAY_BYTES", size, f"{self.where}: array of {self.count:,}")
+        limits.check("ARRAY_BYTES", size, f"{self.where}: array bytes")
         raw = self.data
         if self.encoding == 1:
             inflater = zlib.decompressobj()
             try:
                 raw = inflater.decompress(self.data, size)
+                more = bool(inflater.unconsumed_tail) or bool(inflater.decompress(b"", 1))
             except zlib.error as exc:
                 raise PosecliError(f"{self.where}: expected a zlib stream, found a broken "
                                    f"one ({exc})") from None
+            if more:
+                raise PosecliError(f"{self.where}: the zlib stream inflates to more than the "
+                                   f"{size:,} bytes of its {self.count:,} values")
         if len(raw) != size:
             raise PosecliError(f"{self.where}: expected {size:,} bytes for {self.count:,} "
                                f"values, found {len(raw):,}")
@@ -135,7 +139,7 @@ class _Reader:
             raise self.fail(pos, f"a node record: end offset {stop:,} lies outside its "
                             f"enclosing list (bytes {start:,} to {end:,})")
         name = self.take(start, name_len, stop, "a node name").decode("latin-1")
-        where = f"{self.source}: node {name!r} at byte {pos:,}"
+        where = f"node {name!r}"
         props_end = start + name_len + length
         props, after = self.properties(start + name_len, count, props_end, where)
         if after != props_end:
@@ -187,7 +191,8 @@ class _Reader:
         if encoding == 1 and want > size * _MAX_DEFLATE_RATIO + 64:
             raise self.fail(pos, f"{where}: {count:,} values claimed from {size:,} compressed "
                             "bytes, more than zlib can inflate them to")
-        return Array(dtype, count, encoding, self.take(pos + 12, size, end, where), where)
+        return Array(dtype, count, encoding, self.take(pos + 12, size, end, where),
+                     f"{self.source}: byte {pos:,}: {where}")
 
 
 def parse_nodes(data: bytes, source: str) -> tuple[int, list[Node]]:

@@ -8,7 +8,7 @@ slope, the next key's left slope, both per second, then the two tangent weights 
 
 Segments, as the FBX SDK defines them, from key ``a`` at ``(t0, v0)`` to key ``b`` at ``(t1, v1)``,
 ``dt = t1 - t0`` seconds:
-- constant (flag 0x02): ``v0``, or ``v1`` with "constant next" (0x100);
+- constant (flag 0x02): ``v0``, or after ``t0`` ``v1`` with "constant next" (0x100);
 - linear (0x04): ``v0 + (v1 - v0) x``, ``x = (t - t0) / dt``;
 - cubic (0x08): the Bezier curve through ``(0, v0)``, ``(w0, v0 + s0 w0 dt)``,
   ``(1 - w1, v1 - s1 w1 dt)``, ``(1, v1)`` in ``(x, value)``, with ``s0`` the right slope of ``a``,
@@ -76,7 +76,8 @@ def evaluate_curve(times: np.ndarray, values: np.ndarray, flags: np.ndarray, dat
         u = _bezier_parameter(x[cubic], w0, 1.0 - w1)
         out[cubic] = _bezier(v0[cubic], c0, c1, v1[cubic], u)
     constant = ((f & CONSTANT) != 0) & ~cubic
-    out[constant] = np.where(f[constant] & CONSTANT_NEXT, v1[constant], v0[constant])
+    later = (f[constant] & CONSTANT_NEXT).astype(bool) & (at[constant] > t0[constant])
+    out[constant] = np.where(later, v1[constant], v0[constant])
     out[at < times[0]] = values[0]
     out[at >= times[-1]] = values[-1]
     return out

@@ -113,12 +113,12 @@ def _model_parents(models: dict, links, source: str) -> dict:
 
 
 def _curve(node: Node, source: str) -> Curve:
-    def array(name: str, bound: str = "FBX_KEYS") -> np.ndarray:
+    def array(name: str) -> np.ndarray:
         child = node.child(name)
         if child is None or not child.props or not isinstance(child.props[0], Array):
             raise PosecliError(f"{source}: AnimationCurve at byte {node.offset:,}: expected "
                                f"an array {name!r}, found none")
-        return child.props[0].decode(bound)
+        return child.props[0].decode("FBX_KEYS")
 
     times = array("KeyTime")
     values = array("KeyValueFloat") if node.child("KeyValueFloat") else array("KeyValueDouble")

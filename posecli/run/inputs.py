@@ -1,11 +1,11 @@
-"""From an input (pose spec, timeline, motion file, BVH, pose document) to its frames.
+"""From an input (pose spec, timeline, motion file, BVH or FBX, pose document) to its frames.
 
-A BVH file drives a model directly when its joints are the model's: the same names in the same
-tree (a file posecli wrote for that model, for instance); its local rotations become the
-model's, its root positions the translation, and its rest offsets pick the shape that fits them
-best. An input whose skeleton is not the model's is retargeted onto it: a BVH file of another
-skeleton, a motion file or pose spec when ``--source-model`` names the body it was made for
-(see :mod:`posecli.motion.retarget` and :mod:`posecli.motion.joint_maps`).
+A BVH file or binary FBX animation drives a model directly when its joints are the model's:
+the same names in the same tree (a file posecli wrote for that model, for instance); its local
+rotations become the model's, its root positions the translation, and its rest offsets pick the
+shape that fits them best. An input whose skeleton is not the model's is retargeted onto it: a
+BVH or FBX file of another skeleton, a motion file or pose spec when ``--source-model`` names
+the body it was made for (see :mod:`posecli.motion.retarget` and :mod:`posecli.motion.joint_maps`).
 """
 
 from __future__ import annotations
@@ -21,9 +21,10 @@ from posecli.motion.sequence import Sequence
 from posecli.motion.skeleton import SkeletonMotion
 from posecli.motion.timeline import sequence_from_spec
 
-__all__ = ["Input", "Retarget", "bvh_input", "document_input", "has_ik", "read_input",
-           "retarget_onto"]
+__all__ = ["SKELETON_SUFFIXES", "Input", "Retarget", "bvh_input", "document_input", "has_ik",
+           "read_input", "read_skeleton_motion", "retarget_onto"]
 
+SKELETON_SUFFIXES = (".bvh", ".fbx")  # motion files that carry their own skeleton
 CONTACT_GROUPS = {"feet": ("l_foot", "l_toe", "r_foot", "r_toe"), "hands": ("l_hand", "r_hand")}
 
 
@@ -58,30 +59,28 @@ class Retarget:
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                frames: slice | None = None, motion_up: str = "y",
                bvh_scale: float | None = None, retarget: Retarget | None = None) -> Input:
-    """Read a pose spec or motion file (AMASS ``.npz``, ``.bvh``) for ``model``, retargeting
-    where needed; ``bvh_scale`` (metres per unit of a BVH file, None to guess) matters to BVH
-    files only."""
+    """Read a pose spec or motion file (AMASS ``.npz``, ``.bvh``, ``.fbx``) for ``model``,
+    retargeting where needed; ``bvh_scale`` (metres per unit of a BVH file, None to guess)
+    matters to BVH files only."""
     from posecli.io import read_text
     from posecli.motion.spec import load_document
 
     retarget = retarget or Retarget()
     suffix = "" if path == "-" else Path(path).suffix.lower()
     if retarget.source_model:
-        if suffix == ".bvh":
-            raise PosecliError(f"{path}: a BVH file carries its own skeleton: --source-model "
-                               "applies to motion files and pose specs")
+        if suffix in SKELETON_SUFFIXES:
+            raise PosecliError(f"{path}: a {suffix[1:].upper()} file carries its own skeleton: "
+                               "--source-model applies to motion files and pose specs")
         return _on_source_model(path, model, fps=fps, frames=frames, motion_up=motion_up,
                                 retarget=retarget)
-    if suffix == ".bvh":
-        from posecli.readers.bvh import read_bvh
-
-        motion = read_bvh(path, scale=bvh_scale, up=motion_up)
+    if suffix in SKELETON_SUFFIXES:
+        motion = read_skeleton_motion(path, bvh_scale=bvh_scale, motion_up=motion_up)
         if not retarget.asked and _same_skeleton(motion, model):
             return bvh_input(motion, model, path, fps=fps, frames=frames)
         return _bvh_retargeted(motion, model, path, fps=fps, frames=frames, retarget=retarget)
     if retarget.asked:
-        raise PosecliError(f"{path}: --map and --contacts apply to a retarget: a .bvh input, "
-                           "or --source-model for a motion file or pose spec")
+        raise PosecliError(f"{path}: --map and --contacts apply to a retarget: a .bvh or .fbx "
+                           "input, or --source-model for a motion file or pose spec")
     if suffix == ".npz":
         from posecli.readers.amass import read_motion
 
@@ -91,6 +90,22 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                            "pose specs")
     text, source = read_text(path, what="pose spec")
     return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
+
+
+def read_skeleton_motion(path: str, *, bvh_scale: float | None = None,
+                         motion_up: str = "y") -> SkeletonMotion:
+    """A BVH file (``bvh_scale`` metres per unit, None to guess; ``motion_up`` its up axis) or
+    a binary FBX file (whose GlobalSettings state both) as a skeleton motion."""
+    if Path(path).suffix.lower() == ".bvh":
+        from posecli.readers.bvh import read_bvh
+
+        return read_bvh(path, scale=bvh_scale, up=motion_up)
+    from posecli.readers.fbx import read_fbx
+
+    if motion_up != "y":
+        raise PosecliError(f"{path}: --motion-up: an FBX file states its up axis in its "
+                           "GlobalSettings, which posecli applies")
+    return read_fbx(path)
 
 
 def has_ik(doc: dict) -> bool:
