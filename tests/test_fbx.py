@@ -349,3 +349,23 @@ def test_hostile_fbx_in_a_subprocess(tmp_path):
                          capture_output=True, text=True, env=env, timeout=120)
     assert run.returncode == 1 and run.stdout == ""
     assert run.stderr.count("\n") == 1 and "more than zlib can inflate" in run.stderr
+
+
+def doc_commands() -> list[str]:
+    text = (Path(__file__).parent.parent / "docs" / "fbx-in.md").read_text()
+    blocks = [b.split("\n```", 1)[0] for b in text.split("\n```\n")[1::2]]
+    return [line for b in blocks for line in b.splitlines() if line.strip()]
+
+
+def test_docs_shell_examples_run(tmp_path):
+    """The shell examples of docs/fbx-in.md, run from a folder whose tests/data is this one."""
+    commands = doc_commands()
+    assert len(commands) >= 5
+    (tmp_path / "tests").mkdir()
+    (tmp_path / "tests" / "data").symlink_to(DATA)
+    script = f'posecli() {{ "{sys.executable}" -m posecli "$@"; }}\nset -e\n' + "\n".join(commands)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join(sys.path)}
+    run = subprocess.run(["bash", "-c", script], cwd=tmp_path, env=env, capture_output=True,
+                         text=True, timeout=600)
+    assert run.returncode == 0, run.stderr
+    assert (tmp_path / "flair.glb").is_file() and (tmp_path / "kenney.glb").is_file()

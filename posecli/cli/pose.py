@@ -55,9 +55,10 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
-    style; .bvh) or '-' for a spec on standard input. MODEL is a model file (.npz) or the name
-    of a built-in model (see `posecli models`). A BVH file whose skeleton is not MODEL's, or a
-    spec or motion file made for --source-model, is retargeted onto MODEL.
+    style; .bvh; a binary .fbx animation) or '-' for a spec on standard input. MODEL is a model
+    file (.npz) or the name of a built-in model (see `posecli models`). A BVH or FBX file whose
+    skeleton is not MODEL's, or a spec or motion file made for --source-model, is retargeted
+    onto MODEL.
 
     \b
     Examples:
@@ -68,6 +69,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o walk.glb
       posecli pose model.npz motion.npz --motion-up z --fps 30 -o motion.glb
       posecli pose makehuman walk.bvh --contacts feet -o walk.glb
+      posecli pose makehuman dance.fbx -o dance.glb
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
       posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
