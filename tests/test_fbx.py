@@ -101,6 +101,20 @@ def test_convention_units_and_axes_of_globalsettings():
                                atol=1e-12)
 
 
+@pytest.mark.parametrize("inherit, head", [(1, [0.2, 0.2, 0]), (2, [0.2, 0.1, 0])])
+def test_convention_inherit_type(inherit, head):
+    """A scaled 2x; B 10 cm along its x, turned 90 about Z; C 10 cm along B's x. RSrs (1):
+    C = 2 (10 + 0, 0 + 10) cm. Rrs (2): B is moved by A's scaling but not scaled, C = B +
+    10 cm along y."""
+    data = skeleton_scene([("A", None, {"Lcl Scaling": (2, 2, 2)}),
+                           ("B", "A", {"Lcl Translation": (10, 0, 0), "Lcl Rotation": (0, 0, 90),
+                                       "InheritType": inherit}),
+                           ("C", "B", {"Lcl Translation": (10, 0, 0)})], stack=(0, 0))
+    pos = positions(data)[0]
+    np.testing.assert_allclose(pos[1], [0.2, 0, 0], atol=1e-12)
+    np.testing.assert_allclose(pos[2], head, atol=1e-12)
+
+
 def test_moving_child_joint_keeps_its_translation():
     data = skeleton_scene(CHAIN, curves=[("Spine", "T", 1, [0, 1], [10, 30], 0x04)])
     motion = fbx_motion(parse_fbx(data, "t.fbx"))
@@ -314,6 +328,7 @@ HOSTILE = [  # (name, bytes, environment, words of the message)
     ("cycle in connections", _cycle, {}, "cycle"),
     ("nesting too deep", lambda: _deep(150), {}, "POSECLI_MAX_NESTING"),
     ("too many nodes", _valid, {"POSECLI_MAX_FBX_NODES": "10"}, "POSECLI_MAX_FBX_NODES"),
+    ("file too big", _valid, {"POSECLI_MAX_FILE_BYTES": "100"}, "POSECLI_MAX_FILE_BYTES"),
     ("no skeleton", lambda: encode([("Objects", [], [])]), {}, "expected a skeleton"),
     ("keys not increasing", lambda: skeleton_scene(CHAIN, curves=[
         ("Hips", "R", 0, [1, 0], [0, 90], 0x04)]), {}, "increasing key times"),

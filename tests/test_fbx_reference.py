@@ -76,6 +76,30 @@ def test_joint_positions_match_ufbx(path, tmp_path):
     assert np.ptp(ref, axis=0).max() > 0.05 * height  # the joints move: not a static compare
 
 
+def scaled_rig(inherit: int) -> bytes:
+    from _fbx import skeleton_scene
+
+    return skeleton_scene(
+        [("A", None, {"Lcl Rotation": (0, 0, 30)}),
+         ("B", "A", {"Lcl Translation": (10, 5, 0), "Lcl Rotation": (0, 40, 0),
+                     "InheritType": inherit, "PreRotation": (10, 0, 0), "RotationActive": 1,
+                     "RotationPivot": (1, 2, 3), "ScalingPivot": (0, 1, 0)}),
+         ("C", "B", {"Lcl Translation": (10, 0, 3), "RotationOrder": 4, "RotationActive": 1})],
+        curves=[("A", "S", 0, [0, 1], [2, 4], 0x04), ("A", "S", 1, [0, 1], [3, 3], 0x04),
+                ("A", "S", 2, [0, 1], [1, 1], 0x04),
+                ("C", "R", 0, [0, 0.5, 1], [0, 50, 20], 0x08),
+                ("C", "R", 1, [0, 1], [10, -30], 0x02), ("C", "R", 2, [0, 1], [0, 45], 0x04)])
+
+
+@pytest.mark.parametrize("inherit", [1, 2])
+def test_scaled_rig_with_pivots_matches_ufbx(inherit, tmp_path):
+    """Non-uniform animated scaling above a joint that inherits it (RSrs) or not (Rrs),
+    pivots, a pre-rotation, a ZXY order, and cubic, constant and linear keys."""
+    path = tmp_path / "rig.fbx"
+    path.write_bytes(scaled_rig(inherit))
+    test_joint_positions_match_ufbx(path, tmp_path)
+
+
 def keyed_frames(fbx) -> np.ndarray:
     """Frames at which every curve has a key or lies outside its keys."""
     curves = [c for entries in fbx.scene.animated.values() for c in entries

@@ -11,8 +11,11 @@ with ``T``, ``R``, ``S`` its ``Lcl Translation``, ``Lcl Rotation`` (degrees, in 
 ``Rpre``/``Rpost`` its ``PreRotation``/``PostRotation`` (always XYZ), ``Roff Rp Soff Sp`` its
 offsets and pivots. As in the FBX SDK and Blender's importer, the rotation order and the
 pre- and post-rotations count only when ``RotationActive`` is set. A joint's world transform
-is its parents' (every Model above it, joints or not) times its own; geometric transforms
-apply to a Model's own geometry and are not inherited, so they move no joint.
+is its parents' (every Model above it, joints or not) times its own; where its
+``InheritType`` is 2 (Rrs, Maya's segment scale compensation) ``S_parent^-1`` comes right after
+its whole translation, so that its parent's own scaling moves it but does not scale it. Type 0
+(RrSs) is read as 1 (RSrs), which differs only under a non-uniformly scaled parent. Geometric
+transforms apply to a Model's own geometry and are not inherited, so they move no joint.
 
 GlobalSettings bring that world into posecli's (metres, +Y up): lengths times
 ``UnitScaleFactor`` centimetres, the file's up axis (with its sign) onto +Y and its front axis
@@ -28,7 +31,6 @@ the file's frame rate.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -86,23 +88,11 @@ class FbxFile:
         return len(self.ticks)
 
 
-def _read_limited(path: str | Path) -> bytes:
-    from posecli.io import input_error
-
-    bound = limits.limit("FILE_BYTES")
-    try:
-        with open(path, "rb") as handle:
-            limits.check("FILE_BYTES", os.fstat(handle.fileno()).st_size, f"{path}: file size")
-            data = handle.read(bound + 1)
-    except OSError as exc:
-        raise input_error(path, exc, "FBX file") from None
-    limits.check("FILE_BYTES", len(data), f"{path}: file size")
-    return data
-
-
 def read_fbx_file(path: str | Path) -> FbxFile:
     """Read and evaluate a binary FBX file's skeleton animation (one line on any defect)."""
-    return parse_fbx(_read_limited(path), str(path))
+    from posecli.io import read_bytes
+
+    return parse_fbx(read_bytes(path, what="FBX file"), str(path))
 
 
 def read_fbx(path: str | Path) -> SkeletonMotion:
@@ -221,6 +211,12 @@ def _rotation(r: np.ndarray) -> np.ndarray:
     return m
 
 
+def _scaling(s: np.ndarray) -> np.ndarray:
+    m = np.zeros((len(s), 4, 4))
+    m[:, [0, 1, 2, 3], [0, 1, 2, 3]] = np.concatenate([s, np.ones((len(s), 1))], axis=1)
+    return m
+
+
 def _local(scene: Scene, model: int, ticks: np.ndarray | None) -> np.ndarray:
     """(F, 4, 4) local transforms of one Model (F = 1 at rest)."""
     props = scene.models[model][2]
@@ -231,20 +227,25 @@ def _local(scene: Scene, model: int, ticks: np.ndarray | None) -> np.ndarray:
     pre = _euler(_vector(props, "PreRotation", 0.0) * active, "XYZ")
     post = _euler(_vector(props, "PostRotation", 0.0) * active, "XYZ")
     r_off, r_piv, s_off, s_piv = (_vector(props, n, 0.0) for n in _STATIC)
-    scale = np.zeros((len(s), 4, 4))
-    scale[:, [0, 1, 2, 3], [0, 1, 2, 3]] = np.concatenate([s, np.ones((len(s), 1))], axis=1)
     # T Roff Rp Rpre R Rpost^-1 Rp^-1 Soff Sp S Sp^-1
     rotate = _rotation(pre @ _euler(r, _order(props)) @ post.T)
     return (_translation(t + r_off + r_piv) @ rotate @ _translation(s_off + s_piv - r_piv)
-            @ scale @ _translation(-s_piv))
+            @ _scaling(s) @ _translation(-s_piv))
 
 
 def _world(scene: Scene, chain: list[int], ticks: np.ndarray | None) -> np.ndarray:
-    """(F, M, 4, 4) world transforms of the Models of ``chain`` (parents first)."""
+    """(F, M, 4, 4) world transforms of the Models of ``chain`` (parents first).
+
+    A Model whose InheritType is 2 (Rrs, Maya's segment scale compensation) does not inherit
+    its parent's own scaling, but its translation does: the 3x3 part of its local transform
+    is ``S_parent^-1`` times its own."""
     world: dict[int, np.ndarray] = {}
     for m in chain:
-        local = _local(scene, m, ticks)
         up = scene.parent.get(m)
+        local = _local(scene, m, ticks)
+        if up is not None and scene.models[m][2].get("InheritType") == 2:
+            s = _channel(scene, up, "Lcl Scaling", ticks, 1.0)
+            local[:, :3, :3] *= np.divide(1.0, s, out=np.zeros_like(s), where=s != 0)[:, :, None]
         world[m] = local if up is None else world[up] @ local
     return np.stack([world[m] for m in chain], axis=1)
 
