@@ -1,5 +1,7 @@
 """posecli's FBX animations against two independent readers: ufbx (evaluates the scene at any
-time, in the test extra) and Blender's FBX importer (``bpy``, optional: run by hand).
+time, in the test extra) and Blender's FBX importer (``bpy``, optional: run by hand, e.g.
+``POSECLI_SHOW_FIGURES=1 /work/venv-bpy/bin/python -m pytest -s tests/test_fbx_reference.py``
+where Blender is a module); and a file Blender's exporter writes, against Blender's own pose.
 
 Joint world positions per frame, in metres and Y-up, must agree within 1e-4 of the rest
 skeleton's height. ufbx is compared at every frame. Blender's importer resamples every curve
@@ -146,3 +148,54 @@ def test_joint_positions_match_blender(path):
         print(f"\n{path.name}: {len(frames)} frames, largest distance {err.max():.3g} m, "
               f"{err.max() / height:.3g} of the height {height:.3g} m")
     assert err.max() < 1e-4 * height, (err.max(), height)
+
+
+def test_blender_exported_animation_matches_blender(tmp_path):
+    """A fourth tool: an armature animated in Blender (bones turned and the root moved, keys
+    every frame), exported by Blender's FBX exporter, read back by posecli against the pose
+    Blender itself evaluates."""
+    bpy = pytest.importorskip("bpy")
+    bpy.ops.wm.read_factory_settings(use_empty=True)
+    scene = bpy.context.scene
+    scene.render.fps, scene.frame_start, scene.frame_end = 24, 1, 13
+    bpy.ops.object.armature_add(enter_editmode=True)
+    arm = bpy.context.object
+    bones = arm.data.edit_bones
+    root = bones[0]
+    root.name, root.head, root.tail = "hips", (0, 0, 1), (0, 0, 1.2)
+    prev = root
+    for k, name in enumerate(("spine", "neck", "head")):
+        b = bones.new(name)
+        b.head, b.tail, b.parent = prev.tail, (0.05 * k, 0, 1.4 + 0.2 * k), prev
+        b.use_connect = True
+        prev = b
+    leg = bones.new("thigh")
+    leg.head, leg.tail, leg.parent = (0.1, 0, 1), (0.12, 0.05, 0.5), root
+    bpy.ops.object.mode_set(mode="POSE")
+    for f in range(1, 14):
+        t = (f - 1) / 12
+        for k, pb in enumerate(arm.pose.bones):
+            pb.rotation_mode = "XYZ"
+            pb.rotation_euler = (0.6 * np.sin(3 * t + k), 0.3 * t * k, -0.4 * t)
+            pb.keyframe_insert("rotation_euler", frame=f)
+        arm.pose.bones["hips"].location = (0.2 * t, 0.5 * t, 0.1 * np.sin(6 * t))
+        arm.pose.bones["hips"].keyframe_insert("location", frame=f)
+    bpy.ops.object.mode_set(mode="OBJECT")
+    names = [b.name for b in arm.pose.bones]
+    expected = np.zeros((13, len(names), 3))
+    for f in range(13):
+        scene.frame_set(f + 1)
+        for j, n in enumerate(names):
+            p = arm.matrix_world @ arm.pose.bones[n].head
+            expected[f, j] = (p.x, p.z, -p.y)
+    path = tmp_path / "blender.fbx"
+    bpy.ops.export_scene.fbx(filepath=str(path), bake_anim=True, add_leaf_bones=False)
+    fbx, pos, height = posecli_positions(path)
+    assert fbx.scene.creator.startswith("Blender")
+    order = [fbx.names.index(n) for n in names]
+    frames = np.round(fbx.ticks / TICKS_PER_SECOND * 24).astype(int)  # Blender's, from 0
+    keep = np.isin(frames, np.arange(13))
+    err = np.linalg.norm(pos[keep][:, order] - expected[frames[keep]], axis=-1)
+    if os.environ.get("POSECLI_SHOW_FIGURES"):
+        print(f"\nBlender export: {keep.sum()} frames, largest distance {err.max():.3g} m")
+    assert keep.sum() >= 12 and err.max() < 1e-4 * height, (err.max(), height)
