@@ -238,6 +238,18 @@ def test_pose_from_fbx_in_a_subprocess(tmp_path):
     assert "retarget:" in run.stderr and out.stat().st_size > 10_000
 
 
+def test_fbx_as_keypoints():
+    from posecli.readers.fbx import read_fbx
+    from posecli.readers.keypoints import read_keypoints
+
+    points = read_keypoints(str(MAX))
+    motion = read_fbx(MAX)
+    assert points.names == motion.names and points.fps == 30.0
+    np.testing.assert_array_equal(points.positions, motion.world()[1])
+    with pytest.raises(ValueError, match="states its up axis"):
+        read_keypoints(str(MAX), up="z")
+
+
 def test_fbx_rejects_motion_up_and_bvh_scale(runner, tmp_path):
     result = runner.invoke(cli, ["pose", "makehuman", str(MAX), "-o", str(tmp_path / "a.glb"),
                                  "--motion-up", "z"])

@@ -10,6 +10,8 @@ mocap tools give them.
   ``{"fps": 30, "units": "cm", "frames": [...]}``, or nested lists ``(F, K, 3|4)``.
 - ``.csv``: ``frame,name,x,y,z[,c]`` rows under a header (``name,x,y,z`` for one frame).
 - ``.bvh``: the world positions of its joints, named as in the file.
+- ``.fbx``: likewise for a binary FBX skeleton animation (in metres and Y up already, as its
+  GlobalSettings state them: ``up`` must be "y").
 
 A missing keypoint is NaN or has confidence 0. Units (m, cm, mm) and the up axis (a Z-up file
 turned to posecli's Y-up) are the caller's to give, as for motions; a JSON file's ``units``
@@ -36,7 +38,7 @@ from posecli.textdocs import load_json, shown
 __all__ = ["KEYPOINT_SUFFIXES", "Keypoints", "UNITS", "read_keypoints"]
 
 UNITS = {"m": 1.0, "cm": 0.01, "mm": 0.001}
-KEYPOINT_SUFFIXES = (".npy", ".npz", ".json", ".csv", ".bvh")
+KEYPOINT_SUFFIXES = (".npy", ".npz", ".json", ".csv", ".bvh", ".fbx")
 _ARRAY_KEYS = ("keypoints", "joints", "positions", "points")
 _MAX_VALUE = 1e6  # metres, once scaled: anything larger is a broken file
 
@@ -68,8 +70,11 @@ def read_keypoints(path: str, *, units: str | None = None, up: str = "y") -> Key
     if suffix not in KEYPOINT_SUFFIXES:
         raise PosecliError(f"{path}: expected a keypoint file ({', '.join(KEYPOINT_SUFFIXES)}), "
                            f"found '{suffix or 'no extension'}'")
-    if suffix == ".bvh":  # in metres already (the BVH reader's own unit guess)
-        data, names, fps = _bvh(path)
+    if suffix in (".bvh", ".fbx"):  # in metres already (BVH: the reader's unit guess)
+        if suffix == ".fbx" and up != "y":
+            raise PosecliError(f"{path}: an FBX file states its up axis in its GlobalSettings, "
+                               f"which posecli applies: expected up 'y', found {up!r}")
+        data, names, fps = _skeleton(path, suffix)
         scale = 1.0
     else:
         reader = {".npy": _npy, ".npz": _npz, ".json": _json, ".csv": _csv}[suffix]
@@ -284,8 +289,10 @@ def _csv(path):
     return data, names, None, None
 
 
-def _bvh(path):
-    from posecli.readers.bvh import read_bvh
-
-    motion = read_bvh(path)
+def _skeleton(path, suffix):
+    if suffix == ".bvh":
+        from posecli.readers.bvh import read_bvh as read
+    else:
+        from posecli.readers.fbx import read_fbx as read
+    motion = read(path)
     return motion.world()[1], list(motion.names), motion.fps
