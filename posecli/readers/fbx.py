@@ -110,7 +110,10 @@ def parse_fbx(data: bytes, source: str) -> FbxFile:
     index = {m: j for j, m in enumerate(joints)}
     parents = np.array([index.get(scene.parent.get(m), -1) for m in joints])
     chain = _with_ancestors(scene, joints)
-    pick = [chain.index(m) for m in joints]
+    limits.check("ARRAY_BYTES", len(ticks) * len(chain) * 128, f"{source}: {len(ticks):,} "
+                 f"frames of {len(chain):,} transforms")
+    at = {m: k for k, m in enumerate(chain)}
+    pick = [at[m] for m in joints]
     rest = _world(scene, chain, None)[0, pick]
     world = _world(scene, chain, ticks)[:, pick]
     names = _unique([scene.models[m][0] for m in joints])
@@ -129,7 +132,7 @@ def _skeleton(scene: Scene) -> list[int]:
         raise PosecliError(f"{scene.source}: expected a skeleton (Models of type LimbNode), "
                            "found none")
     kids: dict[int, list[int]] = {}
-    for m in sorted(joints):
+    for m in (m for m in scene.models if m in joints):  # in file order
         kids.setdefault(scene.parent.get(m) if scene.parent.get(m) in joints else -1,
                         []).append(m)
     trees = []
@@ -146,10 +149,12 @@ def _skeleton(scene: Scene) -> list[int]:
 def _with_ancestors(scene: Scene, joints: list[int]) -> list[int]:
     """The joints and every Model above them, parents before children."""
     chain: list[int] = []
+    seen: set[int] = set()
     for m in joints:
         line = []
-        while m is not None and m not in chain and m not in line:
+        while m is not None and m not in seen:
             line.append(m)
+            seen.add(m)
             m = scene.parent.get(m)
         chain.extend(reversed(line))
     return chain

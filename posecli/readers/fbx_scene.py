@@ -153,32 +153,29 @@ def _animation(objects: dict, links, models: dict, stack: int | None, source: st
     if stack is None:
         return {}
     children: dict[int, list] = {}
-    for _, child, up, prop in links:
+    targets: dict[int, list] = {}  # curve node -> the (model, channel) it animates
+    for kind, child, up, prop in links:
         children.setdefault(up, []).append((child, prop))
-    layers = [c for c, _ in children.get(stack, ()) if objects.get(c) is not None
-              and objects[c].name == "AnimationLayer"]
+        if kind == "OP" and up in models and prop in CHANNELS:
+            targets.setdefault(child, []).append((up, prop))
+
+    def of_type(parent: int, name: str) -> list[tuple[int, str]]:
+        return [(c, prop) for c, prop in children.get(parent, ())
+                if c in objects and objects[c].name == name]
+
     keys = 0
-    for layer in layers:
+    for layer, _ in of_type(stack, "AnimationLayer"):
         found = {}
-        for node_id, _ in children.get(layer, ()):
-            node = objects.get(node_id)
-            if node is None or node.name != "AnimationCurveNode":
-                continue
-            targets = [(up, prop) for kind, child, up, prop in links
-                       if child == node_id and kind == "OP" and up in models and prop in CHANNELS]
-            if not targets:
-                continue
-            defaults = properties(node)
+        for node_id, _ in of_type(layer, "AnimationCurveNode"):
+            defaults = properties(objects[node_id])
             entries: list = [defaults.get(f"d|{a}") for a in "XYZ"]
-            for curve_id, prop in children.get(node_id, ()):
-                curve = objects.get(curve_id)
-                if curve is not None and curve.name == "AnimationCurve" and prop in (
-                        "d|X", "d|Y", "d|Z"):
-                    entries["XYZ".index(prop[2])] = _curve(curve, source)
-                    keys += len(entries["XYZ".index(prop[2])].times)
+            for curve_id, prop in of_type(node_id, "AnimationCurve"):
+                if prop in ("d|X", "d|Y", "d|Z"):
+                    curve = _curve(objects[curve_id], source)
+                    entries["XYZ".index(prop[2])] = curve
+                    keys += len(curve.times)
                     limits.check("FBX_KEYS", keys, f"{source}: animation keys")
-            for target in targets:
-                found[target] = entries
+            found.update({target: entries for target in targets.get(node_id, ())})
         if found:
             return found
     return {}
