@@ -305,14 +305,17 @@ def fbx_motion(fbx: FbxFile) -> SkeletonMotion:
                           translations=translations)
 
 
+def _axis(settings: dict, which: str, default: int) -> str:
+    """A GlobalSettings axis as ``"+y"``."""
+    sign = "-" if settings.get(f"{which}AxisSign", 1) == -1 else "+"
+    return f"{sign}{'xyz'[int(settings.get(f'{which}Axis', default))]}"
+
+
 def describe_fbx(fbx: FbxFile) -> dict:
     """What ``posecli info FILE.fbx`` shows: counts, timing, the played stack, the rest
     skeleton's height, and the units and axes the file states."""
-    motion = fbx_motion(fbx)
-    rest = motion.rest_joints()
+    rest = fbx.metres * fbx.rest[:, :3, 3] @ fbx.axes.T
     height = float(np.ptp(rest[:, 1]))
-    axis = lambda k: "xyz"[int(fbx.scene.settings.get(f"{k}Axis", {"Up": 1, "Front": 2}[k]))]  # noqa: E731
-    sign = lambda k: "-" if fbx.scene.settings.get(f"{k}AxisSign", 1) == -1 else "+"  # noqa: E731
     return {
         "file": fbx.source,
         "version": fbx.scene.version,
@@ -325,8 +328,9 @@ def describe_fbx(fbx: FbxFile) -> dict:
         "stacks": list(fbx.scene.stacks),
         "height": f"{height:.3g} m (rest skeleton, joints, along +Y)",
         "units": f"{fbx.metres * 100:g} cm per unit (GlobalSettings UnitScaleFactor)",
-        "up": f"{sign('Up')}{axis('Up')} up, {sign('Front')}{axis('Front')} front "
-              "(GlobalSettings; read as +y up, +z front)",
+        "up": f"{_axis(fbx.scene.settings, 'Up', 1)} up, "
+              f"{_axis(fbx.scene.settings, 'Front', 2)} front (GlobalSettings; read as +y up, "
+              "+z front)",
         "joint_names": list(fbx.names),
         "parents": fbx.parents.tolist(),
         "channels_per_joint": [list(c) for c in fbx.channels],
