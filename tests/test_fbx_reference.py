@@ -1,7 +1,8 @@
 """posecli's FBX animations against two independent readers: ufbx (evaluates the scene at any
 time, in the test extra) and Blender's FBX importer (``bpy``, optional: run by hand, e.g.
 ``POSECLI_SHOW_FIGURES=1 python -m pytest -s tests/test_fbx_reference.py`` in a Python with
-Blender as a module, ``pip install bpy``); and a file Blender's exporter writes, against Blender's own pose.
+Blender as a module, ``pip install bpy``); and a file Blender's exporter writes, against
+Blender's own pose.
 
 Joint world positions per frame, in metres and Y-up, must agree within 1e-4 of the rest
 skeleton's height. ufbx is compared at every frame. Blender's importer resamples every curve

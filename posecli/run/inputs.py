@@ -97,7 +97,6 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
     return document_input(load_document(text, source), model, source, fps=fps, frames=frames)
 
 
-<<<<<<< HEAD
 def _fitted(path: str, model: BodyModel, retarget: Retarget, *, fps, frames,
             motion_up) -> Input:
     """A keypoint file -> the frames of the model fitted to it (``frames`` picks keypoint
@@ -118,7 +117,8 @@ def _fitted(path: str, model: BodyModel, retarget: Retarget, *, fps, frames,
             raise PosecliError(f"{path}: --frames selects none of its "
                                f"{len(prepared.positions)} frames")
     return Input(solve(prepared, request.options).seq, {}, [])
-=======
+
+
 def read_skeleton_motion(path: str, *, bvh_scale: float | None = None,
                          motion_up: str = "y") -> SkeletonMotion:
     """A BVH file (``bvh_scale`` metres per unit, None to guess; ``motion_up`` its up axis) or
@@ -133,7 +133,6 @@ def read_skeleton_motion(path: str, *, bvh_scale: float | None = None,
         raise PosecliError(f"{path}: --motion-up: an FBX file states its up axis in its "
                            "GlobalSettings, which posecli applies")
     return read_fbx(path)
->>>>>>> h19in
 
 
 def has_ik(doc: dict) -> bool:
