@@ -6,13 +6,15 @@ is several files (``.gltf`` + ``.bin``) registers in ``MULTI_FILE`` as
 :func:`posecli.io.write_files` writes them atomically. A format that holds a whole motion rather
 than a mesh (``.bvh``) registers in ``SEQUENCE_EXPORTERS`` as ``export(skeleton_motion,
 **options) -> bytes``; :mod:`posecli.run.outputs` sends sequences there. A format that holds a
-whole skinned, animated body (USD) registers in ``RIG_EXPORTERS`` as ``export(model, *, fmt,
-betas, rotations, transl, times, fps, correctives, skinning, up, name) -> bytes``.
+whole skinned, animated body (USD, FBX) registers in ``RIG_EXPORTERS`` as ``export(model, *,
+fmt, betas, rotations, transl, times, fps, correctives, skinning, up, name, **format_options)
+-> bytes``, the format's own options (FBX's ``units``) from ``OutputPlan.rig_options``.
 """
 
 from __future__ import annotations
 
 from posecli.writers.bvh import SEQUENCE_EXPORTERS
+from posecli.writers.fbx import EXPORTERS as _FBX
 from posecli.writers.gltf import EXPORTERS as _GLTF
 from posecli.writers.gltf import MULTI_FILE as _GLTF_MULTI
 from posecli.writers.images import EXPORTERS as _IMAGES
@@ -27,7 +29,7 @@ EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_TRIMESH, **_IMAGES}
 # format name -> exporter returning {file name: bytes}, main file first
 MULTI_FILE: dict = {**_GLTF_MULTI}
 # format name -> exporter of a whole rig (model and frames) returning the bytes of one file
-RIG_EXPORTERS: dict = {**_USD}
+RIG_EXPORTERS: dict = {**_USD, **_FBX}
 FORMATS = tuple(sorted({*EXPORTERS, *MULTI_FILE, *SEQUENCE_EXPORTERS, *RIG_EXPORTERS}))
 # formats that always hold a skinned rig, or do with --skinned
 SKINNED_FORMATS = frozenset({"glb", "gltf", *RIG_EXPORTERS})

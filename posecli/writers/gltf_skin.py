@@ -151,8 +151,8 @@ def skinning_targets(
         det = np.linalg.det(blend)
         if np.any(np.abs(det) < _COLLAPSED):
             t, v = np.argwhere(np.abs(det) < _COLLAPSED)[0]
-            raise PosecliError(f"skinning '{method}': a glTF rig plays back linear blend "
-                               f"skinning, which collapses vertex {v} at frame {f0 + t}; no "
+            raise PosecliError(f"skinning '{method}': a glTF, USD or FBX rig plays back linear "
+                               f"blend skinning, which collapses vertex {v} at frame {f0 + t}; no "
                                "morph target can carry the difference: write mesh files, or "
                                "use --skinning lbs")
         diff = skinned.vertices - linear.vertices
