@@ -11,6 +11,7 @@ import click
 
 from posecli.cli.app import _run, cli, one_line
 from posecli.cli.options import (
+    fbx_options,
     input_options,
     mesh_options,
     model_options,
@@ -57,7 +58,7 @@ __all__ = ["batch"]
 @_run
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
-          quiet, dtype, bvh_order, bvh_scale, contact_sheet, fit_layout, units,
+          quiet, dtype, bvh_order, bvh_scale, fbx_units, contact_sheet, fit_layout, units,
           source_model=None, joint_map=None, contacts=(), skinning=None) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
@@ -96,8 +97,9 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         raise click.UsageError("--format is required when the template has {ext}")
     fmt = format_of(output.replace("{ext}", fmt or ""), fmt)
     if skinned and fmt not in SKINNED_FORMATS:
-        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc or "
-                               ".usdz template")
+        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc, "
+                               ".usdz or .fbx template")
+    rig_options = fbx_options(fmt, fbx_units)
     if units and not fit_layout:
         raise click.UsageError("--units applies to keypoint inputs: give --fit LAYOUT")
     fitting = None
@@ -129,7 +131,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
-                      skinning=skinning)
+                      skinning=skinning, rig_options=rig_options)
     report = b.Report()
     # Every input is read and every output planned before the first file is written: a bad
     # input stops the run here (unless --keep-going), two outputs on one file always do.

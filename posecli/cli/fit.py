@@ -9,7 +9,13 @@ from pathlib import Path
 import click
 
 from posecli.cli.app import _run, cli
-from posecli.cli.options import frame_rate, mesh_options, render_options, render_settings
+from posecli.cli.options import (
+    fbx_options,
+    frame_rate,
+    mesh_options,
+    render_options,
+    render_settings,
+)
 from posecli.errors import PosecliError
 
 __all__ = ["fit"]
@@ -32,7 +38,7 @@ def _betas(ctx, param, value):
 @click.argument("model")
 @click.argument("keypoints")
 @click.option("-o", "--output", metavar="FILE", help="Output: a mesh per frame "
-              "('out/frame_{frame:04d}.obj'), an animated or skinned .glb/.gltf, a USD rig "
+              "('out/frame_{frame:04d}.obj'), an animated or skinned .glb/.gltf, a USD or FBX rig "
               "(.usda/.usdc/.usdz), a .bvh, "
               "pictures (.png per frame, .gif/.webp/.mp4 animated) -- as `posecli pose` writes.")
 @click.option("--layout", default="auto", show_default=True, metavar="NAME|FILE.yaml",
@@ -70,7 +76,7 @@ def _betas(ctx, param, value):
 @_run
 def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smooth, iterations,
         robust, no_limits, save_motion, json_report, dtype, fmt, ascii, normals, skinned,
-        correctives, skinning, up, bvh_order, **render) -> None:
+        correctives, skinning, up, bvh_order, fbx_units, **render) -> None:
     """Fit MODEL to KEYPOINTS (3D joint positions over time) and write the body.
 
     KEYPOINTS is a .npy/.npz array (frames, K, 3 or 4 with a confidence), a JSON or CSV file
@@ -104,6 +110,7 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
         if output != "-":
             check_output(output.format(frame=0) if "frame" in template_fields(output)
                          else output)
+    rig_options = fbx_options(fmt if output is not None else None, fbx_units)
     for extra in (save_motion, json_report):
         if extra:
             check_output(extra)
@@ -136,7 +143,7 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals,
                                     "render": render_settings(render)},
                       skinned=skinned, correctives=correctives == "morph", up=up,
-                      bvh_order=bvh_order.upper(), skinning=skinning)
+                      bvh_order=bvh_order.upper(), skinning=skinning, rig_options=rig_options)
     write_sequence(body, seq, plan, source=keypoints, extra=extras or None)
 
 

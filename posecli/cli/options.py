@@ -12,7 +12,7 @@ from collections.abc import Callable
 import click
 
 __all__ = [
-    "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
+    "fbx_options", "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
     "render_options", "render_settings", "retarget_options", "save_motion_option",
     "scheduler_address",
 ]
@@ -49,21 +49,36 @@ mesh_options = option_group(
     click.option("--skinned", is_flag=True, help="Write single poses as skinned glTF rigs "
                  "(re-posable) instead of static meshes."),
     click.option("--correctives", type=click.Choice(["morph", "none"]), default="morph",
-                 show_default=True, help="Pose correctives in a skinned glTF or a USD "
-                 "rig: as morph targets (blend shapes), or left out."),
+                 show_default=True, help="Pose correctives in a skinned glTF or a USD or "
+                 "FBX rig: as morph targets (blend shapes), or left out."),
     click.option("--skinning", type=click.Choice(["lbs", "dqs", "cor"]), help="Skinning method "
                  "of mesh outputs: lbs (linear blend), dqs (dual quaternions) or cor (optimised "
                  "centres of rotation). Default: the model's own (cor for makehuman, lbs for "
-                 "the SMPL family and tiny). A glTF or USD rig carries dqs and cor as a morph "
+                 "the SMPL family and tiny). A glTF, USD or FBX rig carries dqs and cor as a morph "
                  "target (blend shape) per frame."),
     click.option("--up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of the written meshes and points: z maps (x, y, z) to "
-                 "(x, -z, y) for Z-up consumers (OBJ, PLY, BVH, USD and points; glTF is Y-up "
+                 "(x, -z, y) for Z-up consumers (OBJ, PLY, BVH, USD, FBX and points; glTF is Y-up "
                  "by definition)."),
+    click.option("--fbx-units", type=click.Choice(["cm", "m"]), help="Length unit of an FBX "
+                 "output (default cm, what Unity, Unreal and Maya expect); UnitScaleFactor "
+                 "states it, so a reader that honours it sees metres either way."),
     click.option("--bvh-order", type=click.Choice(_ORDERS, case_sensitive=False), default="ZXY",
                  show_default=True, help="Rotation order of the channels of a BVH output "
                  "(ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)."),
 )
+
+def fbx_options(fmt: str | None, units: str | None) -> dict:
+    """The rig options of an output in ``fmt`` (``OutputPlan.rig_options``): an FBX's length
+    unit, "cm" unless --fbx-units says otherwise; --fbx-units with another format is a usage
+    error."""
+    if fmt == "fbx":
+        return {"units": units or "cm"}
+    if units is not None:
+        raise click.UsageError("--fbx-units applies to an FBX output, found "
+                               f"{'.' + fmt if fmt else 'no output'}")
+    return {}
+
 
 MIN_FPS, MAX_FPS = 1e-3, 1e6  # as a timeline's own fps (posecli.motion.timeline)
 

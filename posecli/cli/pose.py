@@ -9,6 +9,7 @@ import click
 
 from posecli.cli.app import _run, cli
 from posecli.cli.options import (
+    fbx_options,
     input_options,
     mesh_options,
     model_options,
@@ -26,12 +27,12 @@ __all__ = ["pose"]
 @click.argument("model")
 @click.argument("spec")
 @click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf, ...), rig (.usda, .usdc, .usdz), motion "
-              "(.bvh) or picture (.png, .jpg, .webp; .gif, .webp, .mp4 animated); '-' writes to "
-              "standard output. For several frames use a template such as "
-              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.usda/.usdc/.usdz/.bvh/.gif for one "
-              "animated file. Missing folders are created; a device "
-              "or FIFO is written to, a link written through.")
+              help="Output mesh (.obj, .ply, .glb, .gltf, ...), rig (.usda, .usdc, .usdz, "
+              ".fbx), motion (.bvh) or picture (.png, .jpg, .webp; .gif, .webp, .mp4 animated); "
+              "'-' writes to standard output. For several frames use a template such as "
+              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.usda/.usdc/.usdz/.fbx/.bvh/.gif for "
+              "one animated file. Missing folders are created; a device or FIFO is written to, "
+              "a link written through.")
 @click.option("--joints", "joints_file", metavar="FILE",
               help="Also write the posed joints with their names (.json, .npy or .csv; "
               "'{frame}' in the name for one file per frame, else one file of every frame).")
@@ -50,7 +51,7 @@ __all__ = ["pose"]
 @render_options
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
-         frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale,
+         frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale, fbx_units,
          source_model=None, joint_map=None, contacts=(), save_motion=None, skinning=None,
          **render) -> None:
     """Pose MODEL with SPEC and write the mesh.
@@ -72,6 +73,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
       posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.usdz --up z
+      posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.fbx --fbx-units cm
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
       posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
@@ -90,8 +92,9 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if output == "-" and fmt == "gltf":
         raise click.UsageError("a .gltf is several files: use --format glb for standard output")
     if skinned and fmt not in SKINNED_FORMATS:
-        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc or "
-                               ".usdz output")
+        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc, "
+                               ".usdz or .fbx output")
+    rig_options = fbx_options(fmt, fbx_units)
     unknown = template_fields(output) - {"frame"}
     if unknown:
         raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
@@ -127,7 +130,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
                       keypoints=keypoints,
                       bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
-                      skinning=skinning)
+                      skinning=skinning, rig_options=rig_options)
     extra = {}
     if save_spec:
         extra[save_spec] = _spec_bytes(read.doc)

@@ -94,7 +94,8 @@ class OutputPlan:
     ``{frame:04d}``); ``fmt`` is the mesh format; ``options`` go to the exporter; ``up`` is the
     up axis of written meshes and points; ``keypoints`` is what a joints file holds ("joints"
     or "smplx": the family's extra keypoints too); ``bvh_order`` and ``bvh_scale`` are the
-    rotation order and the file units per metre of a BVH output."""
+    rotation order and the file units per metre of a BVH output; ``rig_options`` go to the
+    exporter of a rig format (an FBX's ``units``)."""
 
     template: str
     fmt: str
@@ -106,6 +107,7 @@ class OutputPlan:
     bvh_order: str = "ZXY"
     bvh_scale: float = 1.0
     skinning: str | None = None  # None: the model's default
+    rig_options: dict = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         from posecli.writers import RIG_EXPORTERS, SEQUENCE_EXPORTERS
@@ -195,7 +197,7 @@ def output_files(target: str, fmt: str) -> list[str]:
 
 
 def whole_file(plan: OutputPlan, seq: Sequence) -> bool:
-    """Whether the plan writes the whole sequence as one file (a glTF or USD rig, a BVH
+    """Whether the plan writes the whole sequence as one file (a glTF, USD or FBX rig, a BVH
     motion)."""
     from posecli.writers import RIG_EXPORTERS, SEQUENCE_EXPORTERS
 
@@ -361,7 +363,7 @@ def _write_joints(names: tuple[str, ...], points: np.ndarray, targets: list[str]
 
 def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str,
                written: list) -> list[str]:
-    """One skinned (and, for a timeline, animated) glTF or USD file of the whole sequence
+    """One skinned (and, for a timeline, animated) glTF, USD or FBX file of the whole sequence
     (the files written are appended to ``written``)."""
     from posecli.io import write_files, write_stdout
     from posecli.writers import RIG_EXPORTERS
@@ -382,7 +384,7 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str,
         data = RIG_EXPORTERS[plan.fmt](
             model, fmt=plan.fmt, betas=betas, rotations=seq.rotations, transl=seq.transl,
             times=seq.times, fps=seq.fps, correctives=plan.correctives, skinning=plan.skinning,
-            up=plan.up, name=stem if stem != "-" else "body")
+            up=plan.up, name=stem if stem != "-" else "body", **plan.rig_options)
     else:
         data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
                             times=seq.times, correctives=plan.correctives,
