@@ -97,8 +97,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         raise click.UsageError("--format is required when the template has {ext}")
     fmt = format_of(output.replace("{ext}", fmt or ""), fmt)
     if skinned and fmt not in SKINNED_FORMATS:
-        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc, "
-                               ".usdz or .fbx template")
+        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .fbx, .usda, "
+                               ".usdc or .usdz template")
     rig_options = fbx_options(fmt, fbx_units)
     if units and not fit_layout:
         raise click.UsageError("--units applies to keypoint inputs: give --fit LAYOUT")

@@ -92,8 +92,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     if output == "-" and fmt == "gltf":
         raise click.UsageError("a .gltf is several files: use --format glb for standard output")
     if skinned and fmt not in SKINNED_FORMATS:
-        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .usda, .usdc, "
-                               ".usdz or .fbx output")
+        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .fbx, .usda, "
+                               ".usdc or .usdz output")
     rig_options = fbx_options(fmt, fbx_units)
     unknown = template_fields(output) - {"frame"}
     if unknown:
