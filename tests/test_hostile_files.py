@@ -627,3 +627,35 @@ def test_model_round_trip_through_native_arrays(tmp_path):
     again = load_model(tmp_path / "t.npz")
     np.testing.assert_array_equal(again.posedirs, model.posedirs)
     assert again.joint_names == model.joint_names
+
+
+# Little address space: reads ask for what a file holds, not for the bound ---------------------
+SMALL_CAP = 1 << 30  # 1 GiB: below one buffer of the default FILE_BYTES bound (4 GiB)
+
+
+def _small_address_space() -> None:  # runs in the child, before posecli starts
+    resource.setrlimit(resource.RLIMIT_AS, (SMALL_CAP, SMALL_CAP))
+
+
+@pytest.mark.parametrize("env", [{}, {"POSECLI_MAX_TEXT_BYTES": str(4 << 30)}],
+                         ids=["default bounds", "text bound of 4 GiB"])
+def test_reads_within_one_gib_of_address_space(tmp_path, env):
+    """A BVH clip, a pose spec (from a file and from standard input), an NPZ and a
+    pickle model all read under ``RLIMIT_AS`` of 1 GiB."""
+    arrays = small_arrays()
+    np.savez(tmp_path / "m.npz", **arrays)
+    (tmp_path / "m.pkl").write_bytes(pickle.dumps(arrays, protocol=2))
+    clip = ROOT / "tests" / "data" / "cmu_131_01_walk.bvh"
+    full_env = {**os.environ, "PYTHONPATH": str(ROOT), "OPENBLAS_NUM_THREADS": "1", **env}
+    runs = [(["info", str(clip)], b"frames: 120"),
+            (["info", str(tmp_path / "m.npz")], b"vertices: 20"),
+            (["info", str(tmp_path / "m.pkl")], b"vertices: 20"),
+            (["pose", "tiny", str(ROOT / "configs" / "wave.yaml"), "-o", "a.obj"], b""),
+            (["pose", str(tmp_path / "m.npz"), "-", "-o", "b.obj"], b"")]
+    for args, expected in runs:
+        proc = subprocess.run([sys.executable, "-m", "posecli", *args], cwd=tmp_path,
+                              env=full_env, input=b"pose: {}\n", capture_output=True,
+                              timeout=TIMEOUT, preexec_fn=_small_address_space)
+        assert proc.returncode == 0, (args, proc.stderr.decode()[-2000:])
+        assert expected in proc.stdout
+    assert (tmp_path / "a.obj").stat().st_size > 0 and (tmp_path / "b.obj").stat().st_size > 0

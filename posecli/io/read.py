@@ -1,5 +1,9 @@
 """Reading input files within bounds: a regular file's size is checked before it is read, a
 FIFO or device is read up to the bound, text must be UTF-8.
+
+Reads ask for chunks (at most :data:`CHUNK` bytes, or what a regular file holds), never for a
+buffer of the whole bound: Python allocates what ``read(n)`` asks for before it reads, and a
+4 GiB request fails on a machine with little memory, strict overcommit or ``ulimit -v``.
 """
 
 from __future__ import annotations
@@ -8,10 +12,13 @@ import os
 import stat
 import sys
 from pathlib import Path
+from typing import BinaryIO
 
 from posecli.errors import PosecliError
 
-__all__ = ["BoundedReader", "input_error", "read_bytes", "read_text"]
+__all__ = ["CHUNK", "BoundedReader", "input_error", "read_bytes", "read_text"]
+
+CHUNK = 1 << 24  # bytes asked of the OS at once
 
 
 def input_error(path: str | Path, exc: OSError, what: str = "file") -> PosecliError:
@@ -77,7 +84,7 @@ class BoundedReader:
         got = 0
         try:
             while got < want:
-                chunk = os.read(self.fd, min(want - got, 1 << 24))
+                chunk = os.read(self.fd, min(want - got, CHUNK))
                 if not chunk:
                     break
                 chunks.append(chunk)
@@ -116,6 +123,19 @@ def read_bytes(path: str | Path, *, what: str = "file", bound: str = "FILE_BYTES
             raise PosecliError(f"{path}: too big to hold in memory") from None
 
 
+def _read_upto(handle: BinaryIO, cap: int) -> bytes:
+    """At most ``cap`` bytes of ``handle``, asked for a chunk at a time."""
+    chunks = []
+    got = 0
+    while got < cap:
+        chunk = handle.read(min(cap - got, CHUNK))
+        if not chunk:
+            break
+        chunks.append(chunk)
+        got += len(chunk)
+    return b"".join(chunks)
+
+
 def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
     """Text of ``path`` (``-`` reads standard input) and the name to use in messages.
 
@@ -130,10 +150,10 @@ def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
         if path == "-":
             if sys.stdin is None:
                 raise PosecliError("<stdin>: standard input is closed")
-            data = sys.stdin.buffer.read(bound + 1)
+            data = _read_upto(sys.stdin.buffer, bound + 1)
         else:
             with open(path, "rb") as handle:
-                data = handle.read(bound + 1)
+                data = _read_upto(handle, bound + 1)
     except OSError as exc:
         raise input_error(path, exc, what) from None
     if len(data) > bound:
