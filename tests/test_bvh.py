@@ -454,13 +454,25 @@ BAD = [
     ("bad frame time", _edit("Frame Time: 0.033333", "Frame Time: 0"), "line 18"),
     ("second root", _edit("MOTION", "ROOT again\n{\n OFFSET 0 0 0\n}\nMOTION"), "line 16"),
     ("empty file", "", "line 1"),
+    # digits of other scripts pass str.isdigit but not int() or float()
+    ("superscript channel count", _edit("CHANNELS 3 Z", "CHANNELS \u00b3 Z"), "line 9"),
+    ("Arabic-Indic channel count", _edit("CHANNELS 3 Z", "CHANNELS \u0663 Z"), "line 9"),
+    ("5,000-digit channel count", _edit("CHANNELS 3 Z", "CHANNELS " + "3" * 5000 + " Z"),
+     "line 9"),
+    ("Arabic-Indic offset", _edit("OFFSET 0 10 0", "OFFSET 0 \u0661\u0660 0"), "line 8"),
+    ("superscript frame count, Latin-1", _edit("Frames: 2", "Frames: \u00b2").encode("latin-1"),
+     "line 17"),
+    ("superscript frame count, UTF-8", _edit("Frames: 2", "Frames: \u00b2"), "line 17"),
+    ("overflowing frame value", _edit("0 91 0 10", "0 91 0 1e999"), "line 20"),
+    ("overflowing negative frame value", _edit("0 90 0 0", "-1e400 90 0 0"), "line 19"),
+    ("overflowing offset", _edit("OFFSET 0 10 0", "OFFSET 0 1e999 0"), "line 8"),
 ]
 
 
 @pytest.mark.parametrize("text,where", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_bvh(tmp_path, text, where):
     path = tmp_path / "bad.bvh"
-    path.write_text(text)
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
     runner = CliRunner()
     for args in (["info", str(path)], ["pose", "tiny", str(path), "-o",
                                        str(tmp_path / "out.obj")]):
@@ -483,7 +495,8 @@ def test_mangled_files_give_one_error_or_parse(data):
         cut = data.draw(st.integers(0, 8))
         insert = data.draw(st.sampled_from([b"", b"{", b"}", b" ", b"\n", b"\r\n", b"x", b"-",
                                             b".", b"9", b"nan", b"JOINT a", b"End Site",
-                                            b"CHANNELS 2 Xrotation", b"OFFSET 1 2 3", b"\xff"]))
+                                            b"CHANNELS 2 Xrotation", b"OFFSET 1 2 3", b"\xff",
+                                            "\u00b3".encode(), b"\xb2", b"1e999"]))
         text = text[:at] + insert + text[at + cut:]
     try:
         bvh = parse_bvh(text, "mangled.bvh")
@@ -544,3 +557,38 @@ def test_bad_bvh_limits(tmp_path, monkeypatch):
     assert result.exit_code == 1 and "exceeds the limit" in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bvh"]
+
+
+def _big_skeleton(count: int, chain: bool) -> str:
+    """``count`` joints, each a child of the one before (``chain``) or of the root."""
+    lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0",
+             "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
+    for j in range(1, count):
+        lines += [f"JOINT j{j}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Xrotation Yrotation"]
+        lines += [] if chain else ["}"]
+    lines += ["}"] * (count - 1 if chain else 0)
+    row = " ".join(["0"] * (3 * count + 3))
+    return "\n".join(lines + ["}", "MOTION", "Frames: 2", "Frame Time: 0.04", row, row, ""])
+
+
+@pytest.mark.parametrize("chain", [False, True], ids=["broad", "deep"])
+def test_a_hundred_thousand_joints_parse(tmp_path, chain):
+    """An 8 MB file of 100,000 joints under a raised joint bound: parsing, the description and
+    the joint tree take time and memory in proportion to the joints (a name check against all
+    earlier names, or an indentation as deep as the tree, took hours or gigabytes). The
+    timeout only detects a hang; nothing is timed."""
+    count = 100_000
+    path = tmp_path / "big.bvh"
+    path.write_text(_big_skeleton(count, chain))
+    proc = subprocess.run([sys.executable, "-m", "posecli", "info", str(path)], cwd=tmp_path,
+                          capture_output=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(ROOT),
+                               "POSECLI_MAX_JOINTS": "1000000"})
+    assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    out = proc.stdout.decode()
+    assert "joints: 100000\n" in out and "channels: 300003\n" in out
+    height = count - 1 if chain else 1
+    assert f"height: {height} file units" in out
+    tree = out.split("joint tree (channels):\n", 1)[1].splitlines()
+    assert len(tree) == count and max(map(len, tree)) < 200
+    assert tree[-1].split()[-4:] == ["j99999", "Zrotation", "Xrotation", "Yrotation"]

@@ -69,7 +69,12 @@ def info(model, as_json, bvh_scale) -> None:
         click.echo(f"  {one_line(line, None)}")
 
 
+TREE_INDENT = 40  # levels shown by indentation; deeper joints show their depth instead
+
+
 def _tree_lines(names, parents, notes=None) -> list[str]:
+    """One line per joint, depth first, indented by its depth (a chain of 100,000 joints
+    stays 100,000 short lines)."""
     children: dict[int, list[int]] = {}
     for j, p in enumerate(parents):
         children.setdefault(int(p), []).append(j)
@@ -78,7 +83,9 @@ def _tree_lines(names, parents, notes=None) -> list[str]:
     while stack:
         j, depth = stack.pop()
         note = f"  {notes[j]}" if notes else ""
-        lines.append(f"{'  ' * depth}{j:>3} {names[j]}{note}")
+        indent = "  " * min(depth, TREE_INDENT) + (f"[depth {depth}] " if depth > TREE_INDENT
+                                                   else "")
+        lines.append(f"{indent}{j:>3} {names[j]}{note}")
         stack.extend((c, depth + 1) for c in reversed(children.get(j, [])))
     return lines
 

@@ -35,7 +35,7 @@ from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.euler import axes_to_matrix
 from posecli.motion.skeleton import SkeletonMotion
-from posecli.readers.bvh_hierarchy import CHANNELS, NUMBER, fail, parse_hierarchy
+from posecli.readers.bvh_hierarchy import CHANNELS, COUNT, NUMBER, fail, parse_hierarchy
 
 __all__ = [
     "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "describe_bvh", "guess_up", "guess_units",
@@ -90,9 +90,13 @@ class BvhFile:
 
     def rest_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Rest positions of the joints (J, 3) and of the End Sites (E, 3), file units."""
-        rest = np.zeros_like(self.offsets)
-        for j, p in enumerate(self.parents):  # parents come before children in a BVH file
-            rest[j] = self.offsets[j] + (rest[p] if p >= 0 else 0.0)
+        # parents come before children in a BVH file; a loop over Python floats, as numpy
+        # row by row costs microseconds a joint
+        offsets, points = self.offsets.tolist(), []
+        for j, p in enumerate(self.parents.tolist()):
+            base = points[p] if p >= 0 else (0.0, 0.0, 0.0)
+            points.append([a + b for a, b in zip(offsets[j], base, strict=True)])
+        rest = np.array(points, dtype=np.float64).reshape(-1, 3)
         ends = np.array([rest[j] + off for j, off in self.end_sites]).reshape(-1, 3)
         return rest, ends
 
@@ -156,9 +160,11 @@ def _diagnose(text: str, first_line: int, width: int, declared: int, frames_line
             continue
         line = first_line + offset
         for token in parts:
-            if not NUMBER.match(token):
+            number = NUMBER.match(token) is not None
+            if not number or not math.isfinite(float(token)):  # 1e999 overflows to inf
                 lowered = token.lower().lstrip("+-")
-                kind = "a finite number" if lowered in ("nan", "inf", "infinity") else "a number"
+                finite = number or lowered in ("nan", "inf", "infinity")
+                kind = "a finite number" if finite else "a number"
                 raise fail(source, line, f"frame {rows}: expected {kind}, found {token[:40]!r}")
         if len(parts) != width:
             raise fail(source, line, f"frame {rows}: expected {width} values (the channels "
@@ -190,7 +196,7 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
     channels = tree.channels
     count_text, pos, frames_line = _header_value(data, motion.end() + 1, motion_line + 1,
                                                  r"frames\s*:\s*(\S+)", source, "Frames: F")
-    if not count_text.isdigit():
+    if not COUNT.match(count_text):
         raise fail(source, frames_line, f"Frames: expected a whole number, found "
                     f"{count_text[:40]!r}")
     declared = int(count_text[:40])

@@ -17,11 +17,14 @@ import numpy as np
 from posecli import limits
 from posecli.errors import PosecliError
 
-__all__ = ["CHANNELS", "NUMBER", "Hierarchy", "fail", "parse_hierarchy"]
+__all__ = ["CHANNELS", "COUNT", "NUMBER", "Hierarchy", "fail", "parse_hierarchy"]
 
 CHANNELS = ("Xposition", "Yposition", "Zposition", "Xrotation", "Yrotation", "Zrotation")
 _CANONICAL = {c.lower(): c for c in CHANNELS}
-NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z")
+# ASCII digits only: str.isdigit and \d also take other scripts' digits ('³', '٣'), which int()
+# or numpy then refuse
+NUMBER = re.compile(r"[+-]?(?:\d+\.?\d*|\.\d+)(?:[eE][+-]?\d+)?\Z", re.ASCII)
+COUNT = re.compile(r"[0-9]+\Z")
 
 Token = tuple[str, int]  # (text, line)
 
@@ -81,6 +84,7 @@ class _Parser:
         self.offsets: list[list[float] | None] = []
         self.channels: list[tuple[str, ...] | None] = []
         self.lines: list[int] = []
+        self.first: dict[str, int] = {}  # joint name -> line of its keyword
         self.ends: list[tuple[int, np.ndarray]] = []
         self.stack: list[tuple[int, int]] = []
         self.end_offset: list[float] | None = None
@@ -127,9 +131,9 @@ class _Parser:
         if name_tok is None or name_tok[1] != line or name_tok[0] == "{":
             raise self.error(line, f"{key}: expected a joint name, found none")
         name = name_tok[0]
-        if name in self.names:
+        if name in self.first:
             raise self.error(line, f"expected unique joint names, found {name!r} again (first "
-                             f"at line {self.lines[self.names.index(name)]})")
+                             f"at line {self.first[name]})")
         if len(self.names) + 1 > self.joint_limit:
             limits.check("JOINTS", len(self.names) + 1, f"{self.source}: line {line}: joints")
         brace = self.peek(2)
@@ -137,6 +141,7 @@ class _Parser:
             raise self.error(brace[1] if brace else line, f"joint {name!r}: expected '{{', "
                              f"found {_shown(brace)}")
         self.names.append(name)
+        self.first[name] = line
         self.parents.append(self.stack[-1][0] if self.stack else -1)
         self.offsets.append(None)
         self.channels.append(None)
@@ -182,7 +187,8 @@ class _Parser:
         if self.channels[owner] is not None:
             raise self.error(line, "expected one CHANNELS line per joint, found a second one")
         count_tok = self.peek(1)
-        if count_tok is None or not count_tok[0].isdigit() or int(count_tok[0]) > 6:
+        digits = count_tok[0] if count_tok else ""
+        if not COUNT.match(digits) or len(digits) > 3 or int(digits) > 6:
             raise self.error(line, f"CHANNELS: expected a count from 0 to 6, found "
                              f"{_shown(count_tok)}")
         count = int(count_tok[0])
