@@ -5,7 +5,14 @@ bad picture options (one line, no file)."""
 from __future__ import annotations
 
 import io
+import json
+import os
+import re
+import resource
+import struct
+import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -268,3 +275,135 @@ def test_bad_skeleton_choice_is_a_usage_error(runner, tmp_path, specs):
                                  str(tmp_path / "x.png"), "--skeleton", "ribs"])
     assert result.exit_code == 2
     assert not (tmp_path / "x.png").exists()
+
+
+# Frame times a format cannot hold, and the largest it can ---------------------------------------
+def _clip(runner, tmp_path, frame_time: str, fps: int = 10) -> Path:
+    """The walk (9 frames at 10 fps, or more at ``fps``) as posecli's own BVH, with its Frame
+    Time line set to ``frame_time``."""
+    spec = tmp_path / f"walk{fps}.yaml"
+    spec.write_text(WALK.replace("fps: 10", f"fps: {fps}"))
+    path = tmp_path / f"walk{fps}_{frame_time}.bvh"
+    ok(runner.invoke(cli, ["pose", "tiny", str(spec), "-o", str(path)]))
+    text, count = re.subn(r"Frame Time: \S+", f"Frame Time: {frame_time}", path.read_text())
+    assert count == 1
+    path.write_text(text)
+    spec.unlink()
+    return path
+
+
+BAD_TIMES = [
+    ("GIF frame of 100000 s", "100000", 10, "gif",
+     "a .gif shows a frame for at most 655.35 s, found 100000 s per frame"),
+    ("GIF frame of 1e300 s", "1e300", 10, "gif", "found 1e+300 s per frame"),
+    ("GIF frame of 656 s", "656", 10, "gif", "at most 655.35 s"),
+    ("WebP frame of 100000 s", "100000", 10, "webp", "a .webp shows a frame for at most 16777"),
+    ("WebP lasting 30 days", "16000", 200, "webp",
+     "a .webp animation lasts at most 2.14748e+06 s, found 161 frames of 16000 s"),
+    ("MP4 frame of 1e300 s", "1e300", 10, "mp4", "a .mp4 shows a frame for at most 1001 s"),
+    ("MP4 frame of 1002 s", "1002", 10, "mp4", "at most 1001 s, found 1002 s per frame"),
+    ("GLB times of 1e300 s", "1e300", 10, "glb",
+     "times: expected seconds within float32's range"),
+    ("glTF times past float32", "1e38", 10, "gltf", "found 8e+38 s"),
+]
+
+
+@pytest.mark.parametrize("frame_time,fps,ext,message", [b[1:] for b in BAD_TIMES],
+                         ids=[b[0] for b in BAD_TIMES])
+def test_frame_times_a_format_cannot_hold(runner, tmp_path, frame_time, fps, ext, message):
+    if ext == "mp4":
+        pytest.importorskip("imageio_ffmpeg")
+    clip = _clip(runner, tmp_path, frame_time, fps)
+    before = set(tmp_path.rglob("*"))
+    out = tmp_path / f"out.{ext}"
+    result = runner.invoke(cli, ["pose", "tiny", str(clip), "-o", str(out), "--size", "32x32"])
+    assert result.exit_code == 1, result.output
+    assert result.exception is None or isinstance(result.exception, SystemExit)
+    assert result.stderr.startswith(f"posecli: error: {out}: ")
+    assert len(result.stderr.strip().splitlines()) == 1, result.stderr
+    assert message in result.stderr, result.stderr
+    assert set(tmp_path.rglob("*")) == before
+
+
+def test_a_frame_time_too_long_for_a_gif_in_a_subprocess(runner, tmp_path):
+    clip = _clip(runner, tmp_path, "100000")
+    proc = subprocess.run([sys.executable, "-m", "posecli", "pose", "tiny", str(clip), "-o",
+                           "out.gif"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=120, env={**os.environ,
+                                            "PYTHONPATH": str(Path(__file__).parents[1])})
+    assert proc.returncode == 1 and proc.stdout == ""
+    assert proc.stderr == ("posecli: error: out.gif: a .gif shows a frame for at most 655.35 s, "
+                           "found 100000 s per frame (set another rate with --fps)\n")
+    assert not (tmp_path / "out.gif").exists()
+
+
+def test_the_longest_frames_each_format_holds(runner, tmp_path):
+    """Just within each bound the file is written, and its readers see the frame times."""
+    out = tmp_path / "slow.gif"
+    ok(runner.invoke(cli, ["pose", "tiny", str(_clip(runner, tmp_path, "655.3")), "-o",
+                           str(out), "--size", "32x32"]))
+    count, durations, _ = _frames(out)
+    assert count == 9 and durations == [655300] * 9  # 65530 centiseconds each
+    out = tmp_path / "slow.webp"
+    ok(runner.invoke(cli, ["pose", "tiny", str(_clip(runner, tmp_path, "16000")), "-o",
+                           str(out), "--size", "32x32"]))
+    assert _frames(out)[:2] == (9, [16_000_000] * 9)
+    out = tmp_path / "far.glb"
+    ok(runner.invoke(cli, ["pose", "tiny", str(_clip(runner, tmp_path, "1e30")), "-o",
+                           str(out)]))
+    data = out.read_bytes()
+    size = struct.unpack("<I", data[12:16])[0]
+    doc = json.loads(data[20:20 + size])
+    sampler = doc["animations"][0]["samplers"][0]
+    assert doc["accessors"][sampler["input"]]["max"] == [pytest.approx(8e30, rel=1e-6)]
+
+
+def test_the_longest_mp4_frames(runner, tmp_path):
+    ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    out = tmp_path / "slow.mp4"
+    ok(runner.invoke(cli, ["pose", "tiny", str(_clip(runner, tmp_path, "1000")), "-o",
+                           str(out), "--size", "32x32"]))
+    frames, seconds = ffmpeg.count_frames_and_secs(str(out))
+    assert frames == 9 and seconds == pytest.approx(9000, rel=1e-3)
+
+
+GIF_8K = """
+import io, sys
+import numpy as np
+from PIL import Image
+from posecli.render.encode import encode_animation
+
+n = 8192
+first = np.full((n, n, 3), 255, np.uint8)
+first[1000:7000, 3000:5000] = (200, 120, 80)
+first[:, :256, 0] = np.arange(256, dtype=np.uint8)
+data = encode_animation([first, first[::-1].copy()], "gif", 25.0)
+with Image.open(io.BytesIO(data)) as pic:
+    out = []
+    for k in range(pic.n_frames):
+        pic.seek(k)
+        rgb = pic.convert("RGB")
+        out.append([pic.size, rgb.getpixel((4000, 1500)), rgb.getpixel((4000, 7100)),
+                    rgb.getpixel((100, 10))])
+print(out)
+"""
+
+
+def _address_space_of_1_5_gib() -> None:  # runs in the child
+    resource.setrlimit(resource.RLIMIT_AS, (3 << 29, 3 << 29))
+
+
+def test_an_8192_square_two_frame_gif_within_1_5_gib():
+    """The palette of a big animation comes from a sample of its pixels: Pillow's median cut
+    over both whole frames ran out of memory ("quantization error")."""
+    proc = subprocess.run([sys.executable, "-c", GIF_8K], capture_output=True, text=True,
+                          timeout=600, preexec_fn=_address_space_of_1_5_gib,
+                          env={**os.environ, "PYTHONPATH": str(Path(__file__).parents[1]),
+                               "OPENBLAS_NUM_THREADS": "1"})
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    first, second = eval(proc.stdout)  # noqa: S307 - lists of numbers printed above
+    assert first[0] == second[0] == (8192, 8192)
+    assert np.abs(np.subtract(first[1], (200, 120, 80))).max() <= 8  # inside the rectangle
+    assert np.abs(np.subtract(first[2], (255, 255, 255))).max() <= 8  # below it
+    assert np.abs(np.subtract(second[2], (200, 120, 80))).max() <= 8  # flipped: inside
+    assert np.abs(np.subtract(first[3], (100, 255, 255))).max() <= 24  # the red ramp

@@ -8,17 +8,19 @@ allows leaving them out): the same frames give the same bytes.
 from __future__ import annotations
 
 import io
+import math
 from collections.abc import Iterable
 
 import numpy as np
 
 from posecli.errors import PosecliError
 
-__all__ = ["ANIMATED", "STILL", "encode_animation", "encode_png", "encode_still",
-           "frame_durations", "require"]
+__all__ = ["ANIMATED", "STILL", "check_frame_rate", "encode_animation", "encode_png",
+           "encode_still", "frame_durations", "require"]
 
 STILL = ("png", "jpg", "jpeg", "webp", "gif")
 ANIMATED = ("gif", "webp", "mp4")
+PALETTE_PIXELS = 1 << 22  # pixels a GIF's palette is made from, at most
 JPEG_QUALITY = 92
 WEBP_QUALITY = 90
 
@@ -94,21 +96,42 @@ def frame_durations(count: int, fps: float, unit_ms: int) -> list[int]:
     return [int(max(s, unit_ms)) for s in steps]
 
 
+# The longest time a format can show one frame, in seconds: a GIF's delay is 16 bits of
+# centiseconds, a WebP frame's 24 bits of milliseconds; posecli writes an MP4's rate as a
+# fraction of denominator at most MP4_DENOMINATOR (30000/1001 for NTSC's 29.97 fps)
+MP4_DENOMINATOR = 1001
+LONGEST_FRAME = {"gif": 0xFFFF / 100, "webp": 0xFFFFFF / 1000, "mp4": float(MP4_DENOMINATOR)}
+WEBP_LONGEST = (2**31 - 1) / 1000  # seconds: a WebP animation's time stamps are int32 ms
+
+
+def check_frame_rate(fmt: str, fps: float, count: int, target: str) -> None:
+    """One line when ``count`` frames at ``fps`` do not fit an animated ``fmt``."""
+    longest = LONGEST_FRAME.get(fmt)
+    if longest is None or count < 2:
+        return
+    # a frame's duration rounds to the format's unit: leave that unit of slack
+    unit = {"gif": 0.01, "webp": 0.001, "mp4": 0.0}[fmt]
+    if not fps * (longest - unit) >= 1:
+        raise PosecliError(f"{target}: a .{fmt} shows a frame for at most {longest:g} s, "
+                           f"found {1 / fps:.6g} s per frame (set another rate with --fps)")
+    if fmt == "webp" and not count / fps <= WEBP_LONGEST:
+        raise PosecliError(f"{target}: a .webp animation lasts at most {WEBP_LONGEST:g} s, "
+                           f"found {count} frames of {1 / fps:.6g} s (set another rate with "
+                           "--fps)")
+
+
 def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float) -> bytes:
     """frames : (H, W, 3) uint8 pictures, shown at ``fps`` -> the bytes of one file."""
+    check_frame_rate(fmt, fps, 2, f"animated {fmt.upper()}")
     if fmt == "mp4":
         return _mp4(frames, fps)
     from PIL import Image
 
+    frames = list(frames)
     pics = [Image.fromarray(f) for f in frames]
     out = io.BytesIO()
     if fmt == "gif":
-        # one palette for the whole animation (no flicker), from up to 4 frames across it
-        picked = pics[:: max(1, len(pics) // 4)][:4]
-        sample = Image.new("RGB", (picked[0].width, picked[0].height * len(picked)))
-        for k, pic in enumerate(picked):
-            sample.paste(pic, (0, k * pic.height))
-        palette = _palette(sample)
+        palette = _palette(Image.fromarray(_palette_sample(frames)))
         pics = [p.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG) for p in pics]
         durations = frame_durations(len(pics), fps, 10)
         pics[0].save(out, format="GIF", save_all=True, append_images=pics[1:],
@@ -120,6 +143,17 @@ def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float) -> byte
     else:  # pragma: no cover - the registry only routes the formats above here
         raise PosecliError(f"unknown animation format {fmt!r}")
     return out.getvalue()
+
+
+def _palette_sample(frames: list[np.ndarray]) -> np.ndarray:
+    """The pixels one palette for a whole animation is made from (no flicker): up to 4 frames
+    across it, one above the other, every ``s``-th row and column of each so that they hold at
+    most PALETTE_PIXELS (Pillow's median cut needs memory in proportion to them and fails with
+    "quantization error" where it lacks it)."""
+    picked = frames[:: max(1, len(frames) // 4)][:4]
+    h, w = picked[0].shape[:2]
+    step = max(1, math.ceil(math.sqrt(len(picked) * h * w / PALETTE_PIXELS)))
+    return np.concatenate([f[::step, ::step] for f in picked])
 
 
 def _palette(pic):
@@ -138,7 +172,7 @@ def _mp4(frames: Iterable[np.ndarray], fps: float) -> bytes:
 
     import imageio_ffmpeg
 
-    rate = Fraction(fps).limit_denominator(1001)
+    rate = Fraction(fps).limit_denominator(MP4_DENOMINATOR)
     it = iter(frames)
     first = next(it)
     h, w = first.shape[:2]
@@ -154,12 +188,21 @@ def _mp4(frames: Iterable[np.ndarray], fps: float) -> bytes:
                            "-preset", "medium", "-movflags", "+faststart",
                            "-map_metadata", "-1", "-fflags", "+bitexact",
                            "-flags:v", "+bitexact"])
-        writer.send(None)
         try:
-            writer.send(np.ascontiguousarray(first))
-            for frame in it:
-                writer.send(np.ascontiguousarray(frame))
-        finally:
-            writer.close()
+            _feed(writer, first, it)
+        except OSError as exc:  # its message quotes FFmpeg's whole command line: one line
+            raise PosecliError(f"MP4: FFmpeg stopped encoding "
+                               f"({str(exc).splitlines()[0][:200]})") from None
         with open(path, "rb") as handle:
             return handle.read()
+
+
+def _feed(writer, first: np.ndarray, rest: Iterable[np.ndarray]) -> None:
+    """Send the frames to imageio-ffmpeg's generator and close it."""
+    writer.send(None)
+    try:
+        writer.send(np.ascontiguousarray(first))
+        for frame in rest:
+            writer.send(np.ascontiguousarray(frame))
+    finally:
+        writer.close()

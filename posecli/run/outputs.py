@@ -384,9 +384,12 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str,
             times=seq.times, fps=seq.fps, correctives=plan.correctives, skinning=plan.skinning,
             up=plan.up, name=stem if stem != "-" else "body")
     else:
-        data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
-                            times=seq.times, correctives=plan.correctives,
-                            binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
+        try:
+            data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
+                                times=seq.times, correctives=plan.correctives,
+                                binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
+        except PosecliError as exc:  # name the file its arrays were meant for
+            raise PosecliError(f"{plan.template}: {exc}") from None
     files = {name: data} if isinstance(data, bytes) else data
     if plan.template == "-":
         write_stdout(next(iter(files.values())))

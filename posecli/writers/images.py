@@ -88,7 +88,7 @@ def write_pictures(model: BodyModel, seq: Sequence, plan, *, written: list | Non
     done = [] if written is None else written
     from posecli import limits
     from posecli.io import atomic_write, write_stdout
-    from posecli.render.encode import encode_animation, encode_still, require
+    from posecli.render.encode import check_frame_rate, encode_animation, encode_still, require
     from posecli.render.options import TURNTABLE_FPS, TURNTABLE_FRAMES
 
     target, fmt = plan.template, plan.fmt
@@ -108,6 +108,8 @@ def write_pictures(model: BodyModel, seq: Sequence, plan, *, written: list | Non
     if fmt == "mp4" and (options.width % 2 or options.height % 2):
         raise PosecliError(f"{target}: MP4 (yuv420p) needs an even width and height, found "
                            f"{options.width}x{options.height}")
+    if not plan.per_frame:
+        check_frame_rate(fmt, fps, count, target)
     if fmt in ("gif", "webp") and count > 1 and not plan.per_frame:
         limits.check("ANIMATION_BYTES", count * options.width * options.height * 3,
                      f"{target}: {count} frames of {options.width}x{options.height}")
