@@ -592,3 +592,112 @@ def test_a_hundred_thousand_joints_parse(tmp_path, chain):
     tree = out.split("joint tree (channels):\n", 1)[1].splitlines()
     assert len(tree) == count and max(map(len, tree)) < 200
     assert tree[-1].split()[-4:] == ["j99999", "Zrotation", "Xrotation", "Yrotation"]
+
+
+# MakeHuman 1.x's convention: position channels on every joint, added to the OFFSET ----------
+SIX = "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"
+ADDED = f"""HIERARCHY
+ROOT hips
+{{
+  OFFSET 0 100 0
+  {SIX}
+  JOINT spine
+  {{
+    OFFSET 0 10 0
+    {SIX}
+    JOINT head
+    {{
+      OFFSET 0 20 0
+      {SIX}
+      End Site
+      {{
+        OFFSET 0 5 0
+      }}
+    }}
+  }}
+  JOINT leg
+  {{
+    OFFSET 10 -50 0
+    {SIX}
+    End Site
+    {{
+      OFFSET 0 -40 0
+    }}
+  }}
+}}
+MOTION
+Frames: 2
+Frame Time: 0.04
+0 0 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0
+5 0 0 0 0 0  0 0 0 90 0 0  0.1 0 0 0 0 0  0 0 0.05 0 0 0
+"""
+# Worked by hand. Frame 0 is the rest pose, the OFFSETs added up. Frame 1: hips at its OFFSET
+# plus (5, 0, 0); spine 10 above it, turned 90 degrees about Z; head's local (0.1, 20, 0)
+# turned by that, Rz(90) (x, y) = (-y, x): (-20, 0.1, 0) from the spine; leg's local
+# (10, -50, 0.05) from the unturned hips.
+ADDED_WORLD = np.array([
+    [[0, 100, 0], [0, 110, 0], [0, 130, 0], [10, 50, 0]],
+    [[5, 100, 0], [5, 110, 0], [5 - 20, 110.1, 0], [15, 50, 0.05]],
+])
+
+
+def test_added_position_channels_read_as_the_exporter_meant(tmp_path):
+    path = tmp_path / "makehuman.bvh"
+    path.write_text(ADDED)
+    motion = read_bvh(path, scale=1.0)
+    assert motion.names == ("hips", "spine", "head", "leg")
+    np.testing.assert_allclose(motion.world()[1], ADDED_WORLD, atol=1e-9)
+    np.testing.assert_allclose(motion.rest_joints(), ADDED_WORLD[0], atol=1e-12)
+    result = CliRunner().invoke(cli, ["info", str(path)])
+    assert result.exit_code == 0, result.output
+    notes = [line for line in result.output.splitlines() if line.startswith("note:")]
+    assert notes == ["note: 3 joint(s) (spine, head, leg) have position channels that stay near "
+                     "zero while their OFFSETs do not (MakeHuman 1.x's convention): posecli adds "
+                     "every joint's position channels to its OFFSET, as the exporter meant "
+                     "(Blender's importer and bvhio put the joints at the channels, collapsing "
+                     "the skeleton onto its root)"]
+
+
+def _rows(text: str, rows: list[str]) -> str:
+    head = text.split("Frame Time: 0.04\n")[0]
+    return head + "Frame Time: 0.04\n" + "\n".join(rows) + "\n"
+
+
+REPLACED = [
+    # the channels repeat the OFFSETs (the leg's moves a little): they replace them
+    ("channels equal to the OFFSETs",
+     ["0 100 0 0 0 0  0 10 0 0 0 0  0 20 0 0 0 0  10 -50 0 0 0 0",
+      "5 100 0 0 0 0  0 10 0 90 0 0  0 20 0 0 0 0  10 -50 1 0 0 0"]),
+    # one non-root joint moves further than 1 % of its OFFSET from zero: not near zero
+    ("one joint moves away", ["0 100 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0",
+                              "5 100 0 0 0 0  0 0 0 90 0 0  0 0 0 0 0 0  0 0.6 0 0 0 0"]),
+]
+
+
+@pytest.mark.parametrize("rows", [r[1] for r in REPLACED], ids=[r[0] for r in REPLACED])
+def test_position_channels_that_do_not_stay_near_zero_replace_the_offset(tmp_path, rows):
+    path = tmp_path / "replaced.bvh"
+    path.write_text(_rows(ADDED, rows))
+    values = np.array([[float(v) for v in row.split()] for row in rows])
+    names, expected = plain_fk(path.read_text())  # the replacing reader written above
+    motion = read_bvh(path, scale=1.0)
+    np.testing.assert_allclose(motion.world()[1], expected, atol=1e-9)
+    assert values[1, 19] != 0 and names == list(motion.names)
+    result = CliRunner().invoke(cli, ["info", str(path)])
+    assert "MakeHuman" not in result.output
+    assert "note: 4 joint(s) (hips, spine, head ...) have both an OFFSET" in result.output
+
+
+def test_blender_collapses_a_file_with_added_position_channels(tmp_path):
+    """What the note says of Blender's importer: it puts every joint at its channels."""
+    pytest.importorskip("bpy")
+    from posecli.kernels.axes import up_axis_rotation
+
+    path = tmp_path / "makehuman.bvh"
+    path.write_text(ADDED)
+    names, heads = blender_heads(path)
+    heads = heads @ up_axis_rotation("z")
+    assert names == ["hips", "spine", "head", "leg"]
+    np.testing.assert_allclose(heads[0], 0, atol=1e-3)  # all four at the origin at rest
+    np.testing.assert_allclose(heads, plain_fk(ADDED)[1], atol=1e-3)  # the replacing reading
+    assert np.abs(heads - ADDED_WORLD).max() > 50  # not posecli's

@@ -13,7 +13,10 @@ channels in the order listed (``Zrotation Xrotation Yrotation`` means ``R = Rz(a
 Ry(c)``, column vectors, degrees) and ``p`` is its OFFSET with each axis that has a position
 channel replaced by that channel's value. The root's world position is therefore its position
 channels: MotionBuilder-style files that repeat the first frame's root position in its OFFSET
-are read as Blender reads them. The rest skeleton is the OFFSETs.
+are read as Blender reads them. The rest skeleton is the OFFSETs. One exception: files in
+MakeHuman 1.x's convention (position channels on every joint, near zero on the non-root ones
+while their OFFSETs are not) mean the channels as amounts added to the OFFSET, and are read so
+(:mod:`posecli.readers.bvh_positions`; ``posecli info`` says so in a note).
 
 The hierarchy is parsed line by line (:mod:`posecli.readers.bvh_hierarchy`); the frame rows go
 through one ``np.fromstring`` call and are only looked at line by line when that call finds
@@ -36,6 +39,7 @@ from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.euler import axes_to_matrix
 from posecli.motion.skeleton import SkeletonMotion
 from posecli.readers.bvh_hierarchy import CHANNELS, COUNT, NUMBER, fail, parse_hierarchy
+from posecli.readers.bvh_positions import added_positions, local_positions, offset_note
 
 __all__ = [
     "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "describe_bvh", "guess_up", "guess_units",
@@ -291,25 +295,11 @@ def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
         "units": (f"{unit}, {metres:.6g} m per unit: height {height * metres:.3g} m"
                   + (" (a guess; --bvh-scale sets it)" if scale is None else "")),
         "up": f"{up} (a guess: {why}){hint}",
-        **_offset_note(bvh),
+        **offset_note(bvh),
         "joint_names": list(bvh.names),
         "parents": bvh.parents.tolist(),
         "channels_per_joint": [list(c) for c in bvh.channels],
     }
-
-
-def _offset_note(bvh: BvhFile) -> dict:
-    """A note for joints that have both an OFFSET and position channels, the one case where
-    BVH readers differ (posecli, Blender's importer and bvhio take the channels; some readers
-    add the two)."""
-    both = [n for n, off, ch in zip(bvh.names, bvh.offsets, bvh.channels, strict=True)
-            if np.any(off != 0) and any(c.endswith("position") for c in ch)]
-    if not both:
-        return {}
-    return {"note": f"{len(both)} joint(s) ({', '.join(both[:3])}{' ...' if len(both) > 3 else ''}"
-                    ") have both an OFFSET and position channels: posecli places them at the "
-                    "position channels, as Blender's importer and bvhio do (the OFFSET is the rest "
-                    "pose only)"}
 
 
 def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
@@ -326,17 +316,11 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
     offsets = bvh.offsets * scale
     rotations = np.broadcast_to(np.eye(3), (frames, count, 3, 3)).copy()
     groups: dict[tuple[int, ...], list[int]] = {}
-    moved: dict[int, np.ndarray] = {}
     for j, listed in enumerate(bvh.channels):
         axes = tuple("XYZ".index(c[0]) for c in listed if c.endswith("rotation"))
         if axes:
             groups.setdefault(axes, []).append(j)
-        at = [columns[j] + k for k, c in enumerate(listed) if c.endswith("position")]
-        if at:
-            local = np.broadcast_to(offsets[j], (frames, 3)).copy()
-            for c, column in zip((c for c in listed if c.endswith("position")), at, strict=True):
-                local[:, "XYZ".index(c[0])] = values[:, column] * scale
-            moved[j] = local
+    moved = local_positions(bvh, offsets, scale, added=bool(added_positions(bvh)))
     for axes, joints in groups.items():
         # the rotation columns of these joints, in the order listed: (F, n, len(axes))
         cols = [[columns[j] + k for k, c in enumerate(bvh.channels[j]) if c.endswith("rotation")]
