@@ -98,6 +98,34 @@ def big_list(d: Path):
 
 HUGE = {"400": "9" * 400, "5000": "9" * 5000}
 
+BVH = """HIERARCHY
+ROOT hips
+{
+  OFFSET 0 0 0
+  CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation
+  End Site
+  {
+    OFFSET 0 10 0
+  }
+}
+MOTION
+Frames: 2
+Frame Time: 0.04
+0 90 0 0 0 0
+0 91 0 0 0 0
+"""
+
+
+def bvh_case(old: str, new: str, encoding: str = "utf-8"):
+    """``posecli info`` of the BVH above with ``old`` replaced by ``new``."""
+    assert old in BVH
+
+    def build(d: Path):
+        (d / "m.bvh").write_bytes(BVH.replace(old, new, 1).encode(encoding))
+        return ["info", "m.bvh"], b"", {}
+    return build
+
+
 # (id, build, exit status, text the one error line must hold)
 CASES = [
     # deep nesting
@@ -271,6 +299,13 @@ CASES = [
      "unknown joint '\\x1b[2J\\n\\u202e'"),
     ("unknown model with newline", args_case("pose", "ti\nny", "s.yaml", "-o", "out.obj",
                                              files={"s.yaml": SPEC}), 1, "ti\\nny: no such"),
+    # BVH counts and numbers: ASCII digits only, every defect with its line
+    ("bvh channel count in superscript", bvh_case("CHANNELS 6", "CHANNELS \u2076"), 1,
+     "m.bvh: line 5: CHANNELS: expected a count from 0 to 6, found '\u2076'"),
+    ("bvh frame count in superscript", bvh_case("Frames: 2", "Frames: \u00b2", "latin-1"), 1,
+     "m.bvh: line 12: Frames: expected a whole number, found '\u00b2'"),
+    ("bvh frame value 1e999", bvh_case("0 91 0 0", "0 1e999 0 0"), 1,
+     "m.bvh: line 15: frame 1: expected a finite number, found '1e999'"),
     # usage
     ("missing argument", args_case("pose"), 2, "Missing argument"),
     ("unknown option", args_case("pose", "tiny", "s.yaml", "-o", "x.obj", "--bogus"), 2,
@@ -289,6 +324,7 @@ SUBPROCESS = {
     "--fps nan", "degrees in spec",
     "pose template f_{frame.__class__}.obj", "batch template {stem!z}.obj", "newline in a name",
     "dash in a list", "huge key", "huge string value", "missing argument",
+    "bvh channel count in superscript", "bvh frame count in superscript", "bvh frame value 1e999",
 }
 BIG = {"100 MB comment", "20 MB list", "huge key", "huge string value", "/dev/zero as spec",
        "/dev/zero as list"}
