@@ -701,3 +701,30 @@ def test_blender_collapses_a_file_with_added_position_channels(tmp_path):
     np.testing.assert_allclose(heads[0], 0, atol=1e-3)  # all four at the origin at rest
     np.testing.assert_allclose(heads, plain_fk(ADDED)[1], atol=1e-3)  # the replacing reading
     assert np.abs(heads - ADDED_WORLD).max() > 50  # not posecli's
+
+
+def test_docs_page_examples_run(tmp_path):
+    """docs/bvh-position-channels.md: its shell blocks run as written and print what the page
+    says they print."""
+    import re
+    import shutil
+
+    page = (ROOT / "docs" / "bvh-position-channels.md").read_text()
+    blocks = re.findall(r"^```(\w*)\n(.*?)^```", page, re.S | re.M)
+    shell = [text for lang, text in blocks if lang == "sh"]
+    printed = [text for lang, text in blocks if not lang]
+    assert len(shell) == 2 and len(printed) == 1
+    shutil.copytree(ROOT / "configs", tmp_path / "configs")
+    outputs = []
+    for text in shell:
+        script = f'posecli() {{ "{sys.executable}" -m posecli "$@"; }}\nset -e\n{text}'
+        done = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert done.returncode == 0, done.stderr
+        outputs.append(done)
+    assert outputs[0].stdout == printed[0]
+    said = " ".join(page.split("That prints `", 1)[1].split("`", 1)[0].split())
+    assert outputs[1].stderr == f"{said}\n" and outputs[1].stdout == "refused, exit 1\n"
+    assert not (tmp_path / "slow.gif").exists()
+    motion = read_bvh(tmp_path / "added.bvh", scale=1.0)
+    np.testing.assert_allclose(motion.world()[1][1], [[5, 100, 0], [5.1, 110, 0]], atol=1e-9)
