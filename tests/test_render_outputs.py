@@ -407,3 +407,23 @@ def test_an_8192_square_two_frame_gif_within_1_5_gib():
     assert np.abs(np.subtract(first[2], (255, 255, 255))).max() <= 8  # below it
     assert np.abs(np.subtract(second[2], (200, 120, 80))).max() <= 8  # flipped: inside
     assert np.abs(np.subtract(first[3], (100, 255, 255))).max() <= 24  # the red ramp
+
+
+def test_an_encoder_failure_is_one_line(runner, tmp_path, specs, monkeypatch):
+    """FFmpeg stopping mid-file (a full disk, a killed process): imageio-ffmpeg's message
+    quotes FFmpeg's whole command over many lines; posecli says it in one."""
+    ffmpeg = pytest.importorskip("imageio_ffmpeg")
+
+    def broken(*args, **kwargs):
+        yield  # primed with send(None), then fails on the first frame
+        raise OSError("[Errno 32] Broken pipe\n\nFFMPEG COMMAND:\nffmpeg -y -f rawvideo\n\n"
+                      "FFMPEG STDERR OUTPUT:\n")
+
+    monkeypatch.setattr(ffmpeg, "write_frames", broken)
+    out = tmp_path / "walk.mp4"
+    result = runner.invoke(cli, ["pose", "tiny", str(specs["walk"]), "-o", str(out),
+                                 "--size", "32x32"])
+    assert result.exit_code == 1, result.output
+    assert result.stderr == (f"posecli: error: {out}: FFmpeg stopped encoding ([Errno 32] "
+                             "Broken pipe)\n")
+    assert not out.exists() and not list(tmp_path.glob("walk.mp4*"))

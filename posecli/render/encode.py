@@ -120,11 +120,13 @@ def check_frame_rate(fmt: str, fps: float, count: int, target: str) -> None:
                            "--fps)")
 
 
-def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float) -> bytes:
-    """frames : (H, W, 3) uint8 pictures, shown at ``fps`` -> the bytes of one file."""
-    check_frame_rate(fmt, fps, 2, f"animated {fmt.upper()}")
+def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float, *,
+                     target: str = "animation") -> bytes:
+    """frames : (H, W, 3) uint8 pictures, shown at ``fps`` -> the bytes of one file
+    (``target`` names it in messages)."""
+    check_frame_rate(fmt, fps, 2, target)
     if fmt == "mp4":
-        return _mp4(frames, fps)
+        return _mp4(frames, fps, target)
     from PIL import Image
 
     frames = list(frames)
@@ -164,7 +166,7 @@ def _palette(pic):
                         dither=Image.Dither.FLOYDSTEINBERG)
 
 
-def _mp4(frames: Iterable[np.ndarray], fps: float) -> bytes:
+def _mp4(frames: Iterable[np.ndarray], fps: float, target: str) -> bytes:
     """H.264 in MP4 (yuv420p, the widely playable profile), through a temporary file."""
     import os
     import tempfile
@@ -177,7 +179,7 @@ def _mp4(frames: Iterable[np.ndarray], fps: float) -> bytes:
     first = next(it)
     h, w = first.shape[:2]
     if w % 2 or h % 2:
-        raise PosecliError(f"--size: MP4 (yuv420p) needs an even width and height, found "
+        raise PosecliError(f"{target}: MP4 (yuv420p) needs an even width and height, found "
                            f"{w}x{h}")
     with tempfile.TemporaryDirectory(prefix="posecli-mp4-") as tmp:
         path = os.path.join(tmp, "out.mp4")
@@ -191,7 +193,7 @@ def _mp4(frames: Iterable[np.ndarray], fps: float) -> bytes:
         try:
             _feed(writer, first, it)
         except OSError as exc:  # its message quotes FFmpeg's whole command line: one line
-            raise PosecliError(f"MP4: FFmpeg stopped encoding "
+            raise PosecliError(f"{target}: FFmpeg stopped encoding "
                                f"({str(exc).splitlines()[0][:200]})") from None
         with open(path, "rb") as handle:
             return handle.read()

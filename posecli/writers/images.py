@@ -121,7 +121,7 @@ def write_pictures(model: BodyModel, seq: Sequence, plan, *, written: list | Non
             atomic_write(path, encode_still(image, fmt))
             done.append(path)
         return model.joint_names, np.concatenate(joints), files
-    data = (encode_animation(pictures, fmt, fps) if count > 1
+    data = (encode_animation(pictures, fmt, fps, target=target) if count > 1
             else encode_still(next(pictures), fmt))
     files = []
     if target == "-":
