@@ -709,6 +709,7 @@ def test_docs_page_examples_run(tmp_path):
     import re
     import shutil
 
+    pytest.importorskip("PIL")  # the GIF example
     page = (ROOT / "docs" / "bvh-position-channels.md").read_text()
     blocks = re.findall(r"^```(\w*)\n(.*?)^```", page, re.S | re.M)
     shell = [text for lang, text in blocks if lang == "sh"]
