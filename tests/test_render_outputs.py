@@ -303,16 +303,16 @@ BAD_TIMES = [
     ("MP4 frame of 1e300 s", "1e300", 10, "mp4", "a .mp4 shows a frame for at most 1001 s"),
     ("MP4 frame of 1002 s", "1002", 10, "mp4", "at most 1001 s, found 1002 s per frame"),
     ("GLB times of 1e300 s", "1e300", 10, "glb",
-     "times: expected seconds within float32's range"),
+     "times: expected seconds within float32's range (up to 3.4e+38 s), found 8e+300 s"),
     ("glTF times past float32", "1e38", 10, "gltf", "found 8e+38 s"),
+    ("USD times of 1e300 s", "1e300", 10, "usda", "times: expected seconds within float32's"),
 ]
 
 
 @pytest.mark.parametrize("frame_time,fps,ext,message", [b[1:] for b in BAD_TIMES],
                          ids=[b[0] for b in BAD_TIMES])
 def test_frame_times_a_format_cannot_hold(runner, tmp_path, frame_time, fps, ext, message):
-    if ext == "mp4":
-        pytest.importorskip("imageio_ffmpeg")
+    pytest.importorskip({"mp4": "imageio_ffmpeg", "usda": "pxr"}.get(ext, "PIL"))
     clip = _clip(runner, tmp_path, frame_time, fps)
     before = set(tmp_path.rglob("*"))
     out = tmp_path / f"out.{ext}"

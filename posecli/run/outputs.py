@@ -378,18 +378,18 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str,
     _check_posed(source, 0, root, root)
     name = "-" if plan.template == "-" else Path(plan.template).name
     stem = name[: -len(plan.fmt) - 1] if name.lower().endswith("." + plan.fmt) else name
-    if plan.fmt in RIG_EXPORTERS:
-        data = RIG_EXPORTERS[plan.fmt](
-            model, fmt=plan.fmt, betas=betas, rotations=seq.rotations, transl=seq.transl,
-            times=seq.times, fps=seq.fps, correctives=plan.correctives, skinning=plan.skinning,
-            up=plan.up, name=stem if stem != "-" else "body")
-    else:
-        try:
+    try:
+        if plan.fmt in RIG_EXPORTERS:
+            data = RIG_EXPORTERS[plan.fmt](
+                model, fmt=plan.fmt, betas=betas, rotations=seq.rotations, transl=seq.transl,
+                times=seq.times, fps=seq.fps, correctives=plan.correctives,
+                skinning=plan.skinning, up=plan.up, name=stem if stem != "-" else "body")
+        else:
             data = skinned_gltf(model, betas=betas, rotations=seq.rotations, transl=seq.transl,
                                 times=seq.times, correctives=plan.correctives,
                                 binary=plan.fmt == "glb", name=stem, skinning=plan.skinning)
-        except PosecliError as exc:  # name the file its arrays were meant for
-            raise PosecliError(f"{plan.template}: {exc}") from None
+    except PosecliError as exc:  # name the file its arrays were meant for
+        raise PosecliError(f"{plan.template}: {exc}") from None
     files = {name: data} if isinstance(data, bytes) else data
     if plan.template == "-":
         write_stdout(next(iter(files.values())))

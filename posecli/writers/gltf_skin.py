@@ -197,10 +197,9 @@ def _frames(model: BodyModel, rotations: Any, transl: Any, times: Any):
         f, jj = np.argwhere(bad)[0]
         raise PosecliError(f"rotations: expected rotation matrices, found a non-rotation at "
                            f"frame {f}, joint {model.joint_names[jj]}")
-    if np.abs(tm).max() > np.finfo(np.float32).max:  # glTF keeps times as float32
-        raise PosecliError(f"times: expected seconds within float32's range (glTF's "
-                           f"animation times, up to {np.finfo(np.float32).max:.3g} s), found "
-                           f"{tm.max():.6g} s")
+    if np.abs(tm).max() > np.finfo(np.float32).max:  # a rig keeps its times as float32
+        raise PosecliError(f"times: expected seconds within float32's range (up to "
+                           f"{np.finfo(np.float32).max:.3g} s), found {tm.max():.6g} s")
     t32 = tm.astype(np.float32)
     if t32[0] < 0 or np.any(np.diff(t32) <= 0):
         raise PosecliError(f"times: expected non-negative, strictly increasing seconds (as "
