@@ -454,13 +454,25 @@ BAD = [
     ("bad frame time", _edit("Frame Time: 0.033333", "Frame Time: 0"), "line 18"),
     ("second root", _edit("MOTION", "ROOT again\n{\n OFFSET 0 0 0\n}\nMOTION"), "line 16"),
     ("empty file", "", "line 1"),
+    # digits of other scripts pass str.isdigit but not int() or float()
+    ("superscript channel count", _edit("CHANNELS 3 Z", "CHANNELS \u00b3 Z"), "line 9"),
+    ("Arabic-Indic channel count", _edit("CHANNELS 3 Z", "CHANNELS \u0663 Z"), "line 9"),
+    ("5,000-digit channel count", _edit("CHANNELS 3 Z", "CHANNELS " + "3" * 5000 + " Z"),
+     "line 9"),
+    ("Arabic-Indic offset", _edit("OFFSET 0 10 0", "OFFSET 0 \u0661\u0660 0"), "line 8"),
+    ("superscript frame count, Latin-1", _edit("Frames: 2", "Frames: \u00b2").encode("latin-1"),
+     "line 17"),
+    ("superscript frame count, UTF-8", _edit("Frames: 2", "Frames: \u00b2"), "line 17"),
+    ("overflowing frame value", _edit("0 91 0 10", "0 91 0 1e999"), "line 20"),
+    ("overflowing negative frame value", _edit("0 90 0 0", "-1e400 90 0 0"), "line 19"),
+    ("overflowing offset", _edit("OFFSET 0 10 0", "OFFSET 0 1e999 0"), "line 8"),
 ]
 
 
 @pytest.mark.parametrize("text,where", [b[1:] for b in BAD], ids=[b[0] for b in BAD])
 def test_bad_bvh(tmp_path, text, where):
     path = tmp_path / "bad.bvh"
-    path.write_text(text)
+    path.write_bytes(text if isinstance(text, bytes) else text.encode())
     runner = CliRunner()
     for args in (["info", str(path)], ["pose", "tiny", str(path), "-o",
                                        str(tmp_path / "out.obj")]):
@@ -483,7 +495,8 @@ def test_mangled_files_give_one_error_or_parse(data):
         cut = data.draw(st.integers(0, 8))
         insert = data.draw(st.sampled_from([b"", b"{", b"}", b" ", b"\n", b"\r\n", b"x", b"-",
                                             b".", b"9", b"nan", b"JOINT a", b"End Site",
-                                            b"CHANNELS 2 Xrotation", b"OFFSET 1 2 3", b"\xff"]))
+                                            b"CHANNELS 2 Xrotation", b"OFFSET 1 2 3", b"\xff",
+                                            "\u00b3".encode(), b"\xb2", b"1e999"]))
         text = text[:at] + insert + text[at + cut:]
     try:
         bvh = parse_bvh(text, "mangled.bvh")
@@ -544,3 +557,175 @@ def test_bad_bvh_limits(tmp_path, monkeypatch):
     assert result.exit_code == 1 and "exceeds the limit" in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bvh"]
+
+
+def _big_skeleton(count: int, chain: bool) -> str:
+    """``count`` joints, each a child of the one before (``chain``) or of the root."""
+    lines = ["HIERARCHY", "ROOT j0", "{", "OFFSET 0 0 0",
+             "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"]
+    for j in range(1, count):
+        lines += [f"JOINT j{j}", "{", "OFFSET 0 1 0", "CHANNELS 3 Zrotation Xrotation Yrotation"]
+        lines += [] if chain else ["}"]
+    lines += ["}"] * (count - 1 if chain else 0)
+    row = " ".join(["0"] * (3 * count + 3))
+    return "\n".join(lines + ["}", "MOTION", "Frames: 2", "Frame Time: 0.04", row, row, ""])
+
+
+@pytest.mark.parametrize("chain", [False, True], ids=["broad", "deep"])
+def test_a_hundred_thousand_joints_parse(tmp_path, chain):
+    """An 8 MB file of 100,000 joints under a raised joint bound: parsing, the description and
+    the joint tree take time and memory in proportion to the joints (a name check against all
+    earlier names, or an indentation as deep as the tree, took hours or gigabytes). The
+    timeout only detects a hang; nothing is timed."""
+    count = 100_000
+    path = tmp_path / "big.bvh"
+    path.write_text(_big_skeleton(count, chain))
+    proc = subprocess.run([sys.executable, "-m", "posecli", "info", str(path)], cwd=tmp_path,
+                          capture_output=True, timeout=600,
+                          env={**os.environ, "PYTHONPATH": str(ROOT),
+                               "POSECLI_MAX_JOINTS": "1000000"})
+    assert proc.returncode == 0, proc.stderr.decode()[-2000:]
+    out = proc.stdout.decode()
+    assert "joints: 100000\n" in out and "channels: 300003\n" in out
+    height = count - 1 if chain else 1
+    assert f"height: {height} file units" in out
+    tree = out.split("joint tree (channels):\n", 1)[1].splitlines()
+    assert len(tree) == count and max(map(len, tree)) < 200
+    assert tree[-1].split()[-4:] == ["j99999", "Zrotation", "Xrotation", "Yrotation"]
+
+
+# MakeHuman 1.x's convention: position channels on every joint, added to the OFFSET ----------
+SIX = "CHANNELS 6 Xposition Yposition Zposition Zrotation Xrotation Yrotation"
+ADDED = f"""HIERARCHY
+ROOT hips
+{{
+  OFFSET 0 100 0
+  {SIX}
+  JOINT spine
+  {{
+    OFFSET 0 10 0
+    {SIX}
+    JOINT head
+    {{
+      OFFSET 0 20 0
+      {SIX}
+      End Site
+      {{
+        OFFSET 0 5 0
+      }}
+    }}
+  }}
+  JOINT leg
+  {{
+    OFFSET 10 -50 0
+    {SIX}
+    End Site
+    {{
+      OFFSET 0 -40 0
+    }}
+  }}
+}}
+MOTION
+Frames: 2
+Frame Time: 0.04
+0 0 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0
+5 0 0 0 0 0  0 0 0 90 0 0  0.1 0 0 0 0 0  0 0 0.05 0 0 0
+"""
+# Worked by hand. Frame 0 is the rest pose, the OFFSETs added up. Frame 1: hips at its OFFSET
+# plus (5, 0, 0); spine 10 above it, turned 90 degrees about Z; head's local (0.1, 20, 0)
+# turned by that, Rz(90) (x, y) = (-y, x): (-20, 0.1, 0) from the spine; leg's local
+# (10, -50, 0.05) from the unturned hips.
+ADDED_WORLD = np.array([
+    [[0, 100, 0], [0, 110, 0], [0, 130, 0], [10, 50, 0]],
+    [[5, 100, 0], [5, 110, 0], [5 - 20, 110.1, 0], [15, 50, 0.05]],
+])
+
+
+def test_added_position_channels_read_as_the_exporter_meant(tmp_path):
+    path = tmp_path / "makehuman.bvh"
+    path.write_text(ADDED)
+    motion = read_bvh(path, scale=1.0)
+    assert motion.names == ("hips", "spine", "head", "leg")
+    np.testing.assert_allclose(motion.world()[1], ADDED_WORLD, atol=1e-9)
+    np.testing.assert_allclose(motion.rest_joints(), ADDED_WORLD[0], atol=1e-12)
+    result = CliRunner().invoke(cli, ["info", str(path)])
+    assert result.exit_code == 0, result.output
+    notes = [line for line in result.output.splitlines() if line.startswith("note:")]
+    assert notes == ["note: 3 joint(s) (spine, head, leg) have position channels that stay near "
+                     "zero while their OFFSETs do not (MakeHuman 1.x's convention): posecli adds "
+                     "every joint's position channels to its OFFSET, as the exporter meant "
+                     "(Blender's importer and bvhio put the joints at the channels, collapsing "
+                     "the skeleton onto its root)"]
+
+
+def _rows(text: str, rows: list[str]) -> str:
+    head = text.split("Frame Time: 0.04\n")[0]
+    return head + "Frame Time: 0.04\n" + "\n".join(rows) + "\n"
+
+
+REPLACED = [
+    # the channels repeat the OFFSETs (the leg's moves a little): they replace them
+    ("channels equal to the OFFSETs",
+     ["0 100 0 0 0 0  0 10 0 0 0 0  0 20 0 0 0 0  10 -50 0 0 0 0",
+      "5 100 0 0 0 0  0 10 0 90 0 0  0 20 0 0 0 0  10 -50 1 0 0 0"]),
+    # one non-root joint moves further than 1 % of its OFFSET from zero: not near zero
+    ("one joint moves away", ["0 100 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0  0 0 0 0 0 0",
+                              "5 100 0 0 0 0  0 0 0 90 0 0  0 0 0 0 0 0  0 0.6 0 0 0 0"]),
+]
+
+
+@pytest.mark.parametrize("rows", [r[1] for r in REPLACED], ids=[r[0] for r in REPLACED])
+def test_position_channels_that_do_not_stay_near_zero_replace_the_offset(tmp_path, rows):
+    path = tmp_path / "replaced.bvh"
+    path.write_text(_rows(ADDED, rows))
+    values = np.array([[float(v) for v in row.split()] for row in rows])
+    names, expected = plain_fk(path.read_text())  # the replacing reader written above
+    motion = read_bvh(path, scale=1.0)
+    np.testing.assert_allclose(motion.world()[1], expected, atol=1e-9)
+    assert values[1, 19] != 0 and names == list(motion.names)
+    result = CliRunner().invoke(cli, ["info", str(path)])
+    assert "MakeHuman" not in result.output
+    assert "note: 4 joint(s) (hips, spine, head ...) have both an OFFSET" in result.output
+
+
+def test_blender_collapses_a_file_with_added_position_channels(tmp_path):
+    """What the note says of Blender's importer: it puts every joint at its channels."""
+    pytest.importorskip("bpy")
+    from posecli.kernels.axes import up_axis_rotation
+
+    path = tmp_path / "makehuman.bvh"
+    path.write_text(ADDED)
+    names, heads = blender_heads(path)
+    heads = heads @ up_axis_rotation("z")
+    assert names == ["hips", "spine", "head", "leg"]
+    np.testing.assert_allclose(heads[0], 0, atol=1e-3)  # all four at the origin at rest
+    np.testing.assert_allclose(heads, plain_fk(ADDED)[1], atol=1e-3)  # the replacing reading
+    assert np.abs(heads - ADDED_WORLD).max() > 50  # not posecli's
+
+
+def test_docs_page_examples_run(tmp_path):
+    """docs/bvh-position-channels.md: its shell blocks run as written and print what the page
+    says they print."""
+    import re
+    import shutil
+
+    pytest.importorskip("PIL")  # the GIF example
+    page = (ROOT / "docs" / "bvh-position-channels.md").read_text()
+    blocks = re.findall(r"^```(\w*)\n(.*?)^```", page, re.S | re.M)
+    shell = [text for lang, text in blocks if lang == "sh"]
+    printed = [text for lang, text in blocks if not lang]
+    assert len(shell) == 2 and len(printed) == 1
+    shutil.copytree(ROOT / "configs", tmp_path / "configs")
+    outputs = []
+    for text in shell:
+        script = f'posecli() {{ "{sys.executable}" -m posecli "$@"; }}\nset -e\n{text}'
+        done = subprocess.run(["bash", "-c", script], cwd=tmp_path, capture_output=True,
+                              text=True, timeout=300, env={**os.environ, "PYTHONPATH": str(ROOT)})
+        assert done.returncode == 0, done.stderr
+        outputs.append(done)
+    assert outputs[0].stdout == printed[0]
+    said = " ".join(page.split("That prints `", 1)[1].split("`", 1)[0].split())
+    assert outputs[1].stderr == f"{said}\n" and outputs[1].stdout == "refused, exit 1\n"
+    assert not (tmp_path / "slow.gif").exists()
+    motion = read_bvh(tmp_path / "added.bvh", scale=1.0)
+    np.testing.assert_allclose(motion.world()[1][1], [[5, 100, 0], [5.1, 110, 0]], atol=1e-9)

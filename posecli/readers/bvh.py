@@ -13,7 +13,10 @@ channels in the order listed (``Zrotation Xrotation Yrotation`` means ``R = Rz(a
 Ry(c)``, column vectors, degrees) and ``p`` is its OFFSET with each axis that has a position
 channel replaced by that channel's value. The root's world position is therefore its position
 channels: MotionBuilder-style files that repeat the first frame's root position in its OFFSET
-are read as Blender reads them. The rest skeleton is the OFFSETs.
+are read as Blender reads them. The rest skeleton is the OFFSETs. One exception: files in
+MakeHuman 1.x's convention (position channels on every joint, near zero on the non-root ones
+while their OFFSETs are not) mean the channels as amounts added to the OFFSET, and are read so
+(:mod:`posecli.readers.bvh_positions`; ``posecli info`` says so in a note).
 
 The hierarchy is parsed line by line (:mod:`posecli.readers.bvh_hierarchy`); the frame rows go
 through one ``np.fromstring`` call and are only looked at line by line when that call finds
@@ -23,7 +26,6 @@ something wrong, to name the line.
 from __future__ import annotations
 
 import math
-import os
 import re
 import warnings
 from dataclasses import dataclass
@@ -36,7 +38,8 @@ from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.euler import axes_to_matrix
 from posecli.motion.skeleton import SkeletonMotion
-from posecli.readers.bvh_hierarchy import CHANNELS, NUMBER, fail, parse_hierarchy
+from posecli.readers.bvh_hierarchy import CHANNELS, COUNT, NUMBER, fail, parse_hierarchy
+from posecli.readers.bvh_positions import added_positions, local_positions, offset_note
 
 __all__ = [
     "CHANNELS", "UNITS", "BvhFile", "bvh_motion", "describe_bvh", "guess_up", "guess_units",
@@ -91,32 +94,22 @@ class BvhFile:
 
     def rest_points(self) -> tuple[np.ndarray, np.ndarray]:
         """Rest positions of the joints (J, 3) and of the End Sites (E, 3), file units."""
-        rest = np.zeros_like(self.offsets)
-        for j, p in enumerate(self.parents):  # parents come before children in a BVH file
-            rest[j] = self.offsets[j] + (rest[p] if p >= 0 else 0.0)
+        # parents come before children in a BVH file; a loop over Python floats, as numpy
+        # row by row costs microseconds a joint
+        offsets, points = self.offsets.tolist(), []
+        for j, p in enumerate(self.parents.tolist()):
+            base = points[p] if p >= 0 else (0.0, 0.0, 0.0)
+            points.append([a + b for a, b in zip(offsets[j], base, strict=True)])
+        rest = np.array(points, dtype=np.float64).reshape(-1, 3)
         ends = np.array([rest[j] + off for j, off in self.end_sites]).reshape(-1, 3)
         return rest, ends
 
 
-def _read_limited(path: str | Path) -> bytes:
-    from posecli.io import input_error
-
-    bound = limits.limit("FILE_BYTES")
-    try:
-        with open(path, "rb") as handle:
-            if os.fstat(handle.fileno()).st_size > bound:
-                size = os.fstat(handle.fileno()).st_size
-                limits.check("FILE_BYTES", size, f"{path}: file size")
-            data = handle.read(bound + 1)
-    except OSError as exc:
-        raise input_error(path, exc, "BVH file") from None
-    limits.check("FILE_BYTES", len(data), f"{path}: file size")  # a device or pipe without size
-    return data
-
-
 def read_bvh_file(path: str | Path) -> BvhFile:
     """Read and check a BVH file (one line naming the file and line on any defect)."""
-    return parse_bvh(_read_limited(path), str(path))
+    from posecli.io import read_bytes
+
+    return parse_bvh(read_bytes(path, what="BVH file"), str(path))
 
 
 def read_bvh(path: str | Path, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
@@ -171,9 +164,11 @@ def _diagnose(text: str, first_line: int, width: int, declared: int, frames_line
             continue
         line = first_line + offset
         for token in parts:
-            if not NUMBER.match(token):
+            number = NUMBER.match(token) is not None
+            if not number or not math.isfinite(float(token)):  # 1e999 overflows to inf
                 lowered = token.lower().lstrip("+-")
-                kind = "a finite number" if lowered in ("nan", "inf", "infinity") else "a number"
+                finite = number or lowered in ("nan", "inf", "infinity")
+                kind = "a finite number" if finite else "a number"
                 raise fail(source, line, f"frame {rows}: expected {kind}, found {token[:40]!r}")
         if len(parts) != width:
             raise fail(source, line, f"frame {rows}: expected {width} values (the channels "
@@ -205,7 +200,7 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
     channels = tree.channels
     count_text, pos, frames_line = _header_value(data, motion.end() + 1, motion_line + 1,
                                                  r"frames\s*:\s*(\S+)", source, "Frames: F")
-    if not count_text.isdigit():
+    if not COUNT.match(count_text):
         raise fail(source, frames_line, f"Frames: expected a whole number, found "
                     f"{count_text[:40]!r}")
     declared = int(count_text[:40])
@@ -300,25 +295,11 @@ def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
         "units": (f"{unit}, {metres:.6g} m per unit: height {height * metres:.3g} m"
                   + (" (a guess; --bvh-scale sets it)" if scale is None else "")),
         "up": f"{up} (a guess: {why}){hint}",
-        **_offset_note(bvh),
+        **offset_note(bvh),
         "joint_names": list(bvh.names),
         "parents": bvh.parents.tolist(),
         "channels_per_joint": [list(c) for c in bvh.channels],
     }
-
-
-def _offset_note(bvh: BvhFile) -> dict:
-    """A note for joints that have both an OFFSET and position channels, the one case where
-    BVH readers differ (posecli, Blender's importer and bvhio take the channels; some readers
-    add the two)."""
-    both = [n for n, off, ch in zip(bvh.names, bvh.offsets, bvh.channels, strict=True)
-            if np.any(off != 0) and any(c.endswith("position") for c in ch)]
-    if not both:
-        return {}
-    return {"note": f"{len(both)} joint(s) ({', '.join(both[:3])}{' ...' if len(both) > 3 else ''}"
-                    ") have both an OFFSET and position channels: posecli places them at the "
-                    "position channels, as Blender's importer and bvhio do (the OFFSET is the rest "
-                    "pose only)"}
 
 
 def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> SkeletonMotion:
@@ -335,17 +316,11 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
     offsets = bvh.offsets * scale
     rotations = np.broadcast_to(np.eye(3), (frames, count, 3, 3)).copy()
     groups: dict[tuple[int, ...], list[int]] = {}
-    moved: dict[int, np.ndarray] = {}
     for j, listed in enumerate(bvh.channels):
         axes = tuple("XYZ".index(c[0]) for c in listed if c.endswith("rotation"))
         if axes:
             groups.setdefault(axes, []).append(j)
-        at = [columns[j] + k for k, c in enumerate(listed) if c.endswith("position")]
-        if at:
-            local = np.broadcast_to(offsets[j], (frames, 3)).copy()
-            for c, column in zip((c for c in listed if c.endswith("position")), at, strict=True):
-                local[:, "XYZ".index(c[0])] = values[:, column] * scale
-            moved[j] = local
+    moved = local_positions(bvh, offsets, scale, added=bool(added_positions(bvh)))
     for axes, joints in groups.items():
         # the rotation columns of these joints, in the order listed: (F, n, len(axes))
         cols = [[columns[j] + k for k, c in enumerate(bvh.channels[j]) if c.endswith("rotation")]
