@@ -648,7 +648,7 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
             improvement = cost - trial
             pose, transl, cost = trial_pose, trial_t, trial
             damping = max(damping / 3.0, 1e-9)
-            if improvement <= 1e-10 * cost:
+            if improvement <= 1e-2 * cost + f * _ATOL:
                 break
         else:
             damping *= 4.0
