@@ -152,7 +152,7 @@ def test_template_checks(runner, tmp_path, specs):
     r = runner.invoke(cli, ["batch", "tiny", *specs, "-o", str(tmp_path / "out" / "x.ply")])
     assert r.exit_code == 1 and "need {stem} or {index}" in r.stderr
     r = runner.invoke(cli, ["batch", "tiny", *specs, "-o", str(tmp_path / "out" / "{nme}.ply")])
-    assert r.exit_code == 1 and "unknown template field {nme}" in r.stderr
+    assert r.exit_code == 2 and "unknown template field {nme}" in r.stderr
     r = runner.invoke(cli, ["batch", "tiny", *specs, "-o", str(tmp_path / "out" / "{stem}.{ext}")])
     assert r.exit_code == 2 and "--format is required" in r.stderr
     r = runner.invoke(cli, ["batch", "tiny", *specs, "-f", "obj", "-o",

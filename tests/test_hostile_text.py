@@ -224,8 +224,8 @@ CASES = [
     ("degrees in ik keyframe", spec_case("keyframes: [{time: 0, pose: {neck: [7, 0, 0]}, ik: "
                                          "{targets: {left_wrist: [0.3, 1, 0]}}}]\n",
                                          output="o.glb"), 1, "keyframes[0].pose.neck"),
-    # output templates
-    *[(f"pose template {t}", spec_case(TIMELINE, output=t), 1, why) for t, why in [
+    # output templates: bad usage of -o (exit 2)
+    *[(f"pose template {t}", spec_case(TIMELINE, output=t), 2, why) for t, why in [
         ("f_{frame.__class__}.obj", "attribute or index access"),
         ("f_{frame[0]}.obj", "attribute or index access"),
         ("f_{frame!r}.obj", "conversion"),
@@ -241,7 +241,7 @@ CASES = [
         ("f_{frame.obj", "malformed"),
         ("f_}.obj", "malformed"),
     ]],
-    *[(f"batch template {t}", spec_case(SPEC, output=t, command="batch"), 1, why) for t, why in [
+    *[(f"batch template {t}", spec_case(SPEC, output=t, command="batch"), 2, why) for t, why in [
         ("{stem.__class__}.obj", "attribute or index access"),
         ("{stem.__init__.__globals__}.obj", "attribute or index access"),
         ("{index[0]}.obj", "attribute or index access"),

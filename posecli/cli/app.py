@@ -66,28 +66,42 @@ class Group(click.Group):
 
 
 def _run(func):
-    """Turn the project's errors (and OS errors on I/O) into one-line messages."""
+    """Turn the project's errors (and OS errors on I/O) into one-line messages. A command
+    that fails puts back every file it replaced (:func:`posecli.io.keep_replaced`); one that
+    ends by an exit status of its own has settled its files itself."""
     import functools
 
     @functools.wraps(func)
     def wrapper(*args, **kwargs):
-        try:
-            return func(*args, **kwargs)
-        except PosecliError as exc:
-            raise InputError(str(exc)) from None
-        except BrokenPipeError:  # the reader went away (| head): stop quietly
-            import os
+        from posecli.io import keep_replaced
 
-            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
-            raise SystemExit(1) from None
-        except OSError as exc:
-            name = f"{exc.filename}: " if exc.filename else ""
-            raise InputError(f"{name}{exc.strerror or exc}") from None
-        except MemoryError:  # the limits are set for this machine's memory: say so, briefly
-            raise InputError("out of memory: the input asks for more than this machine has "
-                             "(see the POSECLI_MAX_<NAME> bounds in posecli/limits.py)") from None
+        with keep_replaced() as keeper:
+            try:
+                return _one_line_errors(func, args, kwargs)
+            except click.exceptions.Exit:
+                keeper.release()
+                raise
 
     return wrapper
+
+
+def _one_line_errors(func, args, kwargs):
+    """Call ``func``; the project's errors and OS errors become one-line input errors."""
+    try:
+        return func(*args, **kwargs)
+    except PosecliError as exc:
+        raise InputError(str(exc)) from None
+    except BrokenPipeError:  # the reader went away (| head): stop quietly
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(1) from None
+    except OSError as exc:
+        name = f"{exc.filename}: " if exc.filename else ""
+        raise InputError(f"{name}{exc.strerror or exc}") from None
+    except MemoryError:  # the limits are set for this machine's memory: say so, briefly
+        raise InputError("out of memory: the input asks for more than this machine has "
+                         "(see the POSECLI_MAX_<NAME> bounds in posecli/limits.py)") from None
 
 
 MODEL_HELP = "MODEL is a model file (.npz) or the name of a built-in model (see `posecli models`)."

@@ -67,49 +67,27 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
       posecli batch model.npz motions/*.npz -o 'out/{stem}.glb' --scheduler tcp://scheduler:8786
       posecli batch tiny poses/*.yaml -o 'out/{stem}.obj' --contact-sheet sheet.png
     """
-    import time
-
-    from posecli.io import atomic_write, check_output, read_text
+    from posecli.cli.checks import check_bvh_scale, check_fields, check_output_kind
+    from posecli.io import check_output
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
     from posecli.run import batch as b
-    from posecli.run import executors as x
     from posecli.run import plan as plan_mod
     from posecli.run.inputs import Retarget
-    from posecli.run.outputs import OutputPlan, template_fields
-    from posecli.writers import format_of
+    from posecli.run.outputs import OutputPlan
 
-    if "-" in inputs and from_list == "-":
-        raise click.UsageError("standard input cannot hold both a file list and pose documents")
-    if not inputs and not from_list:
-        raise click.UsageError("give INPUTS, --from-list FILE, or '-' for documents on stdin")
-    if scheduler and jobs > 1:
-        raise click.UsageError("--jobs and --scheduler exclude each other")
-    if "ext" in template_fields(output) and not fmt:
-        raise click.UsageError("--format is required when the template has {ext}")
-    fmt = format_of(output.replace("{ext}", fmt or ""), fmt)
-    if skinned and fmt not in ("glb", "gltf"):
-        raise click.UsageError("--skinned writes glTF: use a .glb or .gltf template")
-
-    paths = [p for p in inputs if p != "-"]
-    if from_list:
-        text, source = read_text(from_list, what="file list")
-        paths += b.read_list(text, source)
-    items = list(b.items_from_paths(paths))
-    if "-" in inputs:
-        text, source = read_text("-", what="pose documents")
-        items += b.items_from_stream(text, source)
+    _check_sources(inputs, from_list, jobs, scheduler)
+    fields = check_fields(output, b.TEMPLATE_FIELDS, "-o")
+    fmt = check_output_kind(output, fmt, skinned=skinned, up=up, fields=fields)
+    items = _items(inputs, from_list)
     base = plan_mod.check_template(output, many_inputs=len(items) > 1)
     if json_report:
         check_output(json_report)
-
-    sheet = start_sheet(contact_sheet, skip_existing) if contact_sheet else None
-    body = load_model(model, dtype=dtype)
-    if up == "z" and fmt in ("glb", "gltf"):
-        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
+    sheet = start_sheet(contact_sheet, skip_existing, len(items)) if contact_sheet else None
     bvh_in = any(i.path and Path(i.path).suffix.lower() == ".bvh" for i in items)
-    if bvh_scale is not None and not bvh_in and fmt != "bvh":
-        raise click.UsageError("--bvh-scale applies to BVH inputs or a BVH output")
+    check_bvh_scale(bvh_scale, bvh_in, fmt)
+
+    body = load_model(model, dtype=dtype)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
@@ -121,33 +99,18 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
                "retarget": Retarget(source_model, joint_map, contacts)}
     planned = plan_mod.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
-                            report=report, **reading)
+                                   report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)
     if bad is not None and not keep_going:
         raise PosecliError(bad.error)
-    ledger = b.Ledger(fmt)
-    tasks = ledger.track(plan_mod.tasks_from_plan(body, planned, plan, base, **reading))
-    tasks = sheet.watch(tasks) if sheet else tasks
-    if scheduler:
-        results = x.run_dask(scheduler, model, dtype, tasks, plan)
-    elif jobs > 1:
-        results = x.run_processes(model, dtype, tasks, plan, jobs)
-    else:
-        results = x.run_serial(body, tasks, plan)
-    started = time.perf_counter()
-    try:
-        with _Progress(len(items), enabled=not quiet) as progress:
-            b.run_tasks(results, report, keep_going=keep_going, progress=progress.update,
-                        ledger=ledger)
-    except KeyboardInterrupt:
-        results.close()
-        click.echo("posecli: interrupted: the files written are whole; run again with "
-                   "--skip-existing to finish", err=True)
-        raise click.exceptions.Exit(130) from None
-    finally:
-        results.close()  # a run stopped early: let work in flight finish, stop the workers
-    report.seconds = time.perf_counter() - started
+    if sheet:
+        sheet.check(None if p.error is not None else p.frames for p in planned)
+    tasks = plan_mod.tasks_from_plan(body, planned, plan, base, **reading)
+    run = _Run(model, dtype, body, plan, quiet=quiet, keep_going=keep_going)
+    run.execute(sheet.watch(tasks) if sheet else tasks, len(items), scheduler, jobs, report)
     if json_report:
+        from posecli.io import atomic_write
+
         atomic_write(json_report, (json.dumps(report.as_dict(), indent=1) + "\n").encode())
     if report.failures and not keep_going:
         raise PosecliError(report.failures[0][1])
@@ -159,6 +122,67 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
         click.echo(report.summary(), err=True)
     if report.failures:
         raise click.exceptions.Exit(1)
+
+
+def _check_sources(inputs, from_list, jobs: int, scheduler) -> None:
+    if "-" in inputs and from_list == "-":
+        raise click.UsageError("standard input cannot hold both a file list and pose documents")
+    if not inputs and not from_list:
+        raise click.UsageError("give INPUTS, --from-list FILE, or '-' for documents on stdin")
+    if scheduler and jobs > 1:
+        raise click.UsageError("--jobs and --scheduler exclude each other")
+
+
+def _items(inputs, from_list) -> list:
+    """The batch's inputs: the paths given, those listed in --from-list, documents on stdin."""
+    from posecli.io import read_text
+    from posecli.run import batch as b
+
+    paths = [p for p in inputs if p != "-"]
+    if from_list:
+        text, source = read_text(from_list, what="file list")
+        paths += b.read_list(text, source)
+    items = list(b.items_from_paths(paths))
+    if "-" in inputs:
+        text, source = read_text("-", what="pose documents")
+        items += b.items_from_stream(text, source)
+    return items
+
+
+class _Run:
+    """Hand the tasks to an executor (here, processes or Dask) and gather the results."""
+
+    def __init__(self, model, dtype, body, plan, *, quiet: bool, keep_going: bool) -> None:
+        self.model, self.dtype, self.body, self.plan = model, dtype, body, plan
+        self.quiet, self.keep_going = quiet, keep_going
+
+    def execute(self, tasks, total: int, scheduler, jobs: int, report) -> None:
+        import time
+
+        from posecli.run import batch as b
+        from posecli.run import executors as x
+
+        ledger = b.Ledger(self.plan.fmt)
+        tasks = ledger.track(tasks)
+        if scheduler:
+            results = x.run_dask(scheduler, self.model, self.dtype, tasks, self.plan)
+        elif jobs > 1:
+            results = x.run_processes(self.model, self.dtype, tasks, self.plan, jobs)
+        else:
+            results = x.run_serial(self.body, tasks, self.plan)
+        started = time.perf_counter()
+        try:
+            with _Progress(total, enabled=not self.quiet) as progress:
+                b.run_tasks(results, report, keep_going=self.keep_going,
+                            progress=progress.update, ledger=ledger)
+        except KeyboardInterrupt:
+            results.close()
+            click.echo("posecli: interrupted: the files written are whole; run again with "
+                       "--skip-existing to finish", err=True)
+            raise click.exceptions.Exit(130) from None
+        finally:
+            results.close()  # a run stopped early: let work in flight finish, stop the workers
+        report.seconds = time.perf_counter() - started
 
 
 class _Progress:

@@ -61,8 +61,9 @@ def _betas(ctx, param, value):
               "further off than this count less (0: plain least squares).")
 @click.option("--no-limits", is_flag=True, help="Leave out the prior that keeps the joints "
               "within the built-in human limits.")
-@click.option("--save-motion", metavar="FILE.npz", help="Also write the fitted motion (poses, "
-              "trans, betas, mocap_framerate) as a motion file of MODEL.")
+@click.option("--save-motion", metavar="FILE.npz|FILE.bvh", help="Also write the fitted motion "
+              "as a motion file of MODEL: .npz (AMASS style: poses, trans, betas, "
+              "mocap_framerate) or .bvh (MODEL's skeleton).")
 @click.option("--json-report", metavar="FILE", help="Also write the residuals: per frame and "
               "per keypoint (metres), the shape, the times.")
 @click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
@@ -86,34 +87,29 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
       posecli fit tiny kp.json --layout h36m17 --fps 50 -o walk.glb --save-motion fit.npz
       posecli fit model.npz markers.csv --layout markers.yaml --units mm -o 'out/{frame}.ply'
     """
+    from posecli.cli.checks import (
+        check_fields,
+        check_first_file,
+        check_output_kind,
+        check_save_motion,
+    )
     from posecli.fit.layouts import layout_names, resolve, resolve_user
     from posecli.fit.solve import FitOptions
     from posecli.fit.solve import fit as solve
     from posecli.io import check_output
     from posecli.readers import load_model
     from posecli.readers.keypoints import read_keypoints
-    from posecli.run.outputs import OutputPlan, template_fields, write_sequence
-    from posecli.writers import format_of
+    from posecli.run.outputs import OutputPlan, motion_bytes, write_sequence
 
     if output is None and save_motion is None and json_report is None:
         raise click.UsageError("nothing to write: give -o, --save-motion or --json-report")
     if output is not None:
-        fmt = format_of(output, fmt)
-        unknown = template_fields(output) - {"frame"}
-        if unknown:
-            raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
-                               "expected {frame}")
-        if up == "z" and fmt in ("glb", "gltf"):
-            raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
-        if output != "-":
-            check_output(output.format(frame=0) if "frame" in template_fields(output)
-                         else output)
-    for extra in (save_motion, json_report):
-        if extra:
-            check_output(extra)
-    if save_motion and Path(save_motion).suffix.lower() != ".npz":
-        raise click.UsageError(f"--save-motion writes an NPZ motion file: {save_motion} does "
-                               "not end in .npz")
+        fields = check_fields(output, {"frame"}, "-o")
+        fmt = check_output_kind(output, fmt, skinned=skinned, up=up, fields=fields)
+        check_first_file(output, fields)
+    motion_fmt = check_save_motion(save_motion) if save_motion else None
+    if json_report:
+        check_output(json_report)
     body = load_model(model, dtype="float64")
     kp = read_keypoints(keypoints, units=units, up=kp_up)
     kmap = _layout(layout, body, kp, keypoints, layout_names, resolve, resolve_user)
@@ -133,11 +129,11 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
     rate = fps or kp.fps or 30.0
     click.echo(_report_line(kp.num_frames, result, body), err=True)
     seq = _sequence(body, result, rate)
+    model_out = body.astype(dtype)
     extras = {}
     if save_motion:
-        from posecli.writers.motion import motion_npz
-
-        extras[save_motion] = motion_npz(seq)
+        extras[save_motion] = motion_bytes(model_out, seq, motion_fmt, save_motion,
+                                           order=bvh_order.upper(), up=up)
     if json_report:
         extras[json_report] = _json_report(result, kmap, rate).encode()
     if output is None:
@@ -146,7 +142,6 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
         for path, data in extras.items():
             atomic_write(path, data)
         return
-    model_out = body.astype(dtype)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals,
                                     "render": render_settings(render)},
                       skinned=skinned, correctives=correctives == "morph", up=up,

@@ -73,43 +73,33 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
       posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
-    from posecli.io import check_output
+    from posecli.cli.checks import (
+        check_bvh_scale,
+        check_fields,
+        check_first_file,
+        check_output_kind,
+        check_points_file,
+        check_save_motion,
+        check_save_spec,
+    )
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
     from posecli.run.inputs import Retarget, read_input
-    from posecli.run.outputs import OutputPlan, template_fields, write_sequence
-    from posecli.writers import format_of
+    from posecli.run.outputs import OutputPlan, motion_bytes, write_sequence
 
-    if output == "-" and not fmt:
-        raise click.UsageError("--format is required when the output is '-' (standard output)")
-    if output == "-" and "frame" in template_fields(output):
-        raise click.UsageError("a frame template cannot be standard output")
-    fmt = format_of(output, fmt)
-    if output == "-" and fmt == "gltf":
-        raise click.UsageError("a .gltf is several files: use --format glb for standard output")
-    if skinned and fmt not in ("glb", "gltf"):
-        raise click.UsageError("--skinned writes glTF: use a .glb or .gltf output")
-    unknown = template_fields(output) - {"frame"}
-    if unknown:
-        raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
-                           "expected {frame}")
-    if up == "z" and fmt in ("glb", "gltf"):
-        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
-    # What can be told about the outputs before anything is read (the rest once the frames are
-    # known, still before the first write); missing folders are created only when writing.
+    # Every output is checked before anything is read; missing folders are created only when
+    # writing, and a failed run puts back every file it replaced.
+    fields = check_fields(output, {"frame"}, "-o")
+    fmt = check_output_kind(output, fmt, skinned=skinned, up=up, fields=fields)
+    check_first_file(output, fields)
     if joints_file:
-        _check_points_file(joints_file)
-    if output != "-":
-        check_output(output.format(frame=0) if "frame" in template_fields(output) else output)
+        check_points_file(joints_file)
+    saves = {"spec": check_save_spec(save_spec) if save_spec else None,
+             "motion": check_save_motion(save_motion) if save_motion else None}
     pictures = render_settings(render)
-    if save_spec:
-        check_output(save_spec)
-    if save_motion:
-        check_output(save_motion)
-
     bvh_in = spec != "-" and Path(spec).suffix.lower() == ".bvh"
-    if bvh_scale is not None and not bvh_in and fmt != "bvh":
-        raise click.UsageError("--bvh-scale applies to a BVH input or output")
+    check_bvh_scale(bvh_scale, bvh_in, "bvh" if saves["motion"] == "bvh" else fmt)
+
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
     read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
@@ -127,32 +117,21 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
                       skinning=skinning)
     extra = {}
     if save_spec:
-        extra[save_spec] = _spec_bytes(read.doc)
+        extra[save_spec] = _spec_bytes(read.doc, saves["spec"])
     if save_motion:
-        from posecli.writers.motion import motion_npz
-
-        extra[save_motion] = motion_npz(read.seq)
+        extra[save_motion] = motion_bytes(body, read.seq, saves["motion"], save_motion,
+                                          order=plan.bvh_order, scale=plan.bvh_scale, up=up)
     write_sequence(body, read.seq, plan, joints_file=joints_file,
                    source="<stdin>" if spec == "-" else spec, extra=extra or None)
 
 
-def _spec_bytes(doc: dict) -> bytes:
-    """The --save-spec file: the solved document as a plain pose spec."""
+def _spec_bytes(doc: dict, fmt: str) -> bytes:
+    """The --save-spec file: the solved document as a plain pose spec (YAML or JSON)."""
+    if fmt == "json":
+        import json
+
+        return (json.dumps(doc, indent=1) + "\n").encode()
     import yaml
 
     text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
     return ("# solved by posecli; reproduces the pose exactly\n" + text).encode()
-
-
-def _check_points_file(path: str) -> None:
-    from posecli.writers.points import POINT_FORMATS
-
-    suffix = Path(path).suffix.lower()
-    if suffix.lstrip(".") not in POINT_FORMATS:
-        raise PosecliError(f"{path}: unknown joints format: expected "
-                           f"{', '.join('.' + f for f in POINT_FORMATS)}, found "
-                           f"'{suffix or 'no extension'}'")
-    from posecli.io import check_output
-    from posecli.run.outputs import template_fields
-
-    check_output(path.format(frame=0) if "frame" in template_fields(path) else path)

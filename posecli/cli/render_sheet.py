@@ -23,10 +23,10 @@ def _check_sheet_path(path: str) -> str:
         raise PosecliError(f"{path}: a contact sheet is a picture: expected an extension among "
                            f"{', '.join('.' + f for f in SHEET_FORMATS)}, found "
                            f"'{Path(path).suffix or 'no extension'}'")
-    folder = Path(path).parent
-    if not folder.is_dir():
-        raise PosecliError(f"{path}: the output folder '{folder}' does not exist")
+    from posecli.io import check_output
     from posecli.render.encode import require
+
+    check_output(path)  # a missing folder is created when the sheet is written
 
     require(fmt, path)
     return fmt
@@ -67,14 +67,16 @@ def render_sheet(files, output, columns, **render) -> None:
     _write_sheet(output, mesh_thumbnails(list(files), options, size), columns)
 
 
-def start_sheet(path: str, skip_existing: bool):
-    """Check a batch's ``--contact-sheet`` path -> the collector that watches its tasks."""
+def start_sheet(path: str, skip_existing: bool, inputs: int):
+    """Check a batch's ``--contact-sheet`` path, and its bound against the ``inputs`` (a
+    thumbnail each at least) -> the collector that watches its tasks."""
     from posecli.render.sheet import SheetCollector
 
     if skip_existing:
         raise click.UsageError("--contact-sheet shows the frames posed in this run: it cannot "
                                "be combined with --skip-existing")
     _check_sheet_path(path)
+    SheetCollector.check([1] * inputs)
     return SheetCollector()
 
 

@@ -5,6 +5,8 @@ from posecli.io.read import BoundedReader, input_error, read_bytes, read_text
 from posecli.io.write import (
     atomic_write,
     check_output,
+    keep_files,
+    keep_replaced,
     remove_abandoned_parts,
     remove_outputs,
     write_files,
@@ -12,6 +14,7 @@ from posecli.io.write import (
 )
 
 __all__ = [
-    "BoundedReader", "atomic_write", "check_output", "input_error", "read_bytes", "read_text",
+    "BoundedReader", "atomic_write", "check_output", "input_error", "keep_files", "keep_replaced",
+    "read_bytes", "read_text",
     "remove_abandoned_parts", "remove_outputs", "write_files", "write_stdout",
 ]

@@ -14,6 +14,10 @@ Rules every write follows (``atomic_write`` and ``write_files``):
 - A temporary file is named ``.NAME.HOST-BOOT-PID-RANDOM.part`` and locked (``flock``) while
   it is written; :func:`remove_abandoned_parts` deletes one only when its writer is provably
   gone (this host, this boot, the process dead, the lock free).
+- Within :func:`keep_replaced` (every command runs in one), a regular file that a write
+  replaces is kept as ``.NAME.HOST-BOOT-PID-RANDOM.keep`` (a hard link to the old file, a copy
+  where links are not supported) until the block ends: if it ends with an error, every kept
+  file is put back; :func:`remove_outputs` puts a kept file back instead of deleting it.
 """
 
 from __future__ import annotations
@@ -32,7 +36,7 @@ from pathlib import Path
 from posecli.errors import PosecliError
 
 __all__ = [
-    "atomic_write", "check_output",
+    "atomic_write", "check_output", "keep_files", "keep_replaced",
     "remove_abandoned_parts", "remove_outputs", "write_files", "write_stdout",
 ]
 
@@ -223,7 +227,13 @@ def _commit(pending: _Pending) -> None:
     try:
         os.close(pending.fd)
         pending.fd = None
-        os.replace(pending.tmp, pending.real)
+        if pending.existed:
+            keep_files([pending.real])
+        try:
+            os.replace(pending.tmp, pending.real)
+        except BaseException:
+            _forget(pending.real)  # not replaced: nothing to put back
+            raise
         pending.tmp = None
     except BaseException:
         _abort(pending)
@@ -357,10 +367,115 @@ def _remove_regular(path: str) -> None:
 
 def remove_outputs(paths: Iterable[str | Path]) -> None:
     """Delete written outputs (links followed to the file written); only regular files are
-    removed, never a device, a FIFO or a folder."""
+    removed, never a device, a FIFO or a folder. A file kept by :func:`keep_replaced` is put
+    back as it was instead (and left alone once it has been)."""
+    keeper = _KEEPERS[-1] if _KEEPERS else None
+    for path in paths:
+        if str(path) == "-":
+            continue
+        real = os.path.realpath(str(path))
+        if keeper is None or not keeper.restore(real):
+            _remove_regular(real)
+
+
+class _Keeper:
+    """The files replaced within one :func:`keep_replaced` block: real path -> its copy."""
+
+    def __init__(self) -> None:
+        self.kept: dict[str, str] = {}
+        self.restored: set[str] = set()
+
+    def hold(self, real: str) -> None:
+        if real in self.kept or real in self.restored:
+            return
+        try:
+            if not stat.S_ISREG(os.lstat(real).st_mode):
+                return
+        except OSError:
+            return  # missing (a new file) or unreadable: nothing to keep
+        folder, name = os.path.split(real)
+        copy = os.path.join(folder, f"{_part_prefix(name)}{_host_tag()}-{os.getpid()}-"
+                            f"{os.urandom(4).hex()}.keep")
+        try:
+            os.link(real, copy)
+        except OSError:
+            self._copy(real, copy)
+        self.kept[real] = copy
+
+    @staticmethod
+    def _copy(real: str, copy: str) -> None:
+        import shutil
+
+        try:
+            shutil.copy2(real, copy)
+        except OSError as exc:
+            Path(copy).unlink(missing_ok=True)
+            raise PosecliError(f"{real}: cannot keep a copy of the file before replacing it "
+                               f"({exc.strerror or exc})") from None
+
+    def restore(self, real: str) -> bool:
+        """Put the kept file back over ``real`` -> whether ``real`` was kept (or restored)."""
+        if real in self.restored:
+            return True
+        copy = self.kept.pop(real, None)
+        if copy is None:
+            return False
+        os.replace(copy, real)
+        self.restored.add(real)
+        return True
+
+    def restore_all(self) -> None:
+        for real in list(self.kept):
+            with contextlib.suppress(OSError):
+                self.restore(real)
+
+    def release(self) -> None:
+        """The run succeeded: drop the copies."""
+        for copy in self.kept.values():
+            with contextlib.suppress(OSError):
+                os.unlink(copy)
+        self.kept.clear()
+
+
+_KEEPERS: list[_Keeper] = []
+
+
+@contextlib.contextmanager
+def keep_replaced():
+    """Keep every regular file replaced within the block until it ends: put them all back if
+    it raises, drop the copies if it returns. Nested blocks are one: the outermost decides.
+    Yields the keeper, whose ``release()`` settles the run early (what was written stays)."""
+    if _KEEPERS:
+        yield _KEEPERS[-1]
+        return
+    keeper = _Keeper()
+    _KEEPERS.append(keeper)
+    try:
+        yield keeper
+    except BaseException:
+        with _signals_deferred():
+            keeper.restore_all()
+        raise
+    finally:
+        _KEEPERS.remove(keeper)
+        keeper.release()
+
+
+def _forget(real: str) -> None:
+    if _KEEPERS and real in _KEEPERS[-1].kept:
+        with contextlib.suppress(OSError):
+            os.unlink(_KEEPERS[-1].kept.pop(real))
+
+
+def keep_files(paths: Iterable[str | Path]) -> None:
+    """Keep the regular files among ``paths`` (links followed) as they are now, for the
+    running :func:`keep_replaced` block (none: nothing is kept). For files that other
+    processes will replace: take the copies before handing the work out."""
+    if not _KEEPERS:
+        return
     for path in paths:
         if str(path) != "-":
-            _remove_regular(os.path.realpath(str(path)))
+            _KEEPERS[-1].hold(os.path.realpath(str(path)))
 
 
 def remove_abandoned_parts(folder: str | Path, names: Iterable[str]) -> int:

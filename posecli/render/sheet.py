@@ -60,6 +60,15 @@ def _failed_tile(options: RenderOptions) -> np.ndarray:
     return tile
 
 
+def kept_count(frames: int) -> int:
+    """How many thumbnails an input of ``frames`` frames gets: every ``step``-th frame, the
+    smallest power of two ``step`` that keeps at most PER_INPUT (as :class:`_Kept` keeps)."""
+    step = 1
+    while -(-frames // step) > PER_INPUT:
+        step *= 2
+    return max(1, -(-frames // step))
+
+
 @dataclass
 class _Kept:
     """The frames kept of one input: every ``step``-th, ``step`` a power of two doubled
@@ -102,6 +111,13 @@ class SheetCollector:
 
     def count(self) -> int:
         return sum(len(k.frames) for k in self.kept.values()) + len(self.failed)
+
+    @staticmethod
+    def check(frames: Iterable[int | None], what: str = "--contact-sheet") -> None:
+        """Refuse a sheet of more than POSECLI_MAX_SHEET_THUMBNAILS thumbnails, told from the
+        inputs' frame counts (None: an input that failed, one tile) before any is posed."""
+        count = sum(1 if n is None else kept_count(n) for n in frames)
+        limits.check("SHEET_THUMBNAILS", count, what)
 
     def tiles(self, model, options: RenderOptions, failed_names: Iterable[str] = ()
               ) -> list[tuple[str, np.ndarray]]:

@@ -136,18 +136,25 @@ def run_task(model, task: Task, plan: OutputPlan) -> tuple[int, int, str | None]
         return 0, 0, task.error
     if task.seq is None:
         return 0, 0, None
+    from posecli.io import keep_replaced
+
     try:
-        if task.rig:
-            files = write_sequence(model, task.seq, replace(plan, template=task.targets[0]),
-                                   source=task.name)
-        else:
-            files = list(task.targets)
-            write_frames(model, task.seq, files, plan, source=task.name)
+        with keep_replaced():
+            files = _write_task(model, task, plan)
     except PosecliError as exc:
         return 0, 0, str(exc) if str(exc).startswith(task.name) else f"{task.name}: {exc}"
     except OSError as exc:
         return 0, 0, f"{task.name}: {exc.filename or ''}: {exc.strerror or exc}"
-    return task.seq.num_frames, len(files), None
+    return task.seq.num_frames, files, None
+
+
+def _write_task(model, task: Task, plan: OutputPlan) -> int:
+    """Write one task's files -> how many."""
+    if task.rig:
+        return len(write_sequence(model, task.seq, replace(plan, template=task.targets[0]),
+                                  source=task.name))
+    write_frames(model, task.seq, list(task.targets), plan, source=task.name)
+    return len(task.targets)
 
 
 class Ledger:
@@ -161,8 +168,13 @@ class Ledger:
         self.pending: deque = deque()  # (input index, targets, last task of its input)
 
     def track(self, tasks: Iterable[Task]) -> Iterator[Task]:
+        """The tasks, each once the files it will replace are kept (in this process, so a
+        failed run puts them back whichever process writes them)."""
+        from posecli.io import keep_files
+
         previous = None
         for task in tasks:
+            keep_files(self.files(task.targets))
             if previous is not None:
                 self.pending.append((previous.index, previous.targets,
                                      previous.index != task.index))

@@ -23,8 +23,10 @@ from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
 from posecli.writers.images import IMAGE_FORMATS
 
-__all__ = [ "OutputPlan", "check_distinct", "check_sequence", "frames_forward",
-    "output_files", "template_fields", "whole_file", "write_frames", "write_sequence",
+__all__ = [
+    "OutputPlan", "check_distinct", "check_sequence", "frames_forward", "motion_bytes",
+    "motion_file", "output_files", "template_fields", "whole_file", "write_frames",
+    "write_sequence",
 ]
 
 FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
@@ -209,7 +211,7 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
     ``{path: bytes}``, first); returns the mesh files written. Everything that can be checked
     (numbers, frame names, joints names, output kinds) is checked before the first file is
     written; a failure later removes what this call wrote."""
-    from posecli.io import atomic_write, check_output, remove_outputs
+    from posecli.io import check_output, keep_replaced
     from posecli.writers import SEQUENCE_EXPORTERS
 
     source = source or plan.template
@@ -229,30 +231,48 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
     extra = extra or {}
     for name in [f for t in targets for f in output_files(t, plan.fmt)] + joints + [*extra]:
         check_output(name)
+    with keep_replaced():  # a failure puts back the files replaced so far
+        return _write_checked(model, seq, plan, targets, joints, extra, source,
+                              rig=rig, motion=motion, picture=picture)
+
+
+def _write_checked(model, seq, plan, targets, joints, extra, source, *, rig, motion, picture):
+    """The outputs, then the ``extra`` files (so that the checks made while writing the
+    outputs come first); a failure removes what was written (puts back what was replaced)."""
+    from posecli.io import atomic_write, remove_outputs
+
     written: list[str] = []
     try:
+        files = _write_outputs(model, seq, plan, targets, joints, source, written,
+                               rig=rig, motion=motion, picture=picture)
         for path, data in extra.items():
             atomic_write(path, data)
             written.append(path)
-        if rig:
-            return _write_rig(model, seq, plan, source)
-        if motion:
-            return _write_motion(model, seq, plan, joints, written)
-        if picture:
-            from posecli.writers.images import write_pictures
-
-            names, points, files = write_pictures(model, seq, plan, written=written)
-            if joints:
-                _write_joints(names, points, joints, written, seq.fps)
-            return files
-        names, points = write_frames(model, seq, targets, plan, source=source,
-                                     written=written)
-        if joints:
-            _write_joints(names, points, joints, written, seq.fps)
     except BaseException:
         remove_outputs(written)
         raise
-    return [t for t in targets if t != "-"]
+    return files
+
+
+def _write_outputs(model, seq, plan, targets, joints, source, written, *, rig, motion,
+                   picture) -> list[str]:
+    if rig:
+        files = _write_rig(model, seq, plan, source)
+        written.extend(f for t in files for f in output_files(t, plan.fmt))
+        return files
+    if motion:
+        return _write_motion(model, seq, plan, joints, written)
+    if picture:
+        from posecli.writers.images import write_pictures
+
+        names, points, files = write_pictures(model, seq, plan, written=written)
+    else:
+        names, points = write_frames(model, seq, targets, plan, source=source,
+                                     written=written)
+        files = [t for t in targets if t != "-"]
+    if joints:
+        _write_joints(names, points, joints, written, seq.fps)
+    return files
 
 
 def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: OutputPlan, *,
@@ -363,25 +383,44 @@ def _write_rig(model: BodyModel, seq: Sequence, plan: OutputPlan, source: str) -
     return [plan.template]
 
 
-def _write_motion(model: BodyModel, seq: Sequence, plan: OutputPlan, joints: list[str],
-                  written: list) -> list[str]:
-    """The sequence as one motion file of the model's skeleton (BVH): rest offsets from the
-    shaped joints, End Sites reaching the ends of the leaf joints' parts of the mesh."""
-    from posecli.io import atomic_write, write_stdout
+def motion_file(model: BodyModel, seq: Sequence, fmt: str, target: str, *,
+                order: str = "ZXY", scale: float = 1.0, up: str = "y"):
+    """The sequence as a motion file of the model's skeleton (``fmt`` a sequence exporter's,
+    "bvh") -> (the motion, the file's bytes): rest offsets from the shaped joints, End Sites
+    reaching the ends of the leaf joints' parts of the mesh."""
     from posecli.motion.skeleton import from_body_frames
     from posecli.writers import SEQUENCE_EXPORTERS
     from posecli.writers.bvh import leaf_end_sites
 
     betas = seq.betas[0]
     if seq.num_frames > 1 and not np.allclose(seq.betas, betas):
-        raise PosecliError(f"{plan.template}: a .{plan.fmt} file has one skeleton, but the "
-                           "shape changes over the frames; write frame files instead")
+        raise PosecliError(f"{target}: a .{fmt} file has one skeleton, but the shape changes "
+                           "over the frames; write frame files instead")
     vertices, rest = (a.astype(np.float64) for a in model.shape(betas.astype(model.dtype)))
     motion = from_body_frames(model.joint_names, model.parents, rest, seq.rotations, seq.transl,
                               seq.fps or 30.0)
     ends = leaf_end_sites(rest, model.parents, vertices, model.weights)
-    data = SEQUENCE_EXPORTERS[plan.fmt](motion, order=plan.bvh_order, scale=plan.bvh_scale,
-                                        end_sites=ends, up=plan.up)
+    return motion, SEQUENCE_EXPORTERS[fmt](motion, order=order, scale=scale, end_sites=ends,
+                                           up=up)
+
+
+def motion_bytes(model: BodyModel, seq: Sequence, fmt: str, target: str, **bvh) -> bytes:
+    """The sequence as a motion file ``fmt``: "npz" (AMASS style: poses, trans, betas,
+    mocap_framerate) or "bvh" (the model's skeleton; ``bvh``: order, scale, up)."""
+    if fmt == "npz":
+        from posecli.writers.motion import motion_npz
+
+        return motion_npz(seq)
+    return motion_file(model, seq, fmt, target, **bvh)[1]
+
+
+def _write_motion(model: BodyModel, seq: Sequence, plan: OutputPlan, joints: list[str],
+                  written: list) -> list[str]:
+    """The sequence as one motion file of the model's skeleton (BVH), and its joints file."""
+    from posecli.io import atomic_write, write_stdout
+
+    motion, data = motion_file(model, seq, plan.fmt, plan.template, order=plan.bvh_order,
+                               scale=plan.bvh_scale, up=plan.up)
     if joints and plan.keypoints != "joints":
         raise PosecliError(f"{joints[0]}: --keypoints {plan.keypoints} needs the mesh; a "
                            f".{plan.fmt} output has the joints only")

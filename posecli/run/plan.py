@@ -14,15 +14,13 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.motion.sequence import Sequence
-from posecli.motion.spec import suggest
-from posecli.run.batch import TASK_FRAMES, TEMPLATE_FIELDS, BatchItem, Report, Task
+from posecli.run.batch import TASK_FRAMES, BatchItem, Report, Task
 from posecli.run.inputs import Retarget, document_input, read_input
 from posecli.run.outputs import (
     OutputPlan,
     template_fields,
     whole_file,
 )
-from posecli.textdocs import cut
 
 __all__ = [
     "Planned", "SEQ_CACHE_BYTES", "check_template", "plan_inputs", "resolve",
@@ -31,15 +29,9 @@ __all__ = [
 
 
 def check_template(template: str, many_inputs: bool) -> Path:
-    """Validate an output template -> the folder every output must stay in."""
+    """Validate an output template whose fields are known (``posecli.cli.checks``) -> the
+    folder every output must stay in."""
     fields = template_fields(template)
-    unknown = fields - TEMPLATE_FIELDS
-    if unknown:
-        name = sorted(unknown)[0]
-        raise PosecliError(f"{cut(template, 200)}: unknown template field "
-                           f"{cut('{' + name + '}', 60)}{suggest(name, TEMPLATE_FIELDS)}"
-                           f" (expected "
-                           f"{', '.join('{' + f + '}' for f in sorted(TEMPLATE_FIELDS))})")
     if ".." in Path(template).parts:
         raise PosecliError(f"{template}: '..' in an output template is refused: outputs stay "
                            "inside the template's folder")
@@ -94,6 +86,7 @@ class Planned:
     item: BatchItem
     count: int = 0
     rig: bool = False
+    frames: int = 0
     keep: np.ndarray | None = None
     seq: Sequence | None = None
     error: str | None = None
@@ -161,7 +154,7 @@ def plan_inputs(model, items: Iterable[BatchItem], plan: OutputPlan, base: Path,
                 raise PosecliError(str(exc)) from None
             planned.append(Planned(index, item, error=str(exc)))
             continue
-        entry = Planned(index, item, len(targets), rig)
+        entry = Planned(index, item, len(targets), rig, seq.num_frames)
         if skip_existing:
             _remove_stale_parts(targets)
             keep = [k for k, t in enumerate(targets) if not os.path.exists(t)]
