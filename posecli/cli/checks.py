@@ -5,7 +5,6 @@ once, before anything is read or written: a wrong combination of options is a us
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 
 import click
@@ -13,7 +12,7 @@ import click
 from posecli.errors import PosecliError
 
 __all__ = [
-    "bvh_scale_option", "check_bvh_scale", "check_fields", "check_first_file", "check_output_kind",
+    "check_bvh_scale", "check_fields", "check_first_file", "check_output_kind",
     "check_points_file", "check_save_motion", "check_save_spec",
 ]
 
@@ -115,12 +114,3 @@ def check_bvh_scale(scale: float | None, bvh_in: bool, fmt: str | None) -> None:
     """--bvh-scale needs a BVH to apply to: an input, or the output."""
     if scale is not None and not bvh_in and fmt != "bvh":
         raise click.UsageError("--bvh-scale applies to a BVH input or a BVH output")
-
-
-def bvh_scale_option(ctx: click.Context, param: click.Parameter, value: float | None
-                     ) -> float | None:
-    """Option callback: a finite, positive scale (NaN, inf, 0 and negative refused)."""
-    if value is not None and not (math.isfinite(value) and value > 0):
-        raise click.BadParameter(f"expected a finite number above 0, found {value:g}",
-                                 ctx=ctx, param=param)
-    return value

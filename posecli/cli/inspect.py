@@ -9,6 +9,7 @@ from pathlib import Path
 import click
 
 from posecli.cli.app import _run, cli, one_line
+from posecli.cli.options import positive_scale
 
 __all__ = ["convert", "info", "models"]
 
@@ -16,7 +17,7 @@ __all__ = ["convert", "info", "models"]
 @cli.command()
 @click.argument("model")
 @click.option("--json", "as_json", is_flag=True, help="Print a JSON object instead of text.")
-@click.option("--bvh-scale", type=click.FloatRange(min=0, min_open=True), metavar="FACTOR",
+@click.option("--bvh-scale", type=float, callback=positive_scale, metavar="FACTOR",
               help="Metres per unit of a BVH file, instead of the guess.")
 @_run
 def info(model, as_json, bvh_scale) -> None:
@@ -93,11 +94,11 @@ def _bvh_info(path: str, as_json: bool, scale: float | None) -> None:
         return
     for key, value in facts.items():
         if key not in ("joint_names", "parents", "channels_per_joint"):
-            click.echo(f"{key}: {value}")
+            click.echo(one_line(f"{key}: {value}", None))
     click.echo("joint tree (channels):")
     notes = [" ".join(c) if c else "(no channels)" for c in bvh.channels]
     for line in _tree_lines(bvh.names, bvh.parents, notes):
-        click.echo(f"  {line}")
+        click.echo(f"  {one_line(line, None)}")
 
 
 @cli.command()

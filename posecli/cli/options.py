@@ -6,6 +6,7 @@ arguments under the names below and hands them on as one mapping.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable
 
@@ -13,8 +14,8 @@ import click
 
 __all__ = [
     "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
-    "render_options", "render_settings", "retarget_options", "save_motion_option",
-    "scheduler_address",
+    "positive_scale", "render_options", "render_settings", "retarget_options",
+    "save_motion_option", "scheduler_address",
 ]
 
 
@@ -78,6 +79,15 @@ def frame_rate(ctx: click.Context, param: click.Parameter, value: float | None
     return value
 
 
+def positive_scale(ctx: click.Context, param: click.Parameter, value: float | None
+                   ) -> float | None:
+    """Option callback: a finite scale above 0 (NaN, inf, 0 and negative are usage errors)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"expected a finite number above 0, found {value:g}",
+                                 ctx=ctx, param=param)
+    return value
+
+
 # How inputs are read: frame rate, frame range, the up axis of motion files.
 input_options = option_group(
     click.option("--fps", type=float, callback=frame_rate, help="Frames per second of the "
@@ -86,7 +96,7 @@ input_options = option_group(
                  help="Only these frames (Python slice rules, after --fps)."),
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up."),
-    click.option("--bvh-scale", type=click.FloatRange(min=0, min_open=True), metavar="FACTOR",
+    click.option("--bvh-scale", type=float, callback=positive_scale, metavar="FACTOR",
                  help="Units of a BVH input: metres per file unit, e.g. 0.01 for centimetres "
                  "(default: guessed from the skeleton's height, as `posecli info FILE.bvh` "
                  "shows). When only the output is BVH: file units per metre, e.g. 100 writes "
@@ -142,8 +152,9 @@ retarget_options = option_group(
 )
 
 save_motion_option = click.option(
-    "--save-motion", metavar="FILE.npz", help="Also write the frames as a motion file of "
-    "MODEL (AMASS-style NPZ: poses, trans, betas, mocap_framerate).")
+    "--save-motion", metavar="FILE.npz|FILE.bvh", help="Also write the frames as a motion "
+    "file of MODEL: .npz (AMASS style: poses, trans, betas, mocap_framerate) or .bvh (MODEL's "
+    "skeleton, with --bvh-order and --up).")
 
 
 # How pictures (.png, .jpg, .webp, .gif, .mp4 outputs) look. The command takes them as
