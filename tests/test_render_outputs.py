@@ -132,7 +132,7 @@ def test_render_sheet_without_trimesh_is_one_line(runner, tmp_path, monkeypatch)
     (["render-sheet", "{d}/notamesh.obj", "-o", "{d}/s.png"], "notamesh.obj: expected a", 1),
     (["render-sheet", "missing.obj", "-o", "{d}/s.png"], "missing.obj: no such mesh file", 1),
     (["render-sheet", "{d}/x.obj", "-o", "{d}/s.gif"], "a contact sheet is a picture", 1),
-    (["render-sheet", "{d}/x.obj", "-o", "{d}/no/s.png"], "the output folder", 1),
+    (["render-sheet", "{d}/x.obj", "-o", "{d}/x.obj/s.png"], "a file stands where a folder", 1),
     (["batch", "tiny", "{d}/x.yaml", "-o", "{d}/{{stem}}.obj", "--contact-sheet", "{d}/s.txt"],
      "a contact sheet is a picture", 1),
     (["batch", "tiny", "{d}/x.yaml", "-o", "{d}/{{stem}}.obj", "--contact-sheet", "{d}/s.png",
@@ -237,8 +237,14 @@ BAD = [
     ("png of a timeline", [], "walk.png", "holds one picture, and this input has 9 frames"),
     ("turntable still", ["--view", "turntable"], "one.jpg", "a turntable has 60 frames"),
     ("odd mp4", ["--size", "65x64"], "walk.mp4", "needs an even width and height"),
-    ("up z", ["--up", "z"], "x.png", "pictures are drawn Y-up"),
 ]
+
+
+def test_up_z_with_a_picture_is_bad_usage(runner, tmp_path, specs):
+    result = runner.invoke(cli, ["pose", "tiny", str(specs["down"]), "-o",
+                                 str(tmp_path / "x.png"), "--up", "z"])
+    assert result.exit_code == 2 and "pictures are drawn Y-up" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.png").exists()
 
 
 @pytest.mark.parametrize("extra,name,message", [b[1:] for b in BAD], ids=[b[0] for b in BAD])

@@ -82,10 +82,11 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         check_save_motion,
         check_save_spec,
     )
+    from posecli.cli.progress import stage_bars
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
-    from posecli.run.inputs import Retarget, read_input
-    from posecli.run.outputs import OutputPlan, motion_bytes, write_sequence
+    from posecli.run.inputs import Retarget
+    from posecli.run.outputs import OutputPlan
 
     # Every output is checked before anything is read; missing folders are created only when
     # writing, and a failed run puts back every file it replaced.
@@ -94,33 +95,45 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     check_first_file(output, fields)
     if joints_file:
         check_points_file(joints_file)
-    saves = {"spec": check_save_spec(save_spec) if save_spec else None,
-             "motion": check_save_motion(save_motion) if save_motion else None}
+    saves = {}  # the --save-* files -> their formats, the spec first
+    if save_spec:
+        saves[save_spec] = check_save_spec(save_spec)
+    if save_motion:
+        saves[save_motion] = check_save_motion(save_motion)
     pictures = render_settings(render)
     bvh_in = spec != "-" and Path(spec).suffix.lower() == ".bvh"
-    check_bvh_scale(bvh_scale, bvh_in, "bvh" if saves["motion"] == "bvh" else fmt)
+    check_bvh_scale(bvh_scale, bvh_in, "bvh" if "bvh" in saves.values() else fmt)
 
-    body = load_model(model, dtype=dtype)
-    frames = parse_frames(frame_range) if frame_range else None
-    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
-                      bvh_scale=bvh_scale if bvh_in else None,
-                      retarget=Retarget(source_model, joint_map, contacts))
-    for line in read.report:
-        click.echo(line, err=True)
-    if save_spec and not read.doc:
-        raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
                       skinned=skinned, correctives=correctives == "morph", up=up,
-                      keypoints=keypoints,
-                      bvh_order=bvh_order.upper(),
+                      keypoints=keypoints, bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
                       skinning=skinning)
+    reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
+               "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
+               "retarget": Retarget(source_model, joint_map, contacts)}
+    with stage_bars("pose"):
+        _pose(load_model(model, dtype=dtype), spec, reading, plan, joints_file, saves)
+
+
+def _pose(body, spec: str, reading: dict, plan, joints_file, saves: dict) -> None:
+    """Read the input, then write the outputs and the --save-* files (``saves``)."""
+    from posecli.run.inputs import read_input
+    from posecli.run.outputs import motion_bytes, write_sequence
+
+    read = read_input(spec, body, **reading)
+    for line in read.report:
+        click.echo(line, err=True)
     extra = {}
-    if save_spec:
-        extra[save_spec] = _spec_bytes(read.doc, saves["spec"])
-    if save_motion:
-        extra[save_motion] = motion_bytes(body, read.seq, saves["motion"], save_motion,
-                                          order=plan.bvh_order, scale=plan.bvh_scale, up=up)
+    for path, fmt in saves.items():
+        if fmt in ("yaml", "json"):
+            if not read.doc:
+                raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has "
+                                   "none")
+            extra[path] = _spec_bytes(read.doc, fmt)
+        else:
+            extra[path] = motion_bytes(body, read.seq, fmt, path, order=plan.bvh_order,
+                                       scale=plan.bvh_scale, up=plan.up)
     write_sequence(body, read.seq, plan, joints_file=joints_file,
                    source="<stdin>" if spec == "-" else spec, extra=extra or None)
 

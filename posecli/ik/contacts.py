@@ -26,6 +26,7 @@ from posecli.ik.core import IKOptions, Skeleton, Targets
 from posecli.ik.solve import solve
 from posecli.kernels.kinematics import forward_kinematics, is_below, tree_levels
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
+from posecli.progress import counted
 
 __all__ = ["ContactResult", "detect_contacts", "hold_goals", "keep_contacts"]
 
@@ -153,7 +154,8 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     errors = np.zeros(contacts.shape)
     problems: dict[tuple, tuple] = {}
     previous, solved = None, 0
-    for f in np.flatnonzero(active.any(axis=1)):
+    moving = np.flatnonzero(active.any(axis=1))
+    for f in counted(moving, "contacts", len(moving)):
         on = active[f]
         key = tuple(on.tolist())
         if key not in problems:

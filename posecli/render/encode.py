@@ -13,6 +13,7 @@ from collections.abc import Iterable
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.progress import counted
 
 __all__ = ["ANIMATED", "STILL", "encode_animation", "encode_png", "encode_still",
            "frame_durations", "require"]
@@ -109,7 +110,8 @@ def encode_animation(frames: Iterable[np.ndarray], fmt: str, fps: float) -> byte
         for k, pic in enumerate(picked):
             sample.paste(pic, (0, k * pic.height))
         palette = _palette(sample)
-        pics = [p.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG) for p in pics]
+        pics = [p.quantize(palette=palette, dither=Image.Dither.FLOYDSTEINBERG)
+                for p in counted(pics, "encoding", len(pics))]
         durations = frame_durations(len(pics), fps, 10)
         pics[0].save(out, format="GIF", save_all=True, append_images=pics[1:],
                      duration=durations, loop=0, disposal=1)

@@ -21,6 +21,7 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
+from posecli.progress import counted
 from posecli.writers.images import IMAGE_FORMATS
 
 __all__ = [
@@ -299,7 +300,9 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     names: tuple[str, ...] = model.joint_names
     all_points = []
     try:
-        for start, out in frames_forward(model, seq, skinning=plan.skinning):
+        chunks = frames_forward(model, seq, skinning=plan.skinning)
+        steps = -(-seq.num_frames // FRAME_CHUNK)
+        for start, out in counted(chunks, "meshes", steps):
             vertices, points = out.vertices, out.joints
             if plan.keypoints == "smplx":
                 from posecli.model.families import family_keypoints

@@ -17,6 +17,7 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
+from posecli.progress import counted
 from posecli.writers.mesh import Mesh
 
 __all__ = ["EXPORTERS", "IMAGE_FORMATS", "write_picture_frames", "write_pictures"]
@@ -112,7 +113,8 @@ def write_pictures(model: BodyModel, seq: Sequence, plan, *, written: list | Non
         limits.check("ANIMATION_BYTES", count * options.width * options.height * 3,
                      f"{target}: {count} frames of {options.width}x{options.height}")
     joints: list = []
-    pictures = _pictures(model, seq, options, count, joints, plan.skinning)
+    pictures = counted(_pictures(model, seq, options, count, joints, plan.skinning),
+                       "rendering", count)
     if plan.per_frame:
         files = [plan.path(frame=k) for k in range(count)]
         for path, image in zip(files, pictures, strict=True):
@@ -145,8 +147,8 @@ def write_picture_frames(model: BodyModel, seq: Sequence, targets: list[str], pl
         raise PosecliError(f"{plan.template}: --view turntable needs one animated output per "
                            "input")
     joints: list = []
-    for target, image in zip(targets, _pictures(model, seq, options, seq.num_frames, joints,
-                                                   plan.skinning),
+    pictures = _pictures(model, seq, options, seq.num_frames, joints, plan.skinning)
+    for target, image in zip(targets, counted(pictures, "rendering", len(targets)),
                              strict=True):
         data = encode_still(image, plan.fmt)
         if target == "-":
