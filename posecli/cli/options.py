@@ -15,7 +15,7 @@ import click
 __all__ = [
     "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
     "positive_scale", "render_options", "render_settings", "retarget_options",
-    "save_motion_option", "scheduler_address",
+    "save_motion_option", "scheduler_address", "SectionedCommand",
 ]
 
 
@@ -28,15 +28,41 @@ def _formats() -> list[str]:
     return list(FORMATS)
 
 
-def option_group(*options: Callable) -> Callable:
-    """A decorator applying ``options`` in the order listed (as they show in ``--help``)."""
+def option_group(*options: Callable, section: str | None = None) -> Callable:
+    """A decorator applying ``options`` in the order listed (as they show in ``--help``);
+    ``section``: the heading they show under in a :class:`SectionedCommand`'s help (the
+    outermost group's heading wins)."""
 
     def apply(func: Callable) -> Callable:
+        before = len(getattr(func, "__click_params__", ()))
         for option in reversed(options):
             func = option(func)
+        for param in getattr(func, "__click_params__", [])[before:]:
+            if section and not getattr(param, "section", None):
+                param.section = section
         return func
 
     return apply
+
+
+class SectionedCommand(click.Command):
+    """A command whose ``--help`` lists its options under headings, in :attr:`SECTIONS`
+    order, from the ``section`` each option carries (:func:`option_group`); options without
+    one come last, under "Other options"."""
+
+    SECTIONS = ("Input", "Retarget and contacts", "Outputs", "Pictures", "Model")
+
+    def format_options(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        sections: dict[str, list] = {name: [] for name in self.SECTIONS}
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx) if isinstance(param, click.Option) else None
+            if record is not None:
+                name = getattr(param, "section", None) or "Other options"
+                sections.setdefault(name, []).append(record)
+        for name, records in sections.items():
+            if records:
+                with formatter.section(name):
+                    formatter.write_dl(records)
 
 
 # What is written and how: format, mesh details, rigs, up axis.
@@ -64,6 +90,7 @@ mesh_options = option_group(
     click.option("--bvh-order", type=click.Choice(_ORDERS, case_sensitive=False), default="ZXY",
                  show_default=True, help="Rotation order of the channels of a BVH output "
                  "(ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)."),
+    section="Outputs",
 )
 
 MIN_FPS, MAX_FPS = 1e-3, 1e6  # as a timeline's own fps (posecli.motion.timeline)
@@ -101,12 +128,14 @@ input_options = option_group(
                  "(default: guessed from the skeleton's height, as `posecli info FILE.bvh` "
                  "shows). When only the output is BVH: file units per metre, e.g. 100 writes "
                  "centimetres (default 1, metres)."),
+    section="Input",
 )
 
 # How the model is computed.
 model_options = option_group(
     click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
                  show_default=True, help="Precision of the computation."),
+    section="Model",
 )
 
 
@@ -149,12 +178,13 @@ retarget_options = option_group(
     click.option("--contacts", metavar="feet|hands|feet,hands", callback=_contact_groups,
                  help="Keep the target's feet (hands) where the source plants them "
                  "(retargets only)."),
+    section="Retarget and contacts",
 )
 
-save_motion_option = click.option(
+save_motion_option = option_group(click.option(
     "--save-motion", metavar="FILE.npz|FILE.bvh", help="Also write the frames as a motion "
     "file of MODEL: .npz (AMASS style: poses, trans, betas, mocap_framerate) or .bvh (MODEL's "
-    "skeleton, with --bvh-order and --up).")
+    "skeleton, with --bvh-order and --up)."), section="Outputs")
 
 
 # How pictures (.png, .jpg, .webp, .gif, .mp4 outputs) look. The command takes them as
@@ -176,6 +206,7 @@ render_options = option_group(
                  help="Draw the edges of the visible triangles."),
     click.option("--camera", "render_camera", type=click.Choice(["perspective", "ortho"]),
                  default=None, help="Picture projection (default perspective)."),
+    section="Pictures",
 )
 
 

@@ -9,9 +9,11 @@ import click
 
 from posecli.cli.app import _run, cli
 from posecli.cli.options import (
+    SectionedCommand,
     input_options,
     mesh_options,
     model_options,
+    option_group,
     render_options,
     render_settings,
     retarget_options,
@@ -22,25 +24,33 @@ from posecli.errors import PosecliError
 __all__ = ["pose"]
 
 
-@cli.command()
+@cli.command(cls=SectionedCommand)
 @click.argument("model")
 @click.argument("spec")
-@click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf, ...), motion (.bvh) or picture (.png, "
-              ".jpg, .webp; .gif, .webp, .mp4 animated); '-' writes to standard output. For "
-              "several frames use a template such as 'out/frame_{frame:04d}.obj', or a "
-              ".glb/.gltf/.bvh/.gif for one animated file. Missing folders are created; a device "
-              "or FIFO is written to, a link written through.")
-@click.option("--joints", "joints_file", metavar="FILE",
-              help="Also write the posed joints with their names (.json, .npy or .csv; "
-              "'{frame}' in the name for one file per frame, else one file of every frame).")
-@click.option("--keypoints", type=click.Choice(["joints", "smplx", "smpl24", "smpl22", "h36m17",
-                                               "coco17", "mediapipe33", "openpose25"]),
-              default="joints", show_default=True, help="What --joints writes: the model's "
-              "joints, those plus the family's extra keypoints as smplx appends them (SMPL 45, "
-              "SMPL-X 127 ...), or a keypoint layout as `posecli fit --layout` reads it.")
-@click.option("--save-spec", metavar="FILE", help="Also write the solved pose (after IK) as a "
-              "plain pose spec that reproduces it exactly.")
+@option_group(
+    click.option("-o", "--output", required=True, metavar="FILE",
+                 help="Output mesh (.obj, .ply, .glb, .gltf, ...), motion (.bvh) or picture "
+                 "(.png, .jpg, .webp; .gif, .webp, .mp4 animated); '-' writes to standard "
+                 "output. For several frames use a template such as "
+                 "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.bvh/.gif for one animated "
+                 "file. Missing folders are created; a device or FIFO is written to, a link "
+                 "written through."),
+    click.option("--joints", "joints_file", metavar="FILE",
+                 help="Also write the posed joints with their names (.json, .npy or .csv; "
+                 "'{frame}' in the name for one file per frame, else one file of every "
+                 "frame)."),
+    click.option("--keypoints", type=click.Choice(["joints", "smplx", "smpl24", "smpl22",
+                                                   "h36m17", "coco17", "mediapipe33",
+                                                   "openpose25"]),
+                 default="joints", show_default=True, help="What --joints writes: the "
+                 "model's joints, those plus the family's extra keypoints as smplx appends "
+                 "them (SMPL 45, SMPL-X 127 ...), or a keypoint layout as `posecli fit "
+                 "--layout` reads it."),
+    click.option("--save-spec", metavar="FILE.yaml|FILE.json", help="Also write the solved "
+                 "pose (after IK) as a plain pose spec that reproduces it exactly (YAML, or "
+                 "JSON by the extension)."),
+    section="Outputs",
+)
 @mesh_options
 @input_options
 @retarget_options
