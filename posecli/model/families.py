@@ -206,26 +206,8 @@ def _hand_pca(model: Any, coeffs: Any, key: str, suffix: str) -> np.ndarray:
     return arr @ np.asarray(comps[:arr.shape[-1]], dtype=np.float64)
 
 
-def resolve_family_inputs(
-    model: Any, *, pose: Any = None, pose_vector: Any = None, betas: Any = None,
-    expression: Any = None, left_hand_pca: Any = None, right_hand_pca: Any = None,
-    hand_pca: Any = None, flat_hand_mean: bool = False,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Turn family inputs into what :meth:`BodyModel.forward` takes, as smplx combines them.
-
-    pose : (..., J, 3) axis-angle radians or (..., J, 3, 3) matrices, per joint (None: zeros)
-    pose_vector : (..., 3 J) the family's pose vector (joints in model order: SMPL 72, SMPL+H
-        156, SMPL-X 165 = root | body | jaw | eyes | left hand | right hand, MANO 48); give it
-        or ``pose``, not both
-    betas : (..., <= shape) shape coefficients;  expression : (..., <= E) SMPL-X only, placed at
-        the model's expression components (300:400 in 400-component files, 10:20 in 20)
-    left_hand_pca, right_hand_pca : (..., <= C) SMPL+H / SMPL-X hand PCA coefficients; hand_pca
-        the same for MANO; a hand given by PCA must not also be rotated per joint
-    flat_hand_mean : False (smplx's default) adds the file's mean hand pose to every hand's
-        axis-angle, whatever way the hand was given; True leaves it out
-    -> pose (..., J, 3) axis-angle, betas (..., S), both in the model's dtype
-    """
-    fam = family_of(model)
+def _axis_angle(model: Any, fam, pose: Any, pose_vector: Any) -> np.ndarray:
+    """The per-joint axis-angle (..., J, 3) from ``pose`` or ``pose_vector`` (zeros: none)."""
     j = model.num_joints
     if pose is not None and pose_vector is not None:
         raise PosecliError("pose_vector: give either a whole pose vector or per-joint "
@@ -249,6 +231,30 @@ def resolve_family_inputs(
         else:
             raise PosecliError(f"pose: expected (..., {j}, 3) axis-angle or (..., {j}, 3, 3) "
                                f"matrices, found shape {p.shape}")
+    return aa
+
+
+def resolve_family_inputs(
+    model: Any, *, pose: Any = None, pose_vector: Any = None, betas: Any = None,
+    expression: Any = None, left_hand_pca: Any = None, right_hand_pca: Any = None,
+    hand_pca: Any = None, flat_hand_mean: bool = False,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Turn family inputs into what :meth:`BodyModel.forward` takes, as smplx combines them.
+
+    pose : (..., J, 3) axis-angle radians or (..., J, 3, 3) matrices, per joint (None: zeros)
+    pose_vector : (..., 3 J) the family's pose vector (joints in model order: SMPL 72, SMPL+H
+        156, SMPL-X 165 = root | body | jaw | eyes | left hand | right hand, MANO 48); give it
+        or ``pose``, not both
+    betas : (..., <= shape) shape coefficients;  expression : (..., <= E) SMPL-X only, placed at
+        the model's expression components (300:400 in 400-component files, 10:20 in 20)
+    left_hand_pca, right_hand_pca : (..., <= C) SMPL+H / SMPL-X hand PCA coefficients; hand_pca
+        the same for MANO; a hand given by PCA must not also be rotated per joint
+    flat_hand_mean : False (smplx's default) adds the file's mean hand pose to every hand's
+        axis-angle, whatever way the hand was given; True leaves it out
+    -> pose (..., J, 3) axis-angle, betas (..., S), both in the model's dtype
+    """
+    fam = family_of(model)
+    aa = _axis_angle(model, fam, pose, pose_vector)
     if not np.all(np.isfinite(aa)):
         raise PosecliError("pose: expected finite numbers, found NaN or infinity")
 
