@@ -88,13 +88,17 @@ def test_no_bar_off_a_terminal(runner, tmp_path):
 
 
 @pytest.mark.skipif(not hasattr(os, "openpty"), reason="no pseudo-terminals")
-def test_bars_on_a_terminal(tmp_path):
-    """stderr a pseudo-terminal, the delay set to 0: a bar per stage, named."""
+@pytest.mark.parametrize(("args", "labels"), [
+    (["pose", "tiny", WALK, "-o", "{d}/w.gif", "--size", "32x32"],
+     ["posecli pose: rendering", "posecli pose: encoding"]),
+    (["batch", "tiny", WALK, "-o", "{d}/b_{{frame}}.obj"], ["posecli batch"]),
+])
+def test_bars_on_a_terminal(tmp_path, args, labels):
+    """stderr a pseudo-terminal, the delay set to 0: a bar per stage, named, to 100%."""
     main, child = os.openpty()
     code = ("import posecli.cli.progress as p; p.DELAY = 0.0; from posecli.cli import main; "
             "main()")
-    proc = subprocess.Popen([sys.executable, "-c", code, "pose", "tiny", WALK,
-                             "-o", str(tmp_path / "w.gif"), "--size", "32x32"],
+    proc = subprocess.Popen([sys.executable, "-c", code, *[a.format(d=tmp_path) for a in args]],
                             stderr=child, stdout=subprocess.DEVNULL)
     os.close(child)
     shown = b""
@@ -109,5 +113,5 @@ def test_bars_on_a_terminal(tmp_path):
     assert proc.wait(timeout=300) == 0
     os.close(main)
     text = shown.decode("utf-8", "replace")
-    assert "posecli pose: rendering" in text and "posecli pose: encoding" in text
+    assert all(label in text for label in labels), text
     assert "100%" in text

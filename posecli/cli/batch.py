@@ -4,7 +4,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import click
@@ -186,30 +185,21 @@ class _Run:
 
 
 class _Progress:
-    """A progress bar on stderr, shown once a run has taken a second and only on a terminal."""
+    """Inputs done, as a bar (:class:`~posecli.cli.progress.DelayedBar`)."""
 
     def __init__(self, total: int, enabled: bool) -> None:
-        import time
+        from posecli.cli.progress import DelayedBar
 
-        self.total, self.enabled = total, enabled and sys.stderr.isatty()
-        self.started, self.bar, self.done, self.last = time.monotonic(), None, 0, -1
+        self.bar = DelayedBar("posecli batch", total, enabled=enabled)
+        self.done, self.last = 0, -1
 
     def __enter__(self):
         return self
 
     def update(self, task, frames: int) -> None:
-        import time
-
         if task.index != self.last:
             self.done, self.last = self.done + 1, task.index
-        if not self.enabled:
-            return
-        if self.bar is None and time.monotonic() - self.started > 1.0:
-            self.bar = click.progressbar(length=self.total, label="posecli batch", file=sys.stderr)
-            self.bar.__enter__()
-        if self.bar is not None:
-            self.bar.update(self.done - self.bar.pos)
+        self.bar.show(self.done)
 
     def __exit__(self, *exc) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(*exc)
+        self.bar.__exit__(*exc)

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import click
@@ -236,36 +235,24 @@ def _json_report(result, kmap, fps) -> str:
 
 
 class _Progress:
-    """A progress bar on stderr once the fit has taken a second, on a terminal only."""
+    """Frames fitted, as a bar (:class:`~posecli.cli.progress.DelayedBar`); chunks of frames
+    report from posecli's threads."""
 
     def __init__(self, total: int) -> None:
         import threading
-        import time
 
-        self.lock = threading.Lock()  # chunks of frames report from posecli's threads
-        self.total, self.done = total, 0
-        self.started, self.bar = time.monotonic(), None
-        self.enabled = sys.stderr.isatty()
+        from posecli.cli.progress import DelayedBar
+
+        self.lock = threading.Lock()
+        self.bar, self.done = DelayedBar("posecli fit", total), 0
 
     def __enter__(self):
         return self
 
     def update(self, frames: int) -> None:
         with self.lock:
-            self._update(frames)
-
-    def _update(self, frames: int) -> None:
-        import time
-
-        self.done += frames
-        if not self.enabled:
-            return
-        if self.bar is None and time.monotonic() - self.started > 1.0:
-            self.bar = click.progressbar(length=self.total, label="posecli fit", file=sys.stderr)
-            self.bar.__enter__()
-        if self.bar is not None:
-            self.bar.update(min(self.done, self.total) - self.bar.pos)
+            self.done += frames
+            self.bar.show(self.done)
 
     def __exit__(self, *exc) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(*exc)
+        self.bar.__exit__(*exc)

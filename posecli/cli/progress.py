@@ -1,4 +1,4 @@
-"""Progress bars on a terminal for the stages of ``posecli pose`` (and ``fit``'s outputs)."""
+"""Progress bars on a terminal: ``batch``'s inputs, ``fit``'s frames, ``pose``'s slow stages."""
 
 from __future__ import annotations
 
@@ -9,36 +9,57 @@ from collections.abc import Iterator
 
 import click
 
-__all__ = ["DELAY", "stage_bars"]
+__all__ = ["DELAY", "DelayedBar", "stage_bars"]
 
 DELAY = 1.0  # seconds a run takes before its bars show: quick runs print nothing
 
 
+class DelayedBar:
+    """A click progress bar on stderr, shown once ``started`` (a ``time.monotonic()``; now by
+    default) is :data:`DELAY` old, and only when stderr is a terminal."""
+
+    def __init__(self, label: str, total: int, *, started: float | None = None,
+                 enabled: bool = True) -> None:
+        self.label, self.total, self.bar = label, max(total, 1), None
+        self.started = time.monotonic() if started is None else started
+        self.enabled = enabled and sys.stderr.isatty()
+
+    def __enter__(self):
+        return self
+
+    def show(self, done: int) -> None:
+        """``done`` of the total are done."""
+        if not self.enabled:
+            return
+        if self.bar is None and time.monotonic() - self.started >= DELAY:
+            self.bar = click.progressbar(length=self.total, label=self.label, file=sys.stderr)
+            self.bar.__enter__()
+        if self.bar is not None:
+            self.bar.update(min(done, self.total) - self.bar.pos)
+
+    def __exit__(self, *exc) -> None:
+        if self.bar is not None:
+            self.bar.__exit__(*exc)
+
+
 class _Bars:
-    """A click progress bar per stage, on stderr, once the run has taken :data:`DELAY`."""
+    """A bar per stage of a run (a listener of :mod:`posecli.progress`), timed from the run's
+    start."""
 
     def __init__(self, command: str) -> None:
         self.command, self.started = command, time.monotonic()
 
     @contextlib.contextmanager
     def __call__(self, stage: str, total: int):
-        state = {"bar": None, "done": 0}
+        done = [0]
+        with DelayedBar(f"posecli {self.command}: {stage}", total,
+                        started=self.started) as bar:
 
-        def advance(steps: int) -> None:
-            state["done"] += steps
-            if state["bar"] is None and time.monotonic() - self.started >= DELAY:
-                state["bar"] = click.progressbar(length=max(total, 1), file=sys.stderr,
-                                                 label=f"posecli {self.command}: {stage}")
-                state["bar"].__enter__()
-                state["bar"].update(state["done"] - steps)
-            if state["bar"] is not None:
-                state["bar"].update(steps)
+            def advance(steps: int) -> None:
+                done[0] += steps
+                bar.show(done[0])
 
-        try:
             yield advance
-        finally:
-            if state["bar"] is not None:
-                state["bar"].__exit__(None, None, None)
 
 
 @contextlib.contextmanager
