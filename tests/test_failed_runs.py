@@ -318,3 +318,21 @@ def test_contact_sheet_bound_is_checked_before_reading(runner, tmp_path, monkeyp
     assert result.exit_code == 1
     assert "--contact-sheet: 4 exceeds the limit of 3" in result.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("command", ["pose", "batch"])
+@pytest.mark.parametrize(("output", "extra", "text"), [
+    ("o.glb", ["--up", "z"], "glTF is Y-up"),
+    ("o.obj", ["--skinned"], "--skinned writes glTF"),
+    ("o_{x}.obj", [], "unknown template field {x}"),
+])
+def test_usage_is_checked_before_the_model_is_read(runner, tmp_path, command, output, extra,
+                                                   text):
+    """The same checks, worded once, for pose and batch, before MODEL is even looked for."""
+    (tmp_path / "a.yaml").write_text(WAVE)
+    target = output.replace("o", "{stem}", 1) if command == "batch" else output
+    result = runner.invoke(cli, [command, str(tmp_path / "no_such_model.npz"),
+                                 str(tmp_path / "a.yaml"), "-o", str(tmp_path / target),
+                                 *extra])
+    assert result.exit_code == 2, result.output
+    assert text in result.stderr and "no_such_model" not in result.stderr
