@@ -336,3 +336,52 @@ def test_usage_is_checked_before_the_model_is_read(runner, tmp_path, command, ou
                                  *extra])
     assert result.exit_code == 2, result.output
     assert text in result.stderr and "no_such_model" not in result.stderr
+
+
+# posecli.io.keep_replaced itself -------------------------------------------------------------
+
+@pytest.mark.parametrize("links", [True, False], ids=["hard link", "copy"])
+def test_keep_replaced_puts_back_on_error_and_drops_on_success(tmp_path, monkeypatch, links):
+    from posecli.io import atomic_write, keep_replaced, remove_outputs
+
+    if not links:
+        def no_links(*args, **kwargs):
+            raise OSError(1, "Operation not permitted")
+
+        monkeypatch.setattr("posecli.io.write.os.link", no_links)
+    old, new = tmp_path / "old.txt", tmp_path / "new.txt"
+    old.write_bytes(b"before")
+    with pytest.raises(RuntimeError), keep_replaced():
+        atomic_write(old, b"after")
+        atomic_write(new, b"new")
+        assert old.read_bytes() == b"after"
+        assert len(list(tmp_path.glob(".old.txt.*.keep"))) == 1
+        raise RuntimeError("a later failure")
+    assert old.read_bytes() == b"before" and new.read_bytes() == b"new"  # new: the caller's
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["new.txt", "old.txt"]
+    with keep_replaced():
+        with keep_replaced():  # nested: the outermost block decides
+            atomic_write(old, b"after")
+        remove_outputs([old, new])  # old is put back, new (not kept) removed
+        assert old.read_bytes() == b"before" and not new.exists()
+        remove_outputs([old])  # put back already: left alone
+        assert old.read_bytes() == b"before"
+        atomic_write(old, b"third")
+    assert old.read_bytes() == b"third"
+    assert [p.name for p in tmp_path.iterdir()] == ["old.txt"]
+
+
+def test_keep_files_holds_what_other_processes_replace(tmp_path):
+    from posecli.io import keep_files, keep_replaced
+
+    target = tmp_path / "a.obj"
+    target.write_bytes(b"before")
+    keep_files([target])  # outside a block: nothing kept
+    assert list(tmp_path.iterdir()) == [target]
+    with pytest.raises(KeyError), keep_replaced():
+        keep_files([target, tmp_path / "missing.obj", "-"])
+        tmp = tmp_path / "t"
+        tmp.write_bytes(b"from a worker")
+        os.replace(tmp, target)  # as another process would
+        raise KeyError("stop")
+    assert target.read_bytes() == b"before" and list(tmp_path.iterdir()) == [target]

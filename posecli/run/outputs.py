@@ -208,10 +208,11 @@ def whole_file(plan: OutputPlan, seq: Sequence) -> bool:
 def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
                    joints_file: str | None = None, source: str | None = None,
                    extra: dict[str, bytes] | None = None) -> list[str]:
-    """Pose every frame and write the outputs the plan asks for (and the ``extra`` files,
-    ``{path: bytes}``, first); returns the mesh files written. Everything that can be checked
+    """Pose every frame and write the outputs the plan asks for (then the ``extra`` files,
+    ``{path: bytes}``); returns the mesh files written. Everything that can be checked
     (numbers, frame names, joints names, output kinds) is checked before the first file is
-    written; a failure later removes what this call wrote."""
+    written; a failure later removes the files this call created and puts back those it
+    replaced (:func:`posecli.io.keep_replaced`)."""
     from posecli.io import check_output, keep_replaced
     from posecli.writers import SEQUENCE_EXPORTERS
 
@@ -282,7 +283,9 @@ def write_frames(model: BodyModel, seq: Sequence, targets: list[str], plan: Outp
     """Pose the frames in chunks and write frame k as a ``plan.fmt`` mesh to ``targets[k]``
     ('-' is standard output) -> the names and posed positions (F, K, 3) of the plan's points.
     Posed numbers are checked before they are serialised; on a failure the files this call
-    wrote are removed (they are also appended to ``written`` as they are written)."""
+    wrote are removed, or put back where they replaced files within a
+    :func:`posecli.io.keep_replaced` block (they are also appended to ``written`` as they are
+    written)."""
     from posecli.io import remove_outputs, write_files, write_stdout
     from posecli.writers import Mesh, serialize
 
