@@ -385,3 +385,20 @@ def test_keep_files_holds_what_other_processes_replace(tmp_path):
         os.replace(tmp, target)  # as another process would
         raise KeyError("stop")
     assert target.read_bytes() == b"before" and list(tmp_path.iterdir()) == [target]
+
+
+def test_fit_saves_a_bvh_motion(runner, tmp_path):
+    (tmp_path / "walk.yaml").write_text(WALK)
+    keypoints = tmp_path / "kp.npy"
+    done = runner.invoke(cli, ["pose", "tiny", str(tmp_path / "walk.yaml"), "-o",
+                               str(tmp_path / "m_{frame}.obj"), "--joints", str(keypoints)])
+    assert done.exit_code == 0, done.output
+    done = runner.invoke(cli, ["fit", "tiny", str(keypoints), "--layout", "joints",
+                               "--iterations", "3", "--save-motion", str(tmp_path / "f.bvh")])
+    assert done.exit_code == 0, done.output
+    text = (tmp_path / "f.bvh").read_text()
+    assert text.startswith("HIERARCHY\nROOT pelvis") and "Frames: 5\n" in text
+    done = runner.invoke(cli, ["fit", "tiny", str(keypoints), "--save-motion",
+                               str(tmp_path / "f.txt")])
+    assert done.exit_code == 2 and "--save-motion" in done.stderr
+    assert not (tmp_path / "f.txt").exists()
