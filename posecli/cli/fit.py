@@ -145,7 +145,10 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
                                     "render": render_settings(render)},
                       skinned=skinned, correctives=correctives == "morph", up=up,
                       bvh_order=bvh_order.upper(), skinning=skinning)
-    write_sequence(model_out, seq, plan, source=keypoints, extra=extras or None)
+    from posecli.cli.progress import stage_bars
+
+    with stage_bars("fit"):  # the outputs' slow stages (rendering, encoding, meshes)
+        write_sequence(model_out, seq, plan, source=keypoints, extra=extras or None)
 
 
 def _layout(layout, body, kp, source, layout_names, resolve, resolve_user):
