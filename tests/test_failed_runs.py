@@ -402,3 +402,19 @@ def test_fit_saves_a_bvh_motion(runner, tmp_path):
                                str(tmp_path / "f.txt")])
     assert done.exit_code == 2 and "--save-motion" in done.stderr
     assert not (tmp_path / "f.txt").exists()
+
+
+def test_saved_bvh_is_the_bvh_output(runner, tmp_path):
+    """--save-motion m.bvh holds the bytes `-o m.bvh` writes (the output Blender reads in
+    tests/test_bvh.py), with the same order, units and up axis."""
+    (tmp_path / "walk.yaml").write_text(WALK)
+    options = ["--bvh-order", "ZYX", "--bvh-scale", "100", "--up", "z"]
+    saved = runner.invoke(cli, ["pose", "tiny", str(tmp_path / "walk.yaml"), "-o",
+                                str(tmp_path / "f_{frame}.obj"), "--save-motion",
+                                str(tmp_path / "saved.bvh"), *options])
+    assert saved.exit_code == 0, saved.output
+    direct = runner.invoke(cli, ["pose", "tiny", str(tmp_path / "walk.yaml"), "-o",
+                                 str(tmp_path / "direct.bvh"), *options])
+    assert direct.exit_code == 0, direct.output
+    assert (tmp_path / "saved.bvh").read_bytes() == (tmp_path / "direct.bvh").read_bytes()
+    assert "CHANNELS 3 Zrotation Yrotation Xrotation" in (tmp_path / "saved.bvh").read_text()
