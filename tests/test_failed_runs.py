@@ -306,6 +306,11 @@ def test_contact_sheet_creates_its_folder(runner, tmp_path):
                                  str(sheet), "-q"])
     assert result.exit_code == 0, result.output
     assert sheet.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    again = tmp_path / "other" / "sheet.png"
+    result = runner.invoke(cli, ["render-sheet", str(tmp_path / "o" / "a.obj"), "-o",
+                                 str(again), "--size", "32x32"])
+    assert result.exit_code == 0, result.output
+    assert again.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_contact_sheet_bound_is_checked_before_reading(runner, tmp_path, monkeypatch):
