@@ -6,15 +6,16 @@ arguments under the names below and hands them on as one mapping.
 
 from __future__ import annotations
 
+import math
 import re
 from collections.abc import Callable
 
 import click
 
 __all__ = [
-    "fbx_options", "frame_rate", "input_options", "mesh_options", "model_options", "option_group",
-    "render_options", "render_settings", "retarget_options", "save_motion_option",
-    "scheduler_address",
+    "fbx_options", "frame_rate", "input_options", "mesh_options", "model_options",
+    "option_group", "positive_scale", "render_options", "render_settings", "retarget_options",
+    "save_motion_option", "scheduler_address", "SectionedCommand",
 ]
 
 
@@ -27,15 +28,41 @@ def _formats() -> list[str]:
     return list(FORMATS)
 
 
-def option_group(*options: Callable) -> Callable:
-    """A decorator applying ``options`` in the order listed (as they show in ``--help``)."""
+def option_group(*options: Callable, section: str | None = None) -> Callable:
+    """A decorator applying ``options`` in the order listed (as they show in ``--help``);
+    ``section``: the heading they show under in a :class:`SectionedCommand`'s help (the
+    outermost group's heading wins)."""
 
     def apply(func: Callable) -> Callable:
+        before = len(getattr(func, "__click_params__", ()))
         for option in reversed(options):
             func = option(func)
+        for param in getattr(func, "__click_params__", [])[before:]:
+            if section and not getattr(param, "section", None):
+                param.section = section
         return func
 
     return apply
+
+
+class SectionedCommand(click.Command):
+    """A command whose ``--help`` lists its options under headings, in :attr:`SECTIONS`
+    order, from the ``section`` each option carries (:func:`option_group`); options without
+    one come last, under "Other options"."""
+
+    SECTIONS = ("Input", "Retarget and contacts", "Outputs", "Pictures", "Model")
+
+    def format_options(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        sections: dict[str, list] = {name: [] for name in self.SECTIONS}
+        for param in self.get_params(ctx):
+            record = param.get_help_record(ctx) if isinstance(param, click.Option) else None
+            if record is not None:
+                name = getattr(param, "section", None) or "Other options"
+                sections.setdefault(name, []).append(record)
+        for name, records in sections.items():
+            if records:
+                with formatter.section(name):
+                    formatter.write_dl(records)
 
 
 # What is written and how: format, mesh details, rigs, up axis.
@@ -66,6 +93,7 @@ mesh_options = option_group(
     click.option("--bvh-order", type=click.Choice(_ORDERS, case_sensitive=False), default="ZXY",
                  show_default=True, help="Rotation order of the channels of a BVH output "
                  "(ZXY: Zrotation Xrotation Yrotation, R = Rz Rx Ry)."),
+    section="Outputs",
 )
 
 def fbx_options(fmt: str | None, units: str | None) -> dict:
@@ -93,6 +121,15 @@ def frame_rate(ctx: click.Context, param: click.Parameter, value: float | None
     return value
 
 
+def positive_scale(ctx: click.Context, param: click.Parameter, value: float | None
+                   ) -> float | None:
+    """Option callback: a finite scale above 0 (NaN, inf, 0 and negative are usage errors)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise click.BadParameter(f"expected a finite number above 0, found {value:g}",
+                                 ctx=ctx, param=param)
+    return value
+
+
 # How inputs are read: frame rate, frame range, the up axis of motion files.
 input_options = option_group(
     click.option("--fps", type=float, callback=frame_rate, help="Frames per second of the "
@@ -101,17 +138,19 @@ input_options = option_group(
                  help="Only these frames (Python slice rules, after --fps)."),
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up."),
-    click.option("--bvh-scale", type=click.FloatRange(min=0, min_open=True), metavar="FACTOR",
+    click.option("--bvh-scale", type=float, callback=positive_scale, metavar="FACTOR",
                  help="Units of a BVH input: metres per file unit, e.g. 0.01 for centimetres "
                  "(default: guessed from the skeleton's height, as `posecli info FILE.bvh` "
                  "shows). When only the output is BVH: file units per metre, e.g. 100 writes "
                  "centimetres (default 1, metres)."),
+    section="Input",
 )
 
 # How the model is computed.
 model_options = option_group(
     click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
                  show_default=True, help="Precision of the computation."),
+    section="Model",
 )
 
 
@@ -154,11 +193,13 @@ retarget_options = option_group(
     click.option("--contacts", metavar="feet|hands|feet,hands", callback=_contact_groups,
                  help="Keep the target's feet (hands) where the source plants them "
                  "(retargets only)."),
+    section="Retarget and contacts",
 )
 
-save_motion_option = click.option(
-    "--save-motion", metavar="FILE.npz", help="Also write the frames as a motion file of "
-    "MODEL (AMASS-style NPZ: poses, trans, betas, mocap_framerate).")
+save_motion_option = option_group(click.option(
+    "--save-motion", metavar="FILE.npz|FILE.bvh", help="Also write the frames as a motion "
+    "file of MODEL: .npz (AMASS style: poses, trans, betas, mocap_framerate) or .bvh (MODEL's "
+    "skeleton, with --bvh-order and --up)."), section="Outputs")
 
 
 # How pictures (.png, .jpg, .webp, .gif, .mp4 outputs) look. The command takes them as
@@ -180,6 +221,7 @@ render_options = option_group(
                  help="Draw the edges of the visible triangles."),
     click.option("--camera", "render_camera", type=click.Choice(["perspective", "ortho"]),
                  default=None, help="Picture projection (default perspective)."),
+    section="Pictures",
 )
 
 
