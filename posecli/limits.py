@@ -14,7 +14,7 @@ import os
 
 from posecli.errors import PosecliError
 
-__all__ = ["DEFAULTS", "check", "limit"]
+__all__ = ["CEILING", "DEFAULTS", "check", "limit"]
 
 GIB = 1 << 30
 MIB = 1 << 20
@@ -44,18 +44,33 @@ DEFAULTS: dict[str, tuple[int, str]] = {
 }
 
 
+# The largest value a POSECLI_MAX_* variable may take: beyond any machine's memory or disk, and
+# small enough that a bound plus a little still fits the 64-bit sizes the OS and numpy take.
+CEILING = 1 << 62
+
+
 def limit(name: str) -> int:
-    """The bound ``name`` (a key of :data:`DEFAULTS`), from ``POSECLI_MAX_<NAME>`` if set."""
+    """The bound ``name`` (a key of :data:`DEFAULTS`), from ``POSECLI_MAX_<NAME>`` if set: a
+    positive integer of at most :data:`CEILING`, anything else refused with one line."""
     default, _ = DEFAULTS[name]
     raw = os.environ.get(f"POSECLI_MAX_{name}")
     if raw is None:
         return default
-    try:
-        value = int(raw.replace("_", ""))
-    except ValueError:
-        value = 0
+    text = raw.strip().replace("_", "")
+    digits = text.lstrip("+")
+    if digits.isascii() and digits.isdigit() and len(digits.lstrip("0")) > len(str(CEILING)):
+        value = CEILING + 1  # more digits than int() need be asked to convert
+    else:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+    found = repr(raw[:40]) + (f"... ({len(raw):,} characters)" if len(raw) > 40 else "")
     if value <= 0:
-        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer, found {raw[:40]!r}")
+        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer, found {found}")
+    if value > CEILING:
+        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer of at most "
+                           f"{CEILING:,} (2**62), found {found}")
     return value
 
 

@@ -119,29 +119,42 @@ def read_bytes(path: str | Path, *, what: str = "file", bound: str = "FILE_BYTES
 def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
     """Text of ``path`` (``-`` reads standard input) and the name to use in messages.
 
-    At most ``limits`` TEXT_BYTES are read (``/dev/zero`` or an endless FIFO as a spec stops
-    there with one line); the text must be UTF-8.
+    At most ``limits`` TEXT_BYTES are read, in chunks (``/dev/zero`` or an endless FIFO as a
+    spec stops there with one line; nothing is allocated for the bound itself); the text must
+    be UTF-8.
     """
-    from posecli import limits
-
-    bound = limits.limit("TEXT_BYTES")
     name = "<stdin>" if path == "-" else str(path)
-    try:
-        if path == "-":
-            if sys.stdin is None:
-                raise PosecliError("<stdin>: standard input is closed")
-            data = sys.stdin.buffer.read(bound + 1)
-        else:
-            with open(path, "rb") as handle:
-                data = handle.read(bound + 1)
-    except OSError as exc:
-        raise input_error(path, exc, what) from None
-    if len(data) > bound:
-        raise PosecliError(f"{name}: more than {bound:,} bytes exceed the limit of "
-                           f"{limits.DEFAULTS['TEXT_BYTES'][1]} (set POSECLI_MAX_TEXT_BYTES to "
-                           "raise it)")
+    if path == "-":
+        data = _read_stdin()
+    else:
+        with BoundedReader(path, what=what, bound="TEXT_BYTES") as reader:
+            data = reader.read()
     try:
         return data.decode("utf-8"), name
     except UnicodeDecodeError as exc:
         raise PosecliError(f"{name}: expected UTF-8 text, found undecodable bytes at offset "
                            f"{exc.start}") from None
+
+
+def _read_stdin() -> bytes:
+    """Standard input up to TEXT_BYTES, read in chunks; one line beyond it."""
+    from posecli import limits
+
+    if sys.stdin is None:
+        raise PosecliError("<stdin>: standard input is closed")
+    bound = limits.limit("TEXT_BYTES")
+    chunks, got = [], 0
+    try:
+        while got <= bound:
+            chunk = sys.stdin.buffer.read(min(bound + 1 - got, 1 << 24))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            got += len(chunk)
+    except OSError as exc:
+        raise input_error("-", exc) from None
+    if got > bound:
+        raise PosecliError(f"<stdin>: more than {bound:,} bytes exceed the limit of "
+                           f"{limits.DEFAULTS['TEXT_BYTES'][1]} (set POSECLI_MAX_TEXT_BYTES to "
+                           "raise it)")
+    return b"".join(chunks)

@@ -23,7 +23,6 @@ something wrong, to name the line.
 from __future__ import annotations
 
 import math
-import os
 import re
 import warnings
 from dataclasses import dataclass
@@ -99,19 +98,9 @@ class BvhFile:
 
 
 def _read_limited(path: str | Path) -> bytes:
-    from posecli.io import input_error
+    from posecli.io import read_bytes
 
-    bound = limits.limit("FILE_BYTES")
-    try:
-        with open(path, "rb") as handle:
-            if os.fstat(handle.fileno()).st_size > bound:
-                size = os.fstat(handle.fileno()).st_size
-                limits.check("FILE_BYTES", size, f"{path}: file size")
-            data = handle.read(bound + 1)
-    except OSError as exc:
-        raise input_error(path, exc, "BVH file") from None
-    limits.check("FILE_BYTES", len(data), f"{path}: file size")  # a device or pipe without size
-    return data
+    return read_bytes(path, what="BVH file")
 
 
 def read_bvh_file(path: str | Path) -> BvhFile:

@@ -137,15 +137,10 @@ def _npy(path):
 def _check_npy_header(data: bytes, path) -> None:
     """The shape a .npy header claims, against the frame bound and the bytes that follow it,
     before anything is allocated."""
+    from posecli.readers.npz import read_npy_header
+
     stream = io.BytesIO(data)
-    try:
-        version = np.lib.format.read_magic(stream)
-        reader = (np.lib.format.read_array_header_1_0 if version == (1, 0)
-                  else np.lib.format.read_array_header_2_0)
-        shape, _, dtype = reader(stream, max_header_size=65536)
-    except (ValueError, OSError, EOFError, SyntaxError, TypeError) as exc:
-        raise PosecliError(f"{path}: expected a .npy array, found a malformed header "
-                           f"({shown(exc, 60)})") from None
+    shape, _, dtype = read_npy_header(stream, str(path))
     if shape:
         limits.check("FRAMES", shape[0], f"{path}: frames")
     need = math.prod(shape) * dtype.itemsize

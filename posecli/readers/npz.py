@@ -25,6 +25,7 @@ import io
 import math
 import os
 import struct
+import tokenize
 import warnings
 import zipfile
 import zlib
@@ -38,7 +39,7 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.io import BoundedReader
 
-__all__ = ["PickledMember", "read_npz", "read_object_member", "shown"]
+__all__ = ["PickledMember", "read_npy_header", "read_npz", "read_object_member", "shown"]
 
 # dtype kinds an array member may have: bool, integers, floats, complex, bytes, text
 _KINDS = "biufcSU"
@@ -96,7 +97,7 @@ def read_object_member(path: str | Path, key: str) -> bytes:
         info = archive.getinfo(f"{key}.npy")
         _check_info(info, source)
         with archive.open(info) as member:
-            _, _, dtype = _header(member, source)
+            _, _, dtype = read_npy_header(member, source)
             if not dtype.hasobject:
                 raise PosecliError(f"{source}: expected an object array, found dtype "
                                    f"{shown(dtype.str)}")
@@ -173,9 +174,11 @@ def _members(handle: Any, path: Path) -> zipfile.ZipFile:
 _MAX_HEADER = 65536  # bytes of a .npy header (numpy itself refuses more than 10,000)
 
 
-def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
-    """Shape, Fortran order and dtype from a member's ``.npy`` header. The header's declared
-    length is checked before the header is read, then numpy's own parser reads it."""
+def read_npy_header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """Shape, Fortran order and dtype from the ``.npy`` header at the start of the binary
+    stream ``member`` (left just past the header). The header's declared length is checked
+    before the header is read, then numpy's own parser reads it; whatever it finds wrong is one
+    line naming ``source``."""
     prefix = member.read(10)
     if len(prefix) < 10 or prefix[:6] != b"\x93NUMPY":
         raise PosecliError(f"{source}: expected a .npy array, found "
@@ -197,10 +200,11 @@ def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
         if version == (1, 0):
             return np.lib.format.read_array_header_1_0(header)
         return np.lib.format.read_array_header_2_0(header)
-    except (ValueError, TypeError, SyntaxError, EOFError, struct.error, MemoryError,
-            RecursionError) as exc:
+    except (ValueError, TypeError, SyntaxError, tokenize.TokenError, EOFError, struct.error,
+            MemoryError, RecursionError) as exc:
+        detail = exc.args[0] if isinstance(exc, tokenize.TokenError) and exc.args else exc
         raise PosecliError(f"{source}: expected a .npy array, found a malformed header "
-                           f"({shown(exc, 80)})") from None
+                           f"({shown(detail, 80)})") from None
 
 
 def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> dict[str, Any]:
@@ -219,7 +223,7 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
         seen.add(key)
         _check_info(info, source)
         with archive.open(info) as member:
-            shape, fortran, dtype = _header(member, source)
+            shape, fortran, dtype = read_npy_header(member, source)
         if dtype.hasobject:
             if not keep_objects:
                 raise PosecliError(f"{source}: expected a numeric or string array, found "
@@ -248,7 +252,7 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
             continue
         source = f"{path}: key '{shown(key)}'"
         with archive.open(info) as member:
-            _header(member, "")
+            read_npy_header(member, "")
             skip = member.tell()
             if info.compress_type != zipfile.ZIP_STORED:
                 arrays[key] = _data(member, *layout, source)
