@@ -439,7 +439,9 @@ def _huge_shape_pickle() -> bytes:
 
 
 def _object_key(path: Path) -> Path:
-    motion(path)
+    """A motion without poses whose other key (an object array, left unread) has a name of
+    control characters: the message that lists the keys found escapes them."""
+    motion(path, poses=None)
     arrays = dict(np.load(path))
     arrays["\r\x1b[2K" + "k" * 300] = np.array([None], dtype=object)
     np.savez(path, **arrays)

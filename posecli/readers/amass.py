@@ -18,12 +18,14 @@ from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence, resample, z_up_to_y_up
 from posecli.readers.native import listed, read_npz, shown
 
-__all__ = ["MAX_FPS", "MIN_FPS", "read_motion"]
+__all__ = ["MAX_FPS", "MIN_FPS", "MOTION_KEYS", "read_motion"]
 
 
 # Frame rates a motion file (or --fps) may give, frames per second: beyond them the frame times
 # or a resampled frame count stop making sense (1e-30 fps, a billion fps).
 MIN_FPS, MAX_FPS = 1e-3, 1e6
+# The keys a motion file is read for; its other members (AMASS's dmpls, a junk key) stay unread.
+MOTION_KEYS = ("poses", "trans", "betas", "mocap_framerate", "mocap_frame_rate", "fps")
 # Largest magnitude of a pose, translation or shape value: far beyond real data (radians, metres,
 # standard deviations), small enough that float32 arithmetic on it cannot overflow.
 MAX_VALUE = 1e9
@@ -38,7 +40,7 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
     src = str(path)
     if fps is not None:
         fps = _rate(fps, "--fps")
-    arrays = read_npz(path)
+    arrays = read_npz(path, keys=MOTION_KEYS)
     if "poses" not in arrays:
         raise PosecliError(f"{src}: missing key 'poses' (keys found: {listed(arrays)})")
     poses = _floats(arrays, "poses", src)

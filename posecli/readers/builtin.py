@@ -24,7 +24,7 @@ if (DATA / "makehuman.npz").exists():
 
 @lru_cache(maxsize=8)
 def _load(name: str, dtype: str) -> BodyModel:
-    from posecli.readers.native import model_from_arrays, read_npz
+    from posecli.readers.native import MODEL_KEYS, model_from_arrays, read_npz
 
     filename = BUILTINS[name][1]
     if filename is None:
@@ -32,7 +32,7 @@ def _load(name: str, dtype: str) -> BodyModel:
 
         arrays = humanoid_arrays()
     else:
-        arrays = read_npz(DATA / filename)
+        arrays = read_npz(DATA / filename, keys=MODEL_KEYS)
     return model_from_arrays(arrays, source=f"built-in:{name}", dtype=dtype, name=name)
 
 

@@ -50,8 +50,8 @@ from posecli.kernels.kinematics import tree_levels
 from posecli.model.body import BodyModel
 from posecli.readers.npz import PickledMember, read_npz, shown
 
-__all__ = ["PickledMember", "load_native", "model_from_arrays", "model_to_arrays", "read_npz",
-           "read_parents", "shown"]
+__all__ = ["MODEL_KEYS", "PickledMember", "load_native", "model_from_arrays", "model_to_arrays",
+           "read_npz", "read_parents", "shown"]
 
 FORMAT_VERSION = 1
 _WEIGHT_SUM_TOLERANCE = 1e-4
@@ -62,7 +62,8 @@ _FLOAT32_MAX = float(np.finfo(np.float32).max)
 def load_native(path: str | Path, *, dtype: Any = np.float32) -> BodyModel:
     """Read and validate a native (or smplx-style) NPZ model."""
     path = Path(path)
-    return model_from_arrays(read_npz(path), source=str(path), dtype=dtype, name=path.stem)
+    return model_from_arrays(read_npz(path, keys=MODEL_KEYS), source=str(path), dtype=dtype,
+                             name=path.stem)
 
 
 class _Checker:
@@ -167,13 +168,14 @@ def _regressor(check: _Checker, v_template: np.ndarray, n_joints: int) -> np.nda
     if "J_regressor" in check.arrays:
         return check.numeric("J_regressor", (n_joints, n_verts))
     if "J_regressor_data" in check.arrays:
+        shape = check.numeric("J_regressor_shape", (2,), kind="int")
+        if tuple(shape.tolist()) != (n_joints, n_verts):
+            raise check.fail("J_regressor_shape", f"expected the sparse J_regressor's shape "
+                                                  f"({n_joints}, {n_verts}), found "
+                                                  f"{shown(tuple(shape.tolist()))}")
         data = check.numeric("J_regressor_data", (None,))
         indices = check.numeric("J_regressor_indices", (data.shape[0],), kind="int")
         indptr = check.numeric("J_regressor_indptr", (n_joints + 1,), kind="int")
-        shape = check.numeric("J_regressor_shape", (2,), kind="int")
-        if tuple(shape.tolist()) != (n_joints, n_verts):
-            raise check.fail("J_regressor_shape", f"expected ({n_joints}, {n_verts}), found "
-                                                  f"{tuple(shape.tolist())}")
         if indices.size and (indices.min() < 0 or indices.max() >= n_verts):
             raise check.fail("J_regressor_indices", f"expected vertex indices below {n_verts}")
         if np.any(np.diff(indptr) < 0) or indptr[0] != 0 or indptr[-1] != data.shape[0]:
@@ -266,6 +268,12 @@ EXTRA_KEYS: dict[str, tuple[tuple[Any, ...], str, str | None]] = {
     "vt": ((None, 2), "float", None),
     "ft": ((None, 3), "int", "vt"),
 }
+# Every key :func:`model_from_arrays` reads; the other members of a model file stay unread.
+MODEL_KEYS = frozenset(("v_template", "f", "weights", "kintree_table", "parents", "J_regressor",
+                        "J_regressor_data", "J_regressor_indices", "J_regressor_indptr",
+                        "J_regressor_shape", "J", "shapedirs", "posedirs", "joint_names",
+                        "shape_names", "metadata", "format_version", "cor_centers",
+                        *EXTRA_KEYS))
 _PAIRS = {"lmk_bary_coords": "lmk_faces_idx", "dynamic_lmk_bary_coords": "dynamic_lmk_faces_idx",
           "ft": "vt", **{f"hands_mean{s}": f"hands_components{s}" for s in ("l", "r", "")}}
 

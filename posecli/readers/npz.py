@@ -16,7 +16,9 @@ before it allocates anything, and counts the bytes it inflates, so a lying heade
 4. array data is inflated in chunks, never more than the header declares; a member that holds
    fewer or more bytes than its header declares is refused.
 
-Object arrays (pickles) are left unread, as :class:`PickledMember`, or refused.
+Object arrays (pickles) are left unread, as :class:`PickledMember`, or refused. A caller that
+names the keys it uses gets the other members as :class:`UnreadMember`: listed, never inflated
+(a junk member that inflates to gigabytes costs nothing).
 """
 
 from __future__ import annotations
@@ -29,6 +31,7 @@ import tokenize
 import warnings
 import zipfile
 import zlib
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -39,7 +42,8 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.io import BoundedReader
 
-__all__ = ["PickledMember", "read_npy_header", "read_npz", "read_object_member", "shown"]
+__all__ = ["PickledMember", "UnreadMember", "read_npy_header", "read_npz", "read_object_member",
+           "shown"]
 
 # dtype kinds an array member may have: bool, integers, floats, complex, bytes, text
 _KINDS = "biufcSU"
@@ -80,11 +84,23 @@ class PickledMember:
     key: str
 
 
-def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
-    """All arrays of an NPZ file, read without pickle and within the limits. Object arrays are
-    an error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
+@dataclass(frozen=True)
+class UnreadMember:
+    """A member of an NPZ file whose key the caller does not use: named, left unread."""
+
+    path: Path
+    key: str
+
+
+def read_npz(path: str | Path, *, keep_objects: bool = False,
+             keys: Collection[str] | None = None) -> dict[str, Any]:
+    """The arrays of an NPZ file, read without pickle and within the limits. Object arrays are
+    an error, or with ``keep_objects`` come back unread as :class:`PickledMember`. With
+    ``keys``, only members of those keys are read; the others come back as
+    :class:`UnreadMember` (their headers and data untouched)."""
+    wanted = None if keys is None else frozenset(keys)
     return _guarded(Path(path), lambda archive: _read_archive(archive, Path(path),
-                                                              keep_objects))
+                                                              keep_objects, wanted))
 
 
 def read_object_member(path: str | Path, key: str) -> bytes:
@@ -207,7 +223,8 @@ def read_npy_header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np
                            f"({shown(detail, 80)})") from None
 
 
-def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> dict[str, Any]:
+def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool,
+                  wanted: frozenset[str] | None) -> dict[str, Any]:
     infos = archive.infolist()
     limits.check("ARCHIVE_MEMBERS", len(infos), f"{path}: members")
     plans = []
@@ -221,6 +238,9 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
         if key in seen:
             raise PosecliError(f"{source}: expected each key once, found it twice")
         seen.add(key)
+        if wanted is not None and key not in wanted:
+            plans.append((info, key, UnreadMember(path, key)))
+            continue
         _check_info(info, source)
         with archive.open(info) as member:
             shape, fortran, dtype = read_npy_header(member, source)
@@ -247,8 +267,8 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
     # Every claim checked: now the data, one member at a time.
     arrays: dict[str, Any] = {}
     for info, key, layout in plans:
-        if layout is None:
-            arrays[key] = PickledMember(path, key)
+        if layout is None or isinstance(layout, UnreadMember):
+            arrays[key] = layout or PickledMember(path, key)
             continue
         source = f"{path}: key '{shown(key)}'"
         with archive.open(info) as member:

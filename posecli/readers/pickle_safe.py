@@ -117,7 +117,8 @@ class _Walker:
     is bounded by ``PICKLE_BYTES`` too, so a small pickle of shared references cannot expand
     into gigabytes later."""
 
-    def __init__(self) -> None:
+    def __init__(self, keep_sparse: bool = False) -> None:
+        self.keep_sparse = keep_sparse  # scipy matrices as SparseMatrix, not made dense
         self.done: dict[int, Any] = {}
         self.sizes: dict[int, int] = {}
         self.busy: set[int] = set()
@@ -203,9 +204,9 @@ class _Walker:
         raise Refused(f"the pickle holds a {type(x).__name__}, not model data")
 
 
-def _rebuild(obj: Any) -> Any:
+def _rebuild(obj: Any, keep_sparse: bool) -> Any:
     """Replace every stand-in in ``obj`` by its plain value, within the limits."""
-    return _Walker()(obj)
+    return _Walker(keep_sparse)(obj)
 
 
 _OPCODES = {op.code.encode("latin-1") for op in pickletools.opcodes}
@@ -276,10 +277,13 @@ def _scan(stream: Any, source: str) -> None:
                            f"{bound:,} {meaning} (set POSECLI_MAX_PICKLE_OBJECTS to raise it)")
 
 
-def loads_pickle(data: bytes, source: str) -> Any:
+def loads_pickle(data: bytes, source: str, *, keep_sparse: bool = False) -> Any:
     """Read a pickle through the restricted unpickler and return plain Python / numpy values.
 
     data : the pickle's bytes;  source : the name used in error messages (a path)
+    keep_sparse : scipy sparse matrices come back as
+    :class:`~posecli.readers.pickle_types.SparseMatrix` instead of dense arrays (whose size the
+    caller can check against what it expects before making them dense)
     Raises PosecliError naming ``source`` when the pickle is refused, truncated, corrupted or
     beyond the limits (opcodes and memo size, bytes of the arrays it would create).
     """
@@ -289,15 +293,15 @@ def loads_pickle(data: bytes, source: str) -> Any:
     if not data:
         raise PosecliError(f"{source}: expected a pickle, found an empty file")
     _scan(io.BytesIO(data), source)
-    return _unpickle(data, source)
+    return _unpickle(data, source, keep_sparse)
 
 
-def _unpickle(data: bytes, source: str) -> Any:
+def _unpickle(data: bytes, source: str, keep_sparse: bool = False) -> Any:
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("error")
             raw = _Unpickler(io.BytesIO(data), encoding="latin1").load()
-            return _rebuild(raw)
+            return _rebuild(raw, keep_sparse)
     except PosecliError as exc:
         raise PosecliError(f"{source}: refused to read the pickle: {exc}") from None
     except Refused as exc:
@@ -317,10 +321,10 @@ def _unpickle(data: bytes, source: str) -> Any:
                            f"({type(exc).__name__}: {shown(exc, 80)})") from None
 
 
-def load_pickle(path: str | Path) -> Any:
+def load_pickle(path: str | Path, *, keep_sparse: bool = False) -> Any:
     """Read the pickle file at ``path`` through the restricted unpickler (as
-    :func:`loads_pickle`), its opcodes scanned as they are read, so neither ``/dev/zero`` nor a
-    huge declared length makes it read or allocate without bound."""
+    :func:`loads_pickle`, ``keep_sparse`` alike), its opcodes scanned as they are read, so
+    neither ``/dev/zero`` nor a huge declared length makes it read or allocate without bound."""
     from posecli.io import BoundedReader
 
     with BoundedReader(path) as reader:
@@ -342,14 +346,15 @@ def load_pickle(path: str | Path) -> Any:
         except MemoryError:
             raise PosecliError(f"{path}: too big to hold in memory") from None
         data = recorder.data()
-    return _unpickle(data, str(path))
+    return _unpickle(data, str(path), keep_sparse)
 
 
-def load_npz_member(path: str | Path, key: str) -> Any:
+def load_npz_member(path: str | Path, key: str, *, keep_sparse: bool = False) -> Any:
     """The object array stored under ``key`` in the NPZ at ``path`` (an ``.npy`` member holding
-    a pickle), read within the limits through the restricted unpickler. A 0-d array gives its
-    single item."""
-    value = loads_pickle(read_object_member(path, key), f"{path}: key '{shown(key)}'")
+    a pickle), read within the limits through the restricted unpickler (``keep_sparse`` as in
+    :func:`loads_pickle`). A 0-d array gives its single item."""
+    value = loads_pickle(read_object_member(path, key), f"{path}: key '{shown(key)}'",
+                         keep_sparse=keep_sparse)
     if isinstance(value, np.ndarray) and value.dtype == object and value.shape == ():
         return value[()]
     return value

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import math
 import pickle
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -199,11 +200,41 @@ class _Sparse(Stand):
             raise Refused(f"scipy {self.layout} matrix with index arrays of different lengths")
         if len(data) and (r.min() < 0 or r.max() >= rows or c.min() < 0 or c.max() >= cols):
             raise Refused(f"scipy {self.layout} matrix with indices outside {shape}")
+        matrix = SparseMatrix((rows, cols), r, c, data)
+        if rebuild.keep_sparse:
+            return matrix
         rebuild.claim(rows * cols * 8, f"scipy {self.layout} matrix of shape {(rows, cols)} "
                                        "made dense")
-        dense = np.zeros((rows, cols), dtype=np.float64)
-        np.add.at(dense, (r, c), data)
-        return dense
+        return matrix.dense()
+
+
+@dataclass(frozen=True)
+class SparseMatrix:
+    """A pickled scipy sparse matrix kept sparse: ``shape (rows, cols)`` and its entries as
+    COO arrays ``row``, ``col`` (int64) and ``data`` (float64); repeated entries add up."""
+
+    shape: tuple[int, int]
+    row: np.ndarray
+    col: np.ndarray
+    data: np.ndarray
+
+    @property
+    def nbytes(self) -> int:
+        return self.row.nbytes + self.col.nbytes + self.data.nbytes
+
+    def dense(self) -> np.ndarray:
+        """The matrix as a dense float64 array (check its size first)."""
+        out = np.zeros(self.shape, dtype=np.float64)
+        np.add.at(out, (self.row, self.col), self.data)
+        return out
+
+    def csr(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(data, indices, indptr)`` in CSR order: rows ascending, a row's entries as stored;
+        ``indptr`` has ``rows + 1`` entries (check the row count first)."""
+        order = np.argsort(self.row, kind="stable")
+        indptr = np.zeros(self.shape[0] + 1, dtype=np.int64)
+        np.cumsum(np.bincount(self.row, minlength=self.shape[0]), out=indptr[1:])
+        return self.data[order], self.col[order], indptr
 
 
 class Csc(_Sparse):

@@ -19,11 +19,13 @@ from typing import Any
 
 import numpy as np
 
+from posecli import limits
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
 from posecli.model.families import detect_family, shape_layout, shape_names
 from posecli.readers import native
 from posecli.readers.npz import shown
+from posecli.readers.pickle_types import SparseMatrix
 
 __all__ = ["family_arrays", "load_npz", "load_pkl", "read_source"]
 
@@ -33,6 +35,8 @@ _CORE = ("v_template", "f", "weights", "kintree_table", "parents", "J_regressor"
          "shapedirs", "posedirs", "joint_names", "shape_names", "format_version")
 # Keys that describe the model and must say what posecli computes.
 _EXPECTED = {"bs_style": "lbs", "bs_type": "lrotmin"}
+# The keys read at all (the others are listed, never inflated).
+_USED = frozenset((*_CORE, *native.EXTRA_KEYS, *_EXPECTED, "metadata"))
 _EXPECTED_MEANING = {"bs_style": "linear blend skinning",
                      "bs_type": "pose correctives from rotation matrices minus identity"}
 
@@ -44,21 +48,48 @@ def read_source(path: str | Path) -> dict[str, Any]:
     if path.suffix.lower() == ".pkl":
         from posecli.readers.pickle_safe import load_pickle
 
-        raw = load_pickle(path)
+        raw = load_pickle(path, keep_sparse=True)
         if not isinstance(raw, dict):
             raise PosecliError(f"{path}: expected a pickled dict of model arrays, found a "
                                f"{type(raw).__name__}")
         return {(k.decode("latin-1") if isinstance(k, bytes) else str(k)): v
                 for k, v in raw.items()}
-    return native.read_npz(path, keep_objects=True)
+    return native.read_npz(path, keep_objects=True, keys=_USED)
+
+
+def _unpickled(value: Any) -> Any:
+    """``value``, a pickled NPZ member decoded safely (sparse matrices kept sparse)."""
+    if isinstance(value, native.PickledMember):
+        from posecli.readers.pickle_safe import load_npz_member
+
+        return load_npz_member(value.path, value.key, keep_sparse=True)
+    return value
+
+
+def _sparse_regressor(raw: dict[str, Any], source: str) -> dict[str, Any]:
+    """``raw`` with a sparse ``J_regressor`` as the CSR keys of the native layout, whose shape
+    :func:`native.model_from_arrays` checks against (J, V) before it makes the matrix dense."""
+    if "J_regressor" not in raw:
+        return raw
+    value = _unpickled(raw["J_regressor"])
+    if not isinstance(value, SparseMatrix):
+        return {**raw, "J_regressor": value}
+    limits.check("JOINTS", value.shape[0], f"{source}: key 'J_regressor': rows")
+    data, indices, indptr = value.csr()
+    out = {k: v for k, v in raw.items() if k != "J_regressor"}
+    out.update(J_regressor_data=data, J_regressor_indices=indices, J_regressor_indptr=indptr,
+               J_regressor_shape=np.array(value.shape, dtype=np.int64))
+    return out
 
 
 def _plain(value: Any, key: str, source: str) -> Any:
     """A value of a key posecli uses, as a numpy array (pickled NPZ members decoded safely)."""
-    if isinstance(value, native.PickledMember):
-        from posecli.readers.pickle_safe import load_npz_member
-
-        value = load_npz_member(value.path, value.key)
+    value = _unpickled(value)
+    if isinstance(value, SparseMatrix):
+        rows, cols = value.shape
+        limits.check("ARRAY_BYTES", rows * cols * 8,
+                     f"{source}: key '{shown(key)}': the sparse matrix made dense")
+        value = value.dense()
     if isinstance(value, np.ndarray) and value.dtype.kind == "O" and value.shape == ():
         value = value[()]
     if isinstance(value, bytes):
@@ -99,6 +130,7 @@ def family_arrays(raw: dict[str, Any], *, source: str, fmt: str = "npz") -> dict
             found = _text(_plain(raw[key], key, source))
             raise PosecliError(f"{source}: key '{key}': expected '{want}' "
                                f"({_EXPECTED_MEANING[key]}), found '{shown(found)}'")
+    raw = _sparse_regressor(raw, source)
     arrays = {k: _plain(raw[k], k, source) for k in _CORE if k in raw}
     arrays.update({k: _plain(raw[k], k, source) for k in native.EXTRA_KEYS if k in raw})
     shapedirs = arrays.get("shapedirs")
