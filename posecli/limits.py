@@ -14,7 +14,7 @@ import os
 
 from posecli.errors import PosecliError
 
-__all__ = ["CEILING", "DEFAULTS", "check", "limit"]
+__all__ = ["CEILING", "DEFAULTS", "check", "check_memory", "limit"]
 
 GIB = 1 << 30
 MIB = 1 << 20
@@ -41,6 +41,8 @@ DEFAULTS: dict[str, tuple[int, str]] = {
                         "memory to encode it (frames x width x height x 3)"),
     "SHEET_THUMBNAILS": (4096, "thumbnails of one contact sheet"),
     "COR_WORK": (2_000_000_000, "vertex-triangle terms of a model's centres of rotation"),
+    "MEMORY_BYTES": (2 * GIB, "bytes a run may hold at once beyond its model (the memory "
+                     "budget: frames, posed meshes and joints, file and picture buffers)"),
 }
 
 
@@ -82,3 +84,14 @@ def check(name: str, value: int, what: str) -> None:
         _, meaning = DEFAULTS[name]
         raise PosecliError(f"{what}: {value:,} exceeds the limit of {bound:,} {meaning} (set "
                            f"POSECLI_MAX_{name} to raise it)")
+
+
+def check_memory(nbytes: int, what: str) -> None:
+    """Raise one line if a run would hold ``nbytes`` beyond its model, more than the memory
+    budget ``MEMORY_BYTES``; checked before allocating. ``what`` starts the message (the input
+    and what makes the run big: ``"walk.yaml: 2,000,001 frames of 24 joints"``)."""
+    bound = limit("MEMORY_BYTES")
+    if nbytes > bound:
+        raise PosecliError(f"{what}: the run needs {nbytes / GIB:,.2f} GiB ({nbytes:,} bytes), "
+                           f"more than its memory budget of {bound / GIB:,.2f} GiB (set "
+                           "POSECLI_MAX_MEMORY_BYTES to raise it)")

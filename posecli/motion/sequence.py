@@ -9,6 +9,7 @@ from typing import Any
 
 import numpy as np
 
+from posecli import limits
 from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.rotations import matrix_to_quat, quat_to_matrix, slerp
@@ -16,7 +17,12 @@ from posecli.model.body import BodyModel
 from posecli.motion.spec import PoseSpec
 from posecli.textdocs import shown
 
-__all__ = ["Sequence", "frame_times", "sample_track"]
+__all__ = ["Sequence", "check_frames_memory", "frame_count", "frame_times", "sample_track",
+           "sequence_bytes"]
+
+# A sequence is built beside copies of its rotations (sampled or resampled joint tracks,
+# quaternions, the stacked result): building it holds about this many times its own bytes.
+BUILD_FACTOR = 2
 
 
 @dataclass(frozen=True)
@@ -49,10 +55,30 @@ class Sequence:
                         self.transl[index], self.fps, self.animated)
 
 
+def sequence_bytes(frames: int, joints: int, betas: int) -> int:
+    """Bytes of a :class:`Sequence` of ``frames`` frames (float64 times, (J, 3, 3) rotations,
+    (S,) betas and (3,) translations per frame)."""
+    return frames * 8 * (1 + 9 * joints + betas + 3)
+
+
+def check_frames_memory(frames: int, joints: int, betas: int, what: str) -> None:
+    """Before building a sequence of ``frames`` frames: the frame bound, and what building it
+    holds (:data:`BUILD_FACTOR` times its bytes) against the memory budget."""
+    limits.check("FRAMES", frames, what)
+    limits.check_memory(BUILD_FACTOR * sequence_bytes(frames, joints, betas),
+                        f"{what}: {frames:,} frames of {joints} joints")
+
+
+def frame_count(end: float, fps: float) -> int:
+    """How many frames ``k / fps`` fall in ``0 .. end`` (within 1e-9 s), counted without
+    allocating (a count past any bound stays finite)."""
+    span = end * fps + 1e-9
+    return int(np.floor(span)) + 1 if span < 1e18 else 10**18
+
+
 def frame_times(end: float, fps: float) -> np.ndarray:
     """``k / fps`` for ``k = 0 .. floor(end fps)`` (a time within 1e-9 s of a frame counts)."""
-    count = int(np.floor(end * fps + 1e-9)) + 1
-    return np.arange(count) / fps
+    return np.arange(frame_count(end, fps)) / fps
 
 
 def sample_track(key_times: np.ndarray, key_values: np.ndarray, times: np.ndarray, *,
@@ -99,6 +125,9 @@ def resample(seq: Sequence, fps: float) -> Sequence:
     """The sequence at ``fps``: rotations slerped, translation and shape linear."""
     if fps <= 0:
         raise PosecliError(f"--fps: expected a positive number, found {fps:g}")
+    joints, betas = seq.rotations.shape[1], seq.betas.shape[1]
+    check_frames_memory(frame_count(seq.times[-1], fps), joints, betas,
+                        f"--fps {fps:g}: {seq.num_frames:,} frames resampled")
     times = frame_times(seq.times[-1], fps)
     quats = matrix_to_quat(seq.rotations)  # (F, J, 4)
     rot = np.stack([quat_to_matrix(sample_track(seq.times, quats[:, j], times, mode="slerp"))

@@ -17,16 +17,20 @@ tracks too, interpolated linearly. A joint no keyframe names keeps the document'
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
 
-from posecli import limits
 from posecli.kernels.rotations import matrix_to_quat, quat_to_matrix
 from posecli.model.body import BodyModel
-from posecli.motion.sequence import Sequence, frame_times, sample_track
+from posecli.motion.sequence import (
+    Sequence,
+    check_frames_memory,
+    frame_count,
+    frame_times,
+    sample_track,
+)
 from posecli.motion.spec import (
     Context,
     apply_family,
@@ -88,13 +92,10 @@ def parse_timeline(doc: Mapping[str, Any], model: BodyModel, source: str,
             betas.append((time, parse_betas(key, model, c)))
     if times[0] < 0:
         raise kctx.child(0).child("time").error(f"expected a time >= 0, found {times[0]:g}")
-    span = times[-1] * fps + 1e-9
-    count = math.floor(span) + 1 if span < 1e18 else 10**18  # counted before allocating
-    limits.check("FRAMES", count, f"{source}: keyframes[{len(times) - 1}].time: "
-                 f"{times[-1]:g} s at {fps:g} fps")
-    per_frame = 8 * (model.num_joints * 9 + model.num_betas + 3)  # float64 rotations, shape, transl
-    limits.check("ARRAY_BYTES", count * per_frame, f"{source}: keyframes[{len(times) - 1}].time: "
-                 f"{count:,} frames of {model.num_joints} joints")
+    count = frame_count(times[-1], fps)  # counted before allocating
+    check_frames_memory(count, model.num_joints, model.num_betas,
+                        f"{source}: keyframes[{len(times) - 1}].time: {times[-1]:g} s at "
+                        f"{fps:g} fps")
     out_times = frame_times(times[-1], fps)
     rotations = np.broadcast_to(base.rotations, (len(out_times),) + base.rotations.shape).copy()
     rot_mode = "slerp" if mode == "slerp" else "step"

@@ -15,7 +15,13 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.kernels.rotations import rotvec_to_matrix
 from posecli.model.body import BodyModel
-from posecli.motion.sequence import Sequence, resample, z_up_to_y_up
+from posecli.motion.sequence import (
+    Sequence,
+    check_frames_memory,
+    resample,
+    sequence_bytes,
+    z_up_to_y_up,
+)
 from posecli.readers.native import listed, read_npz, shown
 
 __all__ = ["MAX_FPS", "MIN_FPS", "MOTION_KEYS", "read_motion"]
@@ -52,20 +58,23 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
         raise PosecliError(f"{src}: key 'poses': {poses.shape[1]} values per frame do not fit "
                            f"model '{shown(model.name)}' with {n_j} joints (expected {3 * n_j})")
     count = poses.shape[0]
-    _check_frames(count, n_j, f"{src}: key 'poses'")
+    _check_frames(count, model, f"{src}: key 'poses'")
     trans = _per_frame(arrays, "trans", (count, 3), src, np.zeros((count, 3)))
     betas = _betas(arrays, count, model, src)
     rate = _frame_rate(arrays, src)
     if fps is not None and fps != rate:
         resampled = int(np.floor((count - 1) / rate * fps + 1e-9)) + 1
-        _check_frames(resampled, n_j, f"{src}: --fps {fps:g} resamples {count:,} frames at "
-                                      f"{rate:g} fps into {resampled:,} frames")
+        _check_frames(resampled, model, f"{src}: --fps {fps:g} resamples {count:,} frames at "
+                                        f"{rate:g} fps into {resampled:,} frames")
     seq = Sequence(times=np.arange(count) / rate,
                    rotations=rotvec_to_matrix(poses.reshape(count, n_j, 3)),
                    betas=betas, transl=trans, fps=rate, animated=True)
     if up == "z":  # the axis change shapes the rest mesh of every frame
-        limits.check("ARRAY_BYTES", count * model.num_vertices * 3 * model.dtype.itemsize,
+        meshes = count * model.num_vertices * 3 * model.dtype.itemsize
+        limits.check("ARRAY_BYTES", meshes,
                      f"{src}: --motion-up z: the shaped rest meshes of {count:,} frames")
+        limits.check_memory(meshes + sequence_bytes(count, n_j, model.num_betas),
+                            f"{src}: --motion-up z: the shaped rest meshes of {count:,} frames")
         seq = z_up_to_y_up(seq, model)
     if fps is not None and fps != rate:
         seq = resample(seq, fps)
@@ -78,10 +87,10 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
     return seq
 
 
-def _check_frames(count: int, n_joints: int, what: str) -> None:
-    limits.check("FRAMES", count, what)
+def _check_frames(count: int, model: BodyModel, what: str) -> None:
+    check_frames_memory(count, model.num_joints, model.num_betas, what)
     # the rotations (F, J, 3, 3) float64 that the frames become
-    limits.check("ARRAY_BYTES", count * n_joints * 72, f"{what}: rotation matrices")
+    limits.check("ARRAY_BYTES", count * model.num_joints * 72, f"{what}: rotation matrices")
 
 
 def _floats(arrays, key, src) -> np.ndarray:

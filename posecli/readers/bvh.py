@@ -208,6 +208,10 @@ def parse_bvh(data: bytes, source: str) -> BvhFile:
     width = sum(len(c) for c in channels)
     limits.check("ARRAY_BYTES", declared * max(width, 1) * 8, f"{source}: line {frames_line}: "
                  f"{declared} frames of {width} channels")
+    # the frame rows as text twice (decoded, stripped), their values, and the motion they make
+    # (a rotation and a translation of every joint per frame)
+    limits.check_memory(2 * len(data) + declared * (width * 8 + len(tree.names) * 96),
+                        f"{source}: line {frames_line}: {declared:,} frames of {width} channels")
     body = data[pos:].decode("latin-1")
     stripped = body.strip()
     first_line = time_line + 1 + body[:len(body) - len(body.lstrip())].count("\n")

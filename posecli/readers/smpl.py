@@ -41,14 +41,16 @@ _EXPECTED_MEANING = {"bs_style": "linear blend skinning",
                      "bs_type": "pose correctives from rotation matrices minus identity"}
 
 
-def read_source(path: str | Path) -> dict[str, Any]:
+def read_source(path: str | Path, *, keep_sparse: bool = False) -> dict[str, Any]:
     """The raw key -> value dict of a ``.pkl`` or ``.npz`` model file, nothing validated yet.
-    NPZ object arrays come back as unread :class:`native.PickledMember`."""
+    NPZ object arrays come back as unread :class:`native.PickledMember`; a pickle's sparse
+    matrices as dense arrays, or with ``keep_sparse`` as ``SparseMatrix`` (sized up against
+    the model before they are made dense)."""
     path = Path(path)
     if path.suffix.lower() == ".pkl":
         from posecli.readers.pickle_safe import load_pickle
 
-        raw = load_pickle(path, keep_sparse=True)
+        raw = load_pickle(path, keep_sparse=keep_sparse)
         if not isinstance(raw, dict):
             raise PosecliError(f"{path}: expected a pickled dict of model arrays, found a "
                                f"{type(raw).__name__}")
@@ -170,7 +172,7 @@ def family_arrays(raw: dict[str, Any], *, source: str, fmt: str = "npz") -> dict
 
 def _load(path: str | Path, fmt: str, dtype: Any) -> BodyModel:
     path = Path(path)
-    arrays = family_arrays(read_source(path), source=str(path), fmt=fmt)
+    arrays = family_arrays(read_source(path, keep_sparse=True), source=str(path), fmt=fmt)
     return native.model_from_arrays(arrays, source=str(path), dtype=dtype, name=path.stem)
 
 

@@ -187,6 +187,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                         map_source=map_source)
     t_parts = body_parts(t_names, model.parents)
     s_parts = body_parts(s_names, source.parents)
+    _check_retarget_memory(source, model, label)
     s_rest = source.rest_joints()
     v_shaped, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
@@ -212,6 +213,19 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                    transl=root - t_rest[root_joint], fps=source.fps,
                    animated=animated or frames > 1)
     return seq, report
+
+
+def _check_retarget_memory(source, model: BodyModel, label: str) -> None:
+    """What a retarget holds for its frames: the source's world rotations and positions (and
+    their forward-kinematics copies), the target's local rotations twice (plain, with
+    contacts) and the sequence they become."""
+    from posecli import limits
+    from posecli.motion.sequence import sequence_bytes
+
+    frames, j_s, j_t = source.num_frames, source.num_joints, model.num_joints
+    need = frames * (2 * j_s * 96 + 2 * j_t * 72) + sequence_bytes(frames, j_t, model.num_betas)
+    limits.check_memory(need, f"{label}: retargeting {frames:,} frames of {j_s} joints onto "
+                              f"{j_t}")
 
 
 def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):

@@ -210,6 +210,7 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
     (numbers, frame names, joints names, output kinds) is checked before the first file is
     written; a failure later removes what this call wrote."""
     from posecli.io import atomic_write, check_output, remove_outputs
+    from posecli.run.budget import check_output_memory
     from posecli.writers import SEQUENCE_EXPORTERS
 
     source = source or plan.template
@@ -217,6 +218,7 @@ def write_sequence(model: BodyModel, seq: Sequence, plan: OutputPlan, *,
     motion = plan.fmt in SEQUENCE_EXPORTERS
     picture = plan.fmt in IMAGE_FORMATS  # the camera is framed on the whole sequence
     rig = not (motion or picture) and whole_file(plan, seq)
+    check_output_memory(model, seq, plan, source, rig=rig, joints_file=bool(joints_file))
     if seq.num_frames > 1 and not plan.per_frame and not (rig or motion or picture):
         raise PosecliError(f"{plan.template}: {seq.num_frames} frames need '{{frame}}' in the "
                            "output name (e.g. out/frame_{frame:04d}.obj), or a .glb/.gltf "

@@ -19,14 +19,16 @@ from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence
 from posecli.writers.mesh import Mesh
 
-__all__ = ["EXPORTERS", "IMAGE_FORMATS", "write_picture_frames", "write_pictures"]
+__all__ = ["EXPORTERS", "IMAGE_FORMATS", "picture_options", "write_picture_frames",
+           "write_pictures"]
 
 IMAGE_FORMATS = ("png", "jpg", "jpeg", "webp", "gif", "mp4")
 ANIMATED = ("gif", "webp", "mp4")
 CHUNK = 64  # frames posed at once
 
 
-def _options(plan):
+def picture_options(plan):
+    """The plan's picture options (the defaults when it gives none)."""
     from posecli.render.options import RenderOptions
 
     return plan.options.get("render") or RenderOptions()
@@ -92,7 +94,7 @@ def write_pictures(model: BodyModel, seq: Sequence, plan, *, written: list | Non
     from posecli.render.options import TURNTABLE_FPS, TURNTABLE_FRAMES
 
     target, fmt = plan.template, plan.fmt
-    options = _options(plan)
+    options = picture_options(plan)
     require(fmt, target)
     if plan.up != "y":
         raise PosecliError(f"{target}: pictures are drawn Y-up: --up z applies to OBJ and PLY")
@@ -140,7 +142,7 @@ def write_picture_frames(model: BodyModel, seq: Sequence, targets: list[str], pl
     from posecli.render.encode import encode_still, require
 
     require(plan.fmt, targets[0] if targets else plan.template)
-    options = _options(plan)
+    options = picture_options(plan)
     if options.turntable:
         raise PosecliError(f"{plan.template}: --view turntable needs one animated output per "
                            "input")
