@@ -86,8 +86,9 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
       posecli fit tiny kp.json --layout h36m17 --fps 50 -o walk.glb --save-motion fit.npz
       posecli fit model.npz markers.csv --layout markers.yaml --units mm -o 'out/{frame}.ply'
     """
+    from posecli import limits
     from posecli.fit.layouts import layout_names, resolve, resolve_user
-    from posecli.fit.solve import FitOptions
+    from posecli.fit.solve import FitOptions, fit_bytes
     from posecli.fit.solve import fit as solve
     from posecli.io import check_output
     from posecli.readers import load_model
@@ -122,6 +123,8 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
         raise PosecliError(f"{keypoints}: {count} keypoints per frame, the layout {kmap.layout} "
                            f"has {len(kmap.names)}")
     positions, confidence = _ordered(kp, kmap, keypoints)
+    limits.check_memory(fit_bytes(kp.num_frames, body.num_joints, count),
+                        f"{keypoints}: fitting {kp.num_frames:,} frames of {count} keypoints")
     if betas is not None and len(betas) > body.num_betas:
         raise PosecliError(f"--betas: {body.name} has {body.num_betas} shape coefficients, "
                            f"found {len(betas)}")

@@ -48,7 +48,7 @@ from posecli.kernels.parallel import one_blas_thread
 from posecli.kernels.rotations import matrix_to_rotvec
 from posecli.motion.joint_maps import body_parts
 
-__all__ = ["FitOptions", "FitResult", "fit"]
+__all__ = ["FitOptions", "FitResult", "fit", "fit_bytes"]
 
 _TORSO = ("hips", "l_thigh", "r_thigh", "spine", "spine1", "chest", "neck", "l_clavicle",
           "r_clavicle", "l_upperarm", "r_upperarm")
@@ -112,6 +112,16 @@ class FitResult:
     @property
     def p95(self) -> float:
         return float(np.nanpercentile(self.errors, 95))
+
+
+def fit_bytes(frames: int, joints: int, keypoints: int) -> int:
+    """Bytes :func:`fit` holds for ``frames`` frames, an upper estimate (measured: 0.41 MB a
+    frame for 24 joints and keypoints, 2.4 MB for 53): per frame, float64 blocks of the normal
+    equations over the ``n = 3 J + 3`` unknowns (the Hessian, its damped copy, its solve, the
+    smoothness couplings: nine ``n x n``) and four copies of the keypoint Jacobian
+    (``3 K x n``)."""
+    n = 3 * joints + 3
+    return frames * 8 * (9 * n * n + 4 * 3 * keypoints * n)
 
 
 def fit(model, kmap: KeypointMap, positions: np.ndarray, confidence: np.ndarray,

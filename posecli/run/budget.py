@@ -33,14 +33,21 @@ def _points(model: BodyModel, keypoints: str, joints_file: bool) -> int:
     return held + (count * 3 * TEXT_NUMBER if joints_file else 0)
 
 
-def _rig(model: BodyModel, correctives: bool) -> int:
-    """A glTF rig: float64 rotations with their orthonormality check, quaternions in float64
-    and float32, the root's translation, corrective weights, the binary buffer and its copy in
-    the file."""
+def _rig(model: BodyModel, plan, frames: int) -> int:
+    """A glTF rig: float64 rotations (copied, checked, multiplied), quaternions in float64 and
+    float32, the root's translation, corrective weights, the binary buffer and its copy in the
+    file. Skinning other than lbs rides on one morph target per frame: its offsets (V, 3) in
+    float64 and twice in float32, and one-hot weights of every frame for every target (F, F)
+    in float64 and twice in float32."""
+    from posecli.model.skinning import check_method
+
     j = model.num_joints
-    p = model.num_pose_correctives if correctives else 0
+    p = model.num_pose_correctives if plan.correctives else 0
     buffer = j * 16 + 16 + p * 4
-    return j * 72 * 3 + j * 32 + j * 24 + p * 8 * 2 + 2 * buffer
+    total = j * 72 * 4 + j * 32 + j * 24 + p * 8 * 2 + 2 * buffer
+    if check_method(plan.skinning or model.default_skinning) != "lbs":
+        total += model.num_vertices * 3 * (8 + 2 * 4) + frames * (8 + 2 * 4)
+    return total
 
 
 def _motion(model: BodyModel) -> int:
@@ -68,11 +75,13 @@ def pictures_count(plan, seq: Sequence) -> int:
     return seq.num_frames
 
 
-def output_frame_bytes(model: BodyModel, plan, *, rig: bool, joints_file: bool) -> int:
-    """Bytes per frame the outputs of ``plan`` keep for the whole run (see the module)."""
+def output_frame_bytes(model: BodyModel, plan, frames: int, *, rig: bool,
+                       joints_file: bool) -> int:
+    """Bytes per frame the outputs of ``plan`` keep for the whole run of ``frames`` frames (see
+    the module)."""
     total = _points(model, plan.keypoints, joints_file) + FRAME_NAME
     if rig:
-        total += _rig(model, plan.correctives)
+        total += _rig(model, plan, frames)
     elif plan.fmt == "bvh":
         total += _motion(model)
     elif plan.fmt in IMAGE_FORMATS:
@@ -86,5 +95,5 @@ def check_output_memory(model: BodyModel, seq: Sequence, plan, source: str, *, r
     budget."""
     count = pictures_count(plan, seq) if plan.fmt in IMAGE_FORMATS else seq.num_frames
     need = (sequence_bytes(seq.num_frames, model.num_joints, model.num_betas)
-            + count * output_frame_bytes(model, plan, rig=rig, joints_file=joints_file))
+            + count * output_frame_bytes(model, plan, count, rig=rig, joints_file=joints_file))
     limits.check_memory(need, f"{source}: {count:,} frames into {plan.template}")
