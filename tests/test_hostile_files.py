@@ -275,6 +275,15 @@ CASES = {
         parents=npy(np.array([-1, 4294967294, 1]))))), {}),
     "malformed npy header": lambda t: (info(write_zip(t / "m.npz", model_members(
         v_template=b"\x93NUMPY\x01\x00\x20\x00{'descr': <<<garbage>>>}\n      \n"))), {}),
+    "npy header an unterminated dict": lambda t: (info(write_zip(t / "m.npz", model_members(
+        v_template=_unterminated_header()))), {}),
+    "motion npy header an unterminated dict": lambda t: (animate(write_zip(t / "m.npz", {
+        "poses.npy": _unterminated_header(), "mocap_framerate.npy": npy(np.array(30.0))})),
+        {}),
+    "keypoint npy header an unterminated dict": lambda t: (["fit", "tiny", str(_write(
+        t / "kp.npy", _unterminated_header())), "-o", "out/f.glb"], {}),
+    "keypoint npz header an unterminated dict": lambda t: (["fit", "tiny", str(write_zip(
+        t / "kp.npz", {"keypoints.npy": _unterminated_header()})), "-o", "out/f.glb"], {}),
     "npy header declaring 4 GB": lambda t: (info(write_zip(t / "m.npz", model_members(
         v_template=b"\x93NUMPY\x02\x00" + struct.pack("<I", 0xFFFFFFF0) + b"{"))), {}),
     "npy version 9.9": lambda t: (info(write_zip(t / "m.npz", model_members(
@@ -348,6 +357,16 @@ CASES = {
                                                     {"POSECLI_MAX_FRAMES": "10"}),
     "model over a lowered vertex bound": lambda t: (pose(write_zip(t / "m.npz",
         model_members())), {"POSECLI_MAX_VERTICES": "19"}),
+    "pickled sparse regressor of 10**8 entries": lambda t: (info(_write(t / "m.pkl",
+        sf.py2_dumps({**small_arrays(), "J_regressor": _wide_csc()}))), {}),
+    "timeline at --fps 1e6": lambda t: (["pose", "tiny", str(ROOT / "configs" / "walk.yaml"),
+                                         "-o", "out/c.glb", "--fps", "1000000"], {}),
+    "two-second motion at --fps 1e6": lambda t: (animate(motion(t / "m.npz", frames=61),
+                                                         "--fps", "1000000"), {}),
+    "POSECLI_MAX_FILE_BYTES of 400 digits": lambda t: (info(_npz(t / "m.npz")),
+                                                       {"POSECLI_MAX_FILE_BYTES": "9" * 400}),
+    "POSECLI_MAX_TEXT_BYTES of 400 digits": lambda t: (pose("tiny"),
+                                                       {"POSECLI_MAX_TEXT_BYTES": "9" * 400}),
     "model over a lowered file-size bound": lambda t: (info(_npz(t / "m.npz")),
         {"POSECLI_MAX_FILE_BYTES": str(_npz(t / "m.npz").stat().st_size - 1)}),
 }
@@ -391,6 +410,22 @@ def _huge_csc():
     return sf.NewObj(sf.Global("scipy.sparse.csc", "csc_matrix"), {
         "_shape": (10**7, 10**5), "format": "csc", "indices": np.zeros(0, np.int32),
         "indptr": np.zeros(10**5 + 1, np.int32), "data": np.zeros(0)})
+
+
+def _wide_csc():
+    """A csc matrix declaring 10**8 elements (10,000 x 10,000), one entry per column."""
+    cols = 10_000
+    return sf.NewObj(sf.Global("scipy.sparse.csc", "csc_matrix"), {
+        "_shape": (10_000, cols), "format": "csc", "indices": np.arange(cols, dtype=np.int32),
+        "indptr": np.arange(cols + 1, dtype=np.int32), "data": np.ones(cols)})
+
+
+def _unterminated_header() -> bytes:
+    """A .npy member whose header dict is never closed (numpy's parser meets the end of the
+    text inside the literal)."""
+    text = b"{'descr': '<f8', 'fortran_order': False, 'shape': (20, 3"
+    text += b" " * (63 - (10 + len(text)) % 64) + b"\n"
+    return b"\x93NUMPY\x01\x00" + struct.pack("<H", len(text)) + text + bytes(480)
 
 
 def _damage(path: Path) -> Path:

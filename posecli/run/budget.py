@@ -1,12 +1,12 @@
 """What writing a sequence holds at once, checked against the memory budget before anything is
 posed or written.
 
-Frames are posed in chunks of :data:`~posecli.run.outputs.FRAME_CHUNK`, so mesh files cost
-only their chunk; what grows with the frame count is what an output keeps for the whole run:
-the posed joints (for ``--joints`` and the report), a glTF's animation buffer, a BVH's text, an
-animation's pictures. Each term below is an upper estimate in bytes per frame, on top of the
-sequence itself (:func:`~posecli.motion.sequence.sequence_bytes`); their sum for the run is
-checked against ``MEMORY_BYTES`` (:func:`posecli.limits.check_memory`).
+Frames are posed in chunks (:data:`~posecli.run.outputs.FRAME_CHUNK` frames), so mesh files
+cost only their chunk (:func:`posing_bytes`); what grows with the frame count is what an output
+keeps for the whole run: the posed joints (for ``--joints`` and the report), a glTF's animation
+buffer, a BVH's text, an animation's pictures. Each term below is an upper estimate in bytes
+per frame, on top of the sequence itself (:func:`~posecli.motion.sequence.sequence_bytes`);
+their sum for the run is checked against ``MEMORY_BYTES`` (:func:`posecli.limits.check_memory`).
 """
 
 from __future__ import annotations
@@ -14,9 +14,14 @@ from __future__ import annotations
 from posecli import limits
 from posecli.model.body import BodyModel
 from posecli.motion.sequence import Sequence, sequence_bytes
+from posecli.run.outputs import FRAME_CHUNK
 from posecli.writers.images import IMAGE_FORMATS, picture_options
 
-__all__ = ["check_output_memory", "output_frame_bytes"]
+__all__ = ["check_output_memory", "output_frame_bytes", "posing_bytes"]
+
+# Bytes per vertex of one posed frame while it is computed, at most: float64 shaped, posed and
+# skinned vertices, per-vertex blended 4 x 4 transforms, normals (about 24 float64 values).
+POSED_VERTEX = 192
 
 # Bytes of a number written as text (a BVH channel, a joints file coordinate), with its
 # separator, at most; and of a frame's file name with its checks (resolved path, dict entry).
@@ -75,6 +80,11 @@ def pictures_count(plan, seq: Sequence) -> int:
     return seq.num_frames
 
 
+def posing_bytes(model: BodyModel, frames: int) -> int:
+    """What posing holds for its chunk of frames (whatever the run's length)."""
+    return min(frames, FRAME_CHUNK) * model.num_vertices * POSED_VERTEX
+
+
 def output_frame_bytes(model: BodyModel, plan, frames: int, *, rig: bool,
                        joints_file: bool) -> int:
     """Bytes per frame the outputs of ``plan`` keep for the whole run of ``frames`` frames (see
@@ -95,5 +105,6 @@ def check_output_memory(model: BodyModel, seq: Sequence, plan, source: str, *, r
     budget."""
     count = pictures_count(plan, seq) if plan.fmt in IMAGE_FORMATS else seq.num_frames
     need = (sequence_bytes(seq.num_frames, model.num_joints, model.num_betas)
+            + posing_bytes(model, count)
             + count * output_frame_bytes(model, plan, count, rig=rig, joints_file=joints_file))
     limits.check_memory(need, f"{source}: {count:,} frames into {plan.template}")
