@@ -164,8 +164,8 @@ CASES = [
     ("--fps 5e5 long", spec_case("keyframes: [{time: 0}, {time: 1000}]\n", "--fps", "5e5",
                                  output="o.glb"), 1, "exceeds the limit"),
     ("frames times joints", spec_case("fps: 1.0e+6\nkeyframes: [{time: 0}, {time: 9}]\n",
-                                      output="o.glb"), 1, "exceeds the limit of 4,294,967,296 "
-     "bytes of one array"),
+                                      output="o.glb"), 1, "9,000,001 frames of 24 joints: the "
+     "run needs"),
     ("ik targets many", spec_case("ik:\n  targets:\n" + "".join(
         f"    t{k}: {{joint: head, position: [0, 1, 0]}}\n" for k in range(10_001))), 1,
      "ik.targets: 10,001 exceeds the limit of 10,000 targets"),

@@ -210,6 +210,8 @@ REFUSED = {
                                                    "--fps", "1e6"],
     "timeline at --fps 1e6 into frames": lambda t: ["pose", "tiny", WALK, "-o", "f_{frame}.obj",
                                                     "--fps", "1e6"],
+    "dqs rig at --fps 10000 (a morph target per frame)": lambda t: [
+        "pose", "tiny", WALK, "-o", "c.glb", "--fps", "10000", "--skinning", "dqs"],
     "two-second motion at --fps 1e6": lambda t: ["pose", "tiny", motion(
         t / "m.npz", frames=61, mocap_framerate=np.array(30.0)), "-o", "c.glb", "--fps", "1e6"],
     "BVH resampled at --fps 1e6": lambda t: ["pose", "tiny", BVH_WALK, "-o", "c.glb", "--fps",
@@ -339,3 +341,20 @@ def test_huge_bound_through_the_cli(tmp_path, name):
     code, err, peak = run(args, tmp_path, {f"POSECLI_MAX_{name}": str(1 << 62)})
     assert code == 0 and err == "", err
     assert peak < REFUSED_PEAK, peak
+
+
+def test_timeline_need_is_its_frames_in_float64_twice():
+    """The figure for a timeline alone, worked by hand: 2 s at 1e6 fps is 2,000,001 frames;
+    each holds a time, 24 rotation matrices, tiny's 4 shape values and a translation in
+    float64 (8 x (1 + 216 + 4 + 3) = 1,792 bytes), twice while sampling: 7,168,003,584."""
+    import yaml
+
+    from posecli import load_model
+    from posecli.motion.timeline import sequence_from_spec
+
+    doc = yaml.safe_load(WALK.read_text())
+    with pytest.raises(PosecliError) as info:
+        sequence_from_spec({**doc, "fps": 1e6}, load_model("tiny"), "walk.yaml")
+    assert "2,000,001 frames of 24 joints" in str(info.value)
+    assert "(7,168,003,584 bytes)" in str(info.value)
+    assert "POSECLI_MAX_MEMORY_BYTES" in str(info.value)

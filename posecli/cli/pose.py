@@ -74,8 +74,9 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
     from posecli.io import check_output
-    from posecli.motion.sequence import parse_frames
+    from posecli.motion.sequence import outputs_cost, parse_frames
     from posecli.readers import load_model
+    from posecli.run.budget import output_cost
     from posecli.run.inputs import Retarget, read_input
     from posecli.run.outputs import OutputPlan, template_fields, write_sequence
     from posecli.writers import format_of
@@ -112,19 +113,20 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
         raise click.UsageError("--bvh-scale applies to a BVH input or output")
     body = load_model(model, dtype=dtype)
     frames = parse_frames(frame_range) if frame_range else None
-    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
-                      bvh_scale=bvh_scale if bvh_in else None,
-                      retarget=Retarget(source_model, joint_map, contacts))
-    for line in read.report:
-        click.echo(line, err=True)
-    if save_spec and not read.doc:
-        raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
                       skinned=skinned, correctives=correctives == "morph", up=up,
                       keypoints=keypoints,
                       bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
                       skinning=skinning)
+    with outputs_cost(output_cost(body, plan, joints_file)):  # frames refused before made
+        read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
+                          bvh_scale=bvh_scale if bvh_in else None,
+                          retarget=Retarget(source_model, joint_map, contacts))
+    for line in read.report:
+        click.echo(line, err=True)
+    if save_spec and not read.doc:
+        raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
     extra = {}
     if save_spec:
         extra[save_spec] = _spec_bytes(read.doc)

@@ -51,19 +51,20 @@ class BoundedReader:
                 os.set_blocking(self.fd, True)
             self.regular = stat.S_ISREG(info.st_mode)
             self.size = info.st_size if self.regular else None
-            if self.regular:
-                limits.check(bound, info.st_size, f"{path}: file size")
+            if self.regular and info.st_size > self.cap:
+                raise self._refuse(info.st_size)
         except BaseException:
             os.close(self.fd)
             raise
         self.pos = 0
 
-    def _refuse(self) -> PosecliError:
+    def _refuse(self, size: int | None = None) -> PosecliError:
         from posecli import limits
 
         meaning = limits.DEFAULTS[self.bound][1]
-        return PosecliError(f"{self.path}: more than {self.cap:,} bytes, the limit of {meaning} "
-                            f"(set POSECLI_MAX_{self.bound} to raise it)")
+        found = f": its size {size:,} exceeds" if size is not None else ","
+        return PosecliError(f"{self.path}: more than {self.cap:,} bytes{found} the limit of "
+                            f"{meaning} (set POSECLI_MAX_{self.bound} to raise it)")
 
     def read(self, n: int = -1) -> bytes:
         """Up to ``n`` bytes (all that is left with ``n < 0``); an error past the bound."""

@@ -4,6 +4,9 @@
 from __future__ import annotations
 
 import re
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from contextvars import ContextVar
 from dataclasses import dataclass
 from typing import Any
 
@@ -17,12 +20,16 @@ from posecli.model.body import BodyModel
 from posecli.motion.spec import PoseSpec
 from posecli.textdocs import shown
 
-__all__ = ["Sequence", "check_frames_memory", "frame_count", "frame_times", "sample_track",
-           "sequence_bytes"]
+__all__ = ["Sequence", "check_frames_memory", "frame_count", "frame_times", "outputs_cost",
+           "sample_track", "sequence_bytes"]
 
 # A sequence is built beside copies of its rotations (sampled or resampled joint tracks,
 # quaternions, the stacked result): building it holds about this many times its own bytes.
 BUILD_FACTOR = 2
+# Bytes the outputs of the run will keep for a given frame count (set by the command around
+# reading its input, see :func:`outputs_cost`): a sequence whose outputs would not fit the
+# budget is refused before it is built, not after.
+_OUTPUTS: ContextVar[Callable[[int], int] | None] = ContextVar("outputs", default=None)
 
 
 @dataclass(frozen=True)
@@ -61,11 +68,25 @@ def sequence_bytes(frames: int, joints: int, betas: int) -> int:
     return frames * 8 * (1 + 9 * joints + betas + 3)
 
 
+@contextmanager
+def outputs_cost(cost: Callable[[int], int]) -> Iterator[None]:
+    """Within this block, :func:`check_frames_memory` adds ``cost(frames)``: the bytes the
+    run's outputs will keep for that many frames."""
+    token = _OUTPUTS.set(cost)
+    try:
+        yield
+    finally:
+        _OUTPUTS.reset(token)
+
+
 def check_frames_memory(frames: int, joints: int, betas: int, what: str) -> None:
     """Before building a sequence of ``frames`` frames: the frame bound, and what building it
-    holds (:data:`BUILD_FACTOR` times its bytes) against the memory budget."""
+    holds (:data:`BUILD_FACTOR` times its bytes, and what the outputs will keep, see
+    :func:`outputs_cost`) against the memory budget."""
     limits.check("FRAMES", frames, what)
-    limits.check_memory(BUILD_FACTOR * sequence_bytes(frames, joints, betas),
+    outputs = _OUTPUTS.get()
+    need = BUILD_FACTOR * sequence_bytes(frames, joints, betas)
+    limits.check_memory(need + (outputs(frames) if outputs else 0),
                         f"{what}: {frames:,} frames of {joints} joints")
 
 

@@ -17,7 +17,8 @@ from posecli.motion.sequence import Sequence, sequence_bytes
 from posecli.run.outputs import FRAME_CHUNK
 from posecli.writers.images import IMAGE_FORMATS, picture_options
 
-__all__ = ["check_output_memory", "output_frame_bytes", "posing_bytes"]
+__all__ = ["check_output_memory", "output_bytes", "output_cost", "output_frame_bytes",
+           "posing_bytes"]
 
 # Bytes per vertex of one posed frame while it is computed, at most: float64 shaped, posed and
 # skinned vertices, per-vertex blended 4 x 4 transforms, normals (about 24 float64 values).
@@ -99,12 +100,30 @@ def output_frame_bytes(model: BodyModel, plan, frames: int, *, rig: bool,
     return total
 
 
+def output_bytes(model: BodyModel, plan, frames: int, *, rig: bool, joints_file: bool) -> int:
+    """Bytes the outputs of ``plan`` hold for a run of ``frames`` frames: posing's chunk and
+    what they keep per frame."""
+    per_frame = output_frame_bytes(model, plan, frames, rig=rig, joints_file=joints_file)
+    return posing_bytes(model, frames) + frames * per_frame
+
+
+def output_cost(model: BodyModel, plan, joints_file: str | None):
+    """``frames -> bytes`` the outputs of ``plan`` will hold, for
+    :func:`posecli.motion.sequence.outputs_cost` before the input is read (a glTF output of
+    several frames is a rig)."""
+    rig = plan.fmt in ("glb", "gltf") and not plan.per_frame
+
+    def cost(frames: int) -> int:
+        return output_bytes(model, plan, frames, rig=rig, joints_file=bool(joints_file))
+
+    return cost
+
+
 def check_output_memory(model: BodyModel, seq: Sequence, plan, source: str, *, rig: bool,
                         joints_file: bool) -> None:
     """Refuse with one line a run whose sequence and outputs would hold more than the memory
     budget."""
     count = pictures_count(plan, seq) if plan.fmt in IMAGE_FORMATS else seq.num_frames
     need = (sequence_bytes(seq.num_frames, model.num_joints, model.num_betas)
-            + posing_bytes(model, count)
-            + count * output_frame_bytes(model, plan, count, rig=rig, joints_file=joints_file))
+            + output_bytes(model, plan, count, rig=rig, joints_file=joints_file))
     limits.check_memory(need, f"{source}: {count:,} frames into {plan.template}")
