@@ -14,7 +14,7 @@ import os
 
 from posecli.errors import PosecliError
 
-__all__ = ["DEFAULTS", "check", "limit"]
+__all__ = ["CEILING", "DEFAULTS", "check", "check_memory", "limit"]
 
 GIB = 1 << 30
 MIB = 1 << 20
@@ -43,21 +43,38 @@ DEFAULTS: dict[str, tuple[int, str]] = {
     "FBX_NODES": (20_000_000, "node records of one FBX file"),
     "FBX_KEYS": (100_000_000, "keys of the animation curves of one FBX file, in all"),
     "COR_WORK": (2_000_000_000, "vertex-triangle terms of a model's centres of rotation"),
+    "MEMORY_BYTES": (2 * GIB, "bytes a run may hold at once beyond its model (the memory "
+                     "budget: frames, posed meshes and joints, file and picture buffers)"),
 }
 
 
+# The largest value a POSECLI_MAX_* variable may take: beyond any machine's memory or disk, and
+# small enough that a bound plus a little still fits the 64-bit sizes the OS and numpy take.
+CEILING = 1 << 62
+
+
 def limit(name: str) -> int:
-    """The bound ``name`` (a key of :data:`DEFAULTS`), from ``POSECLI_MAX_<NAME>`` if set."""
+    """The bound ``name`` (a key of :data:`DEFAULTS`), from ``POSECLI_MAX_<NAME>`` if set: a
+    positive integer of at most :data:`CEILING`, anything else refused with one line."""
     default, _ = DEFAULTS[name]
     raw = os.environ.get(f"POSECLI_MAX_{name}")
     if raw is None:
         return default
-    try:
-        value = int(raw.replace("_", ""))
-    except ValueError:
-        value = 0
+    text = raw.strip().replace("_", "")
+    digits = text.lstrip("+")
+    if digits.isascii() and digits.isdigit() and len(digits.lstrip("0")) > len(str(CEILING)):
+        value = CEILING + 1  # more digits than int() need be asked to convert
+    else:
+        try:
+            value = int(text)
+        except ValueError:
+            value = 0
+    found = repr(raw[:40]) + (f"... ({len(raw):,} characters)" if len(raw) > 40 else "")
     if value <= 0:
-        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer, found {raw[:40]!r}")
+        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer, found {found}")
+    if value > CEILING:
+        raise PosecliError(f"POSECLI_MAX_{name}: expected a positive integer of at most "
+                           f"{CEILING:,} (2**62), found {found}")
     return value
 
 
@@ -69,3 +86,14 @@ def check(name: str, value: int, what: str) -> None:
         _, meaning = DEFAULTS[name]
         raise PosecliError(f"{what}: {value:,} exceeds the limit of {bound:,} {meaning} (set "
                            f"POSECLI_MAX_{name} to raise it)")
+
+
+def check_memory(nbytes: int, what: str) -> None:
+    """Raise one line if a run would hold ``nbytes`` beyond its model, more than the memory
+    budget ``MEMORY_BYTES``; checked before allocating. ``what`` starts the message (the input
+    and what makes the run big: ``"walk.yaml: 2,000,001 frames of 24 joints"``)."""
+    bound = limit("MEMORY_BYTES")
+    if nbytes > bound:
+        raise PosecliError(f"{what}: the run needs {nbytes / GIB:,.2f} GiB ({nbytes:,} bytes), "
+                           f"more than its memory budget of {bound / GIB:,.2f} GiB (set "
+                           "POSECLI_MAX_MEMORY_BYTES to raise it)")

@@ -134,10 +134,13 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
 
 def _pose(body, spec: str, reading: dict, plan, joints_file, saves: dict) -> None:
     """Read the input, then write the outputs and the --save-* files (``saves``)."""
+    from posecli.motion.sequence import outputs_cost
+    from posecli.run.budget import output_cost
     from posecli.run.inputs import read_input
     from posecli.run.outputs import motion_bytes, write_sequence
 
-    read = read_input(spec, body, **reading)
+    with outputs_cost(output_cost(body, plan, joints_file)):  # frames refused before made
+        read = read_input(spec, body, **reading)
     for line in read.report:
         click.echo(line, err=True)
     extra = {}

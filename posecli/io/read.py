@@ -12,7 +12,6 @@ import os
 import stat
 import sys
 from pathlib import Path
-from typing import BinaryIO
 
 from posecli.errors import PosecliError
 
@@ -58,19 +57,20 @@ class BoundedReader:
                 os.set_blocking(self.fd, True)
             self.regular = stat.S_ISREG(info.st_mode)
             self.size = info.st_size if self.regular else None
-            if self.regular:
-                limits.check(bound, info.st_size, f"{path}: file size")
+            if self.regular and info.st_size > self.cap:
+                raise self._refuse(info.st_size)
         except BaseException:
             os.close(self.fd)
             raise
         self.pos = 0
 
-    def _refuse(self) -> PosecliError:
+    def _refuse(self, size: int | None = None) -> PosecliError:
         from posecli import limits
 
         meaning = limits.DEFAULTS[self.bound][1]
-        return PosecliError(f"{self.path}: more than {self.cap:,} bytes, the limit of {meaning} "
-                            f"(set POSECLI_MAX_{self.bound} to raise it)")
+        found = f": its size {size:,} exceeds" if size is not None else ","
+        return PosecliError(f"{self.path}: more than {self.cap:,} bytes{found} the limit of "
+                            f"{meaning} (set POSECLI_MAX_{self.bound} to raise it)")
 
     def read(self, n: int = -1) -> bytes:
         """Up to ``n`` bytes (all that is left with ``n < 0``); an error past the bound."""
@@ -123,45 +123,45 @@ def read_bytes(path: str | Path, *, what: str = "file", bound: str = "FILE_BYTES
             raise PosecliError(f"{path}: too big to hold in memory") from None
 
 
-def _read_upto(handle: BinaryIO, cap: int) -> bytes:
-    """At most ``cap`` bytes of ``handle``, asked for a chunk at a time."""
-    chunks = []
-    got = 0
-    while got < cap:
-        chunk = handle.read(min(cap - got, CHUNK))
-        if not chunk:
-            break
-        chunks.append(chunk)
-        got += len(chunk)
-    return b"".join(chunks)
-
-
 def read_text(path: str, *, what: str = "file") -> tuple[str, str]:
     """Text of ``path`` (``-`` reads standard input) and the name to use in messages.
 
-    At most ``limits`` TEXT_BYTES are read (``/dev/zero`` or an endless FIFO as a spec stops
-    there with one line); the text must be UTF-8.
+    At most ``limits`` TEXT_BYTES are read, in chunks (``/dev/zero`` or an endless FIFO as a
+    spec stops there with one line; nothing is allocated for the bound itself); the text must
+    be UTF-8.
     """
-    from posecli import limits
-
-    bound = limits.limit("TEXT_BYTES")
     name = "<stdin>" if path == "-" else str(path)
-    try:
-        if path == "-":
-            if sys.stdin is None:
-                raise PosecliError("<stdin>: standard input is closed")
-            data = _read_upto(sys.stdin.buffer, bound + 1)
-        else:
-            with open(path, "rb") as handle:
-                data = _read_upto(handle, bound + 1)
-    except OSError as exc:
-        raise input_error(path, exc, what) from None
-    if len(data) > bound:
-        raise PosecliError(f"{name}: more than {bound:,} bytes exceed the limit of "
-                           f"{limits.DEFAULTS['TEXT_BYTES'][1]} (set POSECLI_MAX_TEXT_BYTES to "
-                           "raise it)")
+    if path == "-":
+        data = _read_stdin()
+    else:
+        with BoundedReader(path, what=what, bound="TEXT_BYTES") as reader:
+            data = reader.read()
     try:
         return data.decode("utf-8"), name
     except UnicodeDecodeError as exc:
         raise PosecliError(f"{name}: expected UTF-8 text, found undecodable bytes at offset "
                            f"{exc.start}") from None
+
+
+def _read_stdin() -> bytes:
+    """Standard input up to TEXT_BYTES, read in chunks; one line beyond it."""
+    from posecli import limits
+
+    if sys.stdin is None:
+        raise PosecliError("<stdin>: standard input is closed")
+    bound = limits.limit("TEXT_BYTES")
+    chunks, got = [], 0
+    try:
+        while got <= bound:
+            chunk = sys.stdin.buffer.read(min(bound + 1 - got, CHUNK))
+            if not chunk:
+                break
+            chunks.append(chunk)
+            got += len(chunk)
+    except OSError as exc:
+        raise input_error("-", exc) from None
+    if got > bound:
+        raise PosecliError(f"<stdin>: more than {bound:,} bytes exceed the limit of "
+                           f"{limits.DEFAULTS['TEXT_BYTES'][1]} (set POSECLI_MAX_TEXT_BYTES to "
+                           "raise it)")
+    return b"".join(chunks)

@@ -15,15 +15,23 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.kernels.rotations import rotvec_to_matrix
 from posecli.model.body import BodyModel
-from posecli.motion.sequence import Sequence, resample, z_up_to_y_up
+from posecli.motion.sequence import (
+    Sequence,
+    check_frames_memory,
+    resample,
+    sequence_bytes,
+    z_up_to_y_up,
+)
 from posecli.readers.native import listed, read_npz, shown
 
-__all__ = ["MAX_FPS", "MIN_FPS", "read_motion"]
+__all__ = ["MAX_FPS", "MIN_FPS", "MOTION_KEYS", "read_motion"]
 
 
 # Frame rates a motion file (or --fps) may give, frames per second: beyond them the frame times
 # or a resampled frame count stop making sense (1e-30 fps, a billion fps).
 MIN_FPS, MAX_FPS = 1e-3, 1e6
+# The keys a motion file is read for; its other members (AMASS's dmpls, a junk key) stay unread.
+MOTION_KEYS = ("poses", "trans", "betas", "mocap_framerate", "mocap_frame_rate", "fps")
 # Largest magnitude of a pose, translation or shape value: far beyond real data (radians, metres,
 # standard deviations), small enough that float32 arithmetic on it cannot overflow.
 MAX_VALUE = 1e9
@@ -38,7 +46,7 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
     src = str(path)
     if fps is not None:
         fps = _rate(fps, "--fps")
-    arrays = read_npz(path)
+    arrays = read_npz(path, keys=MOTION_KEYS)
     if "poses" not in arrays:
         raise PosecliError(f"{src}: missing key 'poses' (keys found: {listed(arrays)})")
     poses = _floats(arrays, "poses", src)
@@ -50,20 +58,23 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
         raise PosecliError(f"{src}: key 'poses': {poses.shape[1]} values per frame do not fit "
                            f"model '{shown(model.name)}' with {n_j} joints (expected {3 * n_j})")
     count = poses.shape[0]
-    _check_frames(count, n_j, f"{src}: key 'poses'")
+    _check_frames(count, model, f"{src}: key 'poses'")
     trans = _per_frame(arrays, "trans", (count, 3), src, np.zeros((count, 3)))
     betas = _betas(arrays, count, model, src)
     rate = _frame_rate(arrays, src)
     if fps is not None and fps != rate:
         resampled = int(np.floor((count - 1) / rate * fps + 1e-9)) + 1
-        _check_frames(resampled, n_j, f"{src}: --fps {fps:g} resamples {count:,} frames at "
-                                      f"{rate:g} fps into {resampled:,} frames")
+        _check_frames(resampled, model, f"{src}: --fps {fps:g} resamples {count:,} frames at "
+                                        f"{rate:g} fps into {resampled:,} frames")
     seq = Sequence(times=np.arange(count) / rate,
                    rotations=rotvec_to_matrix(poses.reshape(count, n_j, 3)),
                    betas=betas, transl=trans, fps=rate, animated=True)
     if up == "z":  # the axis change shapes the rest mesh of every frame
-        limits.check("ARRAY_BYTES", count * model.num_vertices * 3 * model.dtype.itemsize,
+        meshes = count * model.num_vertices * 3 * model.dtype.itemsize
+        limits.check("ARRAY_BYTES", meshes,
                      f"{src}: --motion-up z: the shaped rest meshes of {count:,} frames")
+        limits.check_memory(meshes + sequence_bytes(count, n_j, model.num_betas),
+                            f"{src}: --motion-up z: the shaped rest meshes of {count:,} frames")
         seq = z_up_to_y_up(seq, model)
     if fps is not None and fps != rate:
         seq = resample(seq, fps)
@@ -76,10 +87,10 @@ def read_motion(path: str | Path, model: BodyModel, *, fps: float | None = None,
     return seq
 
 
-def _check_frames(count: int, n_joints: int, what: str) -> None:
-    limits.check("FRAMES", count, what)
+def _check_frames(count: int, model: BodyModel, what: str) -> None:
+    check_frames_memory(count, model.num_joints, model.num_betas, what)
     # the rotations (F, J, 3, 3) float64 that the frames become
-    limits.check("ARRAY_BYTES", count * n_joints * 72, f"{what}: rotation matrices")
+    limits.check("ARRAY_BYTES", count * model.num_joints * 72, f"{what}: rotation matrices")
 
 
 def _floats(arrays, key, src) -> np.ndarray:
