@@ -192,6 +192,37 @@ def test_missing_frames_are_filled_between_keyframes(bodies, walks):
     assert mpjpe(got[~gap], out.joints[~gap]) <= 5e-3
 
 
+@pytest.mark.parametrize("every", [1, 15])
+def test_the_sequence_in_windows_equals_it_whole(bodies, walks, monkeypatch, every):
+    """Windows of 64 frames (the smallest) over the walk give the whole sequence's solution
+    for noisy keypoints in every frame, and as good a one for exact keypoints in one frame of
+    15 (gaps across windows)."""
+    import posecli.fit.solve as solve
+
+    body = bodies["tiny"]
+    pose, betas, transl, _ = walks["tiny"]
+    order = np.r_[0:120, 119:-1:-1, 0:120]  # the walk forward, back and forward: 360 frames
+    out = body.forward(pose[order], np.broadcast_to(betas, (360, len(betas))), transl[order])
+    kmap = resolve("smpl22", body)
+    y = kmap.points(out.joints, out.vertices)
+    if every == 1:
+        y = y + np.random.default_rng(5).normal(size=y.shape) * 0.02
+    conf = np.zeros(y.shape[:2])
+    conf[::every] = 1.0
+    conf[-1] = 1.0  # frames after the last keyframe are held by the priors alone
+    y = np.where(conf[..., None] > 0, y, np.nan)
+    whole = fit(body, kmap, y, conf)
+    monkeypatch.setattr(solve, "_WINDOW_BYTES", 1)  # 64 frames a window
+    assert solve._window_frames(75) == 64 and len(y) > 3 * 64
+    windows = fit(body, kmap, y, conf)
+    a, b = posed(body, whole).joints, posed(body, windows).joints
+    if every == 1:
+        assert np.linalg.norm(a - b, axis=2).max() <= 2e-3
+        assert mpjpe(b, out.joints) <= 1.01 * mpjpe(a, out.joints)
+    else:  # where the walk turns back, 15 frames apart, there is more than one answer
+        assert mpjpe(b, out.joints) <= 1.1 * mpjpe(a, out.joints) + 5e-3
+
+
 def test_banded_solve_equals_a_dense_solve():
     rng = np.random.default_rng(3)
     f, n = 9, 4

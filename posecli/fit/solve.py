@@ -58,6 +58,8 @@ _REFERENCE_NOISE = 0.02  # metres
 _UNMEASURED_NOISE = 0.001  # metres: keyframes too sparse to show their noise
 _RTOL, _ATOL = 1e-3, 1e-10  # a frame has converged when a step gains less (squared metres)
 _WIDE_STEPS = 3  # steps of the first, wide pass: a start for the second, not a solve
+_WINDOW_BYTES = 256 << 20  # the sequence stage's windows: their normal equations' bytes,
+_CONTEXT, _CONTEXT_KEYS = 32, 3  # their context (frames, frames with keypoints) each side
 _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
 
 
@@ -117,13 +119,22 @@ class FitResult:
 
 
 def fit_bytes(frames: int, joints: int, keypoints: int) -> int:
-    """Bytes :func:`fit` holds for ``frames`` frames, an upper estimate (measured: 0.41 MB a
-    frame for 24 joints and keypoints, 2.4 MB for 53): per frame, float64 blocks of the normal
-    equations over the ``n = 3 J + 3`` unknowns (the Hessian, its damped copy, its solve, the
-    smoothness couplings: nine ``n x n``) and four copies of the keypoint Jacobian
-    (``3 K x n``)."""
+    """Bytes :func:`fit` holds for ``frames`` frames, an upper estimate: with ``n = 3 J + 3``
+    unknowns a frame, the float64 blocks of the normal equations (the Hessian, its damped copy,
+    its solve, the smoothness couplings: nine ``n x n``) of a chunk of frames and of a window of
+    the sequence stage with its context, four copies of a chunk's keypoint Jacobian
+    (``3 K x n``), and per frame the unknowns, the keypoints and the shape stage's eliminated
+    blocks (``n x 17``)."""
     n = 3 * joints + 3
-    return frames * 8 * (9 * n * n + 4 * 3 * keypoints * n)
+    window = min(frames, 3 * _window_frames(n))
+    held = window * 9 * n * n + min(frames, _CHUNK) * (9 * n * n + 4 * 3 * keypoints * n)
+    return 8 * (held + frames * (17 * n + 12 * keypoints + 64))
+
+
+def _window_frames(unknowns: int) -> int:
+    """Frames in a window of the sequence stage: its normal equations within
+    :data:`_WINDOW_BYTES`, between 64 and 1,024 frames."""
+    return int(np.clip(_WINDOW_BYTES // (9 * 8 * unknowns * unknowns), 64, 1024))
 
 
 def fit(model, kmap: KeypointMap, positions: np.ndarray, confidence: np.ndarray,
@@ -174,8 +185,8 @@ def fit(model, kmap: KeypointMap, positions: np.ndarray, confidence: np.ndarray,
             stages["noise"] = noise
             lam = options.smooth * (noise / _REFERENCE_NOISE) ** 2
             if lam > 0:
-                pose, transl = _sequence(body, pose, transl, y, conf, replace(options,
-                                                                              smooth=lam))
+                pose, transl = _sequence_windows(body, pose, transl, y, conf,
+                                                 replace(options, smooth=lam))
         stages["sequence"] = time.perf_counter() - began
         fitted = body.keypoints(pose, transl)
     errors = np.where(conf > 0, np.linalg.norm(fitted - np.nan_to_num(y), axis=2), np.nan)
@@ -585,24 +596,8 @@ def _jointly(body, pose, transl, y, conf, options):
     current = cost(body, pose, transl)
     damping = 1e-4
     for _ in range(max(1, options.iterations // 4)):
-        pts, jz = lin = body.linearised(pose, transl)
-        h, g = _normal_equations(body, pose, transl, y, conf, prior, sigma, cols, kappa, lin)
-        jb = body.shape_jacobian(pose, transl)  # (F, K, 3, S)
-        d = pts - np.nan_to_num(y)
-        w = np.repeat(conf * _robust((d * d).sum(axis=2), sigma)[1], 3, axis=1)  # (F, 3K)
-        a = jz.reshape(f, -1, len(cols))
-        bmat = jb.reshape(f, -1, jb.shape[-1])
-        wb = bmat * w[:, :, None]
-        coupling = np.matmul(np.swapaxes(a, 1, 2), wb)  # (F, M, S)
-        hbb = np.einsum("frs,frq->sq", wb, bmat) + gamma * np.eye(bmat.shape[2])
-        gb = np.einsum("frs,fr->s", wb, d.reshape(f, -1)) + gamma * body.betas
-        h = h + (damping * np.einsum("fnn->fn", h) + 1e-12)[:, :, None] * np.eye(len(cols))
-        solved = np.linalg.solve(h, np.concatenate([g[..., None], coupling], axis=2))
-        hinv_g, hinv_c = solved[..., 0], solved[..., 1:]
-        schur = hbb * (1 + damping) - np.einsum("fms,fmq->sq", coupling, hinv_c)
-        rhs = -gb + np.einsum("fms,fm->s", coupling, hinv_g)
-        step_b = np.linalg.solve(schur, rhs)
-        step_z = -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+        step_b, step_z = _joint_step(body, pose, transl, y, conf, prior, damping, options,
+                                     gamma)
         full = np.zeros((f, 3 * n + 3))
         full[:, cols] = step_z
         bound = _beta_bound(model)
@@ -624,7 +619,64 @@ def _jointly(body, pose, transl, y, conf, options):
     return body, pose, transl
 
 
+def _joint_step(body, pose, transl, y, conf, prior, damping, options, gamma):
+    """One damped Gauss-Newton step of :func:`_jointly`: the shape's ``(S,)`` and the frames'
+    ``(F, M)``. The frames' blocks are eliminated a chunk at a time (their normal matrices are
+    not all held at once): what each chunk adds to the Schur complement and its right-hand
+    side is summed, and the frames keep only ``H_f^-1 g_f`` and ``H_f^-1 C_f``."""
+    cols, sigma, kappa = body.columns, options.robust, options.limits
+    f, s = len(pose), len(body.betas)
+    hinv_g, hinv_c = np.empty((f, len(cols))), np.empty((f, len(cols), s))
+    hbb, gb = gamma * np.eye(s), gamma * body.betas
+    schur, rhs = np.zeros((s, s)), np.zeros(s)
+    for f0 in range(0, f, _CHUNK):
+        part = slice(f0, min(f0 + _CHUNK, f))
+        p, t, yc, cc = pose[part], transl[part], y[part], conf[part]
+        pts, jz = lin = body.linearised(p, t)
+        h, g = _normal_equations(body, p, t, yc, cc, prior, sigma, cols, kappa, lin)
+        jb = body.shape_jacobian(p, t)  # (F, K, 3, S)
+        d = pts - np.nan_to_num(yc)
+        w = np.repeat(cc * _robust((d * d).sum(axis=2), sigma)[1], 3, axis=1)  # (F, 3K)
+        a = jz.reshape(len(p), -1, len(cols))
+        bmat = jb.reshape(len(p), -1, s)
+        wb = bmat * w[:, :, None]
+        coupling = np.matmul(np.swapaxes(a, 1, 2), wb)  # (F, M, S)
+        hbb = hbb + np.einsum("frs,frq->sq", wb, bmat)
+        gb = gb + np.einsum("frs,fr->s", wb, d.reshape(len(p), -1))
+        h = h + (damping * np.einsum("fnn->fn", h) + 1e-12)[:, :, None] * np.eye(len(cols))
+        solved = np.linalg.solve(h, np.concatenate([g[..., None], coupling], axis=2))
+        hinv_g[part], hinv_c[part] = solved[..., 0], solved[..., 1:]
+        schur -= np.einsum("fms,fmq->sq", coupling, hinv_c[part])
+        rhs += np.einsum("fms,fm->s", coupling, hinv_g[part])
+    step_b = np.linalg.solve(hbb * (1 + damping) + schur, rhs - gb)
+    return step_b, -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+
+
 # Stage 4: the whole sequence -----------------------------------------------------------------
+def _sequence_windows(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_sequence` on windows of frames in turn (memory in the window, not the
+    sequence; :func:`_window_frames`): each is solved with context on both sides, at least
+    :data:`_CONTEXT` frames and as many as it takes to hold :data:`_CONTEXT_KEYS` frames with
+    keypoints (so that a gap is filled from keyframes on both sides; at most a window's
+    length), and keeps its own frames; the context starts from the windows already solved."""
+    f = len(y)
+    window = _window_frames(len(body.columns))
+    if f <= 3 * window:
+        return _sequence(body, pose, transl, y, conf, options)
+    keyed = np.flatnonzero(conf.sum(axis=1) > 0)
+    pose, transl = pose.copy(), transl.copy()
+    for s in range(0, f, window):
+        e = min(s + window, f)
+        before, after = keyed[keyed < s], keyed[keyed >= e]
+        a = min(s - _CONTEXT, before[-_CONTEXT_KEYS] if len(before) >= _CONTEXT_KEYS else 0)
+        b = max(e + _CONTEXT, after[_CONTEXT_KEYS - 1] + 1 if len(after) >= _CONTEXT_KEYS
+                else f)
+        a, b = max(a, s - window, 0), min(b, e + window, f)
+        p, t = _sequence(body, pose[a:b], transl[a:b], y[a:b], conf[a:b], options)
+        pose[s:e], transl[s:e] = p[s - a:e - a], t[s - a:e - a]
+    return pose, transl
+
+
 def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndarray]:
     """Gauss-Newton (damped) on every frame at once with the smoothness term."""
     f, n = pose.shape[:2]
