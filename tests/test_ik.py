@@ -529,3 +529,20 @@ def test_ccd_reaches_vertex_targets(tiny):
     true = tiny.forward(result.pose).vertices[vertices]
     assert result.converged
     assert np.all(np.linalg.norm(true - targets.positions, axis=1) <= 1e-3)
+
+
+@pytest.mark.parametrize("stiffness", [1.0, 1e-30, {"left_elbow": 1e-300, "default": 1.0},
+                                       {"left_elbow": 1e-300}])
+def test_a_tiny_stiffness_is_a_free_joint(tiny, stiffness):
+    """Reachable targets (joints of a posed body) are reached whatever the stiffness: a
+    stiffness of 1e-30 means a joint that turns freely, not a solve that stops at once."""
+    rng = np.random.default_rng(11)
+    pose = rng.normal(size=(tiny.num_joints, 3)) * 0.15
+    joints = tiny.forward(pose[None]).joints[0]
+    names = ("left_wrist", "right_wrist", "left_ankle")
+    targets = {n: joints[tiny.joint_names.index(n)].tolist() for n in names}
+    solved = parse_ik({"targets": targets, "stiffness": stiffness, "limits": "none"},
+                      tiny).solve()
+    assert solved.converged, solved.errors
+    assert solved.iterations > 1
+    assert np.max(solved.errors) <= 1e-4

@@ -122,10 +122,14 @@ class Skeleton:
         return np.einsum("jba,...jb->...ja", self.frames, pose)
 
 
+MIN_STIFFNESS = 1e-6  # the least stiffness the LM solver tells apart from a free joint
+
+
 @dataclass(frozen=True, eq=False)
 class Coordinates:
     """The LM solver's unknowns: for the free joints f, ``y_f = sqrt(s_f) B_f^T r_f`` flattened
-    (F free joints -> 3F values), with the limits' box in the same coordinates.
+    (F free joints -> 3F values, ``s_f`` at least :data:`MIN_STIFFNESS`), with the limits'
+    box in the same coordinates.
 
     free : (F,) joint indices;  frames : (F, 3, 3);  scale : (F,) ``sqrt(s_f)``
     lower, upper : (3F,) bounds of y
@@ -142,7 +146,9 @@ class Coordinates:
     def of(cls, skeleton: Skeleton) -> Coordinates:
         free = np.flatnonzero(skeleton.free)
         frames = skeleton.frames[free]
-        scale = np.sqrt(skeleton.stiffness[free])
+        # a stiffness below MIN_STIFFNESS is a free joint, not a column a trillion times the
+        # others (which leaves the normal equations no digits for the other joints)
+        scale = np.sqrt(np.maximum(skeleton.stiffness[free], MIN_STIFFNESS))
         plain = not np.any(skeleton.framed[free]) and bool(np.all(scale == 1.0))
         return cls(free, frames, scale, (skeleton.lower[free] * scale[:, None]).ravel(),
                    (skeleton.upper[free] * scale[:, None]).ravel(), plain)

@@ -101,7 +101,7 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
             # (a step the fading pull towards the start pays for may move targets away: that
             # is progress of another kind, not a stall)
             stalled = stalled + 1 if abs(gain) <= _STALL * options.tolerance else 0
-            if stalled >= 3 or np.linalg.norm(step) <= 1e-12 * (1.0 + np.linalg.norm(x)):
+            if stalled >= 3 or _stationary(coords, step, x):
                 break  # stationary: the closest reachable pose (for these limits)
             jr = weighted_jacobian(pose, state)
         else:
@@ -110,6 +110,14 @@ def solve_lm(skeleton: Skeleton, targets: Targets, start: np.ndarray, options: I
             if damping > _MAX_DAMPING:
                 break  # no step lowers the cost any more
     return pose, iterations
+
+
+def _stationary(coords: Coordinates, step: np.ndarray, x: np.ndarray) -> bool:
+    """Whether a step turns no joint by more than 1e-12 of its angle (in radians, not in the
+    stiffness-scaled coordinates, where a soft joint's turn looks small)."""
+    per_joint = (step.reshape(-1, 3) / coords.scale[:, None], x.reshape(-1, 3) /
+                 coords.scale[:, None])
+    return bool(np.linalg.norm(per_joint[0]) <= 1e-12 * (1.0 + np.linalg.norm(per_joint[1])))
 
 
 def _damped_step(jr: np.ndarray, gradient: np.ndarray, c: float) -> np.ndarray:
