@@ -527,3 +527,32 @@ def test_convert_stores_the_centres(runner, tmp_path):
     np.testing.assert_allclose(again.forward(np.ones((5, 3)) * 0.3, skinning="cor").vertices,
                                load_model(str(source), dtype=np.float64).forward(
                                    np.ones((5, 3)) * 0.3, skinning="cor").vertices, atol=1e-9)
+
+
+@pytest.mark.parametrize("kernels", ["compiled", "numpy"])
+def test_dqs_flips_a_whole_antipodal_dual_quaternion(kernels, monkeypatch):
+    """A forearm twisted 150 degrees and a hand twisted 150 more (300 in all) about one axis
+    line: the hand's quaternion, taken with w >= 0, is that of -60 degrees, antipodal to the
+    forearm's (dot cos 105 < 0). Flipped whole, the blend of 75 and 150 half-degrees is a
+    rotation of 225 degrees about the same line; worked by hand below."""
+    import posecli.kernels.dqs as dqs
+
+    if kernels == "numpy":
+        monkeypatch.setattr(dqs, "compiled_module", lambda: None)
+    elif dqs.compiled_module() is None:
+        pytest.skip("the compiled kernels are not built")
+    c = np.array([0.2, 1.0, -0.3])  # a point of the common axis line, the axis +X
+
+    def about_c(degrees):
+        t = np.radians(degrees)
+        r = np.array([[1, 0, 0], [0, np.cos(t), -np.sin(t)], [0, np.sin(t), np.cos(t)]])
+        return np.hstack([r, (c - r @ c)[:, None]])  # p -> R (p - c) + c
+
+    skin = np.stack([about_c(150.0), about_c(300.0)])[None]  # (1, 2, 3, 4)
+    skinner = DualQuatSkinner(influences(np.array([[0.5, 0.5], [0.5, 0.5], [0.5, 0.5]])))
+    points = c + np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 2.0], [0.7, 0.0, 0.0]])
+    out = np.empty((1, 3, 3))
+    skinner(skinner.prepare(skin, None, np.float64), points.reshape(1, 9), None, out, 0, 3)
+    h = np.sqrt(0.5)  # cos 225 = sin 225 = -h
+    want = c + np.array([[0.0, -h, -h], [0.0, 2 * h, -2 * h], [0.7, 0.0, 0.0]])
+    np.testing.assert_allclose(out[0], want, atol=1e-12)
