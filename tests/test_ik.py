@@ -529,3 +529,21 @@ def test_ccd_reaches_vertex_targets(tiny):
     true = tiny.forward(result.pose).vertices[vertices]
     assert result.converged
     assert np.all(np.linalg.norm(true - targets.positions, axis=1) <= 1e-3)
+
+
+def test_default_stiffness_keeps_the_trunk_of_an_smpl_rig_still(tiny):
+    """tiny has SMPL's names, so the SMPL rig's stiffness (trunk 10) applies although its limit
+    frames are all the identity: a reach in front of the left shoulder turns the trunk (pelvis
+    and the three spine joints) a few degrees; with unit stiffness it turns about 70."""
+    rest = tiny.shape(None)[1]
+    shoulder = rest[tiny.joint_names.index("left_shoulder")]
+    ik = {"targets": {"left_wrist": (shoulder + [0.0, 0.0, 0.20]).tolist()}, "limits": "human"}
+    trunk = [tiny.joint_names.index(n) for n in ("pelvis", "spine1", "spine2", "spine3")]
+    turns = []
+    for extra in ({}, {"stiffness": "none"}):
+        problem = parse_ik({**ik, **extra}, tiny)
+        assert not np.any(problem.skeleton.framed)
+        result = problem.solve()
+        assert result.converged
+        turns.append(np.degrees(np.linalg.norm(result.pose[trunk], axis=1)).sum())
+    assert turns[0] < 15 < 45 < turns[1]

@@ -449,3 +449,38 @@ def test_human_limits_default_on_makehuman_and_reach_the_cli(runner, tmp_path):
     lines = proc.stderr.strip().splitlines()
     assert lines == [f"posecli: error: {spec}: ik.stiffness.spine_01: expected a number > 0, "
                      "found -1"]
+
+
+def test_clip_keeps_an_in_range_framed_pose(mh, rest, table):
+    """Components drawn strictly inside every framed joint's box: ``r = B c`` is in range, so
+    clipping must give ``r`` back (a clip in the wrong frame turns it)."""
+    sk = human_skeleton(mh, rest, table)
+    assert np.count_nonzero(sk.framed) > 20
+    rng = np.random.default_rng(21)
+    lo = np.where(np.isfinite(sk.lower), sk.lower, -1.0)
+    hi = np.where(np.isfinite(sk.upper), sk.upper, 1.0)
+    c = lo + (hi - lo) * rng.uniform(0.1, 0.9, lo.shape)
+    r = np.einsum("jab,jb->ja", sk.frames, c)  # r[j] = B_j c[j]
+    np.testing.assert_allclose(sk.components(r), c, atol=1e-12)
+    np.testing.assert_allclose(sk.clip(r), r, atol=1e-12)
+    outside = r.copy()
+    j = mh.joint_names.index("lowerarm_r")
+    outside[j] = sk.frames[j] @ [sk.upper[j, 0] + 0.3, 0.0, 0.0]
+    np.testing.assert_allclose(sk.clip(outside)[j], sk.frames[j] @ [sk.upper[j, 0], 0.0, 0.0],
+                               atol=1e-12)
+
+
+@pytest.mark.parametrize("solver", ["lm", "ccd"])
+def test_a_bent_right_elbow_stays_bent_while_the_left_hand_reaches(mh, rest, solver):
+    """The start bends the right elbow 60 degrees on its hinge; a target for the left hand
+    does not concern the right arm, so the elbow comes back at 60 degrees, 0 and 0."""
+    shoulder = rest[mh.joint_names.index("upperarm_l")]
+    problem = parse_ik({"targets": {"hand_l": (shoulder + [0.05, -0.1, 0.25]).tolist()},
+                        "limits": "human", "solver": solver}, mh)
+    j = mh.joint_names.index("lowerarm_r")
+    pose0 = np.zeros((mh.num_joints, 3))
+    pose0[j] = problem.skeleton.frames[j] @ [np.radians(60.0), 0.0, 0.0]
+    result = problem.solve(pose0)
+    assert result.converged
+    np.testing.assert_allclose(np.degrees(problem.skeleton.components(result.pose)[j]),
+                               [60.0, 0.0, 0.0], atol=1e-9)
