@@ -398,3 +398,23 @@ def test_render_picture_from_python_equals_the_cli(runner, tmp_path, specs):
     ok(runner.invoke(cli, ["pose", "tiny", str(specs["cross"]), "-o", str(out), "--size",
                            "80x60", "--skeleton"]))
     assert encode_still(image, "png") == out.read_bytes()
+
+
+def test_colour_of_a_pixel_facing_the_camera_is_the_hand_computed_one():
+    """A square facing a front orthographic camera: every vertex normal points at the camera,
+    so the centre pixel's colour is clay albedo times (ambient + half the sky term + each
+    light's wrapped Lambert term), encoded with gamma 1/2.2, worked out here in float64."""
+    verts = np.array([[-1.0, -1.0, 0.0], [1.0, -1.0, 0.0], [1.0, 1.0, 0.0], [-1.0, 1.0, 0.0]])
+    faces = np.array([[0, 1, 2], [0, 2, 3]])
+    options = RenderOptions(width=64, height=64, floor=False, view=(0.0, 0.0), perspective=False)
+    image, alpha = render_frame(verts, faces, plan_stage(bounds_of(verts), options), options)
+    assert alpha[32, 32] == 1.0
+    albedo = np.array([0.62, 0.56, 0.50])
+    light = np.array([0.07, 0.075, 0.085]) + 0.5 * np.array([0.08, 0.085, 0.095])
+    # n = (0, 0, 1): n . d / |d| = d_z / |d|; wrapped: (n . d / |d| + wrap) / (1 + wrap)
+    key = (0.45 / np.sqrt(0.75**2 + 0.60**2 + 0.45**2) + 0.15) / 1.15
+    fill = (0.45 / np.sqrt(0.85**2 + 0.10**2 + 0.45**2) + 0.25) / 1.25
+    light += key * np.array([1.05, 1.00, 0.94]) + fill * np.array([0.26, 0.30, 0.36])
+    want = 255 * (albedo * light) ** (1 / 2.2)
+    np.testing.assert_allclose(want, [183.62, 175.87, 168.89], atol=0.01)  # a light clay
+    np.testing.assert_allclose(image[32, 32].astype(float), want, atol=0.51)
