@@ -128,7 +128,8 @@ def _draw_group(idx, cw, ch, tri, a1, c1, a2, c2, base1, base2, w, h, x0, y0, d0
     b1, b2 = b1[inside], b2[inside]
     g = idx[t]
     pix = (y0[g] + yi) * width + (x0[g] + xi)
-    z = (d0[g] + b1 * d10[g] + b2 * d20[g]).astype(np.float32)  # depth keys stay float64
+    # summed in float64 (the corners' keys), kept as float32 like the depth buffer it meets
+    z = (d0[g] + b1 * d10[g] + b2 * d20[g]).astype(np.float32)
     np.minimum.at(zbuf, pix, z)
     win = z <= zbuf[pix]
     pix = pix[win]

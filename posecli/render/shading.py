@@ -1,8 +1,9 @@
 """Shading of the rasterised body, the floor with its contact shadow, and compositing.
 
-Colours are computed in linear light and encoded with a 2.2 gamma; the body is averaged over
-the supersamples of each pixel and laid over the floor and background by its coverage, so an
-empty pixel keeps the background colour exactly.
+Colours are computed in linear light and encoded with a gamma of 1/2.2 (``linear ** (1 / 2.2)``).
+The body's coverage of a pixel counts its supersamples, while its colour is shaded once per pixel
+(at the first covered sample); the body is laid over the floor and background by that coverage,
+so an empty pixel keeps the background colour exactly.
 """
 
 from __future__ import annotations
