@@ -8,6 +8,7 @@ traceback, and the folder tree (lstat types and contents) unchanged.
 
 from __future__ import annotations
 
+import errno
 import json
 import os
 import signal
@@ -636,3 +637,90 @@ def test_a_signal_another_thread_takes_waits_for_the_write():
                 pass
             steps.append("written")
     assert steps == ["written"]
+
+
+# Failures while a regular file is written: the temporary file and its descriptor go -------------
+
+def open_fds() -> set[str]:
+    return set(os.listdir("/proc/self/fd"))
+
+
+def fail_after(first_bytes, err):
+    """An ``os.write`` that writes ``first_bytes`` bytes at most on its first call, then fails
+    with ``err`` (a full disk, an I/O error)."""
+    real, calls = os.write, []
+
+    def write(fd, data):
+        calls.append(len(data))
+        if len(calls) == 1 and first_bytes:
+            return real(fd, bytes(data[:first_bytes]))
+        raise OSError(err, os.strerror(err))
+    return write
+
+
+WRITE_FAILURES = [(code, first, message)
+                  for code, message in ((errno.ENOSPC, "No space left on device"),
+                                        (errno.EIO, "Input/output error"))
+                  for first in (0, 3)]
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd")
+@pytest.mark.parametrize("err, first, message", WRITE_FAILURES)
+def test_failed_write_of_a_regular_file_leaves_no_part_and_no_descriptor(tmp_path, monkeypatch,
+                                                                         err, first, message):
+    import posecli.io.write as pio
+    from posecli.errors import PosecliError
+
+    old = tmp_path / "x.obj"
+    old.write_bytes(b"what was there")
+    before = open_fds()
+    monkeypatch.setattr(pio.os, "write", fail_after(first, err))
+    with pytest.raises(PosecliError) as caught:
+        pio.atomic_write(old, b"v 0 0 0\n" * 1000)
+    monkeypatch.undo()
+    assert str(caught.value) == f"{old}: cannot write ({message})"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.obj"]
+    assert old.read_bytes() == b"what was there"
+    assert open_fds() == before
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd")
+def test_failed_rename_leaves_no_part_and_no_descriptor(tmp_path, monkeypatch):
+    import posecli.io.write as pio
+
+    old = tmp_path / "x.obj"
+    old.write_bytes(b"what was there")
+    before = open_fds()
+
+    def replace(src, dst):
+        raise OSError(errno.EIO, "Input/output error")
+    monkeypatch.setattr(pio.os, "replace", replace)
+    with pytest.raises(OSError):
+        pio.atomic_write(old, b"new")
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["x.obj"]
+    assert old.read_bytes() == b"what was there"
+    assert open_fds() == before
+
+
+@pytest.mark.skipif(not os.path.isdir("/proc/self/fd"), reason="needs /proc/self/fd")
+def test_write_files_failing_on_one_file_writes_none(tmp_path, monkeypatch):
+    """The second file written (the first named is written last) hits a full disk: no file of
+    the set appears, no temporary file or descriptor stays."""
+    import posecli.io.write as pio
+    from posecli.errors import PosecliError
+
+    before = open_fds()
+    real, calls = os.write, []
+
+    def write(fd, data):
+        calls.append(fd)
+        if len(calls) > 1:
+            raise OSError(errno.ENOSPC, "No space left on device")
+        return real(fd, data)
+    monkeypatch.setattr(pio.os, "write", write)
+    with pytest.raises(PosecliError, match=r"a\.bin: cannot write \(No space left on device\)"):
+        pio.write_files(tmp_path, {"m.gltf": b"{}", "b.bin": b"bytes", "a.bin": b"more"})
+    monkeypatch.undo()
+    assert list(tmp_path.iterdir()) == []
+    assert open_fds() == before
