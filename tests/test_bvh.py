@@ -544,3 +544,42 @@ def test_bad_bvh_limits(tmp_path, monkeypatch):
     assert result.exit_code == 1 and "exceeds the limit" in result.output
     assert len(result.output.strip().splitlines()) == 1
     assert sorted(p.name for p in tmp_path.iterdir()) == ["big.bvh"]
+
+
+TWO_JOINTS = ("HIERARCHY\nROOT hips\n{\n  OFFSET 0 0 0\n  CHANNELS 6 Xposition Yposition Zposition "
+              "Zrotation Xrotation Yrotation\n  JOINT head\n  {\n    OFFSET 0 50 0\n    CHANNELS 3 "
+              "Zrotation Xrotation Yrotation\n    End Site\n    {\n      OFFSET 0 10 0\n    }\n"
+              "  }\n}\nMOTION\nFrames: 1\nFrame Time: 0.1\n0 90 0 0 0 0 10 0 0\n")
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"up": "x"}, "up: expected 'y' or 'z', found 'x'"),
+    ({"up": "Z"}, "up: expected 'y' or 'z', found 'Z'"),
+    ({"scale": 0.0}, "scale: expected a positive number (metres per file unit), found 0.0"),
+    ({"scale": -1}, "scale: expected a positive number (metres per file unit), found -1"),
+    ({"scale": math.inf}, "scale: expected a positive number (metres per file unit), found inf"),
+    ({"scale": math.nan}, "scale: expected a positive number (metres per file unit), found nan"),
+])
+def test_bvh_motion_errors_name_its_own_arguments(kwargs, message):
+    from posecli.readers.bvh import bvh_motion
+
+    bvh = parse_bvh(TWO_JOINTS.encode(), "two.bvh")
+    with pytest.raises(PosecliError) as caught:
+        bvh_motion(bvh, **kwargs)
+    assert str(caught.value) == message
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"order": "XYX"}, f"order: expected one of {', '.join(TAIT_BRYAN)}, found 'XYX'"),
+    ({"scale": 0}, "scale: expected a positive number (file units per metre), found 0"),
+    ({"scale": "100"}, "scale: expected a positive number (file units per metre), found '100'"),
+    ({"up": "x"}, "up: expected 'y' or 'z', found 'x'"),
+])
+def test_export_bvh_errors_name_its_own_arguments(kwargs, message):
+    from posecli.readers.bvh import bvh_motion
+    from posecli.writers.bvh import export_bvh
+
+    motion = bvh_motion(parse_bvh(TWO_JOINTS.encode(), "two.bvh"), scale=0.01)
+    with pytest.raises(PosecliError) as caught:
+        export_bvh(motion, **kwargs)
+    assert str(caught.value) == message

@@ -504,13 +504,6 @@ def test_nothing_free_returns_the_start_without_error(tiny, solver):
     assert not result.converged and result.errors.shape == (4,) and np.all(result.errors > 0)
 
 
-def test_options_are_checked():
-    with pytest.raises(PosecliError, match="solver: expected one of lm, ccd, found 'gd'"):
-        IKOptions(solver="gd")
-    with pytest.raises(PosecliError, match="out of range"):
-        IKOptions(tolerance=0.0)
-
-
 def test_saved_spec_can_nest_rotations():
     doc = solved_pose_spec(("a", "b"), np.array([[0.1, 0.2, 0.3], [0.0, -0.0, 1e-300]]),
                            rotation_key="axis_angle")
@@ -547,3 +540,21 @@ def test_default_stiffness_keeps_the_trunk_of_an_smpl_rig_still(tiny):
         assert result.converged
         turns.append(np.degrees(np.linalg.norm(result.pose[trunk], axis=1)).sum())
     assert turns[0] < 15 < 45 < turns[1]
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"solver": "newton"}, "solver: expected one of lm, ccd, found 'newton'"),
+    ({"max_iterations": -1}, "IK options: max_iterations: expected an integer >= 0, found -1"),
+    ({"tolerance": 0.0}, "IK options: tolerance: expected a number > 0 (metres), found 0.0"),
+    ({"tolerance": float("nan")}, "IK options: tolerance: expected a number > 0 (metres), "
+                                  "found nan"),
+    ({"regularization": -0.5}, "IK options: regularization: expected a number >= 0, found -0.5"),
+    ({"regularization_decay": 0}, "IK options: regularization_decay: expected a number in "
+                                  "(0, 1], found 0"),
+    ({"regularization_decay": 1.5}, "IK options: regularization_decay: expected a number in "
+                                    "(0, 1], found 1.5"),
+])
+def test_ik_options_errors_name_the_field(kwargs, message):
+    with pytest.raises(PosecliError) as caught:
+        IKOptions(**kwargs)
+    assert str(caught.value) == message

@@ -164,3 +164,9 @@ def test_sparse_accessor_bounds_count_the_implicit_zeros():
     assert accessor["min"] == [0.0, -0.75, 0.0]
     assert accessor["max"] == [1.5, 0.0, 2.0]
     json.dumps(accessor)
+
+
+def test_up_axis_error_names_the_argument():
+    with pytest.raises(PosecliError) as caught:
+        up_axis_rotation("x")
+    assert str(caught.value) == "up: expected 'y' or 'z', found 'x'"

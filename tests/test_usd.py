@@ -285,7 +285,7 @@ _R = np.broadcast_to(np.eye(3), (3, 24, 3, 3))
     ({"fmt": "usdx"}, "expected one of usda, usdc, usdz, found 'usdx'"),
     ({"fps": 0.0}, "fps: expected a positive frame rate"),
     ({"fps": float("nan")}, "fps: expected a positive frame rate"),
-    ({"up": "x"}, "--up: expected 'y' or 'z', found 'x'"),
+    ({"up": "x"}, "up: expected 'y' or 'z', found 'x'"),
     ({"times": [0.0, 0.2, 0.1]}, "strictly increasing"),
     ({"rotations": _R * 1.1}, "non-rotation at frame 0, joint pelvis"),
     ({"transl": np.zeros((2, 3))}, "transl: expected 3 frames"),

@@ -223,9 +223,15 @@ class IKOptions:
         if self.solver not in SOLVERS:
             raise PosecliError(f"solver: expected one of {', '.join(SOLVERS)}, found "
                                f"{self.solver!r}")
-        if self.max_iterations < 0 or not self.tolerance > 0 or not self.regularization >= 0 \
-                or not 0 < self.regularization_decay <= 1:
-            raise PosecliError(f"IK options out of range: {self}")
+        checks = (("max_iterations", "an integer >= 0", self.max_iterations >= 0),
+                  ("tolerance", "a number > 0 (metres)", self.tolerance > 0),
+                  ("regularization", "a number >= 0", self.regularization >= 0),
+                  ("regularization_decay", "a number in (0, 1]",
+                   0 < self.regularization_decay <= 1))
+        for name, expected, ok in checks:
+            if not ok:
+                raise PosecliError(f"IK options: {name}: expected {expected}, found "
+                                   f"{getattr(self, name)!r}")
 
 
 @dataclass(frozen=True)

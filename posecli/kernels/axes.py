@@ -20,7 +20,7 @@ def up_axis_rotation(up: str = "z") -> np.ndarray:
         return np.eye(3)
     if up == "z":
         return _TO_Z_UP.copy()
-    raise PosecliError(f"--up: expected 'y' or 'z', found {up!r}")
+    raise PosecliError(f"up: expected 'y' or 'z', found {up!r}")
 
 
 def up_axis_convert(points: np.ndarray, up: str = "z") -> np.ndarray:

@@ -325,11 +325,12 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
     """The skeleton motion of a parsed file, in metres (``scale`` metres per file unit, None
     to guess it) and Y-up (``up="z"`` for a Z-up capture)."""
     if up not in ("y", "z"):
-        raise PosecliError(f"--motion-up: expected 'y' or 'z', found {up!r}")
+        raise PosecliError(f"up: expected 'y' or 'z', found {up!r}")
     if scale is None:
         scale = guess_units(bvh)[1]
     if not 0 < scale < math.inf:
-        raise PosecliError(f"--bvh-scale: expected a positive number, found {scale!r}")
+        raise PosecliError(f"scale: expected a positive number (metres per file unit), found "
+                           f"{scale!r}")
     frames, count = bvh.num_frames, len(bvh.names)
     values, columns = bvh.values, bvh.columns()
     offsets = bvh.offsets * scale

@@ -36,12 +36,13 @@ _FALLBACK_END = np.array([0.0, 0.05, 0.0])  # metres, for a leaf whose own bone 
 def _check(motion: SkeletonMotion, order: str, scale: float, up: str) -> str:
     key = str(order).upper()
     if key not in TAIT_BRYAN:
-        raise PosecliError(f"--bvh-order: expected one of {', '.join(TAIT_BRYAN)}, found "
+        raise PosecliError(f"order: expected one of {', '.join(TAIT_BRYAN)}, found "
                            f"{order!r}")
     if not (isinstance(scale, (int, float)) and 0 < scale < math.inf):
-        raise PosecliError(f"--bvh-scale: expected a positive number, found {scale!r}")
+        raise PosecliError(f"scale: expected a positive number (file units per metre), found "
+                           f"{scale!r}")
     if up not in ("y", "z"):
-        raise PosecliError(f"--up: expected 'y' or 'z', found {up!r}")
+        raise PosecliError(f"up: expected 'y' or 'z', found {up!r}")
     for name in motion.names:
         if not name or any(c.isspace() for c in name) or "{" in name or "}" in name:
             raise PosecliError(f"joint name {name!r}: a BVH joint name must be one word "
