@@ -46,12 +46,6 @@ def _sided(table: dict[str, str], left: str, right: str) -> dict[str, str]:
     return out
 
 
-def _fingers(pattern: str, names: Sequence[str] = ("thumb", "index", "middle", "ring", "pinky")
-             ) -> dict[str, str]:
-    return {pattern.format(f=f, k=k): f"{canon}{k}" for f, canon in zip(
-        names, ("thumb", "index", "middle", "ring", "pinky"), strict=True) for k in (1, 2, 3)}
-
-
 def _scheme(central: dict[str, str], sided: dict[str, str], left: str, right: str
             ) -> dict[str, str]:
     table = {normalise_one(k): v for k, v in central.items()}
