@@ -92,11 +92,11 @@ class RetargetPlan:
     parents, levels : target tree;  rest : (J_t, 3) target rest joints, metres
     mapping : (J_t,) int source joint per target joint or -1;  align : (J_t, 3, 3) the A_t
     direction_child : (J_t,) int target joint defining each bone's direction or -1
-    hips : target hips joint;  anchors : (1 or 2,) target joints whose midpoint the root
-    motion follows;  scale : k;  source_rest : (J_s, 3)
-    feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
-    floor, source_floor : heights of the lowest foot joints at rest, metres;  clearance,
-    source_clearance : their heights over the floor when standing (``c_t``, ``c_s``), metres
+    anchors : (1 or 2,) target joints whose midpoint the root motion follows;  scale : k
+    source_rest : (J_s, 3);  feet : (n,) target joints held above the floor;  source_feet :
+    (m,) source joints;  source_floor : height of the source's lowest foot joints at rest,
+    metres;  clearance, source_clearance : the feet's heights over the floor when standing
+    (``c_t``, ``c_s``), metres
     """
 
     parents: np.ndarray
@@ -105,13 +105,11 @@ class RetargetPlan:
     mapping: np.ndarray
     align: np.ndarray
     direction_child: np.ndarray
-    hips: int
     anchors: np.ndarray
     scale: float
     source_rest: np.ndarray
     feet: np.ndarray
     source_feet: np.ndarray
-    floor: float
     source_floor: float
     clearance: float
     source_clearance: float
@@ -225,9 +223,8 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         scale = float(np.ptp(t_rest[:, UP]) / max(np.ptp(s_rest[:, UP]), 1e-9))
     c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
     c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
-    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, anchors, scale,
-                        s_rest,
-                        t_feet, s_feet, floor_t, floor_s, c_t, c_s)
+    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, anchors, scale,
+                        s_rest, t_feet, s_feet, floor_s, c_t, c_s)
 
 
 def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
