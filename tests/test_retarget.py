@@ -14,12 +14,7 @@ from posecli.errors import PosecliError
 from posecli.ik.contacts import detect_contacts, hold_goals
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 from posecli.motion.joint_maps import SCHEMES, body_parts, build_map, detect_scheme, normalise
-from posecli.motion.retarget import (
-    plan_retarget,
-    retarget_arrays,
-    smallest_rotation,
-    target_world,
-)
+from posecli.motion.retarget import plan_retarget, retarget_arrays, smallest_rotation
 from posecli.motion.skeleton import SkeletonMotion, from_body_frames
 from posecli.readers import load_model
 from posecli.readers.amass import read_motion
@@ -296,10 +291,11 @@ def test_vectorised_retarget_matches_a_plain_loop(makehuman):
     want_local, want_root = plain_retarget(plan, rot, pos)
     np.testing.assert_allclose(local, want_local, atol=1e-12)
     np.testing.assert_allclose(root, want_root, atol=1e-12)
-    # world rotations: Q_t = Q_s A for mapped joints, the parent's for the others
-    world = target_world(plan, rot)
-    for j in range(len(plan.parents)):
-        p = plan.parents[j]
+    # the local rotations composed down the tree (parents come first in makehuman's order):
+    # Q_t = Q_s A for mapped joints, the parent's for the others
+    world = np.empty_like(local)
+    for j, p in enumerate(plan.parents):
+        world[:, j] = local[:, j] if p < 0 else world[:, p] @ local[:, j]
         want = (rot[:, plan.mapping[j]] @ plan.align[j] if plan.mapping[j] >= 0
                 else np.broadcast_to(np.eye(3), world[:, j].shape) if p < 0 else world[:, p])
         np.testing.assert_allclose(world[:, j], want, atol=1e-12)

@@ -266,12 +266,6 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
      "Z-up motion: translation turned about the origin, not about the root joint",
      TIMELINE + ("tests/test_batch.py", "tests/test_pinned.py")),
     # --- motion/retarget.py
-    ("retarget_align_left", M + "retarget.py",
-     "world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],\n"
-     "                              np.broadcast_to",
-     "world_m = np.concatenate([plan.align[mapped] @ source_rotations[:, plan.mapping[mapped]],\n"
-     "                              np.broadcast_to",
-     "target_world: A Q_s instead of Q_s A", RETARGET),
     ("retarget_local_align_left", M + "retarget.py",
      "world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],\n"
      "                              eye]",

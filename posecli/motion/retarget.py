@@ -53,7 +53,7 @@ from posecli.kernels.kinematics import is_below, tree_levels
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
-           "smallest_rotation", "source_ground", "target_world"]
+           "smallest_rotation", "source_ground"]
 
 UP = 1  # index of the vertical axis
 
@@ -225,19 +225,6 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, anchors, scale,
                         s_rest, t_feet, s_feet, floor_s, c_t, c_s)
-
-
-def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
-    """Target world rotations ``Q_t = Q_s A_t`` of every joint (unmapped: the parent's).
-
-    source_rotations : (F, J_s, 3, 3) source world rotations  ->  (F, J_t, 3, 3)
-    """
-    mapped = np.flatnonzero(plan.mapping >= 0)
-    # Q[f, m] = Q_s[f, map[m]] A[m], and I for "no mapped joint above"
-    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
-                              np.broadcast_to(np.eye(3), source_rotations.shape[:1] + (
-                                  1, 3, 3))], axis=1)
-    return world_m[:, _governing(plan)]
 
 
 def _governing(plan: RetargetPlan) -> np.ndarray:
