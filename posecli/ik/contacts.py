@@ -24,12 +24,12 @@ import numpy as np
 
 from posecli.ik.core import IKOptions, Skeleton, Targets
 from posecli.ik.solve import solve
+from posecli.kernels.axes import UP
 from posecli.kernels.kinematics import forward_kinematics, is_below, tree_levels
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = ["ContactResult", "detect_contacts", "hold_goals", "keep_contacts"]
 
-UP = 1
 HEIGHT = 0.05   # contact height threshold, in units of the source's size
 SPEED = 0.3     # contact speed threshold, source sizes per second
 BLEND = 0.2     # seconds to ease a released joint back to its retargeted position

@@ -7,8 +7,9 @@ import numpy as np
 
 from posecli.errors import PosecliError
 
-__all__ = ["up_axis_convert", "up_axis_rotation"]
+__all__ = ["UP", "up_axis_convert", "up_axis_rotation"]
 
+UP = 1  # the index of posecli's vertical axis (+Y up)
 
 _TO_Z_UP = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
 

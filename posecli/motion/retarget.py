@@ -49,13 +49,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.kernels.axes import UP
 from posecli.kernels.kinematics import is_below, tree_levels
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
            "smallest_rotation", "source_ground"]
-
-UP = 1  # index of the vertical axis
 
 
 def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
