@@ -724,3 +724,47 @@ def test_write_files_failing_on_one_file_writes_none(tmp_path, monkeypatch):
     monkeypatch.undo()
     assert list(tmp_path.iterdir()) == []
     assert open_fds() == before
+
+
+def test_a_replaced_file_keeps_its_mode(tmp_path):
+    import posecli.io.write as pio
+
+    old = tmp_path / "x.obj"
+    old.write_bytes(b"old")
+    os.chmod(old, 0o640)
+    pio.atomic_write(old, b"new")
+    assert stat.S_IMODE(os.stat(old).st_mode) == 0o640 and old.read_bytes() == b"new"
+
+
+def test_write_files_renames_the_main_file_last(tmp_path, monkeypatch):
+    """The first file named (a .gltf) appears only after the files it refers to."""
+    import posecli.io.write as pio
+
+    renamed, real = [], os.replace
+
+    def replace(src, dst):
+        renamed.append(os.path.basename(dst))
+        real(src, dst)
+    monkeypatch.setattr(pio.os, "replace", replace)
+    pio.write_files(tmp_path, {"m.gltf": b"{}", "a.bin": b"a", "b.bin": b"b"})
+    assert renamed == ["a.bin", "b.bin", "m.gltf"]
+
+
+def test_write_files_failing_at_a_rename_keeps_the_files_that_were_there(tmp_path, monkeypatch):
+    """The third rename fails: the new file renamed before it is removed again, the file that
+    existed before (replaced by then) is left, never deleted."""
+    import posecli.io.write as pio
+
+    (tmp_path / "b.bin").write_bytes(b"b before")
+    calls, real = [], os.replace
+
+    def replace(src, dst):
+        calls.append(dst)
+        if len(calls) == 3:
+            raise OSError(errno.EIO, "Input/output error")
+        real(src, dst)
+    monkeypatch.setattr(pio.os, "replace", replace)
+    with pytest.raises(OSError):
+        pio.write_files(tmp_path, {"m.gltf": b"{}", "a.bin": b"a", "b.bin": b"b"})
+    monkeypatch.undo()
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["b.bin"]
