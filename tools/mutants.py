@@ -39,9 +39,18 @@ FORMATS = ("tests/test_formats.py", "tests/test_gltf.py")
 KIN = FWD + ("tests/test_ik.py", "tests/test_bvh.py", "tests/test_retarget.py")
 PFEAT = FWD + ("tests/test_ik.py", "tests/test_gltf_skinned.py")
 GAPS = ("tests/test_mutant_gaps.py",)  # tests written for survivors: added to every mutant
+# the modules of 0.2 and 0.3: each mutant's own fast tests first (-x stops at the first failure)
+ORDERED = ("tests/test_ordered.py", "tests/test_kernel_gaps.py")
+PARALLEL = ("tests/test_kernel_gaps.py", "tests/test_ordered.py", "tests/test_determinism.py")
+FIT = ("tests/test_fit_gaps.py", "tests/test_fit.py")
+WRITES = ("tests/test_safe_writes.py",)
+IKH = ("tests/test_ik.py", "tests/test_ik_human.py", "tests/test_retarget.py")
+RENDER = ("tests/test_render.py", "tests/test_render_gaps.py", "tests/test_render_outputs.py")
 
 K = "posecli/kernels/"
 M = "posecli/motion/"
+F = "posecli/fit/"
+R = "posecli/render/"
 
 # (name, file, snippet, replacement, description, tests)
 MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
@@ -167,6 +176,12 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
     ("dq_no_hemisphere", K + "dqs.py",
      "np.where(dots < 0, -1, 1)", "np.where(dots < 0, 1, 1)",
      "blend_quats does not flip influences into the main one's hemisphere", SKIN),
+    ("dq_dual_part_not_flipped", K + "dqs.py",
+     "term = weight[..., None] * d\n",
+     "term = np.concatenate([weight[..., None] * d[..., :4],\n"
+     "                               infl.weights[pos][..., None] * d[..., 4:]], axis=-1)\n",
+     "blend_rows flips only the real part into the main influence's hemisphere (NumPy code)",
+     SKIN),
     ("dq_not_normalised", K + "dqs.py",
      'scale = 2.0 / np.einsum("bcv,bcv->bv", real, real)',
      'scale = 2.0 + 0.0 * np.einsum("bcv,bcv->bv", real, real)',
@@ -371,6 +386,165 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
     ("ik_knee_range_sign", "posecli/ik/limits_smpl.py",
      '"left_knee": ((0, 150)', '"left_knee": ((-150, 0)',
      "SMPL left knee bends the wrong way", IK),
+    # --- kernels/ordered.py (0.3)
+    ("ordered_sincos_quadrant", K + "ordered.py",
+     "sin = np.choose(quadrant, (s, c, -s, -c))", "sin = np.choose(quadrant, (s, -c, -s, c))",
+     "sincos: sine of the odd quadrants with the wrong sign", ORDERED),
+    ("ordered_sincos_pio2_tail", K + "ordered.py",
+     "    r = r - k * _PIO2[2]\n", "",
+     "sincos: the reduction by pi/2 drops its third part", ORDERED),
+    ("ordered_exp_remainder_sign", K + "ordered.py",
+     "c = r - z * p", "c = r + z * p",
+     "exp: the remainder's polynomial term added instead of subtracted", ORDERED),
+    ("ordered_compose_no_translation", K + "ordered.py",
+     "first[..., 3] += a[..., 3]", "pass",
+     "compose: [Ra | ta] [Rb | tb] loses ta", ORDERED),
+    ("ordered_tree_sum_drops_odd", K + "ordered.py",
+     "x = np.concatenate([x, np.zeros_like(x[:1])])", "x = x[:-1]",
+     "tree_sum drops the last term of an odd level", ORDERED),
+    ("ordered_regress_first_vertex", K + "ordered.py",
+     "nz = np.flatnonzero(reg[j])", "nz = np.flatnonzero(reg[j])[:1]",
+     "regress keeps each joint's first vertex only", ORDERED),
+    ("ordered_pack_tail_zero", K + "ordered.py",
+     "packed[full, row:row + k, :n - full * width] = block[full * width:].T",
+     "packed[full, row:row + k, :n - full * width] = 0",
+     "pack_panels leaves the last, partial panel empty", ORDERED),
+    ("ordered_blend_no_base", K + "ordered.py",
+     "view += panels.base.reshape(-1, width)[p0:p1]", "pass",
+     "blend (NumPy) forgets the base row (the template)", ORDERED),
+    ("ordered_lbs_no_translation", K + "ordered.py",
+     "        moved += t[..., 12:15]\n", "",
+     "lbs (NumPy) forgets the blended transforms' translation", ORDERED),
+    # --- kernels/parallel.py (0.3)
+    ("parallel_env_ignored", K + "parallel.py",
+     "if text.isascii() and text.isdigit() and 0 < len(text) <= 3 and int(text) > 0:",
+     "if False:",
+     "POSECLI_THREADS ignored", PARALLEL),
+    ("parallel_no_cap", K + "parallel.py",
+     "return max(1, min(cpus, _MAX_DEFAULT))", "return max(1, cpus)",
+     "default thread count not capped at 8", PARALLEL),
+    ("parallel_error_lost", K + "parallel.py",
+     "error = error or box[1]", "error = error",
+     "run drops an exception raised in a worker thread", PARALLEL),
+    ("parallel_first_task_skipped", K + "parallel.py",
+     "        tasks[0]()\n    except BaseException as exc:",
+     "        pass\n    except BaseException as exc:",
+     "run never runs the caller's share (the first task)", PARALLEL),
+    ("parallel_zero_threads", K + "parallel.py",
+     '_state["count"] = max(1, int(count))', '_state["count"] = int(count)',
+     "set_threads(0) is taken as 0 threads", PARALLEL),
+    # --- fit/solve.py and fit/layouts.py (0.3)
+    ("fit_robust_weight_not_squared", F + "solve.py",
+     "return d2 * s2 / (s2 + d2), (s2 / (s2 + d2)) ** 2",
+     "return d2 * s2 / (s2 + d2), s2 / (s2 + d2)",
+     "Geman-McClure IRLS weight not squared", FIT),
+    ("fit_kabsch_reflection", F + "solve.py",
+     "fix[:, 2, 2] = np.where(d == 0, 1.0, d)", "fix[:, 2, 2] = 1.0",
+     "Kabsch may return a reflection", FIT),
+    ("fit_kabsch_shift", F + "solve.py",
+     'return rot, cq - np.einsum("fij,fj->fi", rot, cp)', "return rot, cq - cp",
+     "Kabsch shift without the rotation of the centroid", FIT),
+    ("fit_noise_no_median_factor", F + "solve.py",
+     "return float(np.sqrt(share / (20.0 * 0.789)))", "return float(np.sqrt(share / 20.0))",
+     "noise estimate without the median-over-mean factor", FIT),
+    ("fit_smooth_off2_sign", F + "solve.py",
+     "off2 = lam * np.matmul(pt[:-2], p[2:])", "off2 = -lam * np.matmul(pt[:-2], p[2:])",
+     "smoothness: the block two frames apart with the wrong sign", FIT),
+    ("fit_banded_back_substitution", F + "solve.py",
+     "v -= l2[t + 2].T @ x[t + 2]", "v += l2[t + 2].T @ x[t + 2]",
+     "banded solve: back substitution adds the second band", FIT),
+    ("fit_turns_half_k2", F + "solve.py",
+     "return np.eye(3) + k + (k @ k) * scale[:, None, None]",
+     "return np.eye(3) + k + 0.5 * (k @ k) * scale[:, None, None]",
+     "one bone's turn: the [k]x^2 term halved (not a rotation)", FIT),
+    ("layouts_joint_of_any_weight", F + "layouts.py",
+     "if len(row) == 1 and self.matrix[k, row[0]] == 1 and",
+     "if len(row) == 1 and",
+     "a keypoint weighting one joint by less than 1 taken as that joint", FIT),
+    ("layouts_subtree_root_only", F + "layouts.py",
+     "        inside[j] = k >= 0\n", "        inside[j] = inside[j]\n",
+     "a joint's region is the joint alone, not its subtree", FIT),
+    # --- readers/keypoints.py (0.3)
+    ("keypoints_z_up_inverse", "posecli/readers/keypoints.py",
+     "xyz = xyz @ Z_UP_TO_Y_UP.T", "xyz = xyz @ Z_UP_TO_Y_UP",
+     "Z-up keypoints turned the other way", FIT),
+    ("keypoints_file_units_win", "posecli/readers/keypoints.py",
+     'scale = UNITS[units or file_units or "m"]', 'scale = UNITS[file_units or units or "m"]',
+     "the file's units override the caller's --units", FIT),
+    ("keypoints_zero_confidence_kept", "posecli/readers/keypoints.py",
+     "missing = np.isnan(xyz).any(axis=2) | np.isnan(conf) | (conf == 0)",
+     "missing = np.isnan(xyz).any(axis=2) | np.isnan(conf)",
+     "confidence 0 not taken as missing", FIT),
+    ("keypoints_csv_frames_counted", "posecli/readers/keypoints.py",
+     "count = max(frames) + 1", "count = len(frames)",
+     "CSV frames counted instead of numbered (a gap shortens the clip)", FIT),
+    # --- io/write.py (0.2)
+    ("write_prepare_no_cleanup", "posecli/io/write.py",
+     "        _write_all(fd, data, text)\n    except BaseException:\n        _abort(pending)\n",
+     "        _write_all(fd, data, text)\n    except BaseException:\n",
+     "a failed write leaves its .part and descriptor", WRITES),
+    ("write_commit_no_cleanup", "posecli/io/write.py",
+     "        pending.tmp = None\n    except BaseException:\n        _abort(pending)\n",
+     "        pending.tmp = None\n    except BaseException:\n",
+     "a failed rename leaves its .part and descriptor", WRITES),
+    ("write_mode_not_kept", "posecli/io/write.py",
+     "os.fchmod(fd, stat.S_IMODE(st.st_mode) & 0o777)", "pass",
+     "a replaced file loses its mode", WRITES),
+    ("write_files_main_first", "posecli/io/write.py",
+     "order = names[1:] + names[:1]", "order = names",
+     "write_files renames the main file first (before the files it refers to)", WRITES),
+    ("write_undo_removes_old_files", "posecli/io/write.py",
+     "if not done.existed and done.tmp is None:", "if done.tmp is None:",
+     "a failed set removes files that existed before it", WRITES),
+    ("write_live_parts_removed", "posecli/io/write.py",
+     "if host != mine or not pid.isdigit() or _alive(int(pid)):",
+     "if host != mine or not pid.isdigit():",
+     "a live run's temporary files cleaned away", WRITES),
+    # --- ik (0.2)
+    ("ik_plain_ignores_stiffness", "posecli/ik/core.py",
+     "plain = not np.any(skeleton.framed[free]) and bool(np.all(scale == 1.0))",
+     "plain = not np.any(skeleton.framed[free])",
+     "identity limit frames taken as plain coordinates whatever the stiffness", IK),
+    ("ik_clip_frame_untransposed", "posecli/ik/core.py",
+     'c = np.einsum("fba,fb->fa", self.frames[f], pose[f])',
+     'c = np.einsum("fab,fb->fa", self.frames[f], pose[f])',
+     "clip reads the components with B instead of B^T", IK),
+    ("ik_stiffness_not_square_root", "posecli/ik/core.py",
+     "scale = np.sqrt(skeleton.stiffness[free])", "scale = skeleton.stiffness[free]",
+     "LM coordinates scaled by s instead of sqrt(s)", IK),
+    ("ik_lm_step_unclipped", "posecli/ik/solvers.py",
+     "x_new = np.clip(x + step, lo, hi)", "x_new = x + step",
+     "LM steps leave the limits' box", IK),
+    ("ik_ccd_clip_frame", "posecli/ik/solvers.py",
+     "r_new = frame @ np.clip(frame.T @ matrix_to_rotvec(local),",
+     "r_new = frame.T @ np.clip(frame @ matrix_to_rotvec(local),",
+     "CCD clips in the transposed limit frame", IK),
+    ("ik_contacts_no_lift", "posecli/ik/contacts.py",
+     "low = positions[..., UP] - floor - lift < height * size",
+     "low = positions[..., UP] - floor < height * size",
+     "contacts: an ankle's rest height not counted as on the floor", IKH),
+    # --- render (0.2)
+    ("render_gamma_inverted", R + "shading.py",
+     "GAMMA = 1 / 2.2", "GAMMA = 2.2",
+     "colours encoded with gamma 2.2 instead of 1/2.2", RENDER),
+    ("render_composite_premultiplied", R + "shading.py",
+     "return rgb * alpha[..., None] + (1.0 - alpha)[..., None] * under",
+     "return rgb + (1.0 - alpha)[..., None] * under",
+     "the body's colour not weighted by its coverage", RENDER),
+    ("render_coverage_any_sample", R + "shading.py",
+     "alpha = blocks.sum(axis=2, dtype=np.float32) * np.float32(1.0 / (factor * factor))",
+     "alpha = blocks.any(axis=2).astype(np.float32)",
+     "coverage 1 for any covered sample (no antialiasing)", RENDER),
+    ("render_two_sided_wrong_side", R + "shading.py",
+     "n[n[:, 2] < 0] *= -1", "n[n[:, 2] > 0] *= -1",
+     "two-sided shading flips the normals that face the camera", RENDER),
+    ("render_bytes_truncated", R + "scene.py",
+     "np.clip(rgb * np.float32(255) + np.float32(0.5), 0, 255)",
+     "np.clip(rgb * np.float32(255), 0, 255)",
+     "8-bit colours truncated instead of rounded", RENDER),
+    ("render_depth_farthest", R + "raster.py",
+     "win = z <= zbuf[pix]", "win = z >= zbuf[pix]",
+     "the farthest fragment's face and barycentrics kept", RENDER),
 ]
 
 
@@ -380,6 +554,8 @@ def _digest(path: Path) -> str:
 
 def _status(mutant) -> str:
     _, file, snippet, *_ = mutant
+    if not (ROOT / file).is_file():
+        return "stale"
     count = (ROOT / file).read_text().count(snippet)
     return "ok" if count == 1 else ("stale" if count == 0 else f"ambiguous ({count} matches)")
 
