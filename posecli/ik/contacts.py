@@ -25,7 +25,13 @@ import numpy as np
 from posecli.ik.core import IKOptions, Skeleton, Targets
 from posecli.ik.solve import solve
 from posecli.kernels.axes import UP
-from posecli.kernels.kinematics import forward_kinematics, is_below, tree_levels
+from posecli.kernels.kinematics import (
+    ancestors,
+    common_ancestor,
+    forward_kinematics,
+    is_below,
+    tree_levels,
+)
 from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 
 __all__ = ["ContactResult", "detect_contacts", "hold_goals", "keep_contacts"]
@@ -97,16 +103,14 @@ def _chains(parents: np.ndarray, joints: np.ndarray) -> np.ndarray:
     counts = np.bincount(parents[parents >= 0], minlength=len(parents))
     free = set()
     for j in joints:
-        p = int(parents[j])
-        while p >= 0 and counts[p] <= 1:
-            free.add(p)
-            p = int(parents[p])
-        if p >= 0 and j != p:
+        path = [int(j), *ancestors(parents, j)]
+        k = 1
+        while k < len(path) and counts[path[k]] <= 1:
+            k += 1
+        free.update(path[1:k])
+        if k < len(path):
             # the joint just below the branch turns the whole chain (the hip for a leg)
-            below = int(j)
-            while int(parents[below]) != p:
-                below = int(parents[below])
-            free.add(below)
+            free.add(path[k - 1])
     return np.array(sorted(free), dtype=np.int64)
 
 
@@ -137,7 +141,7 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
     chains = _chains(parents, joints)
     if chains.size == 0:  # only the root is held: no chain can move it
         return ContactResult(rotations.copy(), contacts, goals, 0, np.zeros(contacts.shape))
-    top = _meeting(parents, np.where(parents[chains] >= 0, parents[chains], chains))
+    top = common_ancestor(parents, np.where(parents[chains] >= 0, parents[chains], chains))
     tree = np.array([j for j in path if j == top or is_below(parents, int(j), top)])
     where = {int(j): i for i, j in enumerate(tree)}
     tree_parents = np.array([where.get(int(parents[j]), -1) for j in tree], dtype=np.int64)
@@ -181,29 +185,5 @@ def keep_contacts(parents: np.ndarray, rest: np.ndarray, rotations: np.ndarray,
 
 def _closure(parents: np.ndarray, joints: np.ndarray) -> np.ndarray:
     """``joints`` and all their ancestors, sorted."""
-    keep: set[int] = set()
-    for j in joints:
-        j = int(j)
-        while j >= 0 and j not in keep:
-            keep.add(j)
-            j = int(parents[j])
+    keep = {a for j in joints for a in (int(j), *ancestors(parents, j))}
     return np.array(sorted(keep), dtype=np.int64)
-
-
-
-def _meeting(parents: np.ndarray, joints: np.ndarray) -> int:
-    """The deepest joint that is ``joints[k]`` or an ancestor of it for every k."""
-    paths = []
-    for j in joints:
-        chain = []
-        j = int(j)
-        while j >= 0:
-            chain.append(j)
-            j = int(parents[j])
-        paths.append(chain[::-1])
-    top = paths[0][0]
-    for depth in range(min(len(p) for p in paths)):
-        if len({p[depth] for p in paths}) != 1:
-            break
-        top = paths[0][depth]
-    return top

@@ -37,7 +37,7 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.kernels.blendshapes import pose_feature
-from posecli.kernels.kinematics import forward_kinematics
+from posecli.kernels.kinematics import ancestor_matrix, forward_kinematics, tree_depths
 from posecli.kernels.rotations import _sinc_and_cosc
 
 __all__ = [
@@ -89,13 +89,8 @@ class Skeleton:
         frames = np.asarray(self.frames, dtype=np.float64)
         object.__setattr__(self, "frames", frames)
         object.__setattr__(self, "framed", ~np.all(frames == np.eye(3), axis=(1, 2)))
-        anc = np.eye(n, dtype=bool)
-        depth = np.zeros(n, dtype=np.int64)
-        for d, idx in enumerate(self.levels[1:], start=1):
-            anc[idx] |= anc[self.parents[idx]]
-            depth[idx] = d
-        object.__setattr__(self, "ancestors", anc)
-        object.__setattr__(self, "depth", depth)
+        object.__setattr__(self, "ancestors", ancestor_matrix(self.parents, self.levels))
+        object.__setattr__(self, "depth", tree_depths(self.parents, self.levels))
 
     @classmethod
     def unlimited(cls, parents: np.ndarray, levels: tuple[np.ndarray, ...],

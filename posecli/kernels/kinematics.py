@@ -17,8 +17,8 @@ from posecli.errors import PosecliError
 from posecli.kernels.ordered import apply3, compose, matmul3
 
 __all__ = [
-    "chain_schedule", "compose_chains", "depth_order", "forward_kinematics", "is_below",
-    "tree_levels",
+    "ancestor_matrix", "ancestors", "chain_schedule", "common_ancestor", "compose_chains",
+    "depth_order", "forward_kinematics", "is_below", "tree_depths", "tree_levels",
 ]
 
 
@@ -142,11 +142,45 @@ def compose_chains(local: np.ndarray, schedule: tuple[tuple[slice | np.ndarray, 
     return local
 
 
-def is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
-    """Whether ``ancestor`` is a proper ancestor of joint ``j`` in the tree ``parents``."""
+# Walks of one tree (``parents`` already checked by tree_levels) ---------------------------
+def ancestors(parents: np.ndarray, j: int) -> list[int]:
+    """The proper ancestors of joint ``j``, nearest first: its parent, ..., the root."""
+    out = []
     j = int(parents[j])
     while j >= 0:
-        if j == ancestor:
-            return True
+        out.append(j)
         j = int(parents[j])
-    return False
+    return out
+
+
+def is_below(parents: np.ndarray, j: int, ancestor: int) -> bool:
+    """Whether ``ancestor`` is a proper ancestor of joint ``j`` in the tree ``parents``."""
+    return int(ancestor) in ancestors(parents, j)
+
+
+def common_ancestor(parents: np.ndarray, joints) -> int:
+    """The deepest joint that is, for every ``k``, ``joints[k]`` or one of its ancestors."""
+    paths = [[int(j), *ancestors(parents, j)] for j in joints]
+    shared = set(paths[0]).intersection(*paths[1:])
+    return next(j for j in paths[0] if j in shared)  # nearest joints[0]: the deepest
+
+
+def tree_depths(parents: np.ndarray, levels: tuple[np.ndarray, ...] | None = None
+                ) -> np.ndarray:
+    """(J,) int64 each joint's depth, 0 for the root (``levels`` from tree_levels, if known)."""
+    levels = tree_levels(parents) if levels is None else levels
+    depth = np.zeros(len(parents), dtype=np.int64)
+    for d, idx in enumerate(levels):
+        depth[idx] = d
+    return depth
+
+
+def ancestor_matrix(parents: np.ndarray, levels: tuple[np.ndarray, ...] | None = None
+                    ) -> np.ndarray:
+    """(J, J) bool, ``[j, a]`` true when ``a`` is ``j`` or an ancestor of ``j``."""
+    parents = np.asarray(parents)
+    levels = tree_levels(parents) if levels is None else levels
+    anc = np.eye(len(parents), dtype=bool)
+    for idx in levels[1:]:
+        anc[idx] |= anc[parents[idx]]
+    return anc
