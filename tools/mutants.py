@@ -168,14 +168,17 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
      "blend reads the directions coordinate-major", FWD),
     # --- kernels/dqs.py and cor.py
     ("dq_dual_cross", K + "dqs.py",
-     "np.cross(t, v))", "np.cross(v, t))",
-     "dual part (0, t) q / 2 built as q (0, t) / 2", SKIN),
+     "out[..., 5] = 0.5 * (w * tx + (ty * vz - tz * vy))",
+     "out[..., 5] = 0.5 * (w * tx - (ty * vz - tz * vy))",
+     "dual part (0, t) q / 2 built as q (0, t) / 2 (its x component)", SKIN),
     ("dq_dual_scalar_sign", K + "dqs.py",
-     "out[..., 4] = -0.5 * np.sum(t * v, axis=-1)", "out[..., 4] = 0.5 * np.sum(t * v, axis=-1)",
+     "out[..., 4] = -0.5 * ((tx * vx + ty * vy) + tz * vz)",
+     "out[..., 4] = 0.5 * ((tx * vx + ty * vy) + tz * vz)",
      "dual part's scalar with the wrong sign", SKIN),
     ("dq_no_hemisphere", K + "dqs.py",
-     "np.where(dots < 0, -1, 1)", "np.where(dots < 0, 1, 1)",
-     "blend_quats does not flip influences into the main one's hemisphere", SKIN),
+     "weight = np.where(dot < 0, -infl.weights[pos], infl.weights[pos])",
+     "weight = infl.weights[pos]",
+     "blend_rows does not flip influences into the main one's hemisphere (NumPy code)", SKIN),
     ("dq_dual_part_not_flipped", K + "dqs.py",
      "term = weight[..., None] * d\n",
      "term = np.concatenate([weight[..., None] * d[..., :4],\n"
@@ -183,12 +186,12 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
      "blend_rows flips only the real part into the main influence's hemisphere (NumPy code)",
      SKIN),
     ("dq_not_normalised", K + "dqs.py",
-     'scale = 2.0 / np.einsum("bcv,bcv->bv", real, real)',
-     'scale = 2.0 + 0.0 * np.einsum("bcv,bcv->bv", real, real)',
-     "blended dual quaternions not normalised", SKIN),
+     "scale = 2.0 / norm2", "scale = 2.0 + 0.0 * norm2",
+     "blended dual quaternions not normalised (NumPy code)", SKIN),
     ("dq_translation_cross_sign", K + "dqs.py",
-     "(w * dv[c] - dw * v[c] + cross[c]) * scale", "(w * dv[c] - dw * v[c] - cross[c]) * scale",
-     "translation of a dual quaternion with v x d_v negated", SKIN),
+     "out[..., c] += ((w * dv[c] - dw * v[c]) + cross[c]) * scale",
+     "out[..., c] += ((w * dv[c] - dw * v[c]) - cross[c]) * scale",
+     "translation of a dual quaternion with v x d_v negated (NumPy code)", SKIN),
     ("cor_similarity_gap", K + "cor.py",
      "gap = pj * tk - pk * tj", "gap = pj * tj - pk * tk",
      "CoR similarity compares w_pj w_tj - w_pk w_tk", SKIN),
@@ -196,8 +199,8 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
      "centres[full] = num[full] / den[full, None]", "centres[full] = num[full]",
      "CoR centres not divided by the total similarity", SKIN),
     ("cor_quat_order", K + "cor.py",
-     "quats = matrix_to_quat(skin[:, :, :3, :3], scalar_first=True)",
-     "quats = matrix_to_quat(skin[:, :, :3, :3], scalar_first=False)",
+     "matrix_to_quat(skin[..., :3], scalar_first=True)",
+     "matrix_to_quat(skin[..., :3], scalar_first=False)",
      "CoR blends scalar-last quaternions as scalar-first", SKIN),
     # --- kernels/axes.py
     ("z_up_matrix_inverse", K + "axes.py",
@@ -560,13 +563,13 @@ def _status(mutant) -> str:
     return "ok" if count == 1 else ("stale" if count == 0 else f"ambiguous ({count} matches)")
 
 
-def _run_tests(tests: tuple[str, ...]) -> tuple[bool, str]:
+def _run_tests(tests: tuple[str, ...], timeout: float = TIMEOUT) -> tuple[bool, str]:
     """(killed, the first failing test or 'timeout')."""
     env = dict(os.environ, PYTHONPATH=str(ROOT), PYTHONDONTWRITEBYTECODE="1")
     cmd = [sys.executable, "-m", "pytest", "-q", "-x", "-p", "no:cacheprovider", *tests]
     try:
         proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True,
-                              timeout=TIMEOUT)
+                              timeout=timeout)
     except subprocess.TimeoutExpired:
         return True, "timeout"
     if proc.returncode == 0:
@@ -582,6 +585,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--only", action="append", default=[], metavar="NAME",
                         help="run only this mutant (repeatable)")
     parser.add_argument("--jobs", type=int, default=1, choices=[1], help="only 1 is supported")
+    parser.add_argument("--timeout", type=float, default=TIMEOUT, metavar="SECONDS",
+                        help=f"seconds per mutant, a timeout counting as killed ({TIMEOUT})")
     parser.add_argument("--without-gaps", action="store_true",
                         help=f"do not add {GAPS[0]} to every mutant's tests (the 'before' run)")
     args = parser.parse_args(argv)
@@ -614,7 +619,7 @@ def main(argv: list[str] | None = None) -> int:
             try:
                 path.write_bytes(original.replace(snippet.encode(), replacement.encode(), 1))
                 extra = GAPS if (ROOT / GAPS[0]).exists() and not args.without_gaps else ()
-                killed, by = _run_tests(tuple(tests) + extra)
+                killed, by = _run_tests(tuple(tests) + extra, args.timeout)
             finally:
                 path.write_bytes(original)
             verdict = "killed" if killed else "SURVIVED"
