@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import hashlib
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -590,6 +591,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--without-gaps", action="store_true",
                         help=f"do not add {GAPS[0]} to every mutant's tests (the 'before' run)")
     args = parser.parse_args(argv)
+    # A run started in the background inherits SIGINT ignored, and so would every test run:
+    # the tests of Ctrl-C would fail for that alone. Ctrl-C raises KeyboardInterrupt again.
+    signal.signal(signal.SIGINT, signal.default_int_handler)
     names = [m[0] for m in MUTANTS]
     if len(set(names)) != len(names):
         raise SystemExit("duplicate mutant names")
