@@ -558,3 +558,21 @@ def test_ik_options_errors_name_the_field(kwargs, message):
     with pytest.raises(PosecliError) as caught:
         IKOptions(**kwargs)
     assert str(caught.value) == message
+
+
+def test_contacts_count_an_ankles_rest_height_as_on_the_floor():
+    """An ankle standing still 8 cm over the floor, its rest height, is in contact; a hand held
+    still at 8 cm (lift 0) is not, nor is the ankle once raised 10 cm above its rest height
+    (thresholds: 5 % of the 1 m size high, 0.3 m/s)."""
+    from posecli.ik.contacts import detect_contacts
+
+    frames = 5
+    positions = np.zeros((frames, 3, 3))
+    positions[:, 0, 1] = 0.08  # the ankle at its rest height
+    positions[:, 1, 1] = 0.08  # a hand at the same height
+    positions[:, 2, 1] = 0.18  # the other ankle lifted 10 cm
+    got = detect_contacts(positions, np.array([0.08, 0.0, 0.08]), 0.0, 1.0, 30.0)
+    assert got.tolist() == [[True, False, False]] * frames
+    moving = positions.copy()
+    moving[:, 0, 0] = np.arange(frames) * 0.02  # 0.6 m/s: not still
+    assert not detect_contacts(moving, np.array([0.08, 0.0, 0.08]), 0.0, 1.0, 30.0)[:, 0].any()
