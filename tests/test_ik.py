@@ -504,13 +504,6 @@ def test_nothing_free_returns_the_start_without_error(tiny, solver):
     assert not result.converged and result.errors.shape == (4,) and np.all(result.errors > 0)
 
 
-def test_options_are_checked():
-    with pytest.raises(PosecliError, match="solver: expected one of lm, ccd, found 'gd'"):
-        IKOptions(solver="gd")
-    with pytest.raises(PosecliError, match="out of range"):
-        IKOptions(tolerance=0.0)
-
-
 def test_saved_spec_can_nest_rotations():
     doc = solved_pose_spec(("a", "b"), np.array([[0.1, 0.2, 0.3], [0.0, -0.0, 1e-300]]),
                            rotation_key="axis_angle")
@@ -546,3 +539,57 @@ def test_a_tiny_stiffness_is_a_free_joint(tiny, stiffness):
     assert solved.converged, solved.errors
     assert solved.iterations > 1
     assert np.max(solved.errors) <= 1e-4
+
+
+def test_default_stiffness_keeps_the_trunk_of_an_smpl_rig_still(tiny):
+    """tiny has SMPL's names, so the SMPL rig's stiffness (trunk 10) applies although its limit
+    frames are all the identity: a reach in front of the left shoulder turns the trunk (pelvis
+    and the three spine joints) a few degrees; with unit stiffness it turns about 70."""
+    rest = tiny.shape(None)[1]
+    shoulder = rest[tiny.joint_names.index("left_shoulder")]
+    ik = {"targets": {"left_wrist": (shoulder + [0.0, 0.0, 0.20]).tolist()}, "limits": "human"}
+    trunk = [tiny.joint_names.index(n) for n in ("pelvis", "spine1", "spine2", "spine3")]
+    turns = []
+    for extra in ({}, {"stiffness": "none"}):
+        problem = parse_ik({**ik, **extra}, tiny)
+        assert not np.any(problem.skeleton.framed)
+        result = problem.solve()
+        assert result.converged
+        turns.append(np.degrees(np.linalg.norm(result.pose[trunk], axis=1)).sum())
+    assert turns[0] < 15 < 45 < turns[1]
+
+
+@pytest.mark.parametrize("kwargs, message", [
+    ({"solver": "newton"}, "solver: expected one of lm, ccd, found 'newton'"),
+    ({"max_iterations": -1}, "IK options: max_iterations: expected an integer >= 0, found -1"),
+    ({"tolerance": 0.0}, "IK options: tolerance: expected a number > 0 (metres), found 0.0"),
+    ({"tolerance": float("nan")}, "IK options: tolerance: expected a number > 0 (metres), "
+                                  "found nan"),
+    ({"regularization": -0.5}, "IK options: regularization: expected a number >= 0, found -0.5"),
+    ({"regularization_decay": 0}, "IK options: regularization_decay: expected a number in "
+                                  "(0, 1], found 0"),
+    ({"regularization_decay": 1.5}, "IK options: regularization_decay: expected a number in "
+                                    "(0, 1], found 1.5"),
+])
+def test_ik_options_errors_name_the_field(kwargs, message):
+    with pytest.raises(PosecliError) as caught:
+        IKOptions(**kwargs)
+    assert str(caught.value) == message
+
+
+def test_contacts_count_an_ankles_rest_height_as_on_the_floor():
+    """An ankle standing still 8 cm over the floor, its rest height, is in contact; a hand held
+    still at 8 cm (lift 0) is not, nor is the ankle once raised 10 cm above its rest height
+    (thresholds: 5 % of the 1 m size high, 0.3 m/s)."""
+    from posecli.ik.contacts import detect_contacts
+
+    frames = 5
+    positions = np.zeros((frames, 3, 3))
+    positions[:, 0, 1] = 0.08  # the ankle at its rest height
+    positions[:, 1, 1] = 0.08  # a hand at the same height
+    positions[:, 2, 1] = 0.18  # the other ankle lifted 10 cm
+    got = detect_contacts(positions, np.array([0.08, 0.0, 0.08]), 0.0, 1.0, 30.0)
+    assert got.tolist() == [[True, False, False]] * frames
+    moving = positions.copy()
+    moving[:, 0, 0] = np.arange(frames) * 0.02  # 0.6 m/s: not still
+    assert not detect_contacts(moving, np.array([0.08, 0.0, 0.08]), 0.0, 1.0, 30.0)[:, 0].any()
