@@ -7,6 +7,9 @@ out, metres, as LAFAN1 defines it).
 
     python benchmarks/fit.py [--frames 1000]
 
+The last column is the fit's time over one forward pass (float64, the same frames) measured in
+the same run, a figure the machine's load changes less than frames/s.
+
 smplfitter (PyPI) fits dense vertex targets (joints optional), not joints alone, so it has no
 row here.
 """
@@ -59,8 +62,12 @@ def rate(body, layout, frames, smooth):
     kmap = resolve(layout, body)
     y = kmap.points(out.joints, out.vertices)
     t = time.perf_counter()
+    body.forward(pose, np.broadcast_to(betas, (frames, body.num_betas)), transl)
+    base = time.perf_counter() - t  # the baseline of the same run: one forward pass
+    t = time.perf_counter()
     res = fit(body, kmap, y, np.ones(y.shape[:2]), FitOptions(smooth=smooth))
-    return frames / (time.perf_counter() - t), res.mpjpe
+    took = time.perf_counter() - t
+    return frames / took, res.mpjpe, took / base
 
 
 def inbetween(body, every: int):
@@ -104,13 +111,14 @@ def main() -> None:
     mh = load_model("makehuman", dtype="float64")
     print(f"posecli fit, {args.frames} frames of the CMU 131_01 walk (120 fps), exact "
           "keypoints, random shape")
-    print(f"  {'model':12s} {'layout':8s} {'temporal':>8s} {'frames/s':>9s} {'keypoint err':>13s}")
+    print(f"  {'model':12s} {'layout':8s} {'temporal':>8s} {'frames/s':>9s} {'keypoint err':>13s}"
+          f" {'x forward':>10s}")
     for name, body, layout, frames in (("smpl-sized", smpl, "smpl22", args.frames),
                                        ("makehuman", mh, "smpl22", args.frames // 4)):
         for smooth in (0.0, 10.0):
-            fps, err = rate(body, layout, frames, smooth)
+            fps, err, ratio = rate(body, layout, frames, smooth)
             print(f"  {name:12s} {layout:8s} {'yes' if smooth else 'no':>8s} {fps:9,.0f} "
-                  f"{1000 * err:10.2f} mm")
+                  f"{1000 * err:10.2f} mm {ratio:9.0f}x")
     print("\n  in-betweening (smpl22 keypoints kept on one frame in N), L2P on the frames left out")
     print(f"  {'model':12s} {'every':>5s} {'frames out':>10s} {'fit':>9s} {'slerp':>9s}")
     for name, body in (("tiny", load_model("tiny", dtype="float64")), ("makehuman", mh)):
