@@ -1,6 +1,6 @@
 """A straightforward body-model forward pass, the reference for every fast path.
 
-Written from the formulation in the README's "The pipeline" section alone: float64
+Written from the formulation in docs/models.md's "The pipeline" section alone: float64
 throughout, one frame at a time, explicit loops over shape coefficients, pose-feature entries,
 joints and frames, its own Rodrigues, and none of posecli's kernels.
 Slow on purpose; keep models small (a few hundred vertices) when calling it from tests.

@@ -327,11 +327,11 @@ def test_same_rig_same_bytes():
 
 
 def test_examples_in_the_fbx_page_run(tmp_path, monkeypatch, runner):
-    """Every `posecli` line of docs/engines-fbx.md runs and writes an FBX that ufbx reads in
-    the units and axes the line asks for."""
+    """Every `posecli` line of the FBX section of docs/engines.md runs and writes an FBX that
+    ufbx reads in the units and axes the line asks for."""
     import shlex
 
-    text = (ROOT / "docs" / "engines-fbx.md").read_text()
+    text = (ROOT / "docs" / "engines.md").read_text().split("\n## FBX\n", 1)[1].split("\n## ", 1)[0]
     commands = [line for line in text.splitlines() if line.startswith("posecli ")]
     assert len(commands) >= 4
     monkeypatch.chdir(tmp_path)
