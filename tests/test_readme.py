@@ -1,10 +1,12 @@
-"""Every example in the README runs as written.
+"""Every example in the README and the docs/ pages runs as written, and every relative link
+resolves.
 
-Shell examples (code blocks without a language) run through bash in a temporary folder holding a
-copy of configs/ and synthetic stand-ins for the files a user brings (a model NPZ, an SMPL pickle,
-an SMPL-X NPZ, motion files, pose specs); YAML examples go through the spec parser on a model
-with the joints they name; the Python example runs on the stand-in model. What cannot run here
-is listed in SKIPPED with the reason.
+Shell examples (code blocks without a language, or ``sh``) run through bash in a temporary folder
+of their page holding a copy of configs/, the test data and synthetic stand-ins for the files a
+user brings (a model NPZ, an SMPL pickle, an SMPL-X NPZ, motion files, pose specs); YAML examples
+go through the spec parser on a model with the joints they name; the Python examples of a page
+run on the stand-in model, one session a page. What cannot run here is listed in SKIPPED with the
+reason; pages whose examples other tests run (with checks of their own) in TESTED_ELSEWHERE.
 """
 
 from __future__ import annotations
@@ -29,6 +31,16 @@ from smpl_files import family_arrays, write_npz, write_pkl
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
+ALL_PAGES = [README, *sorted((ROOT / "docs").glob("*.md"))]
+
+# Pages whose examples are run by another test, beside checks of what they write.
+TESTED_ELSEWHERE = {
+    "engines.md": "tests/test_usd.py (USD section) and tests/test_fbx_out.py (FBX section)",
+    "fbx-in.md": "tests/test_fbx.py",
+    "bvh-position-channels.md": "tests/test_bvh.py",
+}
+PAGES = [p for p in ALL_PAGES if p.name not in TESTED_ELSEWHERE]
+SHELL = ("", "sh")  # the languages of shell blocks
 
 # Commands (by their start) that are not run, and why.
 SKIPPED = {
@@ -38,23 +50,32 @@ SKIPPED = {
     "dask worker": "starts a long-running Dask worker",
     "posecli batch /shared/": "needs a Dask cluster and a shared file system "
                               "(tests/test_batch.py runs --scheduler on a local cluster)",
-    "posecli: error:": "an example of an error message, not a command",
+}
+
+# What the Python examples of a page leave behind, checked after they ran.
+PYTHON_RESULTS = {
+    "python.md": lambda scope: scope["out"].vertices.shape[0] == 2,
+    "pictures.md": lambda scope: scope["image"].shape == (512, 512, 3),
 }
 
 
-def code_blocks() -> list[tuple[str, str, int]]:
-    """(language, text, line number of the opening fence) of every fenced block."""
-    text = README.read_text()
+def _name(page: Path) -> str:
+    return str(page.relative_to(ROOT))
+
+
+def code_blocks(page: Path) -> list[tuple[str, str, int]]:
+    """(language, text, line number of the opening fence) of every fenced block of a page."""
+    text = page.read_text()
     return [(m.group(1), m.group(2), text[: m.start()].count("\n") + 1)
             for m in re.finditer(r"^```(\w*)\n(.*?)^```", text, re.S | re.M)]
 
 
-def shell_commands() -> list[tuple[str, int]]:
-    """Every command of the shell blocks with its README line: continuation lines joined,
-    trailing comments dropped, ``a && b`` split."""
+def shell_commands(page: Path) -> list[tuple[str, int]]:
+    """Every command of a page's shell blocks with its line: continuation lines joined,
+    comments dropped, ``a && b`` split."""
     commands = []
-    for lang, text, line in code_blocks():
-        if lang:
+    for lang, text, line in code_blocks(page):
+        if lang not in SHELL:
             continue
         pending, start = "", 0
         for k, raw in enumerate(text.splitlines()):
@@ -63,11 +84,16 @@ def shell_commands() -> list[tuple[str, int]]:
             if raw.rstrip().endswith("\\"):
                 pending += raw.rstrip()[:-1] + " "
                 continue
-            full = re.sub(r"\s+#\s.*$", "", pending + raw).strip()
+            full = re.sub(r"(^|\s+)#\s.*$", "", pending + raw).strip()
             pending = ""
             if full:
                 commands += [(part.strip(), start) for part in full.split(" && ")]
     return commands
+
+
+def _all(kind, pages=PAGES) -> list[tuple]:
+    """(page, *item) for every item of every page that kind (a function of a page) gives."""
+    return [(page, *item) for page in pages for item in kind(page)]
 
 
 def _skip_reason(command: str) -> str | None:
@@ -85,10 +111,13 @@ def _motion(path: Path, frames: int, fps: float, seed: int) -> None:
 
 
 @pytest.fixture(scope="module")
-def folder(tmp_path_factory) -> Path:
-    """A working folder with configs/ and stand-ins for every user file the README names."""
-    tmp = tmp_path_factory.mktemp("readme")
+def stand_ins(tmp_path_factory) -> Path:
+    """A working folder with configs/, tests/data and stand-ins for every user file the pages
+    name."""
+    tmp = tmp_path_factory.mktemp("stand_ins")
     shutil.copytree(ROOT / "configs", tmp / "configs")
+    (tmp / "tests").mkdir()
+    (tmp / "tests" / "data").symlink_to(ROOT / "tests" / "data")  # the CMU clips, read only
     np.savez(tmp / "model.npz", **humanoid_arrays())  # a native model file: tiny's arrays
     shutil.copy(ROOT / "configs" / "wave.yaml", tmp / "pose.yaml")
     _motion(tmp / "motion.npz", 600, 60.0, seed=1)  # 10 s at 60 fps: --frames 0:300 at 30
@@ -109,6 +138,20 @@ def folder(tmp_path_factory) -> Path:
     return tmp
 
 
+@pytest.fixture(scope="module")
+def folders(stand_ins, tmp_path_factory):
+    """The working folder of a page: a copy of the stand-ins of its own, kept for the page's
+    later commands (which may read what earlier ones wrote)."""
+    made: dict[Path, Path] = {}
+
+    def folder(page: Path) -> Path:
+        if page not in made:
+            made[page] = tmp_path_factory.mktemp(page.stem) / "work"
+            shutil.copytree(stand_ins, made[page], symlinks=True)
+        return made[page]
+    return folder
+
+
 def _stand_upright(raw: dict) -> None:
     """Give a random SMPL-layout model a body's skeleton (tiny's rest joints), so that motion
     made for it retargets as a real SMPL file's would: each joint's regressor vertices are
@@ -123,32 +166,46 @@ def _stand_upright(raw: dict) -> None:
     raw["J"] = raw["J_regressor"] @ v
 
 
-def test_readme_has_examples_of_each_kind():
-    langs = [lang for lang, _, _ in code_blocks()]
-    assert langs.count("yaml") >= 4 and "python" in langs
-    assert len(shell_commands()) >= 15
+def test_pages_have_examples_of_each_kind():
+    readme = shell_commands(README)
+    assert len(readme) >= 10 and any(c.startswith("posecli fit") for c, _ in readme)
+    langs = [lang for page in PAGES for lang, _, _ in code_blocks(page)]
+    assert langs.count("yaml") >= 4 and langs.count("python") >= 2
+    assert len(_all(shell_commands)) >= 40
+
+
+def test_readme_is_one_screen():
+    assert len(README.read_text().splitlines()) <= 130
 
 
 def test_every_skip_matches_a_command():
-    """The skip list names commands that are in the README (stale entries go)."""
-    starts = [c for c, _ in shell_commands()]
+    """The skip lists name commands and pages that exist (stale entries go)."""
+    starts = [c for _, c, _ in _all(shell_commands)]
     for prefix in SKIPPED:
         assert any(c.startswith(prefix) for c in starts), prefix
+    assert set(TESTED_ELSEWHERE) <= {p.name for p in ALL_PAGES}
+    assert set(PYTHON_RESULTS) == {p.name for p in PAGES
+                                   if any(lang == "python" for lang, _, _ in code_blocks(p))}
 
 
-@pytest.mark.parametrize(("command", "line"),
-                         [c for c in shell_commands() if _skip_reason(c[0]) is None],
-                         ids=lambda c: c if isinstance(c, str) else "")
-def test_shell_example_runs(folder, command, line):
+def _id(value) -> str:
+    return _name(value) if isinstance(value, Path) else str(value)
+
+
+@pytest.mark.parametrize(("page", "command", "line"),
+                         [c for c in _all(shell_commands) if _skip_reason(c[1]) is None], ids=_id)
+def test_shell_example_runs(folders, page, command, line):
+    folder = folders(page)
+    where = f"{_name(page)}:{line}"
     script = f'posecli() {{ "{sys.executable}" -m posecli "$@"; }}\nset -e -o pipefail\n{command}\n'
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
     done = subprocess.run(["bash", "-c", script], cwd=folder, env=env, capture_output=True,
                           text=True, timeout=300)
-    assert done.returncode == 0, f"README.md:{line}: {command}\n{done.stderr}"
+    assert done.returncode == 0, f"{where}: {command}\n{done.stderr}"
     assert "posecli: error" not in done.stderr, done.stderr
     for out in re.findall(r"-o '?([^ ']+)'?", command):  # the named outputs exist
         if out != "-" and "{" not in out:
-            assert (folder / out).is_file(), f"README.md:{line}: no {out}"
+            assert (folder / out).is_file(), f"{where}: no {out}"
 
 
 def _model_for(doc: dict):
@@ -161,31 +218,82 @@ def _model_for(doc: dict):
     return "tiny" if names <= set(tiny.joint_names) | {"fingertip"} else "makehuman"
 
 
-@pytest.mark.parametrize(("text", "line"),
-                         [(t, n) for lang, t, n in code_blocks() if lang == "yaml"],
-                         ids=lambda v: f"line {v}" if isinstance(v, int) else "")
-def test_yaml_example_parses(folder, text, line):
+def _yaml_blocks(page: Path) -> list[tuple[str, int]]:
+    return [(text, line) for lang, text, line in code_blocks(page) if lang == "yaml"]
+
+
+@pytest.mark.parametrize(("page", "text", "line"), _all(_yaml_blocks),
+                         ids=lambda v: _id(v) if isinstance(v, Path | int) else "")
+def test_yaml_example_parses(stand_ins, page, text, line):
+    where = f"{_name(page)}:{line}"
     doc = yaml.safe_load(text)
     which = _model_for(doc)
     if which == "smplx":  # the placeholder of the whole pose vector: zeros in SMPL-X's layout
-        assert doc.get("pose_vector") == ["..."], f"README.md:{line}"
+        assert doc.get("pose_vector") == ["..."], where
         doc["pose_vector"] = [0.0] * 165
-        model = load_model(str(folder / "SMPLX_NEUTRAL.npz"))
+        model = load_model(str(stand_ins / "SMPLX_NEUTRAL.npz"))
     else:
         model = load_model(which)
-    read = document_input(doc, model, f"README.md:{line}")
+    read = document_input(doc, model, where)
     assert read.seq.num_frames >= 1
     if "ik" in doc:  # the targets are within reach: the report says so
         assert "all targets within" in read.report[0], read.report
 
 
-def test_python_example_runs(folder, monkeypatch):
-    first, *more = [t for lang, t, _ in code_blocks() if lang == "python"]
-    monkeypatch.chdir(folder)
-    # The arrays the example leaves to the reader: a batch of 2 poses, betas, a translation.
+@pytest.mark.parametrize("page", [p for p in PAGES if p.name in PYTHON_RESULTS], ids=_id)
+def test_python_examples_run(folders, monkeypatch, page):
+    """A page's Python blocks run in order in one session; then what they leave is checked."""
+    monkeypatch.chdir(folders(page))
+    # The arrays the examples leave to the reader: a batch of 2 poses, betas, a translation.
     scope = {"aa": np.zeros((2, 24, 3)), "b": np.array([0.5, -1.0]), "t": np.zeros(3)}
-    exec(compile(first, "README.md", "exec"), scope)
-    assert scope["out"].vertices.shape[0] == 2
-    for code in more:  # later examples go on with the same session
-        exec(compile(code, "README.md", "exec"), scope)
-    assert scope["image"].shape == (512, 512, 3)
+    for code in [text for lang, text, _ in code_blocks(page) if lang == "python"]:
+        exec(compile(code, _name(page), "exec"), scope)
+    assert PYTHON_RESULTS[page.name](scope)
+
+
+def _prose(page: Path) -> str:
+    """A page without its fenced blocks and inline code (where brackets and ``#`` are not
+    Markdown)."""
+    text = re.sub(r"^```.*?^```", "", page.read_text(), flags=re.S | re.M)
+    return re.sub(r"`[^`\n]*`", "", text)
+
+
+def _anchors(page: Path) -> set[str]:
+    """The anchors GitHub gives a page's headings: lower case, punctuation dropped, spaces as
+    hyphens."""
+    headings = re.findall(r"^#+ (.+)$", _prose(page), re.M)
+    return {re.sub(r"[^\w\- ]", "", h.strip().lower()).replace(" ", "-") for h in headings}
+
+
+def _links(page: Path) -> list[str]:
+    """The targets of a page's links and images, those to other sites left out."""
+    targets = re.findall(r"!?\[[^\]]*\]\(([^)\s]+)\)", _prose(page))
+    return [t for t in targets if not re.match(r"[a-z]+:", t)]
+
+
+def test_anchors_follow_github():
+    assert _anchors(ROOT / "docs" / "motion.md") >= {
+        "motion-from-other-skeletons-bvh", "retargeting", "motion-and-retargeting"}
+
+
+@pytest.mark.parametrize("page", ALL_PAGES, ids=_id)
+def test_relative_links_resolve(page):
+    """Every relative link of a page names a file of the checkout, and a heading of it."""
+    links = _links(page)
+    assert page == README or "../README.md" in links
+    for link in links:
+        path, _, anchor = link.partition("#")
+        target = (page.parent / path).resolve() if path else page
+        assert target.exists(), f"{_name(page)}: {link}: no such file"
+        if anchor:
+            assert target.suffix == ".md" and anchor in _anchors(target), \
+                f"{_name(page)}: {link}: no such heading"
+
+
+@pytest.mark.parametrize("page", ALL_PAGES[1:], ids=_id)
+def test_page_starts_with_a_summary_and_a_way_back(page):
+    """A title, a one-line summary, then the link back to the README."""
+    title, blank, summary, blank2, back = page.read_text().splitlines()[:5]
+    assert title.startswith("# ") and summary
+    assert not summary.startswith(("#", "[", "!", "```", "|")), "the summary is plain prose"
+    assert (blank, blank2) == ("", "") and back == "[Back to the README](../README.md)"
