@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import sys
-from pathlib import Path
 
 import click
 
@@ -16,7 +14,6 @@ from posecli.cli.options import (
     render_options,
     render_settings,
 )
-from posecli.errors import PosecliError
 
 __all__ = ["fit"]
 
@@ -65,8 +62,9 @@ def _betas(ctx, param, value):
               "further off than this count less (0: plain least squares).")
 @click.option("--no-limits", is_flag=True, help="Leave out the prior that keeps the joints "
               "within the built-in human limits.")
-@click.option("--save-motion", metavar="FILE.npz", help="Also write the fitted motion (poses, "
-              "trans, betas, mocap_framerate) as a motion file of MODEL.")
+@click.option("--save-motion", metavar="FILE.npz|FILE.bvh", help="Also write the fitted motion "
+              "as a motion file of MODEL: .npz (AMASS style: poses, trans, betas, "
+              "mocap_framerate) or .bvh (MODEL's skeleton).")
 @click.option("--json-report", metavar="FILE", help="Also write the residuals: per frame and "
               "per keypoint (metres), the shape, the times.")
 @click.option("--dtype", type=click.Choice(["float32", "float64"]), default="float32",
@@ -90,33 +88,28 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
       posecli fit tiny kp.json --layout h36m17 --fps 50 -o walk.glb --save-motion fit.npz
       posecli fit model.npz markers.csv --layout markers.yaml --units mm -o 'out/{frame}.ply'
     """
+    from posecli.cli.checks import (
+        check_fields,
+        check_first_file,
+        check_output_kind,
+        check_save_motion,
+    )
     from posecli.fit.solve import FitOptions
     from posecli.io import check_output
     from posecli.readers import load_model
     from posecli.run.fitting import FitRequest, prepare, solve
-    from posecli.run.outputs import OutputPlan, template_fields, write_sequence
-    from posecli.writers import format_of
+    from posecli.run.outputs import OutputPlan, motion_bytes, write_sequence
 
     if output is None and save_motion is None and json_report is None:
         raise click.UsageError("nothing to write: give -o, --save-motion or --json-report")
     if output is not None:
-        fmt = format_of(output, fmt)
-        unknown = template_fields(output) - {"frame"}
-        if unknown:
-            raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
-                               "expected {frame}")
-        if up == "z" and fmt in ("glb", "gltf"):
-            raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
-        if output != "-":
-            check_output(output.format(frame=0) if "frame" in template_fields(output)
-                         else output)
+        fields = check_fields(output, {"frame"}, "-o")
+        fmt = check_output_kind(output, fmt, skinned=skinned, up=up, fields=fields)
+        check_first_file(output, fields)
     rig_options = fbx_options(fmt if output is not None else None, fbx_units)
-    for extra in (save_motion, json_report):
-        if extra:
-            check_output(extra)
-    if save_motion and Path(save_motion).suffix.lower() != ".npz":
-        raise click.UsageError(f"--save-motion writes an NPZ motion file: {save_motion} does "
-                               "not end in .npz")
+    motion_fmt = check_save_motion(save_motion) if save_motion else None
+    if json_report:
+        check_output(json_report)
     body = load_model(model, dtype=dtype)  # fitted in float64 from it, as `batch --fit` does
     options = FitOptions(shape=shape, betas=None if betas is None else tuple(betas),
                          smooth=smooth, iterations=iterations, robust=robust,
@@ -129,9 +122,8 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
     click.echo(_report_line(prepared.num_frames, result), err=True)
     extras = {}
     if save_motion:
-        from posecli.writers.motion import motion_npz
-
-        extras[save_motion] = motion_npz(seq)
+        extras[save_motion] = motion_bytes(body, seq, motion_fmt, save_motion,
+                                           order=bvh_order.upper(), up=up)
     if json_report:
         extras[json_report] = _json_report(result, fitted.kmap, rate).encode()
     if output is None:
@@ -144,7 +136,10 @@ def fit(model, keypoints, output, layout, fps, units, kp_up, shape, betas, smoot
                                     "render": render_settings(render)},
                       skinned=skinned, correctives=correctives == "morph", up=up,
                       bvh_order=bvh_order.upper(), skinning=skinning, rig_options=rig_options)
-    write_sequence(body, seq, plan, source=keypoints, extra=extras or None)
+    from posecli.cli.progress import stage_bars
+
+    with stage_bars("fit"):  # the outputs' slow stages (rendering, encoding, meshes)
+        write_sequence(body, seq, plan, source=keypoints, extra=extras or None)
 
 
 def _report_line(frames, result) -> str:
@@ -173,36 +168,24 @@ def _json_report(result, kmap, fps) -> str:
 
 
 class _Progress:
-    """A progress bar on stderr once the fit has taken a second, on a terminal only."""
+    """Frames fitted, as a bar (:class:`~posecli.cli.progress.DelayedBar`); chunks of frames
+    report from posecli's threads."""
 
     def __init__(self, total: int) -> None:
         import threading
-        import time
 
-        self.lock = threading.Lock()  # chunks of frames report from posecli's threads
-        self.total, self.done = total, 0
-        self.started, self.bar = time.monotonic(), None
-        self.enabled = sys.stderr.isatty()
+        from posecli.cli.progress import DelayedBar
+
+        self.lock = threading.Lock()
+        self.bar, self.done = DelayedBar("posecli fit", total), 0
 
     def __enter__(self):
         return self
 
     def update(self, frames: int) -> None:
         with self.lock:
-            self._update(frames)
-
-    def _update(self, frames: int) -> None:
-        import time
-
-        self.done += frames
-        if not self.enabled:
-            return
-        if self.bar is None and time.monotonic() - self.started > 1.0:
-            self.bar = click.progressbar(length=self.total, label="posecli fit", file=sys.stderr)
-            self.bar.__enter__()
-        if self.bar is not None:
-            self.bar.update(min(self.done, self.total) - self.bar.pos)
+            self.done += frames
+            self.bar.show(self.done)
 
     def __exit__(self, *exc) -> None:
-        if self.bar is not None:
-            self.bar.__exit__(*exc)
+        self.bar.__exit__(*exc)

@@ -9,10 +9,12 @@ import click
 
 from posecli.cli.app import _run, cli
 from posecli.cli.options import (
+    SectionedCommand,
     fbx_options,
     input_options,
     mesh_options,
     model_options,
+    option_group,
     render_options,
     render_settings,
     retarget_options,
@@ -23,26 +25,33 @@ from posecli.errors import PosecliError
 __all__ = ["pose"]
 
 
-@cli.command()
+@cli.command(cls=SectionedCommand)
 @click.argument("model")
 @click.argument("spec")
-@click.option("-o", "--output", required=True, metavar="FILE",
-              help="Output mesh (.obj, .ply, .glb, .gltf, ...), rig (.usda, .usdc, .usdz, "
-              ".fbx), motion (.bvh) or picture (.png, .jpg, .webp; .gif, .webp, .mp4 animated); "
-              "'-' writes to standard output. For several frames use a template such as "
-              "'out/frame_{frame:04d}.obj', or a .glb/.gltf/.usda/.usdc/.usdz/.fbx/.bvh/.gif for "
-              "one animated file. Missing folders are created; a device or FIFO is written to, "
-              "a link written through.")
-@click.option("--joints", "joints_file", metavar="FILE",
-              help="Also write the posed joints with their names (.json, .npy or .csv; "
-              "'{frame}' in the name for one file per frame, else one file of every frame).")
-@click.option("--keypoints", type=click.Choice(["joints", "smplx", "smpl24", "smpl22", "h36m17",
-                                               "coco17", "mediapipe33", "openpose25"]),
-              default="joints", show_default=True, help="What --joints writes: the model's "
-              "joints, those plus the family's extra keypoints as smplx appends them (SMPL 45, "
-              "SMPL-X 127 ...), or a keypoint layout as `posecli fit --layout` reads it.")
-@click.option("--save-spec", metavar="FILE", help="Also write the solved pose (after IK) as a "
-              "plain pose spec that reproduces it exactly.")
+@option_group(
+    click.option("-o", "--output", required=True, metavar="FILE",
+                 help="Output mesh (.obj, .ply, .glb, .gltf, ...), rig (.usda, .usdc, .usdz, "
+                 ".fbx), motion (.bvh) or picture (.png, .jpg, .webp; .gif, .webp, .mp4 "
+                 "animated); '-' writes to standard output. For several frames use a template "
+                 "such as 'out/frame_{frame:04d}.obj', or a .glb/.gltf/.usda/.usdc/.usdz/.fbx/"
+                 ".bvh/.gif for one animated file. Missing folders are created; a device or "
+                 "FIFO is written to, a link written through."),
+    click.option("--joints", "joints_file", metavar="FILE",
+                 help="Also write the posed joints with their names (.json, .npy or .csv; "
+                 "'{frame}' in the name for one file per frame, else one file of every "
+                 "frame)."),
+    click.option("--keypoints", type=click.Choice(["joints", "smplx", "smpl24", "smpl22",
+                                                   "h36m17", "coco17", "mediapipe33",
+                                                   "openpose25"]),
+                 default="joints", show_default=True, help="What --joints writes: the "
+                 "model's joints, those plus the family's extra keypoints as smplx appends "
+                 "them (SMPL 45, SMPL-X 127 ...), or a keypoint layout as `posecli fit "
+                 "--layout` reads it."),
+    click.option("--save-spec", metavar="FILE.yaml|FILE.json", help="Also write the solved "
+                 "pose (after IK) as a plain pose spec that reproduces it exactly (YAML, or "
+                 "JSON by the extension)."),
+    section="Outputs",
+)
 @mesh_options
 @input_options
 @retarget_options
@@ -79,88 +88,79 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
       posecli pose tiny configs/walk.yaml -o walk.gif --size 512x512
     """
-    from posecli.io import check_output
+    from posecli.cli.checks import (
+        check_bvh_scale,
+        check_fields,
+        check_first_file,
+        check_output_kind,
+        check_points_file,
+        check_save_motion,
+        check_save_spec,
+    )
+    from posecli.cli.progress import stage_bars
     from posecli.motion.sequence import parse_frames
     from posecli.readers import load_model
-    from posecli.run.inputs import Retarget, read_input
-    from posecli.run.outputs import OutputPlan, template_fields, write_sequence
-    from posecli.writers import SKINNED_FORMATS, format_of
+    from posecli.run.inputs import Retarget
+    from posecli.run.outputs import OutputPlan
 
-    if output == "-" and not fmt:
-        raise click.UsageError("--format is required when the output is '-' (standard output)")
-    if output == "-" and "frame" in template_fields(output):
-        raise click.UsageError("a frame template cannot be standard output")
-    fmt = format_of(output, fmt)
-    if output == "-" and fmt == "gltf":
-        raise click.UsageError("a .gltf is several files: use --format glb for standard output")
-    if skinned and fmt not in SKINNED_FORMATS:
-        raise click.UsageError("--skinned writes rigs: use a .glb, .gltf, .fbx, .usda, "
-                               ".usdc or .usdz output")
+    # Every output is checked before anything is read; missing folders are created only when
+    # writing, and a failed run puts back every file it replaced.
+    fields = check_fields(output, {"frame"}, "-o")
+    fmt = check_output_kind(output, fmt, skinned=skinned, up=up, fields=fields)
+    check_first_file(output, fields)
     rig_options = fbx_options(fmt, fbx_units)
-    unknown = template_fields(output) - {"frame"}
-    if unknown:
-        raise PosecliError(f"{output}: unknown template field {{{sorted(unknown)[0]}}}: "
-                           "expected {frame}")
-    if up == "z" and fmt in ("glb", "gltf"):
-        raise click.UsageError("glTF is Y-up by definition: --up z applies to OBJ and PLY")
-    # What can be told about the outputs before anything is read (the rest once the frames are
-    # known, still before the first write); missing folders are created only when writing.
     if joints_file:
-        _check_points_file(joints_file)
-    if output != "-":
-        check_output(output.format(frame=0) if "frame" in template_fields(output) else output)
-    pictures = render_settings(render)
+        check_points_file(joints_file)
+    saves = {}  # the --save-* files -> their formats, the spec first
     if save_spec:
-        check_output(save_spec)
+        saves[save_spec] = check_save_spec(save_spec)
     if save_motion:
-        check_output(save_motion)
-
+        saves[save_motion] = check_save_motion(save_motion)
+    pictures = render_settings(render)
     bvh_in = spec != "-" and Path(spec).suffix.lower() == ".bvh"
-    if bvh_scale is not None and not bvh_in and fmt != "bvh":
-        raise click.UsageError("--bvh-scale applies to a BVH input or output")
-    body = load_model(model, dtype=dtype)
-    frames = parse_frames(frame_range) if frame_range else None
-    read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
-                      bvh_scale=bvh_scale if bvh_in else None,
-                      retarget=Retarget(source_model, joint_map, contacts))
-    for line in read.report:
-        click.echo(line, err=True)
-    if save_spec and not read.doc:
-        raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has none")
+    check_bvh_scale(bvh_scale, bvh_in, "bvh" if "bvh" in saves.values() else fmt)
+
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
                       skinned=skinned, correctives=correctives == "morph", up=up,
-                      keypoints=keypoints,
-                      bvh_order=bvh_order.upper(),
+                      keypoints=keypoints, bvh_order=bvh_order.upper(),
                       bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
                       skinning=skinning, rig_options=rig_options)
-    extra = {}
-    if save_spec:
-        extra[save_spec] = _spec_bytes(read.doc)
-    if save_motion:
-        from posecli.writers.motion import motion_npz
+    reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
+               "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
+               "retarget": Retarget(source_model, joint_map, contacts)}
+    with stage_bars("pose"):
+        _pose(load_model(model, dtype=dtype), spec, reading, plan, joints_file, saves)
 
-        extra[save_motion] = motion_npz(read.seq)
+
+def _pose(body, spec: str, reading: dict, plan, joints_file, saves: dict) -> None:
+    """Read the input, then write the outputs and the --save-* files (``saves``)."""
+    from posecli.run.inputs import read_input
+    from posecli.run.outputs import motion_bytes, write_sequence
+
+    read = read_input(spec, body, **reading)
+    for line in read.report:
+        click.echo(line, err=True)
+    extra = {}
+    for path, fmt in saves.items():
+        if fmt in ("yaml", "json"):
+            if not read.doc:
+                raise PosecliError(f"{spec}: --save-spec writes pose specs; a motion file has "
+                                   "none")
+            extra[path] = _spec_bytes(read.doc, fmt)
+        else:
+            extra[path] = motion_bytes(body, read.seq, fmt, path, order=plan.bvh_order,
+                                       scale=plan.bvh_scale, up=plan.up)
     write_sequence(body, read.seq, plan, joints_file=joints_file,
                    source="<stdin>" if spec == "-" else spec, extra=extra or None)
 
 
-def _spec_bytes(doc: dict) -> bytes:
-    """The --save-spec file: the solved document as a plain pose spec."""
+def _spec_bytes(doc: dict, fmt: str) -> bytes:
+    """The --save-spec file: the solved document as a plain pose spec (YAML or JSON)."""
+    if fmt == "json":
+        import json
+
+        return (json.dumps(doc, indent=1) + "\n").encode()
     import yaml
 
     text = yaml.safe_dump(doc, sort_keys=False, default_flow_style=None, width=100)
     return ("# solved by posecli; reproduces the pose exactly\n" + text).encode()
-
-
-def _check_points_file(path: str) -> None:
-    from posecli.writers.points import POINT_FORMATS
-
-    suffix = Path(path).suffix.lower()
-    if suffix.lstrip(".") not in POINT_FORMATS:
-        raise PosecliError(f"{path}: unknown joints format: expected "
-                           f"{', '.join('.' + f for f in POINT_FORMATS)}, found "
-                           f"'{suffix or 'no extension'}'")
-    from posecli.io import check_output
-    from posecli.run.outputs import template_fields
-
-    check_output(path.format(frame=0) if "frame" in template_fields(path) else path)
