@@ -38,6 +38,7 @@ TESTED_ELSEWHERE = {
     "engines.md": "tests/test_usd.py (USD section) and tests/test_fbx_out.py (FBX section)",
     "fbx-in.md": "tests/test_fbx.py",
     "bvh-position-channels.md": "tests/test_bvh.py",
+    "failed-runs.md": "tests/test_docs_failed_runs.py",
 }
 PAGES = [p for p in ALL_PAGES if p.name not in TESTED_ELSEWHERE]
 SHELL = ("", "sh")  # the languages of shell blocks
