@@ -402,18 +402,49 @@ def test_blender_imports_the_animation(usd, tmp_path, name, skinning, up):
     assert np.abs(got["vertices"] - _to_z_up(want)).max() < TOLERANCE
 
 
-def test_examples_in_the_engines_page_run(usd, tmp_path, monkeypatch):
-    """Every `posecli` line of the USD section of docs/engines.md runs and writes a valid file."""
+def _engines_page_usd_lines(start: str) -> list[str]:
+    """The lines of the USD section of docs/engines.md that start with `start`."""
+    text = (ROOT / "docs" / "engines.md").read_text().split("## USD", 1)[1].split("\n## ", 1)[0]
+    return [line for line in text.splitlines() if line.startswith(start)]
+
+
+def _run_page_command(command: str) -> Path:
+    """A `posecli` line of the page, run in the current folder; the output it names."""
     import shlex
 
-    text = (ROOT / "docs" / "engines.md").read_text().split("## USD", 1)[1].split("\n## ", 1)[0]
-    commands = [line for line in text.splitlines() if line.startswith("posecli ")]
+    argv = [a.replace("configs/", str(ROOT / "configs") + "/") for a in shlex.split(command)[1:]]
+    result = CliRunner().invoke(cli, argv)
+    assert result.exit_code == 0, (command, result.output)
+    return Path(argv[argv.index("-o") + 1])
+
+
+def test_examples_in_the_engines_page_run(usd, tmp_path, monkeypatch):
+    """Every `posecli` line of the USD section of docs/engines.md runs and writes a valid file."""
+    commands = _engines_page_usd_lines("posecli ")
     assert len(commands) >= 3
     monkeypatch.chdir(tmp_path)
     for command in commands:
-        argv = [a.replace("configs/", str(ROOT / "configs") + "/")
-                for a in shlex.split(command)[1:]]
-        result = CliRunner().invoke(cli, argv)
-        assert result.exit_code == 0, (command, result.output)
-        output = argv[argv.index("-o") + 1]
+        output = _run_page_command(command)
         assert _validation_errors(tmp_path / output) == [], command
+
+
+def test_blender_line_of_the_engines_page_imports_a_rig(usd, tmp_path, monkeypatch):
+    """The page's Blender line, run on the file the page's examples write, imports a mesh
+    skinned to an armature."""
+    if importlib.util.find_spec("bpy") is None:
+        pytest.skip("bpy (Blender as a Python module) is not installed")
+    import shlex
+
+    (line,) = _engines_page_usd_lines("python -c ")
+    code = shlex.split(line)[2]
+    wanted = code.split("filepath='", 1)[1].split("'", 1)[0]
+    monkeypatch.chdir(tmp_path)
+    for command in _engines_page_usd_lines("posecli "):
+        if command.split(" -o ", 1)[1].split()[0] == wanted:
+            _run_page_command(command)
+    # Blender's start-up scene has a mesh of its own: the imported one is skinned to the armature.
+    check = ("\nassert any(m.type == 'ARMATURE' and m.object and m.object.type == 'ARMATURE'"
+             " for o in bpy.data.objects for m in o.modifiers), bpy.data.objects[:]")
+    proc = subprocess.run([sys.executable, "-c", code + check], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
