@@ -171,7 +171,7 @@ def test_pages_have_examples_of_each_kind():
     readme = shell_commands(README)
     assert len(readme) >= 10 and any(c.startswith("posecli fit") for c, _ in readme)
     langs = [lang for page in PAGES for lang, _, _ in code_blocks(page)]
-    assert langs.count("yaml") >= 4 and langs.count("python") >= 2
+    assert langs.count("yaml") >= 4 and langs.count("python") >= 2 and "console" in langs
     assert len(_all(shell_commands)) >= 40
 
 
@@ -193,20 +193,70 @@ def _id(value) -> str:
     return _name(value) if isinstance(value, Path) else str(value)
 
 
+def _run(folder: Path, command: str) -> subprocess.CompletedProcess:
+    script = f'posecli() {{ "{sys.executable}" -m posecli "$@"; }}\nset -e -o pipefail\n{command}\n'
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
+    return subprocess.run(["bash", "-c", script], cwd=folder, env=env, capture_output=True,
+                          text=True, timeout=300)
+
+
 @pytest.mark.parametrize(("page", "command", "line"),
                          [c for c in _all(shell_commands) if _skip_reason(c[1]) is None], ids=_id)
 def test_shell_example_runs(folders, page, command, line):
     folder = folders(page)
     where = f"{_name(page)}:{line}"
-    script = f'posecli() {{ "{sys.executable}" -m posecli "$@"; }}\nset -e -o pipefail\n{command}\n'
-    env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    done = subprocess.run(["bash", "-c", script], cwd=folder, env=env, capture_output=True,
-                          text=True, timeout=300)
+    done = _run(folder, command)
     assert done.returncode == 0, f"{where}: {command}\n{done.stderr}"
     assert "posecli: error" not in done.stderr, done.stderr
     for out in re.findall(r"-o '?([^ ']+)'?", command):  # the named outputs exist
         if out != "-" and "{" not in out:
             assert (folder / out).is_file(), f"{where}: no {out}"
+
+
+def _console_sessions(page: Path) -> list[tuple[str, list[str], int]]:
+    """(command, the lines it prints, line) of a page's ``console`` blocks: ``$ command``, then
+    its output; a last line ``...`` stands for the rest of it."""
+    sessions = []
+    for lang, text, line in code_blocks(page):
+        if lang != "console":
+            continue
+        for k, raw in enumerate(text.splitlines()):
+            if raw.startswith("$ "):
+                sessions.append((raw[2:], [], line + 1 + k))
+            else:
+                sessions[-1][1].append(raw)
+    return sessions
+
+
+@pytest.mark.parametrize(("page", "command", "printed", "line"), _all(_console_sessions),
+                         ids=lambda v: _id(v) if isinstance(v, Path | str | int) else "")
+def test_console_example_prints_what_the_page_shows(folders, page, command, printed, line):
+    done = _run(folders(page), command)
+    assert done.returncode == 0, f"{_name(page)}:{line}: {command}\n{done.stderr}"
+    got = done.stdout.splitlines()
+    if printed[-1:] == ["..."]:
+        printed, got = printed[:-1], got[: len(printed) - 1]
+    assert got == printed, f"{_name(page)}:{line}: {command}"
+
+
+def test_motion_page_retarget_report_and_map(folders):
+    """The CMU walk retargets with the report docs/motion.md shows, and its map.yaml applies:
+    each joint it sets to null (mapped by default) stays at rest."""
+    page = ROOT / "docs" / "motion.md"
+    text = " ".join(page.read_text().split())
+    command = re.search(r"`(posecli [^`]+)` retargets the CMU walk", text).group(1)
+    blocks = [body for lang, body, _ in code_blocks(page) if lang == "text"]
+    report = next(b for b in blocks if b.startswith("retarget:")).splitlines()
+    joint_map = next(b for b in blocks if b.startswith("# map.yaml"))
+    folder = folders(page)
+    done = _run(folder, command)
+    assert done.returncode == 0 and done.stderr.splitlines() == report, done.stderr
+    (folder / "map.yaml").write_text(joint_map)
+    done = _run(folder, command.split(" --contacts")[0] + " --map map.yaml -o mapped.glb")
+    mapped = int(re.search(r"(\d+) of 53 joints mapped", report[0]).group(1))
+    nulls = sum(v is None for v in yaml.safe_load(joint_map).values())
+    assert done.returncode == 0 and f" {mapped - nulls} of 53 joints mapped" in done.stderr, \
+        done.stderr
 
 
 def _model_for(doc: dict):
