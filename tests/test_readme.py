@@ -259,6 +259,27 @@ def test_motion_page_retarget_report_and_map(folders):
         done.stderr
 
 
+def _summary(text: str) -> str:
+    """fit's summary line without what moves from run to run or is left out (shape, time)."""
+    return re.sub(r"shape \[[^]]*\], [\d.]+ s$", "shape [...], T s", text.strip())
+
+
+def test_fitting_page_shows_what_fit_prints(folders):
+    """The worked example of docs/fitting.md prints the summary the page gives, and fitted back
+    onto tiny (whose joints the keypoints are) the error is 0.0 mm, as the page says."""
+    page = ROOT / "docs" / "fitting.md"
+    block = next(body for lang, body, _ in code_blocks(page) if "posecli fit" in body)
+    *commands, said = block.strip().splitlines()
+    folder = folders(page)
+    done = _run(folder, "\n".join(commands))
+    assert done.returncode == 0, done.stderr
+    assert _summary(done.stderr.splitlines()[-1]) == _summary(said.removeprefix("# "))
+    assert "fitted back\nonto `tiny`, the same file gives 0.0 mm" in page.read_text()
+    fit = commands[-1].split(" -o ")[0].replace("fit makehuman", "fit tiny")
+    done = _run(folder, fit + " -o back.bvh")
+    assert done.returncode == 0 and "keypoint error mean 0.0 mm," in done.stderr, done.stderr
+
+
 def _model_for(doc: dict):
     """The model whose joints and inputs a YAML example uses."""
     keys = set(doc) | {k for frame in doc.get("keyframes", []) for k in frame}
