@@ -71,25 +71,34 @@ def code_blocks(page: Path) -> list[tuple[str, str, int]]:
             for m in re.finditer(r"^```(\w*)\n(.*?)^```", text, re.S | re.M)]
 
 
-def shell_commands(page: Path) -> list[tuple[str, int]]:
-    """Every command of a page's shell blocks with its line: continuation lines joined,
-    comments dropped, ``a && b`` split."""
-    commands = []
-    for lang, text, line in code_blocks(page):
-        if lang not in SHELL:
+def _block_commands(text: str, first: int) -> list[list]:
+    """The commands of one shell block as [command, line, error]: continuation lines joined,
+    comments dropped, ``a && b`` split. Comment lines right after a command that start with
+    ``# posecli: error:`` are the one line it must fail with (``error``, else None)."""
+    commands, pending, start, failing = [], "", 0, False
+    for k, raw in enumerate(text.splitlines()):
+        failing = raw.startswith("# ") and bool(commands) and (
+            failing or raw.startswith("# posecli: error: "))
+        if failing:
+            commands[-1][2] = f"{commands[-1][2] or ''} {raw[2:]}".strip()
             continue
-        pending, start = "", 0
-        for k, raw in enumerate(text.splitlines()):
-            if not pending:
-                start = line + 1 + k
-            if raw.rstrip().endswith("\\"):
-                pending += raw.rstrip()[:-1] + " "
-                continue
-            full = re.sub(r"(^|\s+)#\s.*$", "", pending + raw).strip()
-            pending = ""
-            if full:
-                commands += [(part.strip(), start) for part in full.split(" && ")]
+        if not pending:
+            start = first + 1 + k
+        if raw.rstrip().endswith("\\"):
+            pending += raw.rstrip()[:-1] + " "
+            continue
+        full = re.sub(r"(^|\s+)#\s.*$", "", pending + raw).strip()
+        pending = ""
+        if full:
+            commands += [[part.strip(), start, None] for part in full.split(" && ")]
     return commands
+
+
+def shell_commands(page: Path) -> list[tuple[str, int, str | None]]:
+    """(command, line, the error it must fail with or None) of every command of a page's shell
+    blocks."""
+    return [tuple(c) for lang, text, line in code_blocks(page) if lang in SHELL
+            for c in _block_commands(text, line)]
 
 
 def _all(kind, pages=PAGES) -> list[tuple]:
@@ -169,7 +178,7 @@ def _stand_upright(raw: dict) -> None:
 
 def test_pages_have_examples_of_each_kind():
     readme = shell_commands(README)
-    assert len(readme) >= 10 and any(c.startswith("posecli fit") for c, _ in readme)
+    assert len(readme) >= 10 and any(c.startswith("posecli fit") for c, _, _ in readme)
     langs = [lang for page in PAGES for lang, _, _ in code_blocks(page)]
     assert langs.count("yaml") >= 4 and langs.count("python") >= 2 and "console" in langs
     assert len(_all(shell_commands)) >= 40
@@ -181,7 +190,7 @@ def test_readme_is_one_screen():
 
 def test_every_skip_matches_a_command():
     """The skip lists name commands and pages that exist (stale entries go)."""
-    starts = [c for _, c, _ in _all(shell_commands)]
+    starts = [c for _, c, _, _ in _all(shell_commands)]
     for prefix in SKIPPED:
         assert any(c.startswith(prefix) for c in starts), prefix
     assert set(TESTED_ELSEWHERE) <= {p.name for p in ALL_PAGES}
@@ -200,12 +209,16 @@ def _run(folder: Path, command: str) -> subprocess.CompletedProcess:
                           text=True, timeout=300)
 
 
-@pytest.mark.parametrize(("page", "command", "line"),
+@pytest.mark.parametrize(("page", "command", "line", "error"),
                          [c for c in _all(shell_commands) if _skip_reason(c[1]) is None], ids=_id)
-def test_shell_example_runs(folders, page, command, line):
+def test_shell_example_runs(folders, page, command, line, error):
     folder = folders(page)
     where = f"{_name(page)}:{line}"
     done = _run(folder, command)
+    if error is not None:  # an example of a refusal: exactly the line the page shows
+        assert done.returncode in (1, 2), f"{where}: {command}: exit {done.returncode}"
+        assert " ".join(done.stderr.split()) == error, f"{where}: {command}\n{done.stderr}"
+        return
     assert done.returncode == 0, f"{where}: {command}\n{done.stderr}"
     assert "posecli: error" not in done.stderr, done.stderr
     for out in re.findall(r"-o '?([^ ']+)'?", command):  # the named outputs exist
