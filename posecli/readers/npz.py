@@ -16,7 +16,9 @@ before it allocates anything, and counts the bytes it inflates, so a lying heade
 4. array data is inflated in chunks, never more than the header declares; a member that holds
    fewer or more bytes than its header declares is refused.
 
-Object arrays (pickles) are left unread, as :class:`PickledMember`, or refused.
+Object arrays (pickles) are left unread, as :class:`PickledMember`, or refused. A caller that
+names the keys it uses gets the other members as :class:`UnreadMember`: listed, never inflated
+(a junk member that inflates to gigabytes costs nothing).
 """
 
 from __future__ import annotations
@@ -25,9 +27,11 @@ import io
 import math
 import os
 import struct
+import tokenize
 import warnings
 import zipfile
 import zlib
+from collections.abc import Collection
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -38,7 +42,8 @@ from posecli import limits
 from posecli.errors import PosecliError
 from posecli.io import BoundedReader
 
-__all__ = ["PickledMember", "read_npz", "read_object_member", "shown"]
+__all__ = ["PickledMember", "UnreadMember", "read_npy_header", "read_npz", "read_object_member",
+           "shown"]
 
 # dtype kinds an array member may have: bool, integers, floats, complex, bytes, text
 _KINDS = "biufcSU"
@@ -79,11 +84,23 @@ class PickledMember:
     key: str
 
 
-def read_npz(path: str | Path, *, keep_objects: bool = False) -> dict[str, Any]:
-    """All arrays of an NPZ file, read without pickle and within the limits. Object arrays are
-    an error, or with ``keep_objects`` come back unread as :class:`PickledMember`."""
+@dataclass(frozen=True)
+class UnreadMember:
+    """A member of an NPZ file whose key the caller does not use: named, left unread."""
+
+    path: Path
+    key: str
+
+
+def read_npz(path: str | Path, *, keep_objects: bool = False,
+             keys: Collection[str] | None = None) -> dict[str, Any]:
+    """The arrays of an NPZ file, read without pickle and within the limits. Object arrays are
+    an error, or with ``keep_objects`` come back unread as :class:`PickledMember`. With
+    ``keys``, only members of those keys are read; the others come back as
+    :class:`UnreadMember` (their headers and data untouched)."""
+    wanted = None if keys is None else frozenset(keys)
     return _guarded(Path(path), lambda archive: _read_archive(archive, Path(path),
-                                                              keep_objects))
+                                                              keep_objects, wanted))
 
 
 def read_object_member(path: str | Path, key: str) -> bytes:
@@ -96,7 +113,7 @@ def read_object_member(path: str | Path, key: str) -> bytes:
         info = archive.getinfo(f"{key}.npy")
         _check_info(info, source)
         with archive.open(info) as member:
-            _, _, dtype = _header(member, source)
+            _, _, dtype = read_npy_header(member, source)
             if not dtype.hasobject:
                 raise PosecliError(f"{source}: expected an object array, found dtype "
                                    f"{shown(dtype.str)}")
@@ -173,9 +190,11 @@ def _members(handle: Any, path: Path) -> zipfile.ZipFile:
 _MAX_HEADER = 65536  # bytes of a .npy header (numpy itself refuses more than 10,000)
 
 
-def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
-    """Shape, Fortran order and dtype from a member's ``.npy`` header. The header's declared
-    length is checked before the header is read, then numpy's own parser reads it."""
+def read_npy_header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
+    """Shape, Fortran order and dtype from the ``.npy`` header at the start of the binary
+    stream ``member`` (left just past the header). The header's declared length is checked
+    before the header is read, then numpy's own parser reads it; whatever it finds wrong is one
+    line naming ``source``."""
     prefix = member.read(10)
     if len(prefix) < 10 or prefix[:6] != b"\x93NUMPY":
         raise PosecliError(f"{source}: expected a .npy array, found "
@@ -197,13 +216,15 @@ def _header(member: Any, source: str) -> tuple[tuple[int, ...], bool, np.dtype]:
         if version == (1, 0):
             return np.lib.format.read_array_header_1_0(header)
         return np.lib.format.read_array_header_2_0(header)
-    except (ValueError, TypeError, SyntaxError, EOFError, struct.error, MemoryError,
-            RecursionError) as exc:
+    except (ValueError, TypeError, SyntaxError, tokenize.TokenError, EOFError, struct.error,
+            MemoryError, RecursionError) as exc:
+        detail = exc.args[0] if isinstance(exc, tokenize.TokenError) and exc.args else exc
         raise PosecliError(f"{source}: expected a .npy array, found a malformed header "
-                           f"({shown(exc, 80)})") from None
+                           f"({shown(detail, 80)})") from None
 
 
-def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> dict[str, Any]:
+def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool,
+                  wanted: frozenset[str] | None) -> dict[str, Any]:
     infos = archive.infolist()
     limits.check("ARCHIVE_MEMBERS", len(infos), f"{path}: members")
     plans = []
@@ -217,9 +238,12 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
         if key in seen:
             raise PosecliError(f"{source}: expected each key once, found it twice")
         seen.add(key)
+        if wanted is not None and key not in wanted:
+            plans.append((info, key, UnreadMember(path, key)))
+            continue
         _check_info(info, source)
         with archive.open(info) as member:
-            shape, fortran, dtype = _header(member, source)
+            shape, fortran, dtype = read_npy_header(member, source)
         if dtype.hasobject:
             if not keep_objects:
                 raise PosecliError(f"{source}: expected a numeric or string array, found "
@@ -243,12 +267,12 @@ def _read_archive(archive: zipfile.ZipFile, path: Path, keep_objects: bool) -> d
     # Every claim checked: now the data, one member at a time.
     arrays: dict[str, Any] = {}
     for info, key, layout in plans:
-        if layout is None:
-            arrays[key] = PickledMember(path, key)
+        if layout is None or isinstance(layout, UnreadMember):
+            arrays[key] = layout or PickledMember(path, key)
             continue
         source = f"{path}: key '{shown(key)}'"
         with archive.open(info) as member:
-            _header(member, "")
+            read_npy_header(member, "")
             skip = member.tell()
             if info.compress_type != zipfile.ZIP_STORED:
                 arrays[key] = _data(member, *layout, source)

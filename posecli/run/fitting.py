@@ -63,6 +63,8 @@ class Fitted:
 
 def prepare(path: str, model, request: FitRequest) -> Prepared:
     """Read the keypoint file ``path`` for ``model`` (any dtype: the fit is float64)."""
+    from posecli import limits
+    from posecli.fit.solve import fit_bytes
     from posecli.readers.keypoints import read_keypoints
 
     body = model if np.dtype(model.dtype) == np.float64 else model.astype("float64")
@@ -77,6 +79,8 @@ def prepare(path: str, model, request: FitRequest) -> Prepared:
         raise PosecliError(f"--betas: {body.name} has {body.num_betas} shape coefficients, "
                            f"found {len(betas)}")
     positions, confidence = _ordered(kp, kmap, path)
+    limits.check_memory(fit_bytes(kp.num_frames, body.num_joints, count),
+                        f"{path}: fitting {kp.num_frames:,} frames of {count} keypoints")
     return Prepared(body, kmap, positions, confidence, request.fps or kp.fps or 30.0)
 
 
