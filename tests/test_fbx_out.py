@@ -161,7 +161,7 @@ def test_one_node_byte_for_byte():
 
 @pytest.mark.parametrize(("options", "message"), [
     ({"units": "mm"}, "--fbx-units: expected 'cm' or 'm', found 'mm'"),
-    ({"up": "x"}, "--up: expected 'y' or 'z', found 'x'"),
+    ({"up": "x"}, "up: expected 'y' or 'z', found 'x'"),
     ({"rotations": np.zeros((2, 3))}, "pose: expected (..., 24, 3) axis-angle"),
     ({"times": [0.0, 0.0]}, "times: expected non-negative, strictly increasing"),
     ({"transl": np.full((1, 3), np.nan)}, "expected finite values"),
