@@ -103,6 +103,46 @@ def inbetween(body, every: int):
     return l2p(got), l2p(base), int(gap.sum())
 
 
+def accuracy(body):
+    """The figures of tests/test_fit.py on the whole walk (exact) and its first 60 frames
+    (noise, outliers), as that test sets them up: MPJPE, median PVE, MPJPE and mean
+    acceleration against the truth under 2 cm noise, MPJPE with 5 % outliers 50 cm off."""
+    seq = read_input(str(WALK), body, retarget=Retarget(None, None, ())).seq
+    rng = np.random.default_rng(1)
+    betas = rng.normal(size=body.num_betas) * 0.7
+    pose = matrix_to_rotvec(seq.rotations)
+    f = len(pose)
+    out = body.forward(pose, np.broadcast_to(betas, (f, body.num_betas)), seq.transl)
+    kmap = resolve("joints", body)
+
+    def posed(res, frames):
+        return body.forward(res.pose, np.broadcast_to(res.betas, (frames, body.num_betas)),
+                            res.transl)
+
+    def err(a, b):
+        return float(np.linalg.norm(a - b, axis=-1).mean())
+
+    def acc(j):
+        return float(np.linalg.norm(j[:-2] - 2 * j[1:-1] + j[2:], axis=-1).mean())
+
+    y = kmap.points(out.joints, out.vertices)
+    got = posed(fit(body, kmap, y, np.ones(y.shape[:2])), f)
+    exact = err(got.joints, out.joints)
+    pve = float(np.median(np.linalg.norm(got.vertices - out.vertices, axis=-1)))
+    part = slice(0, 60)
+    truth, y = out.joints[part], y[part]
+    rng = np.random.default_rng(7)
+    noisy = y + rng.normal(scale=0.02, size=y.shape)
+    got = posed(fit(body, kmap, noisy, np.ones(y.shape[:2])), 60).joints
+    noise, ratio = err(got, truth), acc(got) / acc(truth)
+    wrong = rng.random(y.shape[:2]) < 0.05
+    away = rng.normal(size=y.shape)
+    away /= np.linalg.norm(away, axis=-1, keepdims=True)
+    outliers = np.where(wrong[..., None], y + 0.5 * away, y)
+    got = posed(fit(body, kmap, outliers, np.ones(y.shape[:2])), 60).joints
+    return exact, pve, noise, ratio, err(got, truth)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--frames", type=int, default=1000)
@@ -119,6 +159,13 @@ def main() -> None:
             fps, err, ratio = rate(body, layout, frames, smooth)
             print(f"  {name:12s} {layout:8s} {'yes' if smooth else 'no':>8s} {fps:9,.0f} "
                   f"{1000 * err:10.2f} mm {ratio:9.0f}x")
+    print("\n  accuracy (keypoints the bodies' own joints; the set-up of tests/test_fit.py)")
+    print(f"  {'model':12s} {'exact':>8s} {'PVE med':>8s} {'noise':>8s} {'accel':>6s} "
+          f"{'outliers':>8s}")
+    for name, body in (("tiny", load_model("tiny", dtype="float64")), ("makehuman", mh)):
+        exact, pve, noise, ratio, outl = accuracy(body)
+        print(f"  {name:12s} {1e3 * exact:6.2f}mm {1e3 * pve:6.1f}mm {1e3 * noise:6.1f}mm "
+              f"{ratio:5.2f}x {1e3 * outl:6.1f}mm")
     print("\n  in-betweening (smpl22 keypoints kept on one frame in N), L2P on the frames left out")
     print(f"  {'model':12s} {'every':>5s} {'frames out':>10s} {'fit':>9s} {'slerp':>9s}")
     for name, body in (("tiny", load_model("tiny", dtype="float64")), ("makehuman", mh)):

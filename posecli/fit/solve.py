@@ -57,6 +57,7 @@ _TORSO = ("hips", "l_thigh", "r_thigh", "spine", "spine1", "chest", "neck", "l_c
 _REFERENCE_NOISE = 0.02  # metres
 _UNMEASURED_NOISE = 0.001  # metres: keyframes too sparse to show their noise
 _RTOL, _ATOL = 1e-3, 1e-10  # a frame has converged when a step gains less (squared metres)
+_SEQ_RTOL = 1e-2  # the sequence stage stops when a step gains less than this share
 _WIDE_STEPS = 3  # steps of the first, wide pass: a start for the second, not a solve
 _WINDOW_BYTES = 256 << 20  # the sequence stage's windows: their normal equations' bytes,
 _CONTEXT, _CONTEXT_KEYS = 32, 3  # their context (frames, frames with keypoints) each side
@@ -498,13 +499,11 @@ def _lm(body, pose, transl, y, conf, prior, options):
         cost[take] = trial[better]
         damping[take] = np.maximum(damping[take] / 3.0, 1e-9)
         damping[idx[~better]] *= 4.0
-        # converged: the cost stopped moving (relative 1e-10) or no step helps any more
-        # or a step no longer changes it (a rejected step within the same tolerance of it)
+        # converged: the cost stopped moving (_RTOL, _ATOL) or no step helps any more
         done = np.zeros(f, dtype=bool)
         done[take] = (cost_before - cost[take]) <= _RTOL * cost_before + _ATOL
         worse = idx[~better]
-        done[worse] = (damping[worse] > 1e8) | (trial[~better] - cost[worse]
-                                                <= _RTOL * cost[worse] + _ATOL)
+        done[worse] = damping[worse] > 1e8
         live &= ~done
     return pose, transl
 
@@ -710,7 +709,7 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
             improvement = cost - trial
             pose, transl, cost = trial_pose, trial_t, trial
             damping = max(damping / 3.0, 1e-9)
-            if improvement <= 1e-2 * cost + f * _ATOL:
+            if improvement <= _SEQ_RTOL * cost + f * _ATOL:
                 break
         else:
             damping *= 4.0
