@@ -798,11 +798,16 @@ def test_bvh_onto_makehuman_through_the_cli(tmp_path, runner, makehuman):
     assert result.exit_code == 1 and "carries its own skeleton" in result.stderr
     mapped = tmp_path / "map.yaml"
     mapped.write_text("head: null\nneck_01: Neck\n")
-    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(tmp_path / "f.glb"),
-                                 "--map", str(mapped), "--contacts", "feet,hands",
-                                 "--fps", "15", "--frames", "0:10", "--save-motion",
-                                 str(tmp_path / "f.npz")])
+    args = ["pose", "makehuman", str(path), "-o", str(tmp_path / "f.glb"), "--map", str(mapped),
+            "--contacts", "feet,hands", "--fps", "15", "--frames", "0:10", "--save-motion",
+            str(tmp_path / "f.npz")]
+    result = runner.invoke(cli, args)  # the head unmapped: refused unless --partial
+    assert result.exit_code == 1 and not (tmp_path / "f.glb").exists()
+    assert result.stderr.count("\n") == 1
+    assert "leaves main body parts unmapped: head (head); give --map" in result.stderr
+    result = runner.invoke(cli, [*args, "--partial"])
     assert result.exit_code == 0, result.output
+    assert "unmapped main parts: head" in result.stderr
     assert "contacts:" in result.stderr
     resampled = read_motion(tmp_path / "f.npz", makehuman)
     assert resampled.fps == 15.0 and resampled.num_frames == 10
@@ -834,7 +839,7 @@ def test_bvh_with_unknown_names_needs_a_map(tmp_path, runner):
     mapped = tmp_path / "map.yaml"
     mapped.write_text("pelvis: bone0\nspine_01: bone1\nspine_02: bone2\n")
     result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(out), "--map",
-                                 str(mapped)])
+                                 str(mapped), "--partial"])
     assert result.exit_code == 0, result.output
     assert out.exists()
 

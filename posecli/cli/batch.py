@@ -52,7 +52,7 @@ __all__ = ["batch"]
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
           quiet, dtype, bvh_order, bvh_scale, contact_sheet, source_model=None, joint_map=None,
-          contacts=(), skinning=None) -> None:
+          contacts=(), partial=False, skinning=None) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
     An INPUT of '-' reads a stream of pose documents from standard input (multi-document YAML
@@ -119,7 +119,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     # input stops the run here (unless --keep-going), two outputs on one file always do.
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
-               "retarget": Retarget(source_model, joint_map, contacts)}
+               "retarget": Retarget(source_model, joint_map, contacts, partial)}
     planned = plan_mod.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
                             report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)

@@ -139,6 +139,9 @@ retarget_options = option_group(
     click.option("--contacts", metavar="feet|hands|feet,hands", callback=_contact_groups,
                  help="Keep the target's feet (hands) where the source plants them "
                  "(retargets only)."),
+    click.option("--partial", is_flag=True, default=False, help="Allow a retarget that "
+                 "leaves main body parts (thighs, shins, upper arms, forearms, spine, head) "
+                 "unmapped; without it that is an error."),
 )
 
 save_motion_option = click.option(

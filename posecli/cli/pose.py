@@ -50,8 +50,8 @@ __all__ = ["pose"]
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
          frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale,
-         source_model=None, joint_map=None, contacts=(), save_motion=None, skinning=None,
-         **render) -> None:
+         source_model=None, joint_map=None, contacts=(), partial=False, save_motion=None,
+         skinning=None, **render) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -114,7 +114,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     frames = parse_frames(frame_range) if frame_range else None
     read = read_input(spec, body, fps=fps, frames=frames, motion_up=motion_up,
                       bvh_scale=bvh_scale if bvh_in else None,
-                      retarget=Retarget(source_model, joint_map, contacts))
+                      retarget=Retarget(source_model, joint_map, contacts, partial))
     for line in read.report:
         click.echo(line, err=True)
     if save_spec and not read.doc:

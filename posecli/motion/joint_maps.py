@@ -26,9 +26,10 @@ from typing import Any
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.motion.infer import MAIN_PARTS, infer_parts, missing_parts
 
 __all__ = ["PARTS", "SCHEMES", "body_parts", "build_map", "detect_scheme", "foot_joints",
-           "normalise", "parse_user_map"]
+           "normalise", "parse_user_map", "skeleton_parts"]
 
 _FINGERS = [f"{f}{k}" for f in ("thumb", "index", "middle", "ring", "pinky") for k in (1, 2, 3)]
 _SIDED = ["clavicle", "upperarm", "forearm", "hand", *_FINGERS, "thigh", "shin", "foot", "toe"]
@@ -62,6 +63,7 @@ def _scheme(central: dict[str, str], sided: dict[str, str], left: str, right: st
 def normalise_one(name: str) -> str:
     """One name without namespace, case or separators."""
     name = re.split(r"[:|]", name)[-1].lower()
+    name = re.sub(r"^mixamorig\d*(?=[a-z])", "", name)  # a namespace that lost its colon
     return re.sub(r"^(bip0*1|character\d*)(?=[\s_.\-])|[\s_.\-]", "", name)
 
 
@@ -177,6 +179,54 @@ SCHEMES: dict[str, dict[str, str]] = {
                                for n, f in enumerate(("thumb", "index", "middle", "ring",
                                                       "pinky")) for k in (1, 2, 3)}},
         "L", "R"),
+    # DAZ Studio and Poser figures (Poser, Genesis 1 and 2, and CMU's Daz-friendly BVH files:
+    # hip, abdomen, chest, lCollar, lShldr ...; a buttock joint between hip and thigh), and
+    # Genesis 3 and 8 (bend and twist bones: the bend one carries the limb).
+    "daz": _scheme(
+        {"hip": "hips", "abdomen": "spine", "abdomen2": "spine1", "abdomenLower": "spine",
+         "abdomenUpper": "spine1", "chest": "chest", "chestUpper": "chest", "neck": "neck",
+         "neckLower": "neck", "head": "head"},
+        {"{S}Collar": "clavicle", "{S}Shldr": "upperarm", "{S}ShldrBend": "upperarm",
+         "{S}ForeArm": "forearm", "{S}ForearmBend": "forearm", "{S}Hand": "hand",
+         "{S}Thigh": "thigh", "{S}ThighBend": "thigh", "{S}Shin": "shin", "{S}Foot": "foot",
+         "{S}Toe": "toe", "{S}Thumb1": "thumb1", "{S}Index1": "index1", "{S}Mid1": "middle1",
+         "{S}Ring1": "ring1", "{S}Pinky1": "pinky1"},
+        "l", "r"),
+    # MakeHuman's default skeleton (root, spine05 .. spine01, upperleg01.L ...; its game-engine
+    # skeleton is the ``makehuman`` scheme above).
+    "makehuman_default": _scheme(
+        {"root": "hips", "spine05": "spine", "spine04": "spine1", "spine03": "chest",
+         "neck01": "neck", "head": "head"},
+        {"clavicle.{s}": "clavicle", "upperarm01.{s}": "upperarm",
+         "lowerarm01.{s}": "forearm", "wrist.{s}": "hand", "upperleg01.{s}": "thigh",
+         "lowerleg01.{s}": "shin", "foot.{s}": "foot", "toe1-1.{s}": "toe",
+         **{f"finger{n}-{k}.{{s}}": f"{f}{k}" for n, f in enumerate(
+             ("thumb", "index", "middle", "ring", "pinky"), start=1) for k in (1, 2, 3)}},
+        "L", "R"),
+    # Biovision's example files (Chest, LeftUpArm, LeftLowArm, LeftUpLeg, LeftLowLeg ...).
+    "biovision": _scheme(
+        {"Hips": "hips", "Chest": "chest", "Neck": "neck", "Head": "head"},
+        {"{s}Collar": "clavicle", "{s}UpArm": "upperarm", "{s}LowArm": "forearm",
+         "{s}Hand": "hand", "{s}UpLeg": "thigh", "{s}LowLeg": "shin", "{s}Foot": "foot"},
+        "Left", "Right"),
+    # Second Life and OpenSim avatars (mPelvis, mTorso, mChest, mHipLeft ...).
+    "secondlife": _scheme(
+        {"mPelvis": "hips", "mTorso": "spine", "mChest": "chest", "mNeck": "neck",
+         "mHead": "head"},
+        {"mCollar{s}": "clavicle", "mShoulder{s}": "upperarm", "mElbow{s}": "forearm",
+         "mWrist{s}": "hand", "mHip{s}": "thigh", "mKnee{s}": "shin", "mAnkle{s}": "foot",
+         "mFoot{s}": "toe", "mHandThumb1{s}": "thumb1", "mHandIndex1{s}": "index1",
+         "mHandMiddle1{s}": "middle1", "mHandRing1{s}": "ring1", "mHandPinky1{s}": "pinky1"},
+        "Left", "Right"),
+    # Kinect v2 (SpineBase, SpineMid, SpineShoulder, HipLeft ...) and Azure Kinect (PELVIS,
+    # SPINE_NAVEL, SPINE_CHEST, CLAVICLE_LEFT, HIP_LEFT ...): the same names once normalised.
+    "kinect": _scheme(
+        {"SpineBase": "hips", "Pelvis": "hips", "SpineMid": "spine", "SpineNavel": "spine",
+         "SpineShoulder": "chest", "SpineChest": "chest", "Neck": "neck", "Head": "head"},
+        {"Clavicle{s}": "clavicle", "Shoulder{s}": "upperarm", "Elbow{s}": "forearm",
+         "Wrist{s}": "hand", "Thumb{s}": "thumb1", "Hip{s}": "thigh", "Knee{s}": "shin",
+         "Ankle{s}": "foot", "Foot{s}": "toe"},
+        "Left", "Right"),
 }
 
 
@@ -214,6 +264,25 @@ def body_parts(names: Sequence[str], parents: np.ndarray, scheme: str | None = N
             parts = {p: j for p, j in parts.items() if j != meet and p != "chest"}
             parts["chest"] = meet
     return parts
+
+
+def skeleton_parts(names: Sequence[str], parents: np.ndarray, rest: np.ndarray | None = None
+                   ) -> tuple[dict[str, int], str | None]:
+    """Canonical part -> joint of a skeleton, and how they were found: the scheme its names
+    follow, ``"inferred"`` (from its rest pose ``(J, 3)``, when the names follow no scheme or
+    leave most main parts out, and the skeleton shows more of them; named parts fill in the
+    rest), or None (neither). A skeleton whose names are known but which lacks a part (no
+    head) keeps its names: the part is missing, not guessed."""
+    scheme = detect_scheme(names)[0]
+    parts = body_parts(names, parents, scheme) if scheme else {}
+    if rest is None or (scheme and 2 * len(missing_parts(parts)) <= len(MAIN_PARTS)):
+        return parts, scheme
+    inferred = infer_parts(parents, rest)
+    if len(missing_parts(inferred)) >= len(missing_parts(parts)):
+        return parts, scheme
+    used = set(inferred.values())
+    inferred.update({p: j for p, j in parts.items() if p not in inferred and j not in used})
+    return inferred, "inferred"
 
 
 def foot_joints(parts: Mapping[str, int], parents: np.ndarray, rest: np.ndarray, *,
@@ -284,11 +353,13 @@ def _check_name(name: str, names: Sequence[str], what: str, source: str) -> int:
 def build_map(target_names: Sequence[str], target_parents: np.ndarray,
               source_names: Sequence[str], source_parents: np.ndarray,
               user: Mapping[str, str | None] | None = None, *, source: str = "source",
-              map_source: str = "--map") -> np.ndarray:
+              map_source: str = "--map", target_rest: np.ndarray | None = None,
+              source_rest: np.ndarray | None = None) -> np.ndarray:
     """For each target joint, the index of its source joint or -1 -> (J_t,) int.
 
-    Same names (all target names among the source's): joint by joint. Otherwise both schemes
-    must be recognised and the parts they share are matched. ``user`` then overrides.
+    Same names (all target names among the source's): joint by joint. Otherwise the parts of
+    both skeletons (:func:`skeleton_parts`: by scheme, or inferred from the rest joints where
+    given) are matched. ``user`` then overrides.
     """
     target_names, source_names = list(target_names), list(source_names)
     mapping = np.full(len(target_names), -1, dtype=np.int64)
@@ -296,15 +367,15 @@ def build_map(target_names: Sequence[str], target_parents: np.ndarray,
     if all(n in by_name for n in target_names):
         mapping[:] = [by_name[n] for n in target_names]
     else:
-        t_parts = body_parts(target_names, target_parents)
-        s_parts = body_parts(source_names, source_parents)
+        t_parts = skeleton_parts(target_names, target_parents, target_rest)[0]
+        s_parts = skeleton_parts(source_names, source_parents, source_rest)[0]
         if (not t_parts or not s_parts) and not user:
             which = "target" if not t_parts and s_parts else "source"
             names = target_names if which == "target" else source_names
             raise PosecliError(
                 f"{source}: the {which} skeleton's joint names ({', '.join(names[:6])} ...) "
-                f"follow no known scheme ({', '.join(SCHEMES)}): give --map FILE with "
-                "target joint: source joint")
+                f"follow no known scheme ({', '.join(SCHEMES)}) and its rest pose shows no two "
+                "legs: give --map FILE with target joint: source joint")
         for part, t in t_parts.items():
             if part in s_parts:
                 mapping[t] = s_parts[part]

@@ -149,6 +149,15 @@ def _chain_length(rest: np.ndarray, chain) -> float:
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
 
 
+def _ratio(target: float, source: float, what: str) -> float:
+    """The scale ``target / source``, refused when the source's measure has no length."""
+    if not source > 1e-6 * max(target, 1e-9):
+        raise PosecliError(f"retarget: the source skeleton's {what} are {source:.3g} m (the "
+                           f"target's {target:.3g} m): expected a length to scale the motion "
+                           "by, found none (its joints sit at one point)")
+    return float(target / source)
+
+
 def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
     return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
 
@@ -218,11 +227,11 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         # the legs' bone lengths (a rest pose may splay them: CMU's does)
         length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
         length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
-        scale = float(length_t / max(length_s, 1e-9))
+        scale = _ratio(length_t, length_s, "legs' bone lengths")
     elif rise_t > 1e-6 and rise_s > 1e-6:
         scale = float(rise_t / rise_s)
     else:  # hips on the floor: the ratio of heights instead
-        scale = float(np.ptp(t_rest[:, UP]) / max(np.ptp(s_rest[:, UP]), 1e-9))
+        scale = _ratio(np.ptp(t_rest[:, UP]), np.ptp(s_rest[:, UP]), "heights")
     c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
     c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, anchors, scale,

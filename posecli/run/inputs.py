@@ -44,15 +44,17 @@ class Retarget:
     source_model : the model (name or file) a motion file or pose spec was made for, or None
     joint_map : a YAML file ``target joint: source joint`` (or null), or None
     contacts : groups to hold where the source is in contact: "feet", "hands"
+    partial : allow main body parts of the target to stay unmapped (else an error)
     """
 
     source_model: str | None = None
     joint_map: str | None = None
     contacts: tuple[str, ...] = ()
+    partial: bool = False
 
     @property
     def asked(self) -> bool:
-        return bool(self.source_model or self.joint_map or self.contacts)
+        return bool(self.source_model or self.joint_map or self.contacts or self.partial)
 
 
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
@@ -80,8 +82,8 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
             return bvh_input(motion, model, path, fps=fps, frames=frames)
         return _bvh_retargeted(motion, model, path, fps=fps, frames=frames, retarget=retarget)
     if retarget.asked:
-        raise PosecliError(f"{path}: --map and --contacts apply to a retarget: a .bvh input, "
-                           "or --source-model for a motion file or pose spec")
+        raise PosecliError(f"{path}: --map, --contacts and --partial apply to a retarget: a "
+                           ".bvh input, or --source-model for a motion file or pose spec")
     if suffix == ".npz":
         from posecli.readers.amass import read_motion
 
@@ -111,7 +113,7 @@ def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | Non
         read = document_input(doc, body, source, fps=fps, frames=frames)
         return _from_body(read, body, model, retarget, source)
     if retarget is not None and retarget.asked:
-        raise PosecliError(f"{source}: --map and --contacts apply to a retarget: give "
+        raise PosecliError(f"{source}: --map, --contacts and --partial apply to a retarget: give "
                            "--source-model for the model this pose spec was made for")
     if fps is not None:
         if "keyframes" not in doc:
@@ -178,17 +180,19 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
 
     -> (the sequence, report lines: the correspondence found and the contacts held)
     """
-    from posecli.motion.joint_maps import body_parts, build_map, detect_scheme, foot_joints
+    from posecli.motion.joint_maps import build_map, foot_joints, skeleton_parts
     from posecli.motion.retarget import plan_retarget, retarget_arrays
 
     user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
     s_names, t_names = list(source.names), list(model.joint_names)
-    mapping = build_map(t_names, model.parents, s_names, source.parents, user, source=label,
-                        map_source=map_source)
-    t_parts = body_parts(t_names, model.parents)
-    s_parts = body_parts(s_names, source.parents)
     s_rest = source.rest_joints()
     v_shaped, t_rest = (np.asarray(a, dtype=np.float64) for a in model.shape())
+    mapping = build_map(t_names, model.parents, s_names, source.parents, user, source=label,
+                        map_source=map_source, target_rest=t_rest, source_rest=s_rest)
+    t_parts, how_t = skeleton_parts(t_names, model.parents, t_rest)
+    s_parts, how_s = skeleton_parts(s_names, source.parents, s_rest)
+    unmapped = _unmapped_main(t_parts, mapping, t_names, s_names, model.name, label,
+                              retarget.partial)
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
                          target_feet=foot_joints(t_parts, model.parents, t_rest),
                          source_feet=foot_joints(s_parts, source.parents, s_rest),
@@ -197,10 +201,10 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                                 if f"{side}_{p}" in t_parts] for side in "lr"])
     world_r, world_p = source.world()
     local, root = retarget_arrays(plan, world_r, world_p)
-    scheme_s, scheme_t = detect_scheme(s_names)[0], detect_scheme(t_names)[0]
-    report = [f"retarget: {label}: {scheme_s or 'named'} skeleton ({len(s_names)} joints) "
-              f"onto {model.name} ({scheme_t or 'named'}): {int(np.sum(mapping >= 0))} of "
-              f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"]
+    report = [f"retarget: {label}: {_how(how_s, user, len(s_names))} onto {model.name} "
+              f"({how_t or 'named'}): {int(np.sum(mapping >= 0))} of "
+              f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"
+              + (f"; unmapped main parts: {', '.join(unmapped)}" if unmapped else "")]
     if retarget.contacts:
         local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
                                 source.fps, label)
@@ -212,6 +216,29 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                    transl=root - t_rest[root_joint], fps=source.fps,
                    animated=animated or frames > 1)
     return seq, report
+
+
+def _how(how: str | None, user, count: int) -> str:
+    """How the source's parts were found, for the report."""
+    if how == "inferred":
+        return f"unnamed skeleton ({count} joints, parts inferred from its rest pose)"
+    return f"{how or ('mapped by --map' if user else 'named')} skeleton ({count} joints)"
+
+
+def _unmapped_main(t_parts, mapping, t_names, s_names, model_name, label, partial):
+    """The target's main parts left unmapped (an error unless ``partial``) -> their names."""
+    from posecli.motion.infer import missing_parts
+
+    missing = missing_parts(t_parts, lambda j: mapping[j] >= 0)
+    if not missing or partial:
+        return missing
+    joints = [t_names[t_parts[p if p != "spine" else next(
+        q for q in ("spine", "spine1", "chest") if q in t_parts)]] for p in missing]
+    listed = ", ".join(f"{p} ({j})" for p, j in zip(missing, joints, strict=True))
+    raise PosecliError(
+        f"{label}: the retarget onto '{model_name}' leaves main body parts unmapped: {listed}; "
+        f"give --map FILE with lines 'target joint: source joint' (e.g. '{joints[0]}: "
+        f"{s_names[min(1, len(s_names) - 1)]}'), or --partial to allow it")
 
 
 def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):
