@@ -17,10 +17,13 @@ forward kinematics *is* the rotation relative to the rest orientation.
   it is the smallest rotation on top of the parent's, so twist carries down a chain and a
   subtree that differs between the two rest poses by one rigid turn is aligned exactly by it
   (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``.
-- Transfer: with ``Q_s`` the source joint's world rotation in a frame (relative to rest), the
-  target's is ``Q_t = Q_s A_t``. Then ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way
-  its source bone points. At the source's rest (``Q_s = I``) the target takes the source's
-  rest pose; a skeleton onto itself gives ``A = I`` and the motion back exactly.
+- Transfer: with ``Q_s`` the world rotation in a frame (relative to rest) of the source joint
+  that turns the bone, the *driver* (``map[t]``, or the deepest joint below it on the way to
+  ``map[c]`` that still sits where ``map[t]`` sits: CMU's Neck, of no length on Spine1, turns
+  the bone from the chest to Neck1), the target's is ``Q_t = Q_s A_t``. Then
+  ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way its source bone points. At the
+  source's rest (``Q_s = I``) the target takes the source's rest pose; a skeleton onto itself
+  gives ``A = I`` and the motion back exactly.
 - Unmapped target joints keep local rotation I (at rest relative to their parent); local
   rotations follow from the target tree: ``R_t = Q_parent^T Q_t``.
 - Root motion follows the *anchor*: the midpoint of the two thigh joints (the leg roots) when
@@ -92,6 +95,8 @@ class RetargetPlan:
     parents, levels : target tree;  rest : (J_t, 3) target rest joints, metres
     mapping : (J_t,) int source joint per target joint or -1;  align : (J_t, 3, 3) the A_t
     direction_child : (J_t,) int target joint defining each bone's direction or -1
+    driver : (J_t,) int source joint whose world rotation a target joint takes (its mapped
+    joint, or below it the deepest joint at its place on the way to the direction child's)
     hips : target hips joint;  anchors : (1 or 2,) target joints whose midpoint the root
     motion follows;  scale : k;  source_rest : (J_s, 3)
     feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
@@ -105,6 +110,7 @@ class RetargetPlan:
     mapping: np.ndarray
     align: np.ndarray
     direction_child: np.ndarray
+    driver: np.ndarray
     hips: int
     anchors: np.ndarray
     scale: float
@@ -142,6 +148,22 @@ def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]
         else:
             stack.extend(children[c])
     return sorted(out)
+
+
+def _driver(s_par, s_rest, top: int, below: int) -> int:
+    """The deepest source joint on the way from ``top`` down to ``below`` that sits where
+    ``top`` sits: its rotation turns the bone to ``below`` (CMU's Neck, of no length on
+    Spine1, turns the bone from the chest to Neck1)."""
+    path, j = [], int(s_par[below])
+    while j >= 0 and j != top:
+        path.append(j)
+        j = int(s_par[j])
+    out = top
+    for j in reversed(path):
+        if np.linalg.norm(s_rest[j] - s_rest[top]) > 1e-9:
+            break
+        out = j
+    return out
 
 
 def _chain_length(rest: np.ndarray, chain) -> float:
@@ -234,8 +256,10 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         scale = _ratio(np.ptp(t_rest[:, UP]), np.ptp(s_rest[:, UP]), "heights")
     c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
     c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
-    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, hips, anchors, scale,
-                        s_rest,
+    driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[c]) if c >= 0 else mapping[j]
+                       for j, c in enumerate(direction)], dtype=np.int64)
+    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, hips, anchors,
+                        scale, s_rest,
                         t_feet, s_feet, floor_t, floor_s, c_t, c_s)
 
 
@@ -245,8 +269,8 @@ def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray
     source_rotations : (F, J_s, 3, 3) source world rotations  ->  (F, J_t, 3, 3)
     """
     mapped = np.flatnonzero(plan.mapping >= 0)
-    # Q[f, m] = Q_s[f, map[m]] A[m], and I for "no mapped joint above"
-    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+    # Q[f, m] = Q_s[f, driver[m]] A[m], and I for "no mapped joint above"
+    world_m = np.concatenate([source_rotations[:, plan.driver[mapped]] @ plan.align[mapped],
                               np.broadcast_to(np.eye(3), source_rotations.shape[:1] + (
                                   1, 3, 3))], axis=1)
     return world_m[:, _governing(plan)]
@@ -272,7 +296,7 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     frames = source_rotations.shape[0]
     mapped = np.flatnonzero(plan.mapping >= 0)
     eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
-    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+    world_m = np.concatenate([source_rotations[:, plan.driver[mapped]] @ plan.align[mapped],
                               eye], axis=1)
     column = _governing(plan)
     above = np.array([column[p] if p >= 0 else len(mapped) for p in plan.parents[mapped]])

@@ -1,0 +1,115 @@
+"""Retargeted bones follow the source's, measured from world joint positions and rotations
+computed here (plain loops over the trees), not from the retarget's plan."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+from test_retarget import angles, cmu_joints, skeleton, with_motion
+
+from posecli.readers import load_model
+from posecli.readers.bvh import read_bvh
+from posecli.run.inputs import Retarget, read_input, retarget_onto
+
+DATA = Path(__file__).resolve().parent / "data"
+CLIPS = [DATA / "cmu_131_01_walk.bvh", DATA / "cmu_131_03_hop.bvh"]
+
+# (target joint, target joint its bone ends at, source joint, source joint), by hand: every
+# bone of the mapped chains of makehuman, the chest's to the neck included (CMU's chest has a
+# joint of no length, lowerneck or Neck, where the neck's bone starts)
+BONES_MAX = [  # the 3dsMax-friendly CMU files in tests/data
+    ("spine_01", "spine_02", "lowerback", "Chest"), ("spine_02", "spine_03", "Chest", "Chest2"),
+    ("spine_03", "neck_01", "Chest2", "Neck"), ("neck_01", "head", "Neck", "Head"),
+    *[(f"{t}_{s}", f"{u}_{s}", f"{S}{a}", f"{S}{b}")
+      for s, S in (("l", "Left"), ("r", "Right"))
+      for t, u, a, b in (("clavicle", "upperarm", "Collar", "Shoulder"),
+                         ("upperarm", "lowerarm", "Shoulder", "Elbow"),
+                         ("lowerarm", "hand", "Elbow", "Wrist"),
+                         ("thigh", "calf", "Hip", "Knee"), ("calf", "foot", "Knee", "Ankle"),
+                         ("foot", "ball", "Ankle", "Toe"))],
+]
+BONES_MB = [  # CMU's MotionBuilder-friendly layout (Neck on Spine1, Neck1 at the neck)
+    ("spine_03", "neck_01", "Spine1", "Neck1"), ("neck_01", "head", "Neck1", "Head"),
+    ("spine_02", "spine_03", "Spine", "Spine1"),
+    *[(f"{t}_{s}", f"{u}_{s}", f"{S}{a}", f"{S}{b}")
+      for s, S in (("l", "Left"), ("r", "Right"))
+      for t, u, a, b in (("upperarm", "lowerarm", "Arm", "ForeArm"),
+                         ("lowerarm", "hand", "ForeArm", "Hand"),
+                         ("thigh", "calf", "UpLeg", "Leg"), ("calf", "foot", "Leg", "Foot"),
+                         ("foot", "ball", "Foot", "ToeBase"))],
+]
+
+
+@pytest.fixture(scope="module")
+def makehuman():
+    return load_model("makehuman", dtype=np.float64)
+
+
+def world_rotations(parents, local):
+    """(F, J, 3, 3) world rotations from local ones, a joint at a time."""
+    out = np.empty_like(local)
+    done = set()
+    while len(done) < len(parents):
+        for j, p in enumerate(parents):
+            if j in done or (p >= 0 and p not in done):
+                continue
+            out[:, j] = local[:, j] if p < 0 else out[:, p] @ local[:, j]
+            done.add(j)
+    return out
+
+
+def bone_errors(model, seq, source, bones):
+    """Per bone, per frame: degrees between the target's posed bone and the source's."""
+    pos_t = model.forward(pose=seq.rotations, betas=seq.betas, transl=seq.transl).joints
+    pos_s = source.world()[1]
+    t, s = list(model.joint_names), list(source.names)
+    return {(a, b): angles(pos_t[:, t.index(b)] - pos_t[:, t.index(a)],
+                           pos_s[:, s.index(d)] - pos_s[:, s.index(c)])
+            for a, b, c, d in bones}
+
+
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
+def test_every_bone_of_a_real_capture_follows_the_source(clip, makehuman):
+    source = read_bvh(str(clip))
+    seq = read_input(str(clip), makehuman).seq
+    errors = bone_errors(makehuman, seq, source, BONES_MAX)
+    worst = {bone: float(e.max()) for bone, e in errors.items()}
+    assert max(worst.values()) < 1e-3, worst
+    # the torso as a whole (pelvis to neck against Hips to Neck): the bones between differ
+    # in their proportions, so only close
+    torso = bone_errors(makehuman, seq, source, [("pelvis", "neck_01", "Hips", "Neck")])
+    assert np.median(torso[("pelvis", "neck_01")]) < 5.0
+
+
+def test_a_chest_with_a_joint_of_no_length_on_it(makehuman):
+    # the MotionBuilder layout, every joint turning (Neck too, which sits on Spine1)
+    source = with_motion(skeleton(cmu_joints()), frames=25, seed=4)
+    neck = source.names.index("Neck")
+    assert np.all(source.offsets[neck] == 0)
+    assert np.degrees(np.arccos((np.trace(source.rotations[:, neck], axis1=1, axis2=2) - 1)
+                                / 2)).max() > 5
+    seq, _ = retarget_onto(source, makehuman, Retarget(), "mb")
+    errors = bone_errors(makehuman, seq, source, BONES_MB)
+    worst = {bone: float(e.max()) for bone, e in errors.items()}
+    assert max(worst.values()) < 1e-3, worst
+
+
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
+def test_leaf_joints_turn_with_their_parent_as_in_the_source(clip, makehuman):
+    # a mapped joint with no mapped joint below (the head, the toes) keeps the turn between it
+    # and its parent that the source has: R_t(leaf) R_t(parent)^T = R_s(leaf) R_s(parent)^T
+    source = read_bvh(str(clip))
+    seq = read_input(str(clip), makehuman).seq
+    q_t = world_rotations(makehuman.parents, seq.rotations)
+    q_s = world_rotations(source.parents, source.rotations)
+    t, s = list(makehuman.joint_names), list(source.names)
+    for leaf, parent, s_leaf, s_parent in [("head", "neck_01", "Head", "Neck"),
+                                           ("ball_l", "foot_l", "LeftToe", "LeftAnkle"),
+                                           ("ball_r", "foot_r", "RightToe", "RightAnkle")]:
+        rel_t = q_t[:, t.index(leaf)] @ np.swapaxes(q_t[:, t.index(parent)], -1, -2)
+        rel_s = q_s[:, s.index(s_leaf)] @ np.swapaxes(q_s[:, s.index(s_parent)], -1, -2)
+        np.testing.assert_allclose(rel_t, rel_s, atol=1e-6)
+        # and they do turn, so that this says something
+        assert np.abs(rel_s - np.eye(3)).max() > 0.05
