@@ -206,7 +206,17 @@ def test_convention_onto_itself_is_exact(name, tiny, makehuman):
     plan = plan_between(source, source)
     np.testing.assert_array_equal(plan.align, np.broadcast_to(np.eye(3), plan.align.shape))
     assert plan.scale == 1.0
-    np.testing.assert_allclose(posed_joints(model, seq), want, atol=1e-6)
+    # exact but for the lift that keeps the mesh's soles out of the floor at y = 0 (and the
+    # floor's height read off the clip), a few millimetres
+    assert np.abs(lifted(posed_joints(model, seq), want)).max() < 0.03
+
+
+def lifted(got, want, atol=1e-6):
+    """``got`` is ``want`` raised as a whole in each frame -> the rise per frame (F,)."""
+    np.testing.assert_allclose(got[..., [0, 2]], want[..., [0, 2]], atol=atol)
+    rise = got[..., 1] - want[..., 1]
+    np.testing.assert_allclose(rise, np.broadcast_to(rise[:, :1], rise.shape), atol=atol)
+    return rise[:, 0]
 
 
 def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
@@ -214,7 +224,8 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
     _, a_rest = makehuman.shape()
     # T-pose source at rest -> makehuman (A-pose rest): the T-pose, to the micrometre
     seq, _ = retarget_onto(tpose, makehuman, Retarget(), "tpose")
-    np.testing.assert_allclose(posed_joints(makehuman, seq)[0], tpose.rest_joints(), atol=1e-6)
+    np.testing.assert_allclose(lifted(posed_joints(makehuman, seq), tpose.rest_joints()[None]),
+                               0.0, atol=1e-6)
     # A-pose makehuman at rest -> the T-pose skeleton: the A-pose
     apose = from_body_frames(makehuman.joint_names, makehuman.parents, a_rest,
                              np.eye(3)[None, None].repeat(makehuman.num_joints, 1),
@@ -222,11 +233,14 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
     plan = plan_between(apose, tpose)
     local, root = retarget_arrays(plan, *apose.world())
     back = SkeletonMotion(tpose.names, tpose.parents, tpose.offsets, local, root, 30.0)
-    np.testing.assert_allclose(back.world()[1][0], a_rest, atol=1e-6)
+    # (with no mesh to stand on, its lowest foot joint stands on y = 0)
+    feet = [tpose.names.index(n) for n in ("foot_l", "foot_r", "ball_l", "ball_r")]
+    np.testing.assert_allclose(lifted(back.world()[1], a_rest[None]),
+                               -tpose.rest_joints()[feet, 1].min(), atol=1e-6)
     # a motion on the T-pose skeleton lands on makehuman as the same joint positions
     moving = with_motion(tpose)
     seq, _ = retarget_onto(moving, makehuman, Retarget(), "tpose")
-    np.testing.assert_allclose(posed_joints(makehuman, seq), moving.world()[1], atol=1e-6)
+    assert np.abs(lifted(posed_joints(makehuman, seq), moving.world()[1])).max() < 0.03
 
 
 @pytest.mark.parametrize("prefix", ["", "mixamorig:"])
@@ -262,7 +276,7 @@ def plain_retarget(plan, rot_s, pos_s):
     k = plan.scale
     lowest = (pos_s[:, plan.source_feet, 1].min() if len(plan.source_feet)
               else plan.source_floor)
-    stand = lowest - plan.source_clearance + plan.clearance
+    ground = lowest - plan.source_clearance  # the source's floor; the target's is y = 0
     src_anchors = [plan.mapping[a] for a in plan.anchors]
     for f in range(frames):
         world, rel = {}, {}
@@ -279,7 +293,7 @@ def plain_retarget(plan, rot_s, pos_s):
         rest_s = np.mean([plan.source_rest[a] for a in src_anchors], axis=0)
         goal = np.mean([plan.rest[a] for a in plan.anchors], axis=0) + k * (a_s - rest_s)
         # vertical: heights over the source's floor in the motion scale
-        goal[1] = stand + k * (a_s[1] - lowest)
+        goal[1] = k * (a_s[1] - ground)
         root[f] = goal - np.mean([rel[a] for a in plan.anchors], axis=0)
     return local, root
 
@@ -337,15 +351,12 @@ def tiny_floor():
     return load_model("tiny", dtype=np.float64).shape()[0][:, 1].min()
 
 
-def source_floor(plan, source_pos):
-    """The source's floor in its motion: the lowest its feet go, less their rest clearance."""
-    return source_pos[:, plan.source_feet, 1].min() - plan.source_clearance
-
-
-def foot_heights(plan, pos, source_pos):
-    """Target feet's soles over the source's floor, per frame (their lowest joint less its
-    clearance when standing)."""
-    return pos[:, plan.feet, 1].min(axis=1) - plan.clearance - source_floor(plan, source_pos)
+def foot_heights(plan, pos, rest_floor=None):
+    """Target feet's soles over the output's floor y = 0, per frame: their lowest joint less
+    its height over ``rest_floor`` at rest (the rest mesh's lowest point; None: none)."""
+    lowest = pos[:, plan.feet, 1].min(axis=1)
+    return lowest if rest_floor is None else lowest - (plan.rest[plan.feet, 1].min()
+                                                       - rest_floor)
 
 
 def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
@@ -355,7 +366,7 @@ def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
     source = body_motion(tiny, read_input(WALK, tiny).seq)
     plan = makehuman_plan(source, makehuman, tiny_floor())
     pos = check_directions(plan, makehuman, read.seq, source)
-    assert foot_heights(plan, pos, source.world()[1]).min() > -0.01
+    assert foot_heights(plan, pos, 0.0).min() > -0.01
 
 
 def smplh_file(path: Path) -> Path:
@@ -397,7 +408,7 @@ def test_amass_motion_of_smplh_file_onto_makehuman(tmp_path, makehuman):
     plan = makehuman_plan(src, makehuman, smplh.shape()[0][:, 1].min())
     assert plan.mapping[makehuman.joint_names.index("index_02_l")] >= 0  # fingers map
     pos = check_directions(plan, makehuman, read.seq, src)
-    assert foot_heights(plan, pos, src.world()[1]).min() > -0.01
+    assert foot_heights(plan, pos, 0.0).min() > -0.01
 
 
 def test_floor_lift_keeps_feet_above_the_floor(makehuman):
@@ -422,7 +433,7 @@ def test_floor_lift_keeps_feet_above_the_floor(makehuman):
     local, root = retarget_arrays(plan, rot_w, pos_w)
     moved = SkeletonMotion(tuple(makehuman.joint_names), plan.parents, t_rest - np.where(
         (plan.parents >= 0)[:, None], t_rest[np.maximum(plan.parents, 0)], 0), local, root, 30)
-    low = foot_heights(plan, moved.world()[1], pos_w)
+    low = foot_heights(plan, moved.world()[1])
     assert np.all(low >= -1e-9)
     lifted = root[:, 1] - plain_retarget(plan, rot_w, pos_w)[1][:, 1] > 1e-9
     assert lifted[-1] and not lifted[0]
@@ -481,9 +492,7 @@ def test_real_cmu_walk_onto_makehuman(makehuman):
     read = read_input(CMU_WALK, makehuman)
     assert "cmu_max skeleton (31 joints)" in read.report[0]
     plan = makehuman_plan(source, makehuman)
-    pos = check_directions(plan, makehuman, read.seq, source)
-    heights = foot_heights(plan, pos, source.world()[1])
-    assert heights.min() > -0.01 and heights.min() < 0.01  # on the floor, not above it
+    check_directions(plan, makehuman, read.seq, source)  # the floor: test_retarget_floor.py
 
 
 def test_keep_contacts_on_a_single_chain_and_on_the_root():

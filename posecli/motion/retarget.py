@@ -33,16 +33,18 @@ forward kinematics *is* the rotation relative to the rest orientation.
   over the lowest foot joint at rest (``l_t``, ``l_s``). The source's floor in the motion is
   ``G = m - c_s`` with ``m`` the lowest its feet go over the clip and ``c_s`` their height over
   the floor when standing (a body's: over its rest mesh's lowest point; a skeleton's, unknown:
-  taken as the target's over k). The target's anchor goes to
-  ``x, z = A_t + k (a_s(f) - A_s)`` (rest positions ``A``) and ``y = G + c_t + k (a_s(f) - m)``,
-  and the root is placed under it through the target's own forward kinematics: the target
-  stands on the source's floor, heights over it and moves along it scale by k. The source's
-  rest need not stand on its floor (CMU's BVH files have the hips at the origin at rest,
-  SMPL's template hangs below it).
-- Floor: per frame, the vertical root translation is raised by the least amount that keeps the
-  lowest target foot joint at or above ``G + c_t`` (its standing height over the floor). A lift
-  only where a foot would go through the floor, continuous in time; onto oneself (``k = 1``,
-  ``c_t = c_s``) there is none and every joint lands where it was.
+  ``c_t / k``, with ``c_t`` the standing height of their target counterparts over the target's
+  floor: a source whose feet end at the ankle has the target's ankles' height). The target's
+  anchor goes to ``x, z = A_t + k (a_s(f) - A_s)`` (rest positions ``A``) and
+  ``y = k (a_s(f) - G)``, and the root is placed under it through the target's own forward
+  kinematics: the output's floor is y = 0, heights over it and moves along it scale by k. The
+  source's rest need not stand on its floor (CMU's BVH files have the hips at the origin at
+  rest, SMPL's template hangs below it).
+- Floor: per frame, the vertical root translation is raised by the least amount that keeps
+  every sole point at or above y = 0: the vertices of the target's feet, each carried rigidly
+  by each joint that moves it (:func:`sole_points`; a linear blend of those lies above the
+  lowest), or without a mesh the lowest foot joint at its standing height. A lift only where
+  a foot would go through the floor, continuous in time.
 """
 
 from __future__ import annotations
@@ -56,7 +58,7 @@ from posecli.kernels.kinematics import is_below, tree_levels
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
-           "smallest_rotation", "source_ground", "target_world"]
+           "smallest_rotation", "sole_points", "source_ground", "target_world"]
 
 UP = 1  # index of the vertical axis
 
@@ -101,7 +103,10 @@ class RetargetPlan:
     motion follows;  scale : k;  source_rest : (J_s, 3)
     feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
     floor, source_floor : heights of the lowest foot joints at rest, metres;  clearance,
-    source_clearance : their heights over the floor when standing (``c_t``, ``c_s``), metres
+    source_clearance : heights over the floor when standing of the source's lowest foot joint
+    and of its target counterpart (``c_t``, ``c_s``), metres
+    sole_joints : (P,) int, sole_offsets : (P, 3) points carried by target joints that must
+    stay at or above ``sole_level`` (the output's floor is y = 0), metres
     """
 
     parents: np.ndarray
@@ -121,6 +126,9 @@ class RetargetPlan:
     source_floor: float
     clearance: float
     source_clearance: float
+    sole_joints: np.ndarray
+    sole_offsets: np.ndarray
+    sole_level: float
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -184,23 +192,8 @@ def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
     return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
 
 
-def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
-                  target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
-                  target_feet=(), source_feet=(), target_floor: float | None = None,
-                  source_floor: float | None = None, legs=()) -> RetargetPlan:
-    """Alignments, direction children, hips and scale (see the module docstring).
-
-    source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
-    target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
-    lowest joint at rest sets the floor)
-    target_floor, source_floor : height of the floor at rest (a body's lowest rest vertex), or
-    None (unknown);  legs : the target's two legs as joint chains (thigh, shin, foot), or ()
-    """
-    s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
-    s_rest = np.asarray(source_rest, dtype=np.float64)
-    t_rest = np.asarray(target_rest, dtype=np.float64)
-    mapping = np.asarray(mapping, dtype=np.int64)
-    levels = tree_levels(t_par)
+def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels):
+    """(align (J_t, 3, 3), direction_child (J_t,)) as the module docstring says."""
     up_anc = _mapped_ancestor(t_par, mapping)
     n = len(t_par)
     children: list[list[int]] = [[] for _ in range(n)]
@@ -213,7 +206,6 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         if mapping[j] < 0:
             continue
         a_p = align[up_anc[j]] if up_anc[j] >= 0 else np.eye(3)
-        s = mapping[j]
         options = _direction_options(j, children, mapping, s_par, s_rest, t_rest)
         align[j] = a_p
         if not options:
@@ -227,12 +219,49 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         c = options[int(np.argmax(score))]
         direction[j] = c
         d_t = a_p @ (t_rest[c] - t_rest[j])
-        d_s = s_rest[mapping[c]] - s_rest[s]
+        d_s = s_rest[mapping[c]] - s_rest[mapping[j]]
         align[j] = smallest_rotation(d_t, d_s) @ a_p
+    return align, direction
+
+
+def _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s) -> float:
+    """k: the legs' bone lengths (a rest pose may splay them: CMU's does), else the anchors'
+    heights over the feet, else the skeletons' heights."""
+    if len(mapped_legs) == 2 and all(len(leg) > 1 for leg in mapped_legs):
+        length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
+        length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
+        return _ratio(length_t, length_s, "legs' bone lengths")
+    rise_t = t_rest[anchors, UP].mean() - floor_t
+    rise_s = s_rest[mapping[anchors], UP].mean() - floor_s
+    if rise_t > 1e-6 and rise_s > 1e-6:
+        return float(rise_t / rise_s)
+    return _ratio(np.ptp(t_rest[:, UP]), np.ptp(s_rest[:, UP]), "heights")
+
+
+def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
+                  target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
+                  target_feet=(), source_feet=(), target_floor: float | None = None,
+                  source_floor: float | None = None, legs=(), sole=None) -> RetargetPlan:
+    """Alignments, direction children, hips and scale (see the module docstring).
+
+    source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
+    target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
+    lowest joint at rest sets the floor)
+    target_floor, source_floor : height of the floor at rest (a body's lowest rest vertex), or
+    None (unknown);  legs : the target's two legs as joint chains (thigh, shin, foot), or ()
+    sole : (joints (P,) int, points (P, 3) rest positions, metres) of the target's sole, each
+    point carried rigidly by its joint (see :func:`sole_points`), or None: the feet joints
+    """
+    s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
+    s_rest = np.asarray(source_rest, dtype=np.float64)
+    t_rest = np.asarray(target_rest, dtype=np.float64)
+    mapping = np.asarray(mapping, dtype=np.int64)
+    levels = tree_levels(t_par)
+    align, direction = _alignments(s_par, s_rest, t_par, t_rest, mapping, levels)
     mapped = np.flatnonzero(mapping >= 0)
     if mapped.size == 0:
         raise PosecliError("retarget: no target joint is mapped to a source joint")
-    depth = np.empty(n, dtype=np.int64)
+    depth = np.empty(len(t_par), dtype=np.int64)
     for d, idx in enumerate(levels):
         depth[idx] = d
     hips = int(mapped[np.argmin(depth[mapped])])
@@ -243,24 +272,44 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
     anchors = np.array([leg[0] for leg in mapped_legs] if len(mapped_legs) == 2 else [hips],
                        dtype=np.int64)
-    rise_t = t_rest[anchors, UP].mean() - floor_t
-    rise_s = s_rest[mapping[anchors], UP].mean() - floor_s
-    if len(mapped_legs) == 2 and all(len(leg) > 1 for leg in mapped_legs):
-        # the legs' bone lengths (a rest pose may splay them: CMU's does)
-        length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
-        length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
-        scale = _ratio(length_t, length_s, "legs' bone lengths")
-    elif rise_t > 1e-6 and rise_s > 1e-6:
-        scale = float(rise_t / rise_s)
-    else:  # hips on the floor: the ratio of heights instead
-        scale = _ratio(np.ptp(t_rest[:, UP]), np.ptp(s_rest[:, UP]), "heights")
-    c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
+    scale = _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s)
+    ground_t = floor_t if target_floor is None else float(target_floor)
+    # the source's feet stand as high over its floor as their counterparts over the target's
+    twins = np.flatnonzero(np.isin(mapping, s_feet)) if s_feet.size else np.array([], int)
+    c_t = max(0.0, (_floor(t_rest, twins) if twins.size else floor_t) - ground_t)
     c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
     driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[c]) if c >= 0 else mapping[j]
                        for j, c in enumerate(direction)], dtype=np.int64)
+    if sole is None:
+        sole_joints, sole_offsets = t_feet, np.zeros((t_feet.size, 3))
+        sole_level = max(0.0, floor_t - ground_t)
+    else:
+        sole_joints = np.asarray(sole[0], dtype=np.int64)
+        sole_offsets = np.asarray(sole[1], dtype=np.float64) - t_rest[sole_joints]
+        sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, hips, anchors,
-                        scale, s_rest,
-                        t_feet, s_feet, floor_t, floor_s, c_t, c_s)
+                        scale, s_rest, t_feet, s_feet, floor_t, floor_s, c_t, c_s, sole_joints,
+                        sole_offsets, sole_level)
+
+
+def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet,
+                *, least: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
+    """The points that keep a skinned body above the floor: every vertex of the feet (a
+    vertex influenced by a foot joint or one below it), once for each such influence of at
+    least ``least``. A linearly blended vertex lies between the rigid images of its rest
+    position under its joints, so the lowest of those bounds it from below.
+
+    weights : (V, J) float;  vertices : (V, 3) rest vertices, metres;  feet : joint indices
+    -> (joints (P,) int, points (P, 3) float rest positions)
+    """
+    below = np.zeros(len(parents), dtype=bool)
+    below[np.asarray(feet, dtype=np.int64)] = True
+    for idx in tree_levels(np.asarray(parents))[1:]:
+        below[idx] |= below[parents[idx]]
+    w = np.asarray(weights)[:, below]
+    vert, col = np.nonzero(w >= least)
+    joints = np.flatnonzero(below)[col]
+    return joints, np.asarray(vertices, dtype=np.float64)[vert]
 
 
 def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
@@ -289,10 +338,10 @@ def _governing(plan: RetargetPlan) -> np.ndarray:
 
 
 def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations of every target joint, and the positions of its anchors then its feet
-    relative to the root joint ``(F, n, 3)``, touching only the mapped joints and the paths to
-    those points."""
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local rotations of every target joint, the positions of its anchors ``(F, n, 3)`` and of
+    its sole points ``(F, P, 3)`` relative to the root joint, touching only the mapped joints
+    and the paths to those points."""
     frames = source_rotations.shape[0]
     mapped = np.flatnonzero(plan.mapping >= 0)
     eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
@@ -304,10 +353,9 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     local[:] = np.eye(3)
     # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
     local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
-    points = np.concatenate([plan.anchors, plan.feet])
     on_path = np.zeros(len(plan.parents), dtype=bool)
-    for j in points:
-        while j >= 0:
+    for j in np.unique(np.concatenate([plan.anchors, plan.sole_joints])):
+        while j >= 0 and not on_path[j]:
             on_path[j] = True
             j = plan.parents[j]
     pos = np.zeros((frames, len(plan.parents), 3))
@@ -317,7 +365,10 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
         # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
         pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
             plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
-    return local, pos[:, points]
+    # s[f, i] = p[f, joint_i] + Q[f, joint_i] o_i
+    sole = pos[:, plan.sole_joints] + np.einsum(
+        "fpij,pj->fpi", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
+    return local, pos[:, plan.anchors], sole
 
 
 def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
@@ -339,16 +390,14 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
     rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
     rest_t = plan.rest[plan.anchors].mean(axis=0)
-    lowest_s = source_ground(plan, source_positions)
-    stand = lowest_s - plan.source_clearance + plan.clearance  # G + c_t
+    ground = source_ground(plan, source_positions) - plan.source_clearance  # G
     goal = rest_t + k * (s_anchor - rest_s)
-    goal[:, UP] = stand + k * (s_anchor[:, UP] - lowest_s)
-    local, points = _local_and_points(plan, source_rotations)
-    n = len(plan.anchors)
-    root = goal - points[:, :n].mean(axis=1)
-    if plan.feet.size:
-        lowest = (points[:, n:, UP] + root[:, None, UP]).min(axis=1)
-        root[:, UP] += np.maximum(0.0, stand - lowest)
+    goal[:, UP] = k * (s_anchor[:, UP] - ground)  # the output's floor is y = 0
+    local, anchors, sole = _local_and_points(plan, source_rotations)
+    root = goal - anchors.mean(axis=1)
+    if sole.shape[1]:
+        lowest = (sole[..., UP] + root[:, None, UP]).min(axis=1)
+        root[:, UP] += np.maximum(0.0, plan.sole_level - lowest)
     return local, root
 
 

@@ -181,7 +181,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     -> (the sequence, report lines: the correspondence found and the contacts held)
     """
     from posecli.motion.joint_maps import build_map, foot_joints, skeleton_parts
-    from posecli.motion.retarget import plan_retarget, retarget_arrays
+    from posecli.motion.retarget import plan_retarget, retarget_arrays, sole_points
 
     user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
     s_names, t_names = list(source.names), list(model.joint_names)
@@ -193,8 +193,11 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     s_parts, how_s = skeleton_parts(s_names, source.parents, s_rest)
     unmapped = _unmapped_main(t_parts, mapping, t_names, s_names, model.name, label,
                               retarget.partial)
+    t_feet = foot_joints(t_parts, model.parents, t_rest)
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
-                         target_feet=foot_joints(t_parts, model.parents, t_rest),
+                         target_feet=t_feet,
+                         sole=sole_points(model.weights, v_shaped, model.parents,
+                                          [j for j in t_feet if model.parents[j] not in t_feet]),
                          source_feet=foot_joints(s_parts, source.parents, s_rest),
                          target_floor=float(v_shaped[:, 1].min()), source_floor=source_floor,
                          legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
