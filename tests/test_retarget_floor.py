@@ -47,6 +47,8 @@ def test_no_vertex_below_the_floor_and_the_feet_on_it(clip, method, makehuman):
     seq = read_input(str(clip), makehuman).seq
     low = lowest_vertex(makehuman, seq, method)
     assert low.min() >= -MM5, low.min()
+    if method == "lbs":  # a linear blend lies above the lowest rigid image of its vertex
+        assert low.min() >= -1e-9, low.min()
     # one foot or the other is on the ground throughout these clips: the body touches y = 0
     # in every frame, not floating above it
     assert np.all(low <= MM5), low.max()

@@ -50,9 +50,19 @@ def glide_and_jump(size: float, frames=20, travel=1.0, jump=0.2) -> SkeletonMoti
                           30.0)
 
 
+def without_toes(source: SkeletonMotion) -> SkeletonMotion:
+    keep = [j for j, n in enumerate(source.names) if "Toe" not in n]
+    index = {j: k for k, j in enumerate(keep)}
+    parents = np.array([index[source.parents[j]] if source.parents[j] >= 0 else -1
+                        for j in keep])
+    return SkeletonMotion(tuple(source.names[j] for j in keep), parents, source.offsets[keep],
+                          source.rotations[:, keep], source.root_positions, source.fps)
+
+
+@pytest.mark.parametrize("toes", [True, False], ids=["toes", "feet ending at the ankle"])
 @pytest.mark.parametrize("size", [0.5, 2.0])
-def test_sources_of_half_and_double_size(size, makehuman):
-    source = glide_and_jump(size)
+def test_sources_of_half_and_double_size(size, toes, makehuman):
+    source = glide_and_jump(size) if toes else without_toes(glide_and_jump(size))
     names_s = list(source.names)
     _, t_rest = makehuman.shape()
     # k by hand: the target's legs over the source's (MB_JOINTS' legs are 2 x (0.4 + 0.42)
