@@ -10,6 +10,7 @@ skeleton, a motion file or pose spec when ``--source-model`` names the body it w
 
 from __future__ import annotations
 
+import difflib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -238,10 +239,13 @@ def _unmapped_main(t_parts, mapping, t_names, s_names, model_name, label, partia
     joints = [t_names[t_parts[p if p != "spine" else next(
         q for q in ("spine", "spine1", "chest") if q in t_parts)]] for p in missing]
     listed = ", ".join(f"{p} ({j})" for p, j in zip(missing, joints, strict=True))
+    like = difflib.get_close_matches(joints[0].lower(), [n.lower() for n in s_names], n=1,
+                                     cutoff=0.0)
+    example = s_names[[n.lower() for n in s_names].index(like[0])] if like else s_names[0]
     raise PosecliError(
         f"{label}: the retarget onto '{model_name}' leaves main body parts unmapped: {listed}; "
         f"give --map FILE with lines 'target joint: source joint' (e.g. '{joints[0]}: "
-        f"{s_names[min(1, len(s_names) - 1)]}'), or --partial to allow it")
+        f"{example}'), or --partial to allow it")
 
 
 def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):
