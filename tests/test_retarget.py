@@ -240,7 +240,9 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
     # a motion on the T-pose skeleton lands on makehuman as the same joint positions
     moving = with_motion(tpose)
     seq, _ = retarget_onto(moving, makehuman, Retarget(), "tpose")
-    assert np.abs(lifted(posed_joints(makehuman, seq), moving.world()[1])).max() < 0.03
+    # (raised or lowered as a whole so that its soles stand where the source's feet do: a
+    # random motion puts them through its floor now and then)
+    assert np.abs(lifted(posed_joints(makehuman, seq), moving.world()[1])).max() < 0.05
 
 
 @pytest.mark.parametrize("prefix", ["", "mixamorig:"])
@@ -478,7 +480,7 @@ def test_contacts_feet_keep_the_feet_planted(source_name, planted, tiny, makehum
     slide_held = sliding(posed_joints(makehuman, held.seq)[:, feet], contacts)
     slide_free = sliding(posed_joints(makehuman, free.seq)[:, feet], contacts)
     slide_source = sliding(plan.scale * pos_s, contacts)
-    assert slide_held <= slide_source + 0.01
+    assert slide_held <= slide_source + 0.005
     assert slide_held < 0.5 * slide_free
     # joints not on the held chains are untouched
     keep = [makehuman.joint_names.index(n) for n in ("spine_02", "head", "hand_l")]

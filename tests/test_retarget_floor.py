@@ -41,17 +41,38 @@ def without_toes(source: SkeletonMotion) -> SkeletonMotion:
                           source.rotations[:, keep], source.root_positions, source.fps)
 
 
+def feet_over_their_floor(source: SkeletonMotion, names) -> np.ndarray:
+    """(F,) the source's feet over their floor, a joint at a time: each foot joint's height
+    less its rest height over the lowest of them (standing flat), the lowest per frame, less
+    the least of that over the clip."""
+    pos, rest = source.world()[1], source.rest_joints()
+    feet = [source.names.index(n) for n in names]
+    base = min(rest[j, 1] for j in feet)
+    over = np.array([min(pos[f, j, 1] - (rest[j, 1] - base) for j in feet)
+                     for f in range(source.num_frames)])
+    return over - over.min()
+
+
+CMU_FEET = ("LeftAnkle", "LeftToe", "RightAnkle", "RightToe")
+
+
 @pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
-def test_no_vertex_below_the_floor_and_the_feet_on_it(clip, method, makehuman):
-    seq = read_input(str(clip), makehuman).seq
-    low = lowest_vertex(makehuman, seq, method)
+@pytest.mark.parametrize("name", ["makehuman", "tiny"])  # tiny: an SMPL-named body
+def test_no_vertex_below_the_floor_and_the_feet_on_it(name, clip, method, makehuman):
+    model = makehuman if name == "makehuman" else load_model("tiny", dtype=np.float64)
+    read = read_input(str(clip), model)
+    low = lowest_vertex(model, read.seq, method)
     assert low.min() >= -MM5, low.min()
-    if method == "lbs":  # a linear blend lies above the lowest rigid image of its vertex
+    if method == "lbs" and name == "makehuman":
+        # no pose correctives: the feet's vertices, blended as the retarget blends them
         assert low.min() >= -1e-9, low.min()
-    # one foot or the other is on the ground throughout these clips: the body touches y = 0
-    # in every frame, not floating above it
-    assert np.all(low <= MM5), low.max()
+    # as high over the floor as the source's feet are over theirs (k = 1.001 here), within
+    # 5 mm, and on it (5 mm) in most frames: one foot or the other is down in these clips
+    k = float(read.report[0].rsplit("scale ", 1)[1])
+    over = feet_over_their_floor(read_bvh(str(clip)), CMU_FEET)
+    assert np.all(low <= k * over + MM5), np.max(low - k * over)
+    assert np.mean(low <= MM5) > 0.8
 
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)

@@ -40,11 +40,15 @@ forward kinematics *is* the rotation relative to the rest orientation.
   kinematics: the output's floor is y = 0, heights over it and moves along it scale by k. The
   source's rest need not stand on its floor (CMU's BVH files have the hips at the origin at
   rest, SMPL's template hangs below it).
-- Floor: per frame, the vertical root translation is raised by the least amount that keeps
-  every sole point at or above y = 0: the vertices of the target's feet, each carried rigidly
-  by each joint that moves it (:func:`sole_points`; a linear blend of those lies above the
-  lowest), or without a mesh the lowest foot joint at its standing height. A lift only where
-  a foot would go through the floor, continuous in time.
+- Floor, with a mesh (``sole``: the feet's vertices with their skinning weights): the sole
+  is *placed*. ``h(f)``, the source's feet over their floor, is per frame the least over its
+  foot joints of their height less their rest height over the lowest of them (standing
+  flat); the floor under the source is ``h`` in the frames where it stands (``grounded``: a
+  foot near the floor and still), linear between those. The root's height puts the lowest
+  linearly blended sole vertex at ``k max(0, h(f) - floor(f))``: on y = 0 where the source
+  stands, k times higher where it does not. Without a mesh, per frame the vertical root
+  translation is raised by the least amount that keeps the lowest foot joint at or above its
+  standing height: a lift only where a foot would go through the floor.
 """
 
 from __future__ import annotations
@@ -57,7 +61,7 @@ from posecli.errors import PosecliError
 from posecli.kernels.kinematics import is_below, tree_levels
 from posecli.motion.skeleton import SkeletonMotion
 
-__all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
+__all__ = ["RetargetPlan", "feet_over_floor", "plan_retarget", "retarget", "retarget_arrays",
            "smallest_rotation", "sole_points", "source_ground", "target_world"]
 
 UP = 1  # index of the vertical axis
@@ -105,8 +109,12 @@ class RetargetPlan:
     floor, source_floor : heights of the lowest foot joints at rest, metres;  clearance,
     source_clearance : heights over the floor when standing of the source's lowest foot joint
     and of its target counterpart (``c_t``, ``c_s``), metres
-    sole_joints : (P,) int, sole_offsets : (P, 3) points carried by target joints that must
-    stay at or above ``sole_level`` (the output's floor is y = 0), metres
+    sole_joints, sole_weights : (P, K) joints and weights that carry the points kept at or
+    above ``sole_level`` (the output's floor is y = 0);  sole_offsets : (P, K, 3) each point
+    in each joint's rest frame, metres
+    feet_clearance : (m,) each source foot joint's height over the lowest of them at rest
+    placed : whether the sole (a mesh's) is placed on the floor frame by frame, else only
+    lifted out of it
     """
 
     parents: np.ndarray
@@ -127,8 +135,11 @@ class RetargetPlan:
     clearance: float
     source_clearance: float
     sole_joints: np.ndarray
+    sole_weights: np.ndarray
     sole_offsets: np.ndarray
     sole_level: float
+    feet_clearance: np.ndarray
+    placed: bool
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -281,35 +292,45 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[c]) if c >= 0 else mapping[j]
                        for j, c in enumerate(direction)], dtype=np.int64)
     if sole is None:
-        sole_joints, sole_offsets = t_feet, np.zeros((t_feet.size, 3))
+        sole_joints, sole_weights = t_feet[:, None], np.ones((t_feet.size, 1))
+        sole_offsets = np.zeros((t_feet.size, 1, 3))
         sole_level = max(0.0, floor_t - ground_t)
     else:
         sole_joints = np.asarray(sole[0], dtype=np.int64)
-        sole_offsets = np.asarray(sole[1], dtype=np.float64) - t_rest[sole_joints]
+        sole_weights = np.asarray(sole[1], dtype=np.float64)
+        sole_offsets = np.asarray(sole[2], dtype=np.float64)[:, None] - t_rest[sole_joints]
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, hips, anchors,
                         scale, s_rest, t_feet, s_feet, floor_t, floor_s, c_t, c_s, sole_joints,
-                        sole_offsets, sole_level)
+                        sole_weights, sole_offsets, sole_level, _feet_clearance(s_rest, s_feet),
+                        sole is not None and s_feet.size > 0)
 
 
-def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet,
-                *, least: float = 0.05) -> tuple[np.ndarray, np.ndarray]:
-    """The points that keep a skinned body above the floor: every vertex of the feet (a
-    vertex influenced by a foot joint or one below it), once for each such influence of at
-    least ``least``. A linearly blended vertex lies between the rigid images of its rest
-    position under its joints, so the lowest of those bounds it from below.
+def _feet_clearance(s_rest: np.ndarray, s_feet: np.ndarray) -> np.ndarray:
+    """Each source foot joint's height over the lowest of them at rest: how high it stands
+    when the foot is flat (a constant for all of them would cancel in ``e(f)``)."""
+    return s_rest[s_feet, UP] - s_rest[s_feet, UP].min() if s_feet.size else np.zeros(0)
+
+
+def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vertices of the feet (those a foot joint, or a joint below one, moves) with all
+    their skinning influences, to keep the skinned body out of the floor by linear blending.
 
     weights : (V, J) float;  vertices : (V, 3) rest vertices, metres;  feet : joint indices
-    -> (joints (P,) int, points (P, 3) float rest positions)
+    -> (joints (P, K) int, weights (P, K) float, points (P, 3) rest positions)
     """
     below = np.zeros(len(parents), dtype=bool)
     below[np.asarray(feet, dtype=np.int64)] = True
     for idx in tree_levels(np.asarray(parents))[1:]:
         below[idx] |= below[parents[idx]]
-    w = np.asarray(weights)[:, below]
-    vert, col = np.nonzero(w >= least)
-    joints = np.flatnonzero(below)[col]
-    return joints, np.asarray(vertices, dtype=np.float64)[vert]
+    w = np.asarray(weights, dtype=np.float64)
+    of_feet = np.flatnonzero((w[:, below] > 0).any(axis=1))
+    w = w[of_feet]
+    count = max(1, int((w > 0).sum(axis=1).max())) if len(of_feet) else 1
+    joints = np.argsort(-w, axis=1, kind="stable")[:, :count]
+    return joints, np.take_along_axis(w, joints, axis=1), np.asarray(
+        vertices, dtype=np.float64)[of_feet]
 
 
 def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
@@ -354,7 +375,7 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
     local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
     on_path = np.zeros(len(plan.parents), dtype=bool)
-    for j in np.unique(np.concatenate([plan.anchors, plan.sole_joints])):
+    for j in np.unique(np.concatenate([plan.anchors, plan.sole_joints.ravel()])):
         while j >= 0 and not on_path[j]:
             on_path[j] = True
             j = plan.parents[j]
@@ -365,9 +386,10 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
         # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
         pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
             plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
-    # s[f, i] = p[f, joint_i] + Q[f, joint_i] o_i
-    sole = pos[:, plan.sole_joints] + np.einsum(
-        "fpij,pj->fpi", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
+    # s[f, p] = sum_k w[p, k] (p[f, j_pk] + Q[f, j_pk] o_pk)  (linear blend skinning)
+    images = pos[:, plan.sole_joints] + np.einsum(
+        "fpkij,pkj->fpki", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
+    sole = np.einsum("pk,fpki->fpi", plan.sole_weights, images)
     return local, pos[:, plan.anchors], sole
 
 
@@ -379,11 +401,30 @@ def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
     return float(source_positions[:, plan.source_feet, UP].min())
 
 
+def feet_over_floor(plan: RetargetPlan, source_positions: np.ndarray) -> np.ndarray:
+    """``h(f)``: the source's feet over their standing heights, the lowest of them per frame
+    (F,), metres (its floor is where ``h`` is least)."""
+    feet = source_positions[:, plan.source_feet, UP] - plan.feet_clearance
+    return feet.min(axis=1)
+
+
+def _ground(over: np.ndarray, grounded: np.ndarray | None) -> np.ndarray:
+    """The floor under the source per frame: ``h`` in frames where it stands, linear between
+    them (held before the first and after the last), its least value without any."""
+    if grounded is None or not np.any(grounded):
+        return np.full_like(over, over.min())
+    frames = np.flatnonzero(grounded)
+    return np.interp(np.arange(len(over)), frames, over[frames])
+
+
 def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
-                    source_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    source_positions: np.ndarray, grounded: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """The retarget of a source motion given by its forward kinematics.
 
     source_rotations : (F, J_s, 3, 3) world rotations;  source_positions : (F, J_s, 3) metres
+    grounded : (F,) bool frames where the source stands on its floor (a foot in contact), or
+    None: its feet are on the floor where they are lowest over the clip
     -> (local rotations (F, J_t, 3, 3), root positions (F, 3) of the target, metres)
     """
     k = plan.scale
@@ -395,7 +436,12 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     goal[:, UP] = k * (s_anchor[:, UP] - ground)  # the output's floor is y = 0
     local, anchors, sole = _local_and_points(plan, source_rotations)
     root = goal - anchors.mean(axis=1)
-    if sole.shape[1]:
+    if plan.placed and sole.shape[1]:
+        # the sole k (h(f) - floor(f)) over y = 0: on it where the source stands
+        over = feet_over_floor(plan, source_positions)
+        rise = np.maximum(0.0, over - _ground(over, grounded))
+        root[:, UP] = k * rise - sole[..., UP].min(axis=1)
+    elif sole.shape[1]:
         lowest = (sole[..., UP] + root[:, None, UP]).min(axis=1)
         root[:, UP] += np.maximum(0.0, plan.sole_level - lowest)
     return local, root

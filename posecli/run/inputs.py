@@ -204,7 +204,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                          legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
                                 if f"{side}_{p}" in t_parts] for side in "lr"])
     world_r, world_p = source.world()
-    local, root = retarget_arrays(plan, world_r, world_p)
+    local, root = retarget_arrays(plan, world_r, world_p, _standing(plan, world_p, source.fps))
     report = [f"retarget: {label}: {_how(how_s, user, len(s_names))} onto {model.name} "
               f"({how_t or 'named'}): {int(np.sum(mapping >= 0))} of "
               f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"
@@ -246,6 +246,20 @@ def _unmapped_main(t_parts, mapping, t_names, s_names, model_name, label, partia
         f"{label}: the retarget onto '{model_name}' leaves main body parts unmapped: {listed}; "
         f"give --map FILE with lines 'target joint: source joint' (e.g. '{joints[0]}: "
         f"{example}'), or --partial to allow it")
+
+
+def _standing(plan, source_positions, fps):
+    """(F,) frames where one of the source's feet stands on its floor (near it and still, as
+    contacts are detected), or None when the source has no feet."""
+    from posecli.ik.contacts import detect_contacts
+    from posecli.motion.retarget import feet_over_floor
+
+    if not plan.source_feet.size:
+        return None
+    floor = float(feet_over_floor(plan, source_positions).min())
+    size = plan.source_rest[plan.mapping[plan.anchors], 1].mean() - plan.source_floor
+    return detect_contacts(source_positions[:, plan.source_feet], plan.feet_clearance, floor,
+                           max(size, 1e-6), fps).any(axis=1)
 
 
 def _contacts(plan, model, t_parts, groups, source_positions, local, root, fps, label):
