@@ -270,15 +270,12 @@ def test_convention_identities_cmu_tpose_onto_makehuman(prefix, makehuman):
 
 
 def plain_retarget(plan, rot_s, pos_s):
-    """The convention frame by frame, joint by joint (no floor lift)."""
+    """The convention frame by frame, joint by joint (a source without feet: no floor)."""
     frames, n = rot_s.shape[0], len(plan.parents)
     local = np.zeros((frames, n, 3, 3))
     root = np.zeros((frames, 3))
     order = np.concatenate(plan.levels)
     k = plan.scale
-    lowest = (pos_s[:, plan.source_feet, 1].min() if len(plan.source_feet)
-              else plan.source_floor)
-    ground = lowest - plan.source_clearance  # the source's floor; the target's is y = 0
     src_anchors = [plan.mapping[a] for a in plan.anchors]
     for f in range(frames):
         world, rel = {}, {}
@@ -293,9 +290,8 @@ def plain_retarget(plan, rot_s, pos_s):
             rel[j] = np.zeros(3) if p < 0 else rel[p] + world[p] @ (plan.rest[j] - plan.rest[p])
         a_s = np.mean([pos_s[f, a] for a in src_anchors], axis=0)
         rest_s = np.mean([plan.source_rest[a] for a in src_anchors], axis=0)
+        # (without feet, the height follows the anchor as the rest does)
         goal = np.mean([plan.rest[a] for a in plan.anchors], axis=0) + k * (a_s - rest_s)
-        # vertical: heights over the source's floor in the motion scale
-        goal[1] = k * (a_s[1] - ground)
         root[f] = goal - np.mean([rel[a] for a in plan.anchors], axis=0)
     return local, root
 
@@ -335,7 +331,7 @@ def check_directions(plan, model, seq, source: SkeletonMotion):
     return pos_t
 
 
-def makehuman_plan(source, model, source_floor=None):
+def makehuman_plan(source, model):
     """The plan retarget_onto makes (the target's floor under its rest mesh, its thighs as the
     legs)."""
     v_shaped, t_rest = model.shape()
@@ -344,13 +340,9 @@ def makehuman_plan(source, model, source_floor=None):
     mapping = build_map(model.joint_names, model.parents, source.names, source.parents)
     return plan_retarget(source.parents, source.rest_joints(), model.parents, t_rest, mapping,
                          target_feet=[tp[p] for p in FEET], source_feet=[sp[p] for p in FEET],
-                         target_floor=v_shaped[:, 1].min(), source_floor=source_floor,
+                         target_floor=v_shaped[:, 1].min(),
                          legs=[[tp[f"{side}_{p}"] for p in ("thigh", "shin", "foot")]
                                for side in "lr"])
-
-
-def tiny_floor():
-    return load_model("tiny", dtype=np.float64).shape()[0][:, 1].min()
 
 
 def foot_heights(plan, pos, rest_floor=None):
@@ -366,7 +358,7 @@ def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
     assert read.doc == {} and read.seq.num_frames == 61 and read.seq.animated
     assert "24 of 53 joints mapped" in read.report[0]
     source = body_motion(tiny, read_input(WALK, tiny).seq)
-    plan = makehuman_plan(source, makehuman, tiny_floor())
+    plan = makehuman_plan(source, makehuman)
     pos = check_directions(plan, makehuman, read.seq, source)
     assert foot_heights(plan, pos, 0.0).min() > -0.01
 
@@ -407,7 +399,7 @@ def test_amass_motion_of_smplh_file_onto_makehuman(tmp_path, makehuman):
              betas=np.zeros(10), mocap_framerate=60.0)
     read = read_input(str(motion), makehuman, retarget=Retarget(source_model=str(model_file)))
     assert read.seq.fps == 60.0
-    plan = makehuman_plan(src, makehuman, smplh.shape()[0][:, 1].min())
+    plan = makehuman_plan(src, makehuman)
     assert plan.mapping[makehuman.joint_names.index("index_02_l")] >= 0  # fingers map
     pos = check_directions(plan, makehuman, read.seq, src)
     assert foot_heights(plan, pos, 0.0).min() > -0.01
@@ -465,7 +457,7 @@ def test_contacts_feet_keep_the_feet_planted(source_name, planted, tiny, makehum
     else:  # a keyframed walk whose feet skate in the source already
         source = body_motion(tiny, read_input(WALK, tiny).seq)
         spec, retarget = WALK, lambda **k: Retarget("tiny", **k)
-        plan = makehuman_plan(source, makehuman, tiny_floor())
+        plan = makehuman_plan(source, makehuman)
     t_parts = body_parts(makehuman.joint_names, makehuman.parents)
     feet = [t_parts[p] for p in FEET]
     pos_s = source.world()[1][:, plan.mapping[feet]]

@@ -34,17 +34,19 @@ MB_LEGS = [[f"{s}UpLeg", f"{s}Leg", f"{s}Foot"] for s in ("Left", "Right")]
 MH_LEGS = [[f"thigh_{s}", f"calf_{s}", f"foot_{s}"] for s in "lr"]
 
 
-def glide_and_jump(size: float, frames=20, travel=1.0, jump=0.2) -> SkeletonMotion:
-    """MB_JOINTS scaled by ``size`` (its floor at y = 0 scaled too), at rest throughout,
-    moved forward ``travel * size`` along +Z over the clip and up ``jump * size`` in the
-    second half."""
+def glide_and_jump(size: float, frames=20, travel=1.0, jump=0.2, sink=0.02) -> SkeletonMotion:
+    """MB_JOINTS scaled by ``size`` (its floor at y = 0 scaled too), at rest throughout:
+    standing still over the first half while sinking slowly by ``sink * size`` (a capture's
+    floor is seldom flat; the last frames before the jump at that depth), then up
+    ``jump * size`` from there and forward ``travel * size`` along +Z over the second half."""
     names = [n for n, _, _ in MB_JOINTS]
     world = np.array([w for _, _, w in MB_JOINTS], dtype=float) * size
     parents = np.array([-1 if p is None else names.index(p) for _, p, _ in MB_JOINTS])
     offsets = world - np.where((parents >= 0)[:, None], world[np.maximum(parents, 0)], 0)
     root = np.repeat(world[:1], frames, axis=0)
-    root[:, 2] += np.linspace(0, travel * size, frames)
-    root[frames // 2:, 1] += jump * size
+    root[frames // 2:, 2] += np.linspace(0, travel * size, frames - frames // 2)
+    root[:frames // 2, 1] -= np.minimum(np.linspace(0, 1.25, frames // 2), 1) * sink * size
+    root[frames // 2:, 1] += jump * size - sink * size
     return SkeletonMotion(tuple(names), parents, offsets,
                           np.broadcast_to(np.eye(3), (frames, len(names), 3, 3)).copy(), root,
                           30.0)
@@ -80,10 +82,10 @@ def test_sources_of_half_and_double_size(size, toes, makehuman):
     half = len(low) // 2
     np.testing.assert_allclose(pelvis[half:, 1] - pelvis[:half, 1], pelvis[half, 1]
                                - pelvis[0, 1], atol=1e-9)  # one rise, held
-    # standing, the body is on the floor y = 0 (not floating, not through it: a lift of a few
-    # millimetres keeps its soles out), and in the air k * 0.2 * size above it
-    assert np.all(np.abs(low[:half]) <= 0.005), low[:half]
-    np.testing.assert_allclose(low[half:], k * 0.2 * size, atol=0.005)
+    # standing, the body is on the floor y = 0 however the source's floor sinks (not floating,
+    # not through it), and in the air k * 0.2 * size above where it last stood
+    assert np.all(np.abs(low[:half]) <= 1e-9), low[:half]
+    np.testing.assert_allclose(low[half:], k * 0.2 * size, atol=1e-9)
 
 
 def test_contact_detection_counts_a_foot_s_own_height_as_on_the_floor():

@@ -30,25 +30,21 @@ forward kinematics *is* the rotation relative to the rest orientation.
   both legs are mapped, else the hips h (the root-most mapped target joint); the source's
   anchor is the midpoint of their source joints. The motion is scaled by k, the ratio of the
   legs' bone lengths (thigh to ankle, target / source), or without legs of the hips' heights
-  over the lowest foot joint at rest (``l_t``, ``l_s``). The source's floor in the motion is
-  ``G = m - c_s`` with ``m`` the lowest its feet go over the clip and ``c_s`` their height over
-  the floor when standing (a body's: over its rest mesh's lowest point; a skeleton's, unknown:
-  ``c_t / k``, with ``c_t`` the standing height of their target counterparts over the target's
-  floor: a source whose feet end at the ankle has the target's ankles' height). The target's
-  anchor goes to ``x, z = A_t + k (a_s(f) - A_s)`` (rest positions ``A``) and
-  ``y = k (a_s(f) - G)``, and the root is placed under it through the target's own forward
-  kinematics: the output's floor is y = 0, heights over it and moves along it scale by k. The
-  source's rest need not stand on its floor (CMU's BVH files have the hips at the origin at
-  rest, SMPL's template hangs below it).
-- Floor, with a mesh (``sole``: the feet's vertices with their skinning weights): the sole
-  is *placed*. ``h(f)``, the source's feet over their floor, is per frame the least over its
-  foot joints of their height less their rest height over the lowest of them (standing
-  flat); the floor under the source is ``h`` in the frames where it stands (``grounded``: a
-  foot near the floor and still), linear between those. The root's height puts the lowest
-  linearly blended sole vertex at ``k max(0, h(f) - floor(f))``: on y = 0 where the source
-  stands, k times higher where it does not. Without a mesh, per frame the vertical root
-  translation is raised by the least amount that keeps the lowest foot joint at or above its
-  standing height: a lift only where a foot would go through the floor.
+  over the lowest foot joint at rest. The target's anchor goes to ``A_t + k (a_s(f) - A_s)``
+  (rest positions ``A``, source anchor ``a_s``) across the floor, and the root is placed under
+  it through the target's own forward kinematics. The output's floor is y = 0.
+- Height, when the source has feet: ``h(f)``, the source's feet over their floor, is per
+  frame the least over its foot joints of their height less their rest height over the
+  lowest of them (standing flat); the floor under the source is ``h`` in the frames where it
+  stands (``grounded``: a foot near the floor and still), linear between those (its least
+  value without any). The root's height puts the target's lowest sole point at
+  ``k max(0, h(f) - floor(f))`` over its standing height: on the floor where the source
+  stands, k times higher where it does not. Sole points are the feet's vertices blended with
+  their skinning weights (``sole``; standing height 0), or without a mesh the target's foot
+  joints (standing height: their rest height over the target's floor). A source whose rest
+  pose is off its floor (CMU's hips at the origin, SMPL's template hanging below it) makes no
+  difference. Without source feet the anchor's height follows ``A_t + k (a_s(f) - A_s)`` too,
+  and the root is only raised where a sole point would go below its standing height.
 """
 
 from __future__ import annotations
@@ -106,15 +102,11 @@ class RetargetPlan:
     hips : target hips joint;  anchors : (1 or 2,) target joints whose midpoint the root
     motion follows;  scale : k;  source_rest : (J_s, 3)
     feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
-    floor, source_floor : heights of the lowest foot joints at rest, metres;  clearance,
-    source_clearance : heights over the floor when standing of the source's lowest foot joint
-    and of its target counterpart (``c_t``, ``c_s``), metres
+    floor, source_floor : heights of the lowest foot joints at rest, metres
     sole_joints, sole_weights : (P, K) joints and weights that carry the points kept at or
     above ``sole_level`` (the output's floor is y = 0);  sole_offsets : (P, K, 3) each point
     in each joint's rest frame, metres
     feet_clearance : (m,) each source foot joint's height over the lowest of them at rest
-    placed : whether the sole (a mesh's) is placed on the floor frame by frame, else only
-    lifted out of it
     """
 
     parents: np.ndarray
@@ -132,14 +124,11 @@ class RetargetPlan:
     source_feet: np.ndarray
     floor: float
     source_floor: float
-    clearance: float
-    source_clearance: float
     sole_joints: np.ndarray
     sole_weights: np.ndarray
     sole_offsets: np.ndarray
     sole_level: float
     feet_clearance: np.ndarray
-    placed: bool
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -251,15 +240,15 @@ def _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s) -> f
 
 def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
                   target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
-                  target_feet=(), source_feet=(), target_floor: float | None = None,
-                  source_floor: float | None = None, legs=(), sole=None) -> RetargetPlan:
+                  target_feet=(), source_feet=(), target_floor: float | None = None, legs=(),
+                  sole=None) -> RetargetPlan:
     """Alignments, direction children, hips and scale (see the module docstring).
 
     source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
     target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
     lowest joint at rest sets the floor)
-    target_floor, source_floor : height of the floor at rest (a body's lowest rest vertex), or
-    None (unknown);  legs : the target's two legs as joint chains (thigh, shin, foot), or ()
+    target_floor : height of the target's floor at rest (a body's lowest rest vertex), or None
+    (its lowest foot joint);  legs : the target's two legs as joint chains (thigh, shin, foot)
     sole : (joints (P,) int, points (P, 3) rest positions, metres) of the target's sole, each
     point carried rigidly by its joint (see :func:`sole_points`), or None: the feet joints
     """
@@ -285,10 +274,6 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
                        dtype=np.int64)
     scale = _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s)
     ground_t = floor_t if target_floor is None else float(target_floor)
-    # the source's feet stand as high over its floor as their counterparts over the target's
-    twins = np.flatnonzero(np.isin(mapping, s_feet)) if s_feet.size else np.array([], int)
-    c_t = max(0.0, (_floor(t_rest, twins) if twins.size else floor_t) - ground_t)
-    c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
     driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[c]) if c >= 0 else mapping[j]
                        for j, c in enumerate(direction)], dtype=np.int64)
     if sole is None:
@@ -301,9 +286,8 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         sole_offsets = np.asarray(sole[2], dtype=np.float64)[:, None] - t_rest[sole_joints]
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, hips, anchors,
-                        scale, s_rest, t_feet, s_feet, floor_t, floor_s, c_t, c_s, sole_joints,
-                        sole_weights, sole_offsets, sole_level, _feet_clearance(s_rest, s_feet),
-                        sole is not None and s_feet.size > 0)
+                        scale, s_rest, t_feet, s_feet, floor_t, floor_s, sole_joints,
+                        sole_weights, sole_offsets, sole_level, _feet_clearance(s_rest, s_feet))
 
 
 def _feet_clearance(s_rest: np.ndarray, s_feet: np.ndarray) -> np.ndarray:
@@ -394,8 +378,8 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
 
 
 def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
-    """``m``: the lowest the source's feet go over the clip (the lowest foot joint at rest when
-    the source has no feet), metres; its floor in the motion is ``m - c_s``."""
+    """The lowest the source's feet go over the clip (the lowest foot joint at rest when the
+    source has no feet), metres."""
     if not plan.source_feet.size:
         return plan.source_floor
     return float(source_positions[:, plan.source_feet, UP].min())
@@ -431,19 +415,18 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
     rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
     rest_t = plan.rest[plan.anchors].mean(axis=0)
-    ground = source_ground(plan, source_positions) - plan.source_clearance  # G
-    goal = rest_t + k * (s_anchor - rest_s)
-    goal[:, UP] = k * (s_anchor[:, UP] - ground)  # the output's floor is y = 0
     local, anchors, sole = _local_and_points(plan, source_rotations)
-    root = goal - anchors.mean(axis=1)
-    if plan.placed and sole.shape[1]:
-        # the sole k (h(f) - floor(f)) over y = 0: on it where the source stands
+    root = rest_t + k * (s_anchor - rest_s) - anchors.mean(axis=1)
+    if not sole.shape[1]:
+        return local, root
+    lowest = sole[..., UP].min(axis=1)
+    if plan.source_feet.size:
+        # the sole k (h(f) - floor(f)) over its standing height: on it where the source stands
         over = feet_over_floor(plan, source_positions)
         rise = np.maximum(0.0, over - _ground(over, grounded))
-        root[:, UP] = k * rise - sole[..., UP].min(axis=1)
-    elif sole.shape[1]:
-        lowest = (sole[..., UP] + root[:, None, UP]).min(axis=1)
-        root[:, UP] += np.maximum(0.0, plan.sole_level - lowest)
+        root[:, UP] = k * rise + plan.sole_level - lowest
+    else:
+        root[:, UP] += np.maximum(0.0, plan.sole_level - lowest - root[:, UP])
     return local, root
 
 

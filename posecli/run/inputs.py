@@ -156,11 +156,10 @@ def _from_body(read: Input, body: BodyModel, model: BodyModel, retarget: Retarge
     from posecli.motion.skeleton import from_body_frames
 
     src = read.seq
-    v_shaped, rest = body.shape(src.betas[0])
+    _, rest = body.shape(src.betas[0])
     source = from_body_frames(body.joint_names, body.parents, rest, src.rotations, src.transl,
                               src.fps or 30.0)
-    seq, report = retarget_onto(source, model, retarget, path, animated=src.animated,
-                                source_floor=float(v_shaped[:, 1].min()))
+    seq, report = retarget_onto(source, model, retarget, path, animated=src.animated)
     return Input(seq, {}, read.report + report)
 
 
@@ -174,10 +173,8 @@ def _load_map(path: str):
 
 
 def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
-                  animated: bool = True, source_floor: float | None = None
-                  ) -> tuple[Sequence, list[str]]:
-    """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``
-    (``source_floor``: the floor's height under the source at rest, None: its lowest foot).
+                  animated: bool = True) -> tuple[Sequence, list[str]]:
+    """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``.
 
     -> (the sequence, report lines: the correspondence found and the contacts held)
     """
@@ -200,7 +197,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                          sole=sole_points(model.weights, v_shaped, model.parents,
                                           [j for j in t_feet if model.parents[j] not in t_feet]),
                          source_feet=foot_joints(s_parts, source.parents, s_rest),
-                         target_floor=float(v_shaped[:, 1].min()), source_floor=source_floor,
+                         target_floor=float(v_shaped[:, 1].min()),
                          legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
                                 if f"{side}_{p}" in t_parts] for side in "lr"])
     world_r, world_p = source.world()
