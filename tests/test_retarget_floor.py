@@ -4,6 +4,7 @@ the source's feet are lowest."""
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -64,9 +65,11 @@ def test_no_vertex_below_the_floor_and_the_feet_on_it(name, clip, method, makehu
     read = read_input(str(clip), model)
     low = lowest_vertex(model, read.seq, method)
     assert low.min() >= -MM5, low.min()
-    if method == "lbs" and name == "makehuman":
-        # no pose correctives: the feet's vertices, blended as the retarget blends them
-        assert low.min() >= -1e-9, low.min()
+    if method == "lbs":
+        # without pose correctives (makehuman has none) the feet's vertices are blended as the
+        # retarget blends them: none below the floor at all
+        bare = dataclasses.replace(model, posedirs=np.zeros((model.num_vertices, 3, 0)))
+        assert lowest_vertex(bare, read.seq, method).min() >= -1e-9
     # as high over the floor as the source's feet are over theirs (k = 1.001 here), within
     # 5 mm, and on it (5 mm) in most frames: one foot or the other is down in these clips
     k = float(read.report[0].rsplit("scale ", 1)[1])

@@ -183,3 +183,34 @@ def test_end_sites_written_in_the_file_s_units_and_up_axis(tmp_path):
     again = read_bvh(str(path), scale=0.01, up="z")  # (the root's OFFSET is written as 0)
     np.testing.assert_allclose(again.rest_joints()[1], [0, 0.1, 0], atol=1e-9)
     np.testing.assert_allclose(again.root_positions[0], [0, 1.0, 0], atol=1e-9)
+
+
+def test_without_a_mesh_the_foot_joints_stand_at_their_height(makehuman):
+    # no sole given: the target's lowest foot joint stands as high over y = 0 as it does over
+    # the floor under its rest mesh (makehuman's balls: their rest height over its lowest
+    # vertex), and k * 0.2 * size higher in the air
+    from posecli.motion.joint_maps import build_map
+    from posecli.motion.retarget import plan_retarget, retarget_arrays
+
+    source = glide_and_jump(0.5, sink=0.0)  # (and no standing frames given: a flat floor)
+    v_rest, t_rest = makehuman.shape()
+    t_names, s_names = list(makehuman.joint_names), list(source.names)
+    t_feet = [t_names.index(n) for n in ("foot_l", "ball_l", "foot_r", "ball_r")]
+    s_feet = [s_names.index(n) for n in ("LeftFoot", "LeftToeBase", "RightFoot",
+                                         "RightToeBase")]
+    mapping = build_map(t_names, makehuman.parents, s_names, source.parents)
+    plan = plan_retarget(source.parents, source.rest_joints(), makehuman.parents, t_rest,
+                         mapping, target_feet=t_feet, source_feet=s_feet,
+                         target_floor=float(v_rest[:, 1].min()),
+                         legs=[[t_names.index(f"{p}_{s}") for p in ("thigh", "calf", "foot")]
+                               for s in "lr"])
+    local, root = retarget_arrays(plan, *source.world())
+    moved = SkeletonMotion(tuple(t_names), makehuman.parents, t_rest - np.where(
+        (makehuman.parents >= 0)[:, None], t_rest[np.maximum(makehuman.parents, 0)], 0),
+        local, root, 30.0)
+    lowest = moved.world()[1][:, t_feet, 1].min(axis=1)
+    stand = t_rest[t_feet, 1].min() - v_rest[:, 1].min()
+    assert stand > 0.005
+    k = leg_length(t_rest, t_names, MH_LEGS) / leg_length(source.rest_joints(), s_names, MB_LEGS)
+    np.testing.assert_allclose(lowest[:10], stand, atol=1e-9)
+    np.testing.assert_allclose(lowest[10:], stand + k * 0.2 * 0.5, atol=1e-9)
