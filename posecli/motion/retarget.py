@@ -55,10 +55,11 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.kernels.kinematics import is_below, tree_levels
+from posecli.motion.floor import feet_clearance, feet_over_floor, ground
 from posecli.motion.skeleton import SkeletonMotion
 
-__all__ = ["RetargetPlan", "feet_over_floor", "plan_retarget", "retarget", "retarget_arrays",
-           "smallest_rotation", "sole_points", "source_ground", "target_world"]
+__all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays", "smallest_rotation",
+           "source_ground", "target_world"]
 
 UP = 1  # index of the vertical axis
 
@@ -249,8 +250,9 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     lowest joint at rest sets the floor)
     target_floor : height of the target's floor at rest (a body's lowest rest vertex), or None
     (its lowest foot joint);  legs : the target's two legs as joint chains (thigh, shin, foot)
-    sole : (joints (P,) int, points (P, 3) rest positions, metres) of the target's sole, each
-    point carried rigidly by its joint (see :func:`sole_points`), or None: the feet joints
+    sole : (joints (P, K) int, weights (P, K), points (P, 3) rest positions, metres): the
+    target's sole blended by its skin (:func:`posecli.motion.floor.sole_points`), or None:
+    the feet joints
     """
     s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
     s_rest = np.asarray(source_rest, dtype=np.float64)
@@ -287,34 +289,7 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, hips, anchors,
                         scale, s_rest, t_feet, s_feet, floor_t, floor_s, sole_joints,
-                        sole_weights, sole_offsets, sole_level, _feet_clearance(s_rest, s_feet))
-
-
-def _feet_clearance(s_rest: np.ndarray, s_feet: np.ndarray) -> np.ndarray:
-    """Each source foot joint's height over the lowest of them at rest: how high it stands
-    when the foot is flat (a constant for all of them would cancel in ``e(f)``)."""
-    return s_rest[s_feet, UP] - s_rest[s_feet, UP].min() if s_feet.size else np.zeros(0)
-
-
-def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """The vertices of the feet (those a foot joint, or a joint below one, moves) with all
-    their skinning influences, to keep the skinned body out of the floor by linear blending.
-
-    weights : (V, J) float;  vertices : (V, 3) rest vertices, metres;  feet : joint indices
-    -> (joints (P, K) int, weights (P, K) float, points (P, 3) rest positions)
-    """
-    below = np.zeros(len(parents), dtype=bool)
-    below[np.asarray(feet, dtype=np.int64)] = True
-    for idx in tree_levels(np.asarray(parents))[1:]:
-        below[idx] |= below[parents[idx]]
-    w = np.asarray(weights, dtype=np.float64)
-    of_feet = np.flatnonzero((w[:, below] > 0).any(axis=1))
-    w = w[of_feet]
-    count = max(1, int((w > 0).sum(axis=1).max())) if len(of_feet) else 1
-    joints = np.argsort(-w, axis=1, kind="stable")[:, :count]
-    return joints, np.take_along_axis(w, joints, axis=1), np.asarray(
-        vertices, dtype=np.float64)[of_feet]
+                        sole_weights, sole_offsets, sole_level, feet_clearance(s_rest, s_feet))
 
 
 def target_world(plan: RetargetPlan, source_rotations: np.ndarray) -> np.ndarray:
@@ -385,22 +360,6 @@ def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
     return float(source_positions[:, plan.source_feet, UP].min())
 
 
-def feet_over_floor(plan: RetargetPlan, source_positions: np.ndarray) -> np.ndarray:
-    """``h(f)``: the source's feet over their standing heights, the lowest of them per frame
-    (F,), metres (its floor is where ``h`` is least)."""
-    feet = source_positions[:, plan.source_feet, UP] - plan.feet_clearance
-    return feet.min(axis=1)
-
-
-def _ground(over: np.ndarray, grounded: np.ndarray | None) -> np.ndarray:
-    """The floor under the source per frame: ``h`` in frames where it stands, linear between
-    them (held before the first and after the last), its least value without any."""
-    if grounded is None or not np.any(grounded):
-        return np.full_like(over, over.min())
-    frames = np.flatnonzero(grounded)
-    return np.interp(np.arange(len(over)), frames, over[frames])
-
-
 def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
                     source_positions: np.ndarray, grounded: np.ndarray | None = None
                     ) -> tuple[np.ndarray, np.ndarray]:
@@ -422,8 +381,8 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     lowest = sole[..., UP].min(axis=1)
     if plan.source_feet.size:
         # the sole k (h(f) - floor(f)) over its standing height: on it where the source stands
-        over = feet_over_floor(plan, source_positions)
-        rise = np.maximum(0.0, over - _ground(over, grounded))
+        over = feet_over_floor(source_positions, plan.source_feet, plan.feet_clearance)
+        rise = np.maximum(0.0, over - ground(over, grounded))
         root[:, UP] = k * rise + plan.sole_level - lowest
     else:
         root[:, UP] += np.maximum(0.0, plan.sole_level - lowest - root[:, UP])

@@ -178,8 +178,9 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
 
     -> (the sequence, report lines: the correspondence found and the contacts held)
     """
+    from posecli.motion.floor import sole_points
     from posecli.motion.joint_maps import build_map, foot_joints, skeleton_parts
-    from posecli.motion.retarget import plan_retarget, retarget_arrays, sole_points
+    from posecli.motion.retarget import plan_retarget, retarget_arrays
 
     user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
     s_names, t_names = list(source.names), list(model.joint_names)
@@ -249,11 +250,12 @@ def _standing(plan, source_positions, fps):
     """(F,) frames where one of the source's feet stands on its floor (near it and still, as
     contacts are detected), or None when the source has no feet."""
     from posecli.ik.contacts import detect_contacts
-    from posecli.motion.retarget import feet_over_floor
+    from posecli.motion.floor import feet_over_floor
 
     if not plan.source_feet.size:
         return None
-    floor = float(feet_over_floor(plan, source_positions).min())
+    floor = float(feet_over_floor(source_positions, plan.source_feet,
+                                  plan.feet_clearance).min())
     size = plan.source_rest[plan.mapping[plan.anchors], 1].mean() - plan.source_floor
     return detect_contacts(source_positions[:, plan.source_feet], plan.feet_clearance, floor,
                            max(size, 1e-6), fps).any(axis=1)

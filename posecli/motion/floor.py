@@ -1,0 +1,58 @@
+"""The floor under a retarget: which points of the target stand on it, and how high the
+source's feet are over theirs (pure arrays; see :mod:`posecli.motion.retarget`)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from posecli.kernels.kinematics import tree_levels
+
+__all__ = ["feet_clearance", "feet_over_floor", "ground", "sole_points"]
+
+UP = 1
+
+
+def feet_clearance(s_rest: np.ndarray, s_feet: np.ndarray) -> np.ndarray:
+    """Each source foot joint's height over the lowest of them at rest: how high it stands
+    when the foot is flat (a constant for all of them would cancel in ``h(f) - floor(f)``)."""
+    return s_rest[s_feet, UP] - s_rest[s_feet, UP].min() if s_feet.size else np.zeros(0)
+
+
+def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The vertices of the feet (those a foot joint, or a joint below one, moves) with all
+    their skinning influences, to keep the skinned body out of the floor by linear blending.
+
+    weights : (V, J) float;  vertices : (V, 3) rest vertices, metres;  feet : joint indices
+    -> (joints (P, K) int, weights (P, K) float, points (P, 3) rest positions)
+    """
+    below = np.zeros(len(parents), dtype=bool)
+    below[np.asarray(feet, dtype=np.int64)] = True
+    for idx in tree_levels(np.asarray(parents))[1:]:
+        below[idx] |= below[parents[idx]]
+    w = np.asarray(weights, dtype=np.float64)
+    of_feet = np.flatnonzero((w[:, below] > 0).any(axis=1))
+    w = w[of_feet]
+    count = max(1, int((w > 0).sum(axis=1).max())) if len(of_feet) else 1
+    joints = np.argsort(-w, axis=1, kind="stable")[:, :count]
+    return joints, np.take_along_axis(w, joints, axis=1), np.asarray(
+        vertices, dtype=np.float64)[of_feet]
+
+
+def feet_over_floor(source_positions: np.ndarray, feet: np.ndarray, clearance: np.ndarray
+                    ) -> np.ndarray:
+    """``h(f)``: the source's feet over their standing heights, the lowest of them per frame.
+
+    source_positions : (F, J_s, 3) metres;  feet : (m,) joints;  clearance : (m,) their
+    standing heights (:func:`feet_clearance`)  ->  (F,) metres (its floor is where h is least)
+    """
+    return (source_positions[:, feet, UP] - clearance).min(axis=1)
+
+
+def ground(over: np.ndarray, grounded: np.ndarray | None) -> np.ndarray:
+    """The floor under the source per frame: ``h`` in frames where it stands, linear between
+    them (held before the first and after the last), its least value without any."""
+    if grounded is None or not np.any(grounded):
+        return np.full_like(over, over.min())
+    frames = np.flatnonzero(grounded)
+    return np.interp(np.arange(len(over)), frames, over[frames])
