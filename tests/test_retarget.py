@@ -736,6 +736,16 @@ def test_cli_batch_passes_the_retarget(tmp_path, runner):
                                  "-o", str(tmp_path / "{stem}.glb")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "walk.glb").exists()
+    # and --partial: a map that leaves the head out is refused without it, taken with it
+    nohead = write(tmp_path / "nohead.yaml", "head: null\n")
+    args = ["batch", "makehuman", WALK, "--source-model", "tiny", "-q", "--map", nohead,
+            "-o", str(tmp_path / "p_{stem}.glb")]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 1 and "head (head)" in result.stderr
+    assert not (tmp_path / "p_walk.glb").exists()
+    result = runner.invoke(cli, [*args, "--partial"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "p_walk.glb").exists()
 
 
 # --- BVH sources ---------------------------------------------------------------------------
