@@ -113,3 +113,29 @@ def test_leaf_joints_turn_with_their_parent_as_in_the_source(clip, makehuman):
         np.testing.assert_allclose(rel_t, rel_s, atol=1e-6)
         # and they do turn, so that this says something
         assert np.abs(rel_s - np.eye(3)).max() > 0.05
+
+
+@pytest.mark.parametrize("yaw", [np.pi / 2, np.pi, -2.0])
+def test_a_source_facing_elsewhere_gives_the_same_pose(yaw, makehuman):
+    # the same motion captured facing +X (as Rokoko's rest pose does), -Z ...: every joint's
+    # rotation relative to its parent comes out the same, the root's turned by the yaw. Bone
+    # directions alone cannot tell: an upright spine leaves the turn about it open, and a
+    # torso left facing +Z while the arms follow the source twists the shoulders 90 degrees
+    from test_retarget import MB_JOINTS
+
+    from posecli.kernels.rotations import rotvec_to_matrix
+    from posecli.motion.skeleton import SkeletonMotion
+
+    base = with_motion(skeleton(MB_JOINTS), frames=15, seed=8)
+    turn = rotvec_to_matrix(np.array([0.0, yaw, 0.0]))
+    # R'_j = Y R_j Y^T for every joint, offsets and root positions turned by Y
+    turned = SkeletonMotion(base.names, base.parents, base.offsets @ turn.T,
+                            turn @ base.rotations @ turn.T, base.root_positions @ turn.T,
+                            base.fps)
+    seq, _ = retarget_onto(base, makehuman, Retarget(), "facing +Z")
+    seq_t, _ = retarget_onto(turned, makehuman, Retarget(), "turned")
+    hips = makehuman.joint_names.index("pelvis")  # the root-most mapped joint (Root is not)
+    rest = [j for j in range(makehuman.num_joints) if j != hips]
+    np.testing.assert_allclose(seq_t.rotations[:, rest], seq.rotations[:, rest], atol=1e-6)
+    np.testing.assert_allclose(seq_t.rotations[:, hips], turn @ seq.rotations[:, hips],
+                               atol=1e-6)

@@ -16,7 +16,10 @@ forward kinematics *is* the rotation relative to the rest orientation.
   the root-most joint this is the smallest rotation turning ``d_t`` onto ``d_s``; further down
   it is the smallest rotation on top of the parent's, so twist carries down a chain and a
   subtree that differs between the two rest poses by one rigid turn is aligned exactly by it
-  (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``.
+  (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``. The
+  root-most joint's is then turned about ``d_s`` until it also takes the target's
+  thigh-to-thigh direction to the source's: an upright spine leaves the facing open, and a
+  source facing +X (Rokoko's rest) would otherwise twist the target's shoulders a quarter turn.
 - Transfer: with ``Q_s`` the world rotation in a frame (relative to rest) of the source joint
   that turns the bone, the *driver* (``map[t]``, or the deepest joint below it on the way to
   ``map[c]`` that still sits where ``map[t]`` sits: CMU's Neck, of no length on Spine1, turns
@@ -193,8 +196,25 @@ def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
     return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
 
 
-def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels):
-    """(align (J_t, 3, 3), direction_child (J_t,)) as the module docstring says."""
+def _facing(align: np.ndarray, d_s: np.ndarray, sideways) -> np.ndarray:
+    """``align`` turned about ``d_s`` so that it also takes the target's sideways direction
+    (thigh to thigh) to the source's, both seen across ``d_s``."""
+    if sideways is None:
+        return align
+    n = d_s / np.linalg.norm(d_s)
+    a, b = align @ sideways[0], sideways[1]
+    a, b = a - (a @ n) * n, b - (b @ n) * n
+    if min(np.linalg.norm(a), np.linalg.norm(b)) < 1e-9:
+        return align
+    if a @ b / (np.linalg.norm(a) * np.linalg.norm(b)) < -1.0 + 1e-9:
+        return (2.0 * np.outer(n, n) - np.eye(3)) @ align  # a half turn about d_s
+    return smallest_rotation(a, b) @ align
+
+
+def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways=None):
+    """(align (J_t, 3, 3), direction_child (J_t,)) as the module docstring says; ``sideways``
+    (target, source) thigh-to-thigh vectors turn the root-most alignment about its bone to the
+    source's facing (a spine is upright in both: its direction alone leaves the yaw open)."""
     up_anc = _mapped_ancestor(t_par, mapping)
     n = len(t_par)
     children: list[list[int]] = [[] for _ in range(n)]
@@ -222,6 +242,8 @@ def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels):
         d_t = a_p @ (t_rest[c] - t_rest[j])
         d_s = s_rest[mapping[c]] - s_rest[mapping[j]]
         align[j] = smallest_rotation(d_t, d_s) @ a_p
+        if up_anc[j] < 0:
+            align[j] = _facing(align[j], d_s, sideways)
     return align, direction
 
 
@@ -259,7 +281,13 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     t_rest = np.asarray(target_rest, dtype=np.float64)
     mapping = np.asarray(mapping, dtype=np.int64)
     levels = tree_levels(t_par)
-    align, direction = _alignments(s_par, s_rest, t_par, t_rest, mapping, levels)
+    legs = [[int(j) for j in leg] for leg in legs]
+    mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
+    sideways = None
+    if len(mapped_legs) == 2:
+        (l_t, r_t) = (leg[0] for leg in mapped_legs)
+        sideways = (t_rest[l_t] - t_rest[r_t], s_rest[mapping[l_t]] - s_rest[mapping[r_t]])
+    align, direction = _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways)
     mapped = np.flatnonzero(mapping >= 0)
     if mapped.size == 0:
         raise PosecliError("retarget: no target joint is mapped to a source joint")
@@ -270,8 +298,6 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     t_feet = np.asarray(target_feet, dtype=np.int64)
     s_feet = np.asarray(source_feet, dtype=np.int64)
     floor_t, floor_s = _floor(t_rest, t_feet), _floor(s_rest, s_feet)
-    legs = [[int(j) for j in leg] for leg in legs]
-    mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
     anchors = np.array([leg[0] for leg in mapped_legs] if len(mapped_legs) == 2 else [hips],
                        dtype=np.int64)
     scale = _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s)
