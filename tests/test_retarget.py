@@ -201,7 +201,17 @@ def test_convention_onto_itself_is_exact(name, tiny, makehuman):
     plan = plan_between(source, source)
     np.testing.assert_array_equal(plan.align, np.broadcast_to(np.eye(3), plan.align.shape))
     assert plan.scale == 1.0
-    np.testing.assert_allclose(posed_joints(model, seq), want, atol=1e-6)
+    # exact but for the lift that keeps the mesh's soles out of the floor at y = 0 (and the
+    # floor's height read off the clip), a few millimetres
+    assert np.abs(lifted(posed_joints(model, seq), want)).max() < 0.03
+
+
+def lifted(got, want, atol=1e-6):
+    """``got`` is ``want`` raised as a whole in each frame -> the rise per frame (F,)."""
+    np.testing.assert_allclose(got[..., [0, 2]], want[..., [0, 2]], atol=atol)
+    rise = got[..., 1] - want[..., 1]
+    np.testing.assert_allclose(rise, np.broadcast_to(rise[:, :1], rise.shape), atol=atol)
+    return rise[:, 0]
 
 
 def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
@@ -209,7 +219,8 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
     _, a_rest = makehuman.shape()
     # T-pose source at rest -> makehuman (A-pose rest): the T-pose, to the micrometre
     seq, _ = retarget_onto(tpose, makehuman, Retarget(), "tpose")
-    np.testing.assert_allclose(posed_joints(makehuman, seq)[0], tpose.rest_joints(), atol=1e-6)
+    np.testing.assert_allclose(lifted(posed_joints(makehuman, seq), tpose.rest_joints()[None]),
+                               0.0, atol=1e-6)
     # A-pose makehuman at rest -> the T-pose skeleton: the A-pose
     apose = from_body_frames(makehuman.joint_names, makehuman.parents, a_rest,
                              np.eye(3)[None, None].repeat(makehuman.num_joints, 1),
@@ -217,11 +228,16 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
     plan = plan_between(apose, tpose)
     local, root = retarget_arrays(plan, *apose.world())
     back = SkeletonMotion(tpose.names, tpose.parents, tpose.offsets, local, root, 30.0)
-    np.testing.assert_allclose(back.world()[1][0], a_rest, atol=1e-6)
+    # (with no mesh to stand on, its lowest foot joint stands on y = 0)
+    feet = [tpose.names.index(n) for n in ("foot_l", "foot_r", "ball_l", "ball_r")]
+    np.testing.assert_allclose(lifted(back.world()[1], a_rest[None]),
+                               -tpose.rest_joints()[feet, 1].min(), atol=1e-6)
     # a motion on the T-pose skeleton lands on makehuman as the same joint positions
     moving = with_motion(tpose)
     seq, _ = retarget_onto(moving, makehuman, Retarget(), "tpose")
-    np.testing.assert_allclose(posed_joints(makehuman, seq), moving.world()[1], atol=1e-6)
+    # (raised or lowered as a whole so that its soles stand where the source's feet do: a
+    # random motion puts them through its floor now and then)
+    assert np.abs(lifted(posed_joints(makehuman, seq), moving.world()[1])).max() < 0.05
 
 
 @pytest.mark.parametrize("prefix", ["", "mixamorig:"])
@@ -249,15 +265,12 @@ def test_convention_identities_cmu_tpose_onto_makehuman(prefix, makehuman):
 
 
 def plain_retarget(plan, rot_s, pos_s):
-    """The convention frame by frame, joint by joint (no floor lift)."""
+    """The convention frame by frame, joint by joint (a source without feet: no floor)."""
     frames, n = rot_s.shape[0], len(plan.parents)
     local = np.zeros((frames, n, 3, 3))
     root = np.zeros((frames, 3))
     order = np.concatenate(plan.levels)
     k = plan.scale
-    lowest = (pos_s[:, plan.source_feet, 1].min() if len(plan.source_feet)
-              else plan.source_floor)
-    stand = lowest - plan.source_clearance + plan.clearance
     src_anchors = [plan.mapping[a] for a in plan.anchors]
     for f in range(frames):
         world, rel = {}, {}
@@ -272,9 +285,8 @@ def plain_retarget(plan, rot_s, pos_s):
             rel[j] = np.zeros(3) if p < 0 else rel[p] + world[p] @ (plan.rest[j] - plan.rest[p])
         a_s = np.mean([pos_s[f, a] for a in src_anchors], axis=0)
         rest_s = np.mean([plan.source_rest[a] for a in src_anchors], axis=0)
+        # (without feet, the height follows the anchor as the rest does)
         goal = np.mean([plan.rest[a] for a in plan.anchors], axis=0) + k * (a_s - rest_s)
-        # vertical: heights over the source's floor in the motion scale
-        goal[1] = stand + k * (a_s[1] - lowest)
         root[f] = goal - np.mean([rel[a] for a in plan.anchors], axis=0)
     return local, root
 
@@ -315,7 +327,7 @@ def check_directions(plan, model, seq, source: SkeletonMotion):
     return pos_t
 
 
-def makehuman_plan(source, model, source_floor=None):
+def makehuman_plan(source, model):
     """The plan retarget_onto makes (the target's floor under its rest mesh, its thighs as the
     legs)."""
     v_shaped, t_rest = model.shape()
@@ -324,24 +336,17 @@ def makehuman_plan(source, model, source_floor=None):
     mapping = build_map(model.joint_names, model.parents, source.names, source.parents)
     return plan_retarget(source.parents, source.rest_joints(), model.parents, t_rest, mapping,
                          target_feet=[tp[p] for p in FEET], source_feet=[sp[p] for p in FEET],
-                         target_floor=v_shaped[:, 1].min(), source_floor=source_floor,
+                         target_floor=v_shaped[:, 1].min(),
                          legs=[[tp[f"{side}_{p}"] for p in ("thigh", "shin", "foot")]
                                for side in "lr"])
 
 
-def tiny_floor():
-    return load_model("tiny", dtype=np.float64).shape()[0][:, 1].min()
-
-
-def source_floor(plan, source_pos):
-    """The source's floor in its motion: the lowest its feet go, less their rest clearance."""
-    return source_pos[:, plan.source_feet, 1].min() - plan.source_clearance
-
-
-def foot_heights(plan, pos, source_pos):
-    """Target feet's soles over the source's floor, per frame (their lowest joint less its
-    clearance when standing)."""
-    return pos[:, plan.feet, 1].min(axis=1) - plan.clearance - source_floor(plan, source_pos)
+def foot_heights(plan, pos, rest_floor=None):
+    """Target feet's soles over the output's floor y = 0, per frame: their lowest joint less
+    its height over ``rest_floor`` at rest (the rest mesh's lowest point; None: none)."""
+    lowest = pos[:, plan.feet, 1].min(axis=1)
+    return lowest if rest_floor is None else lowest - (plan.rest[plan.feet, 1].min()
+                                                       - rest_floor)
 
 
 def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
@@ -349,9 +354,9 @@ def test_walk_on_tiny_onto_makehuman(tiny, makehuman):
     assert read.doc == {} and read.seq.num_frames == 61 and read.seq.animated
     assert "24 of 53 joints mapped" in read.report[0]
     source = body_motion(tiny, read_input(WALK, tiny).seq)
-    plan = makehuman_plan(source, makehuman, tiny_floor())
+    plan = makehuman_plan(source, makehuman)
     pos = check_directions(plan, makehuman, read.seq, source)
-    assert foot_heights(plan, pos, source.world()[1]).min() > -0.01
+    assert foot_heights(plan, pos, 0.0).min() > -0.01
 
 
 def smplh_file(path: Path) -> Path:
@@ -390,10 +395,10 @@ def test_amass_motion_of_smplh_file_onto_makehuman(tmp_path, makehuman):
              betas=np.zeros(10), mocap_framerate=60.0)
     read = read_input(str(motion), makehuman, retarget=Retarget(source_model=str(model_file)))
     assert read.seq.fps == 60.0
-    plan = makehuman_plan(src, makehuman, smplh.shape()[0][:, 1].min())
+    plan = makehuman_plan(src, makehuman)
     assert plan.mapping[makehuman.joint_names.index("index_02_l")] >= 0  # fingers map
     pos = check_directions(plan, makehuman, read.seq, src)
-    assert foot_heights(plan, pos, src.world()[1]).min() > -0.01
+    assert foot_heights(plan, pos, 0.0).min() > -0.01
 
 
 def test_floor_lift_keeps_feet_above_the_floor(makehuman):
@@ -418,7 +423,7 @@ def test_floor_lift_keeps_feet_above_the_floor(makehuman):
     local, root = retarget_arrays(plan, rot_w, pos_w)
     moved = SkeletonMotion(tuple(makehuman.joint_names), plan.parents, t_rest - np.where(
         (plan.parents >= 0)[:, None], t_rest[np.maximum(plan.parents, 0)], 0), local, root, 30)
-    low = foot_heights(plan, moved.world()[1], pos_w)
+    low = foot_heights(plan, moved.world()[1])
     assert np.all(low >= -1e-9)
     lifted = root[:, 1] - plain_retarget(plan, rot_w, pos_w)[1][:, 1] > 1e-9
     assert lifted[-1] and not lifted[0]
@@ -448,7 +453,7 @@ def test_contacts_feet_keep_the_feet_planted(source_name, planted, tiny, makehum
     else:  # a keyframed walk whose feet skate in the source already
         source = body_motion(tiny, read_input(WALK, tiny).seq)
         spec, retarget = WALK, lambda **k: Retarget("tiny", **k)
-        plan = makehuman_plan(source, makehuman, tiny_floor())
+        plan = makehuman_plan(source, makehuman)
     t_parts = body_parts(makehuman.joint_names, makehuman.parents)
     feet = [t_parts[p] for p in FEET]
     pos_s = source.world()[1][:, plan.mapping[feet]]
@@ -463,7 +468,7 @@ def test_contacts_feet_keep_the_feet_planted(source_name, planted, tiny, makehum
     slide_held = sliding(posed_joints(makehuman, held.seq)[:, feet], contacts)
     slide_free = sliding(posed_joints(makehuman, free.seq)[:, feet], contacts)
     slide_source = sliding(plan.scale * pos_s, contacts)
-    assert slide_held <= slide_source + 0.01
+    assert slide_held <= slide_source + 0.005
     assert slide_held < 0.5 * slide_free
     # joints not on the held chains are untouched
     keep = [makehuman.joint_names.index(n) for n in ("spine_02", "head", "hand_l")]
@@ -477,9 +482,7 @@ def test_real_cmu_walk_onto_makehuman(makehuman):
     read = read_input(CMU_WALK, makehuman)
     assert "cmu_max skeleton (31 joints)" in read.report[0]
     plan = makehuman_plan(source, makehuman)
-    pos = check_directions(plan, makehuman, read.seq, source)
-    heights = foot_heights(plan, pos, source.world()[1])
-    assert heights.min() > -0.01 and heights.min() < 0.01  # on the floor, not above it
+    check_directions(plan, makehuman, read.seq, source)  # the floor: test_retarget_floor.py
 
 
 def test_keep_contacts_on_a_single_chain_and_on_the_root():
@@ -729,6 +732,16 @@ def test_cli_batch_passes_the_retarget(tmp_path, runner):
                                  "-o", str(tmp_path / "{stem}.glb")])
     assert result.exit_code == 0, result.output
     assert (tmp_path / "walk.glb").exists()
+    # and --partial: a map that leaves the head out is refused without it, taken with it
+    nohead = write(tmp_path / "nohead.yaml", "head: null\n")
+    args = ["batch", "makehuman", WALK, "--source-model", "tiny", "-q", "--map", nohead,
+            "-o", str(tmp_path / "p_{stem}.glb")]
+    result = runner.invoke(cli, args)
+    assert result.exit_code == 1 and "head (head)" in result.stderr
+    assert not (tmp_path / "p_walk.glb").exists()
+    result = runner.invoke(cli, [*args, "--partial"])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "p_walk.glb").exists()
 
 
 # --- BVH sources ---------------------------------------------------------------------------
@@ -794,11 +807,16 @@ def test_bvh_onto_makehuman_through_the_cli(tmp_path, runner, makehuman):
     assert result.exit_code == 1 and "carries its own skeleton" in result.stderr
     mapped = tmp_path / "map.yaml"
     mapped.write_text("head: null\nneck_01: Neck\n")
-    result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(tmp_path / "f.glb"),
-                                 "--map", str(mapped), "--contacts", "feet,hands",
-                                 "--fps", "15", "--frames", "0:10", "--save-motion",
-                                 str(tmp_path / "f.npz")])
+    args = ["pose", "makehuman", str(path), "-o", str(tmp_path / "f.glb"), "--map", str(mapped),
+            "--contacts", "feet,hands", "--fps", "15", "--frames", "0:10", "--save-motion",
+            str(tmp_path / "f.npz")]
+    result = runner.invoke(cli, args)  # the head unmapped: refused unless --partial
+    assert result.exit_code == 1 and not (tmp_path / "f.glb").exists()
+    assert result.stderr.count("\n") == 1
+    assert "leaves main body parts unmapped: head (head); give --map" in result.stderr
+    result = runner.invoke(cli, [*args, "--partial"])
     assert result.exit_code == 0, result.output
+    assert "unmapped main parts: head" in result.stderr
     assert "contacts:" in result.stderr
     resampled = read_motion(tmp_path / "f.npz", makehuman)
     assert resampled.fps == 15.0 and resampled.num_frames == 10
@@ -830,7 +848,7 @@ def test_bvh_with_unknown_names_needs_a_map(tmp_path, runner):
     mapped = tmp_path / "map.yaml"
     mapped.write_text("pelvis: bone0\nspine_01: bone1\nspine_02: bone2\n")
     result = runner.invoke(cli, ["pose", "makehuman", str(path), "-o", str(out), "--map",
-                                 str(mapped)])
+                                 str(mapped), "--partial"])
     assert result.exit_code == 0, result.output
     assert out.exists()
 

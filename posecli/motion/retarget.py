@@ -16,30 +16,38 @@ forward kinematics *is* the rotation relative to the rest orientation.
   the root-most joint this is the smallest rotation turning ``d_t`` onto ``d_s``; further down
   it is the smallest rotation on top of the parent's, so twist carries down a chain and a
   subtree that differs between the two rest poses by one rigid turn is aligned exactly by it
-  (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``.
-- Transfer: with ``Q_s`` the source joint's world rotation in a frame (relative to rest), the
-  target's is ``Q_t = Q_s A_t``. Then ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way
-  its source bone points. At the source's rest (``Q_s = I``) the target takes the source's
-  rest pose; a skeleton onto itself gives ``A = I`` and the motion back exactly.
+  (a joint without a direction child, a leaf, takes ``A_p``). Always ``A_t d_t ∥ d_s``. The
+  root-most joint's is then turned about ``d_s`` until it also takes the target's
+  thigh-to-thigh direction to the source's: an upright spine leaves the facing open, and a
+  source facing +X (Rokoko's rest) would otherwise twist the target's shoulders a quarter turn.
+- Transfer: with ``Q_s`` the world rotation in a frame (relative to rest) of the source joint
+  that turns the bone, the *driver* (``map[t]``, or the deepest joint below it on the way to
+  ``map[c]`` that still sits where ``map[t]`` sits: CMU's Neck, of no length on Spine1, turns
+  the bone from the chest to Neck1), the target's is ``Q_t = Q_s A_t``. Then
+  ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way its source bone points. At the
+  source's rest (``Q_s = I``) the target takes the source's rest pose; a skeleton onto itself
+  gives ``A = I`` and the motion back exactly.
 - Unmapped target joints keep local rotation I (at rest relative to their parent); local
   rotations follow from the target tree: ``R_t = Q_parent^T Q_t``.
 - Root motion follows the *anchor*: the midpoint of the two thigh joints (the leg roots) when
   both legs are mapped, else the hips h (the root-most mapped target joint); the source's
   anchor is the midpoint of their source joints. The motion is scaled by k, the ratio of the
   legs' bone lengths (thigh to ankle, target / source), or without legs of the hips' heights
-  over the lowest foot joint at rest (``l_t``, ``l_s``). The source's floor in the motion is
-  ``G = m - c_s`` with ``m`` the lowest its feet go over the clip and ``c_s`` their height over
-  the floor when standing (a body's: over its rest mesh's lowest point; a skeleton's, unknown:
-  taken as the target's over k). The target's anchor goes to
-  ``x, z = A_t + k (a_s(f) - A_s)`` (rest positions ``A``) and ``y = G + c_t + k (a_s(f) - m)``,
-  and the root is placed under it through the target's own forward kinematics: the target
-  stands on the source's floor, heights over it and moves along it scale by k. The source's
-  rest need not stand on its floor (CMU's BVH files have the hips at the origin at rest,
-  SMPL's template hangs below it).
-- Floor: per frame, the vertical root translation is raised by the least amount that keeps the
-  lowest target foot joint at or above ``G + c_t`` (its standing height over the floor). A lift
-  only where a foot would go through the floor, continuous in time; onto oneself (``k = 1``,
-  ``c_t = c_s``) there is none and every joint lands where it was.
+  over the lowest foot joint at rest. The target's anchor goes to ``A_t + k (a_s(f) - A_s)``
+  (rest positions ``A``, source anchor ``a_s``) across the floor, and the root is placed under
+  it through the target's own forward kinematics. The output's floor is y = 0.
+- Height, when the source has feet: ``h(f)``, the source's feet over their floor, is per
+  frame the least over its foot joints of their height less their rest height over the
+  lowest of them (standing flat); the floor under the source is ``h`` in the frames where it
+  stands (``grounded``: a foot near the floor and still), linear between those (its least
+  value without any). The root's height puts the target's lowest sole point at
+  ``k max(0, h(f) - floor(f))`` over its standing height: on the floor where the source
+  stands, k times higher where it does not. Sole points are the feet's vertices blended with
+  their skinning weights (``sole``; standing height 0), or without a mesh the target's foot
+  joints (standing height: their rest height over the target's floor). A source whose rest
+  pose is off its floor (CMU's hips at the origin, SMPL's template hanging below it) makes no
+  difference. Without source feet the anchor's height follows ``A_t + k (a_s(f) - A_s)`` too,
+  and the root is only raised where a sole point would go below its standing height.
 """
 
 from __future__ import annotations
@@ -51,6 +59,7 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.kernels.axes import UP
 from posecli.kernels.kinematics import is_below, tree_levels
+from posecli.motion.floor import feet_clearance, feet_over_floor, ground
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
@@ -91,11 +100,16 @@ class RetargetPlan:
     parents, levels : target tree;  rest : (J_t, 3) target rest joints, metres
     mapping : (J_t,) int source joint per target joint or -1;  align : (J_t, 3, 3) the A_t
     direction_child : (J_t,) int target joint defining each bone's direction or -1
+    driver : (J_t,) int source joint whose world rotation a target joint takes (its mapped
+    joint, or below it the deepest joint at its place on the way to the direction child's)
     anchors : (1 or 2,) target joints whose midpoint the root motion follows;  scale : k
-    source_rest : (J_s, 3);  feet : (n,) target joints held above the floor;  source_feet :
-    (m,) source joints;  source_floor : height of the source's lowest foot joints at rest,
-    metres;  clearance, source_clearance : the feet's heights over the floor when standing
-    (``c_t``, ``c_s``), metres
+    source_rest : (J_s, 3)
+    feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
+    source_floor : height of the source's lowest foot joints at rest, metres
+    sole_joints, sole_weights : (P, K) joints and weights that carry the points kept at or
+    above ``sole_level`` (the output's floor is y = 0);  sole_offsets : (P, K, 3) each point
+    in each joint's rest frame, metres
+    feet_clearance : (m,) each source foot joint's height over the lowest of them at rest
     """
 
     parents: np.ndarray
@@ -104,14 +118,18 @@ class RetargetPlan:
     mapping: np.ndarray
     align: np.ndarray
     direction_child: np.ndarray
+    driver: np.ndarray
     anchors: np.ndarray
     scale: float
     source_rest: np.ndarray
     feet: np.ndarray
     source_feet: np.ndarray
     source_floor: float
-    clearance: float
-    source_clearance: float
+    sole_joints: np.ndarray
+    sole_weights: np.ndarray
+    sole_offsets: np.ndarray
+    sole_level: float
+    feet_clearance: np.ndarray
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -141,32 +159,59 @@ def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]
     return sorted(out)
 
 
+def _driver(s_par, s_rest, top: int, below: int) -> int:
+    """The deepest source joint on the way from ``top`` down to ``below`` that sits where
+    ``top`` sits: its rotation turns the bone to ``below`` (CMU's Neck, of no length on
+    Spine1, turns the bone from the chest to Neck1)."""
+    path, j = [], int(s_par[below])
+    while j >= 0 and j != top:
+        path.append(j)
+        j = int(s_par[j])
+    out = top
+    for j in reversed(path):
+        if np.linalg.norm(s_rest[j] - s_rest[top]) > 1e-9:
+            break
+        out = j
+    return out
+
+
 def _chain_length(rest: np.ndarray, chain) -> float:
     points = rest[np.asarray(chain)]
     return float(np.linalg.norm(np.diff(points, axis=0), axis=1).sum())
+
+
+def _ratio(target: float, source: float, what: str) -> float:
+    """The scale ``target / source``, refused when the source's measure has no length."""
+    if not source > 1e-6 * max(target, 1e-9):
+        raise PosecliError(f"retarget: the source skeleton's {what} are {source:.3g} m (the "
+                           f"target's {target:.3g} m): expected a length to scale the motion "
+                           "by, found none (its joints sit at one point)")
+    return float(target / source)
 
 
 def _floor(rest: np.ndarray, feet: np.ndarray) -> float:
     return float(np.min(rest[feet, UP])) if len(feet) else float(np.min(rest[:, UP]))
 
 
-def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
-                  target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
-                  target_feet=(), source_feet=(), target_floor: float | None = None,
-                  source_floor: float | None = None, legs=()) -> RetargetPlan:
-    """Alignments, direction children, hips and scale (see the module docstring).
+def _facing(align: np.ndarray, d_s: np.ndarray, sideways) -> np.ndarray:
+    """``align`` turned about ``d_s`` so that it also takes the target's sideways direction
+    (thigh to thigh) to the source's, both seen across ``d_s``."""
+    if sideways is None:
+        return align
+    n = d_s / np.linalg.norm(d_s)
+    a, b = align @ sideways[0], sideways[1]
+    a, b = a - (a @ n) * n, b - (b @ n) * n
+    if min(np.linalg.norm(a), np.linalg.norm(b)) < 1e-9:
+        return align
+    if a @ b / (np.linalg.norm(a) * np.linalg.norm(b)) < -1.0 + 1e-9:
+        return (2.0 * np.outer(n, n) - np.eye(3)) @ align  # a half turn about d_s
+    return smallest_rotation(a, b) @ align
 
-    source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
-    target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
-    lowest joint at rest sets the floor)
-    target_floor, source_floor : height of the floor at rest (a body's lowest rest vertex), or
-    None (unknown);  legs : the target's two legs as joint chains (thigh, shin, foot), or ()
-    """
-    s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
-    s_rest = np.asarray(source_rest, dtype=np.float64)
-    t_rest = np.asarray(target_rest, dtype=np.float64)
-    mapping = np.asarray(mapping, dtype=np.int64)
-    levels = tree_levels(t_par)
+
+def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways=None):
+    """(align (J_t, 3, 3), direction_child (J_t,)) as the module docstring says; ``sideways``
+    (target, source) thigh-to-thigh vectors turn the root-most alignment about its bone to the
+    source's facing (a spine is upright in both: its direction alone leaves the yaw open)."""
     up_anc = _mapped_ancestor(t_par, mapping)
     n = len(t_par)
     children: list[list[int]] = [[] for _ in range(n)]
@@ -179,7 +224,6 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         if mapping[j] < 0:
             continue
         a_p = align[up_anc[j]] if up_anc[j] >= 0 else np.eye(3)
-        s = mapping[j]
         options = _direction_options(j, children, mapping, s_par, s_rest, t_rest)
         align[j] = a_p
         if not options:
@@ -193,37 +237,82 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         c = options[int(np.argmax(score))]
         direction[j] = c
         d_t = a_p @ (t_rest[c] - t_rest[j])
-        d_s = s_rest[mapping[c]] - s_rest[s]
+        d_s = s_rest[mapping[c]] - s_rest[mapping[j]]
         align[j] = smallest_rotation(d_t, d_s) @ a_p
+        if up_anc[j] < 0:
+            align[j] = _facing(align[j], d_s, sideways)
+    return align, direction
+
+
+def _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s) -> float:
+    """k: the legs' bone lengths (a rest pose may splay them: CMU's does), else the anchors'
+    heights over the feet, else the skeletons' heights."""
+    if len(mapped_legs) == 2 and all(len(leg) > 1 for leg in mapped_legs):
+        length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
+        length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
+        return _ratio(length_t, length_s, "legs' bone lengths")
+    rise_t = t_rest[anchors, UP].mean() - floor_t
+    rise_s = s_rest[mapping[anchors], UP].mean() - floor_s
+    if rise_t > 1e-6 and rise_s > 1e-6:
+        return float(rise_t / rise_s)
+    return _ratio(np.ptp(t_rest[:, UP]), np.ptp(s_rest[:, UP]), "heights")
+
+
+def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
+                  target_parents: np.ndarray, target_rest: np.ndarray, mapping: np.ndarray, *,
+                  target_feet=(), source_feet=(), target_floor: float | None = None, legs=(),
+                  sole=None) -> RetargetPlan:
+    """Alignments, direction children, hips and scale (see the module docstring).
+
+    source_rest : (J_s, 3), target_rest : (J_t, 3) rest joints, metres;  mapping : (J_t,) int
+    target_feet, source_feet : joint indices of feet and toes (floor and scale; empty: the
+    lowest joint at rest sets the floor)
+    target_floor : height of the target's floor at rest (a body's lowest rest vertex), or None
+    (its lowest foot joint);  legs : the target's two legs as joint chains (thigh, shin, foot)
+    sole : (joints (P, K) int, weights (P, K), points (P, 3) rest positions, metres): the
+    target's sole blended by its skin (:func:`posecli.motion.floor.sole_points`), or None:
+    the feet joints
+    """
+    s_par, t_par = np.asarray(source_parents), np.asarray(target_parents)
+    s_rest = np.asarray(source_rest, dtype=np.float64)
+    t_rest = np.asarray(target_rest, dtype=np.float64)
+    mapping = np.asarray(mapping, dtype=np.int64)
+    levels = tree_levels(t_par)
+    legs = [[int(j) for j in leg] for leg in legs]
+    mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
+    sideways = None
+    if len(mapped_legs) == 2:
+        (l_t, r_t) = (leg[0] for leg in mapped_legs)
+        sideways = (t_rest[l_t] - t_rest[r_t], s_rest[mapping[l_t]] - s_rest[mapping[r_t]])
+    align, direction = _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways)
     mapped = np.flatnonzero(mapping >= 0)
     if mapped.size == 0:
         raise PosecliError("retarget: no target joint is mapped to a source joint")
-    depth = np.empty(n, dtype=np.int64)
+    depth = np.empty(len(t_par), dtype=np.int64)
     for d, idx in enumerate(levels):
         depth[idx] = d
     hips = int(mapped[np.argmin(depth[mapped])])
     t_feet = np.asarray(target_feet, dtype=np.int64)
     s_feet = np.asarray(source_feet, dtype=np.int64)
     floor_t, floor_s = _floor(t_rest, t_feet), _floor(s_rest, s_feet)
-    legs = [[int(j) for j in leg] for leg in legs]
-    mapped_legs = [leg for leg in legs if leg and all(mapping[j] >= 0 for j in leg)]
     anchors = np.array([leg[0] for leg in mapped_legs] if len(mapped_legs) == 2 else [hips],
                        dtype=np.int64)
-    rise_t = t_rest[anchors, UP].mean() - floor_t
-    rise_s = s_rest[mapping[anchors], UP].mean() - floor_s
-    if len(mapped_legs) == 2 and all(len(leg) > 1 for leg in mapped_legs):
-        # the legs' bone lengths (a rest pose may splay them: CMU's does)
-        length_t = sum(_chain_length(t_rest, leg) for leg in mapped_legs)
-        length_s = sum(_chain_length(s_rest, mapping[leg]) for leg in mapped_legs)
-        scale = float(length_t / max(length_s, 1e-9))
-    elif rise_t > 1e-6 and rise_s > 1e-6:
-        scale = float(rise_t / rise_s)
-    else:  # hips on the floor: the ratio of heights instead
-        scale = float(np.ptp(t_rest[:, UP]) / max(np.ptp(s_rest[:, UP]), 1e-9))
-    c_t = 0.0 if target_floor is None else max(0.0, floor_t - float(target_floor))
-    c_s = c_t / scale if source_floor is None else max(0.0, floor_s - float(source_floor))
-    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, anchors, scale,
-                        s_rest, t_feet, s_feet, floor_s, c_t, c_s)
+    scale = _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s)
+    ground_t = floor_t if target_floor is None else float(target_floor)
+    driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[c]) if c >= 0 else mapping[j]
+                       for j, c in enumerate(direction)], dtype=np.int64)
+    if sole is None:
+        sole_joints, sole_weights = t_feet[:, None], np.ones((t_feet.size, 1))
+        sole_offsets = np.zeros((t_feet.size, 1, 3))
+        sole_level = max(0.0, floor_t - ground_t)
+    else:
+        sole_joints = np.asarray(sole[0], dtype=np.int64)
+        sole_weights = np.asarray(sole[1], dtype=np.float64)
+        sole_offsets = np.asarray(sole[2], dtype=np.float64)[:, None] - t_rest[sole_joints]
+        sole_level = 0.0
+    return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, anchors,
+                        scale, s_rest, t_feet, s_feet, floor_s, sole_joints, sole_weights,
+                        sole_offsets, sole_level, feet_clearance(s_rest, s_feet))
 
 
 def _governing(plan: RetargetPlan) -> np.ndarray:
@@ -239,14 +328,14 @@ def _governing(plan: RetargetPlan) -> np.ndarray:
 
 
 def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray]:
-    """Local rotations of every target joint, and the positions of its anchors then its feet
-    relative to the root joint ``(F, n, 3)``, touching only the mapped joints and the paths to
-    those points."""
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Local rotations of every target joint, the positions of its anchors ``(F, n, 3)`` and of
+    its sole points ``(F, P, 3)`` relative to the root joint, touching only the mapped joints
+    and the paths to those points."""
     frames = source_rotations.shape[0]
     mapped = np.flatnonzero(plan.mapping >= 0)
     eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
-    world_m = np.concatenate([source_rotations[:, plan.mapping[mapped]] @ plan.align[mapped],
+    world_m = np.concatenate([source_rotations[:, plan.driver[mapped]] @ plan.align[mapped],
                               eye], axis=1)
     column = _governing(plan)
     above = np.array([column[p] if p >= 0 else len(mapped) for p in plan.parents[mapped]])
@@ -254,10 +343,9 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     local[:] = np.eye(3)
     # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
     local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
-    points = np.concatenate([plan.anchors, plan.feet])
     on_path = np.zeros(len(plan.parents), dtype=bool)
-    for j in points:
-        while j >= 0:
+    for j in np.unique(np.concatenate([plan.anchors, plan.sole_joints.ravel()])):
+        while j >= 0 and not on_path[j]:
             on_path[j] = True
             j = plan.parents[j]
     pos = np.zeros((frames, len(plan.parents), 3))
@@ -267,38 +355,47 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
         # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
         pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
             plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
-    return local, pos[:, points]
+    # s[f, p] = sum_k w[p, k] (p[f, j_pk] + Q[f, j_pk] o_pk)  (linear blend skinning)
+    images = pos[:, plan.sole_joints] + np.einsum(
+        "fpkij,pkj->fpki", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
+    sole = np.einsum("pk,fpki->fpi", plan.sole_weights, images)
+    return local, pos[:, plan.anchors], sole
 
 
 def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:
-    """``m``: the lowest the source's feet go over the clip (the lowest foot joint at rest when
-    the source has no feet), metres; its floor in the motion is ``m - c_s``."""
+    """The lowest the source's feet go over the clip (the lowest foot joint at rest when the
+    source has no feet), metres."""
     if not plan.source_feet.size:
         return plan.source_floor
     return float(source_positions[:, plan.source_feet, UP].min())
 
 
 def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
-                    source_positions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+                    source_positions: np.ndarray, grounded: np.ndarray | None = None
+                    ) -> tuple[np.ndarray, np.ndarray]:
     """The retarget of a source motion given by its forward kinematics.
 
     source_rotations : (F, J_s, 3, 3) world rotations;  source_positions : (F, J_s, 3) metres
+    grounded : (F,) bool frames where the source stands on its floor (a foot in contact), or
+    None: its feet are on the floor where they are lowest over the clip
     -> (local rotations (F, J_t, 3, 3), root positions (F, 3) of the target, metres)
     """
     k = plan.scale
     s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
     rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
     rest_t = plan.rest[plan.anchors].mean(axis=0)
-    lowest_s = source_ground(plan, source_positions)
-    stand = lowest_s - plan.source_clearance + plan.clearance  # G + c_t
-    goal = rest_t + k * (s_anchor - rest_s)
-    goal[:, UP] = stand + k * (s_anchor[:, UP] - lowest_s)
-    local, points = _local_and_points(plan, source_rotations)
-    n = len(plan.anchors)
-    root = goal - points[:, :n].mean(axis=1)
-    if plan.feet.size:
-        lowest = (points[:, n:, UP] + root[:, None, UP]).min(axis=1)
-        root[:, UP] += np.maximum(0.0, stand - lowest)
+    local, anchors, sole = _local_and_points(plan, source_rotations)
+    root = rest_t + k * (s_anchor - rest_s) - anchors.mean(axis=1)
+    if not sole.shape[1]:
+        return local, root
+    lowest = sole[..., UP].min(axis=1)
+    if plan.source_feet.size:
+        # the sole k (h(f) - floor(f)) over its standing height: on it where the source stands
+        over = feet_over_floor(source_positions, plan.source_feet, plan.feet_clearance)
+        rise = np.maximum(0.0, over - ground(over, grounded))
+        root[:, UP] = k * rise + plan.sole_level - lowest
+    else:
+        root[:, UP] += np.maximum(0.0, plan.sole_level - lowest - root[:, UP])
     return local, root
 
 

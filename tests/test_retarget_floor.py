@@ -1,0 +1,92 @@
+"""The retargeted body stands on the floor y = 0: no vertex of the skinned mesh below it by
+more than 5 mm in any frame, with every skinning method, and touching it (within 5 mm) where
+the source's feet are lowest."""
+
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from posecli.motion.skeleton import SkeletonMotion
+from posecli.readers import load_model
+from posecli.readers.bvh import read_bvh
+from posecli.run.inputs import Retarget, read_input, retarget_onto
+
+DATA = Path(__file__).resolve().parent / "data"
+CLIPS = [DATA / "cmu_131_01_walk.bvh", DATA / "cmu_131_03_hop.bvh"]
+MM5 = 0.005
+
+
+@pytest.fixture(scope="module")
+def makehuman():
+    return load_model("makehuman", dtype=np.float64)
+
+
+def lowest_vertex(model, seq, method):
+    """(F,) the lowest vertex of the skinned mesh in each frame, metres."""
+    out = model.forward(pose=seq.rotations, betas=seq.betas, transl=seq.transl,
+                        skinning=method)
+    return out.vertices[..., 1].min(axis=1)
+
+
+def without_toes(source: SkeletonMotion) -> SkeletonMotion:
+    """The same motion, its feet ending at the ankle (the toe joints dropped)."""
+    keep = [j for j, n in enumerate(source.names) if "toe" not in n.lower()]
+    index = {j: k for k, j in enumerate(keep)}
+    parents = np.array([index[source.parents[j]] if source.parents[j] >= 0 else -1
+                        for j in keep])
+    return SkeletonMotion(tuple(source.names[j] for j in keep), parents, source.offsets[keep],
+                          source.rotations[:, keep], source.root_positions, source.fps)
+
+
+def feet_over_their_floor(source: SkeletonMotion, names) -> np.ndarray:
+    """(F,) the source's feet over their floor, a joint at a time: each foot joint's height
+    less its rest height over the lowest of them (standing flat), the lowest per frame, less
+    the least of that over the clip."""
+    pos, rest = source.world()[1], source.rest_joints()
+    feet = [source.names.index(n) for n in names]
+    base = min(rest[j, 1] for j in feet)
+    over = np.array([min(pos[f, j, 1] - (rest[j, 1] - base) for j in feet)
+                     for f in range(source.num_frames)])
+    return over - over.min()
+
+
+CMU_FEET = ("LeftAnkle", "LeftToe", "RightAnkle", "RightToe")
+
+
+@pytest.mark.parametrize("method", ["lbs", "dqs", "cor"])
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
+@pytest.mark.parametrize("name", ["makehuman", "tiny"])  # tiny: an SMPL-named body
+def test_no_vertex_below_the_floor_and_the_feet_on_it(name, clip, method, makehuman):
+    model = makehuman if name == "makehuman" else load_model("tiny", dtype=np.float64)
+    read = read_input(str(clip), model)
+    low = lowest_vertex(model, read.seq, method)
+    assert low.min() >= -MM5, low.min()
+    if method == "lbs":
+        # without pose correctives (makehuman has none) the feet's vertices are blended as the
+        # retarget blends them: none below the floor at all
+        bare = dataclasses.replace(model, posedirs=np.zeros((model.num_vertices, 3, 0)))
+        assert lowest_vertex(bare, read.seq, method).min() >= -1e-9
+    # as high over the floor as the source's feet are over theirs (k = 1.001 here), within
+    # 5 mm, and on it (5 mm) in most frames: one foot or the other is down in these clips
+    k = float(read.report[0].rsplit("scale ", 1)[1])
+    over = feet_over_their_floor(read_bvh(str(clip)), CMU_FEET)
+    assert np.all(low <= k * over + MM5), np.max(low - k * over)
+    assert np.mean(low <= MM5) > 0.8
+
+
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
+def test_feet_ending_at_the_ankle_land_the_sole_on_the_floor(clip, makehuman):
+    source = without_toes(read_bvh(str(clip)))
+    assert not any("toe" in n.lower() for n in source.names)
+    seq, _ = retarget_onto(source, makehuman, Retarget(), clip.name)
+    low = lowest_vertex(makehuman, seq, "lbs")
+    assert low.min() >= -MM5
+    # where the source's ankles are lowest, the target's sole (not its ankle or ball joint)
+    # is on the floor
+    ankles = [source.names.index(n) for n in ("LeftAnkle", "RightAnkle")]
+    frame = int(np.argmin(source.world()[1][:, ankles, 1].min(axis=1)))
+    assert abs(low[frame]) <= MM5, low[frame]
