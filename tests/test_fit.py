@@ -11,12 +11,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from posecli import load_model
 from posecli.cli import cli
 from posecli.errors import PosecliError
 from posecli.fit.layouts import LAYOUTS, layout_names, resolve, resolve_user
-from posecli.fit.solve import FitOptions, _noise, _solve_banded, fit
+from posecli.fit.solve import FitOptions, _nearest, _noise, _solve_banded, fit
 from posecli.kernels.rotations import matrix_to_rotvec
 from posecli.model.smpl_tables import SMPL_JOINT_NAMES
 from posecli.model.synthetic import random_model_arrays
@@ -441,3 +443,15 @@ def test_batch_fit_bad_inputs(runner, tmp_path):
     done = runner.invoke(cli, ["batch", "tiny", str(tmp_path / "good.npy"), "--units", "cm",
                                "-o", str(tmp_path / "x.obj")])
     assert done.exit_code == 2 and "--units applies to keypoint inputs" in done.output
+
+
+@given(st.lists(st.booleans(), min_size=1, max_size=60))
+def test_nearest_frame_with_keypoints(flags):
+    """Frames without keypoints start from the nearest frame with some (the earlier of two as
+    near), as a plain search over every pair finds it."""
+    good = np.array(flags)
+    if not good.any():
+        good[len(good) // 2] = True
+    idx = np.flatnonzero(good)
+    plain = [min(idx, key=lambda k: (abs(k - f), k)) for f in range(len(good))]
+    assert _nearest(good).tolist() == plain

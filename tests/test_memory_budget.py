@@ -1,8 +1,8 @@
 """The memory budget and the bounds' environment variables, measured from outside.
 
-Each run is a real ``python -m posecli`` in a subprocess whose peak resident memory is read
-with ``resource.getrusage`` (and whose address space is capped with ``RLIMIT_AS``, so a run
-that would allocate gigabytes fails instead of taking the machine's memory). The expected
+Each run is a real ``python -m posecli`` in a subprocess whose peak resident memory is its own
+high-water mark (``VmHWM``), and whose address space is capped with ``RLIMIT_AS``, so a run
+that would allocate gigabytes fails instead of taking the machine's memory. The expected
 figures come from the operating system, not from posecli's own estimates: a refused run stays
 near the interpreter's size; a run that the budget lets through grows by no more than the
 budget it was given.
@@ -38,15 +38,20 @@ MB = 1 << 20
 # A refused run holds the interpreter, numpy and posecli (about 40 to 80 MB here); anything
 # that allocated the input's gigabytes would be far above this.
 REFUSED_PEAK = 300 * MB
+# The peak is the process's own high-water mark (VmHWM, of its address space since exec):
+# getrusage's ru_maxrss carries the forking parent's over an exec on Linux, so a test process
+# grown large would be measured instead of posecli.
 RUNNER = """
-import resource, sys
+import sys
 from posecli.cli import main
 try:
     main(sys.argv[1:])
     code = 0
 except SystemExit as exc:
     code = exc.code if isinstance(exc.code, int) else int(exc.code is not None)
-sys.stderr.write("peak-rss %d\\n" % resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+with open("/proc/self/status") as status:
+    hwm = next(int(line.split()[1]) for line in status if line.startswith("VmHWM:"))
+sys.stderr.write("peak-rss %d\\n" % hwm)
 sys.exit(code)
 """
 
@@ -279,7 +284,7 @@ def test_fit_beyond_the_budget_is_refused_before_solving(tmp_path):
     points[:, :, 1] = np.linspace(0, 1.6, 24)
     np.save(tmp_path / "kp.npy", points)
     code, err, peak = run(["fit", "tiny", "kp.npy", "--layout", "joints", "-o", "f.glb"],
-                          tmp_path)
+                          tmp_path, env={BUDGET: str(256 * MB)})
     one_error(code, err, BUDGET, "kp.npy: fitting 20,000 frames of 24 keypoints")
     assert peak < REFUSED_PEAK, peak
     assert not (tmp_path / "f.glb").exists()

@@ -923,3 +923,24 @@ def test_source_rest_off_its_floor_lands_on_the_floor(makehuman):
     np.testing.assert_allclose(posed_joints(makehuman, seq), posed_joints(makehuman, same),
                                atol=1e-9)
     assert hips[1] > 0.9
+
+
+def test_an_identity_map_gives_the_motion_back_exactly(runner, tmp_path):
+    """tiny's own BVH with a --map of every joint onto itself poses tiny as the BVH alone does
+    (shape, floor and root included, byte for byte); a map that changes one joint retargets."""
+    walk = str(ROOT / "configs" / "walk.yaml")
+    done = runner.invoke(cli, ["pose", "tiny", walk, "-o", str(tmp_path / "t.bvh")])
+    assert done.exit_code == 0, done.output
+    names = load_model("tiny").joint_names
+    (tmp_path / "same.yaml").write_text("".join(f"{n}: {n}\n" for n in names))
+    (tmp_path / "other.yaml").write_text("head: null\n")
+    out = {}
+    for name, extra in (("plain", []), ("same", ["--map", str(tmp_path / "same.yaml")]),
+                        ("other", ["--map", str(tmp_path / "other.yaml"), "--partial"])):
+        target = tmp_path / name / "walk.glb"  # one name: the glTF names its node by it
+        done = runner.invoke(cli, ["pose", "tiny", str(tmp_path / "t.bvh"), "-o", str(target),
+                                   *extra])
+        assert done.exit_code == 0, done.output
+        out[name] = (target.read_bytes(), done.stderr)
+    assert out["same"] == out["plain"] and "retarget:" not in out["same"][1]
+    assert out["other"][0] != out["plain"][0] and "retarget:" in out["other"][1]

@@ -272,9 +272,18 @@ def _initial(body: Body, y, conf) -> tuple[np.ndarray, np.ndarray]:
         centre = np.nanmean(y.reshape(-1, 3), axis=0) - rest.mean(axis=0)
         transl[:] = centre
         return pose, transl
+    return pose[_nearest(good)], transl[_nearest(good)]
+
+
+def _nearest(good: np.ndarray) -> np.ndarray:
+    """(F,) for each frame the nearest frame where ``good`` holds (the earlier one of two as
+    near), in O(F log F)."""
     idx = np.flatnonzero(good)
-    nearest = idx[np.abs(np.arange(f)[:, None] - idx[None, :]).argmin(axis=1)]
-    return pose[nearest], transl[nearest]
+    frames = np.arange(len(good))
+    after = np.minimum(np.searchsorted(idx, frames), len(idx) - 1)
+    before = np.maximum(after - 1, 0)
+    take_before = np.abs(frames - idx[before]) <= np.abs(idx[after] - frames)
+    return np.where(take_before, idx[before], idx[after])
 
 
 def _align(body: Body, pose, transl, y, conf) -> np.ndarray:

@@ -83,7 +83,7 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                                 retarget=retarget)
     if suffix in SKELETON_SUFFIXES:
         motion = read_skeleton_motion(path, bvh_scale=bvh_scale, motion_up=motion_up)
-        if not retarget.asked and _same_skeleton(motion, model):
+        if _same_skeleton(motion, model) and _drives_directly(retarget):
             return bvh_input(motion, model, path, fps=fps, frames=frames)
         return _bvh_retargeted(motion, model, path, fps=fps, frames=frames, retarget=retarget)
     if retarget.asked:
@@ -377,6 +377,18 @@ def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: flo
         seq = resample(seq, fps)
     seq = _pick(seq, frames, source)
     return Input(seq, {}, report)
+
+
+def _drives_directly(retarget: Retarget) -> bool:
+    """Whether a motion of the model's own skeleton drives it as it is: nothing asked of a
+    retarget, or only a --map that maps every joint it names onto itself (so the motion
+    comes back exactly, its shape and floor included)."""
+    if not retarget.asked:
+        return True
+    if retarget.source_model or retarget.contacts or not retarget.joint_map:
+        return False
+    user, _ = _load_map(retarget.joint_map)
+    return all(source == target for target, source in user.items())
 
 
 def _same_skeleton(motion: SkeletonMotion, model: BodyModel) -> bool:
