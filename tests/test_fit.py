@@ -218,8 +218,9 @@ def test_the_sequence_in_windows_equals_it_whole(bodies, walks, monkeypatch, eve
     assert solve._window_frames(75) == 64 and len(y) > 3 * 64
     windows = fit(body, kmap, y, conf)
     a, b = posed(body, whole).joints, posed(body, windows).joints
-    if every == 1:
-        assert np.linalg.norm(a - b, axis=2).max() <= 2e-3
+    if every == 1:  # a few millimetres at most, at the windows' edges, against 35 of noise
+        assert np.linalg.norm(a - b, axis=2).max() <= 3e-3
+        assert np.linalg.norm(a - b, axis=2).mean() <= 1e-4
         assert mpjpe(b, out.joints) <= 1.01 * mpjpe(a, out.joints)
     else:  # where the walk turns back, 15 frames apart, there is more than one answer
         assert mpjpe(b, out.joints) <= 1.1 * mpjpe(a, out.joints) + 5e-3

@@ -466,7 +466,8 @@ MUTANTS: list[tuple[str, str, str, str, str, tuple[str, ...]]] = [
      "if len(row) == 1 and",
      "a keypoint weighting one joint by less than 1 taken as that joint", FIT),
     ("layouts_subtree_root_only", F + "layouts.py",
-     "        inside[j] = k >= 0\n", "        inside[j] = inside[j]\n",
+     "return ancestor_matrix(np.asarray(parents))[:, root]",
+     "return np.arange(len(parents)) == root",
      "a joint's region is the joint alone, not its subtree", FIT),
     # --- readers/keypoints.py (0.3)
     ("keypoints_z_up_inverse", "posecli/readers/keypoints.py",

@@ -33,6 +33,7 @@ from typing import Any
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.kernels.kinematics import ancestor_matrix
 from posecli.model.smpl_tables import (
     KEYPOINT_NAMES,
     SMPL_JOINT_NAMES,
@@ -252,14 +253,8 @@ def _smplx_vertices(model: Any) -> dict[str, int]:
 
 
 def _subtree(parents: np.ndarray, root: int) -> np.ndarray:
-    inside = np.zeros(len(parents), dtype=bool)
-    inside[root] = True
-    for j in range(len(parents)):  # a joint is below root when one of its ancestors is root
-        k = j
-        while k >= 0 and not inside[k]:
-            k = int(parents[k])
-        inside[j] = k >= 0
-    return inside
+    """(J,) bool: ``root`` and every joint below it."""
+    return ancestor_matrix(np.asarray(parents))[:, root]
 
 
 def _extreme_vertex(model: Any, parts: Mapping[str, int], anchor: str, direction: np.ndarray,

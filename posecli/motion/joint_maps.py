@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.kernels.kinematics import common_ancestor, tree_depths
 from posecli.motion.infer import MAIN_PARTS, infer_parts, missing_parts
 
 __all__ = ["PARTS", "SCHEMES", "body_parts", "build_map", "detect_scheme", "foot_joints",
@@ -290,33 +291,17 @@ def foot_joints(parts: Mapping[str, int], parents: np.ndarray, rest: np.ndarray,
     height = rest[:, up]
     low = height <= height.min() + 0.05 * np.ptp(height)
     keep = low.copy()
-    for j in np.argsort(-_depths(parents), kind="stable"):
+    for j in np.argsort(-tree_depths(parents), kind="stable"):
         if parents[j] >= 0 and not keep[j]:
             keep[parents[j]] = False
     return np.flatnonzero(keep).tolist()
 
 
-def _depths(parents: np.ndarray) -> np.ndarray:
-    depth = np.zeros(len(parents), dtype=np.int64)
-    for j in range(len(parents)):
-        k = int(parents[j])
-        while k >= 0:
-            depth[j] += 1
-            k = int(parents[k])
-    return depth
-
-
 def _meeting_joint(parents: np.ndarray, a: int, b: int) -> int:
-    """The deepest common ancestor of a and b, neither of them."""
-    above = set()
-    j = int(parents[a])
-    while j >= 0:
-        above.add(j)
-        j = int(parents[j])
-    j = int(parents[b])
-    while j not in above and j >= 0:
-        j = int(parents[j])
-    return j
+    """The deepest common ancestor of a and b, neither of them (-1 when one is the root)."""
+    if parents[a] < 0 or parents[b] < 0:
+        return -1
+    return common_ancestor(parents, [parents[a], parents[b]])
 
 
 def parse_user_map(doc: Any, source: str) -> dict[str, str | None]:

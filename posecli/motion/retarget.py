@@ -58,7 +58,7 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.kernels.axes import UP
-from posecli.kernels.kinematics import is_below, tree_levels
+from posecli.kernels.kinematics import ancestor_matrix, is_below, tree_depths, tree_levels
 from posecli.motion.floor import feet_clearance, feet_over_floor, ground
 from posecli.motion.skeleton import SkeletonMotion
 
@@ -139,7 +139,6 @@ def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
         if p >= 0:
             out[j] = p if mapping[p] >= 0 else out[p]
     return out
-
 
 
 def _direction_options(j, children, mapping, s_par, s_rest, t_rest) -> list[int]:
@@ -288,10 +287,7 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     mapped = np.flatnonzero(mapping >= 0)
     if mapped.size == 0:
         raise PosecliError("retarget: no target joint is mapped to a source joint")
-    depth = np.empty(len(t_par), dtype=np.int64)
-    for d, idx in enumerate(levels):
-        depth[idx] = d
-    hips = int(mapped[np.argmin(depth[mapped])])
+    hips = int(mapped[np.argmin(tree_depths(t_par, levels)[mapped])])
     t_feet = np.asarray(target_feet, dtype=np.int64)
     s_feet = np.asarray(source_feet, dtype=np.int64)
     floor_t, floor_s = _floor(t_rest, t_feet), _floor(s_rest, s_feet)
@@ -343,11 +339,8 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     local[:] = np.eye(3)
     # R[f, m] = Q[f, parent(m)]^T Q[f, m]; unmapped joints between keep I
     local[:, mapped] = np.swapaxes(world_m[:, above], -1, -2) @ world_m[:, :len(mapped)]
-    on_path = np.zeros(len(plan.parents), dtype=bool)
-    for j in np.unique(np.concatenate([plan.anchors, plan.sole_joints.ravel()])):
-        while j >= 0 and not on_path[j]:
-            on_path[j] = True
-            j = plan.parents[j]
+    ends = np.unique(np.concatenate([plan.anchors, plan.sole_joints.ravel()]))
+    on_path = ancestor_matrix(plan.parents, plan.levels)[ends].any(axis=0)  # they and above
     pos = np.zeros((frames, len(plan.parents), 3))
     for idx in plan.levels[1:]:
         idx = idx[on_path[idx]]
