@@ -177,10 +177,6 @@ class KeypointMap:
     matrix: np.ndarray
     notes: tuple[str, ...]
 
-    @property
-    def joint_only(self) -> bool:
-        return all(kind == "joint" for kind, _ in self.atoms)
-
     def joint_of(self, k: int) -> int | None:
         """The model joint keypoint ``k`` is, if it is exactly one joint."""
         row = np.flatnonzero(self.matrix[k])
