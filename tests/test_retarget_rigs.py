@@ -85,6 +85,18 @@ def bvh(joints, frames=2) -> str:
     return "\n".join(lines) + "\n"
 
 
+def with_helpers(joints, helpers: dict[str, tuple]):
+    """``joints`` with a helper joint ``__NAME`` at the given position inserted above each
+    joint NAME in ``helpers`` (as MakeHuman 1.0's files have above thighs and clavicles)."""
+    out = []
+    for name, parent, here in joints:
+        if name in helpers:
+            out.append((f"__{name}", parent, helpers[name]))
+            parent = f"__{name}"
+        out.append((name, parent, here))
+    return out
+
+
 RIGS = {
     "daz": rig([("hip", None, "hips"), ("abdomen", "hip", "spine"),
                 ("chest", "abdomen", "chest"), ("neck", "chest", "neck"),
@@ -112,6 +124,14 @@ RIGS = {
                      ["clavicle_{s}", "upperarm_{s}", "lowerarm_{s}", "hand_{s}", ""],
                      ["thigh_{s}", "calf_{s}", "foot_{s}", "ball_{s}"], ("l", "r"),
                      "spine_03", "pelvis"),
+    "makehuman_classic": with_helpers(
+        rig([("Root", None, "hips"), ("Spine1", "Root", "spine"), ("Spine2", "Spine1", "spine1"),
+             ("Spine3", "Spine2", "chest"), ("Neck", "Spine3", "neck"), ("Head", "Neck", "head"),
+             ("Hips", "Root", "spine")],
+            ["Clavicle_{s}", "UpArm_{s}", "LoArm_{s}", "Hand_{s}", "Middle1_{s}"],
+            ["UpLeg_{s}", "LoLeg_{s}", "Foot_{s}", "Toe_{s}"], ("L", "R"), "Spine3", "Hips"),
+        {"Clavicle_L": AT["neck"], "Clavicle_R": AT["neck"], "UpLeg_L": (0, 0.9, 0),
+         "UpLeg_R": (0, 0.9, 0)}),
     "biovision": rig([("Hips", None, "hips"), ("Chest", "Hips", "chest"),
                       ("Neck", "Chest", "neck"), ("Head", "Neck", "head")],
                      ["{s}Collar", "{s}UpArm", "{s}LowArm", "{s}Hand", ""],
@@ -193,6 +213,13 @@ WANT = {
                           "ball_{l}": "toe1-1.{L}"},
     "makehuman": {"pelvis": "pelvis", "spine_02": "spine_02",
                   "upperarm_{l}": "upperarm_{l}", "calf_{l}": "calf_{l}", "head": "head"},
+    "makehuman_classic": {"pelvis": "Root", "spine_01": "Spine1", "spine_02": "Spine2",
+                          "spine_03": "Spine3", "neck_01": "Neck", "head": "Head",
+                          "clavicle_{l}": "Clavicle_{L}", "upperarm_{l}": "UpArm_{L}",
+                          "lowerarm_{l}": "LoArm_{L}", "hand_{l}": "Hand_{L}",
+                          "middle_01_{l}": "Middle1_{L}", "thigh_{l}": "UpLeg_{L}",
+                          "calf_{l}": "LoLeg_{L}", "foot_{l}": "Foot_{L}",
+                          "ball_{l}": "Toe_{L}"},
     "biovision": {"pelvis": "Hips", "spine_03": "Chest", "neck_01": "Neck", "head": "Head",
                   "clavicle_{l}": "{Left}Collar", "upperarm_{l}": "{Left}UpArm",
                   "lowerarm_{l}": "{Left}LowArm", "hand_{l}": "{Left}Hand",
@@ -280,7 +307,8 @@ def test_every_scheme_maps_what_was_written_by_hand(name, tmp_path, makehuman):
     assert "unmapped" not in report[0] and "inferred" not in report[0]
 
 
-@pytest.mark.parametrize("name", ["daz", "genesis3", "makehuman_default", "biovision",
+@pytest.mark.parametrize("name", ["daz", "genesis3", "makehuman_default", "makehuman_classic",
+                                  "biovision",
                                   "secondlife", "kinect", "azure_kinect"])
 def test_new_schemes_are_detected(name):
     names = [n for n, _, _ in RIGS[name]]

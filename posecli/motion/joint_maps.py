@@ -198,6 +198,16 @@ SCHEMES: dict[str, dict[str, str]] = {
          **{f"finger{n}-{k}.{{s}}": f"{f}{k}" for n, f in enumerate(
              ("thumb", "index", "middle", "ring", "pinky"), start=1) for k in (1, 2, 3)}},
         "L", "R"),
+    # The BVH files MakeHuman 1.0 ships (Root, Spine1 .. Spine3, UpArm_L, LoLeg_L ...; a helper
+    # joint ``__UpLeg_L`` above ``UpLeg_L``, which the same name's deeper joint wins over).
+    "makehuman_classic": _scheme(
+        {"Root": "hips", "Spine1": "spine", "Spine2": "spine1", "Spine3": "chest",
+         "Neck": "neck", "Head": "head"},
+        {"Clavicle_{S}": "clavicle", "UpArm_{S}": "upperarm", "LoArm_{S}": "forearm",
+         "Hand_{S}": "hand", "UpLeg_{S}": "thigh", "LoLeg_{S}": "shin", "Foot_{S}": "foot",
+         "Toe_{S}": "toe", **{f"{f.title()}{k}_{{S}}": f"{f}{k}" for f in (
+             "thumb", "index", "middle", "ring", "pinky") for k in (1, 2, 3)}},
+        "L", "R"),
     # Biovision's example files (Chest, LeftUpArm, LeftLowArm, LeftUpLeg, LeftLowLeg ...).
     "biovision": _scheme(
         {"Hips": "hips", "Chest": "chest", "Neck": "neck", "Head": "head"},
@@ -240,7 +250,9 @@ def body_parts(names: Sequence[str], parents: np.ndarray, scheme: str | None = N
                ) -> dict[str, int]:
     """Canonical part -> joint index for a skeleton (empty when no scheme is recognised).
 
-    The joint where the two arm chains meet becomes ``chest`` (see the module docstring).
+    The joint where the two arm chains meet becomes ``chest`` (see the module docstring). Of a
+    joint and its child whose names are the same once normalised (MakeHuman's helper joint
+    ``__UpLeg_L`` above ``UpLeg_L``), the child is the part.
     """
     if scheme is None:
         scheme = detect_scheme(names)[0]
@@ -250,7 +262,7 @@ def body_parts(names: Sequence[str], parents: np.ndarray, scheme: str | None = N
     parts: dict[str, int] = {}
     for j, key in enumerate(normalise(names)):
         part = table.get(key)
-        if part is not None and part not in parts:
+        if part is not None and (part not in parts or parents[j] == parts[part]):
             parts[part] = j
     arms = [parts.get(f"{s}_clavicle", parts.get(f"{s}_upperarm")) for s in "lr"]
     if None not in arms:
