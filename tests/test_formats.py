@@ -176,3 +176,12 @@ def test_stl_written_by_a_real_process_reads_back(tmp_path, posed):
     back = trimesh.load(io.BytesIO(out.read_bytes()), file_type="stl", process=False)
     vertices, faces = posed
     np.testing.assert_allclose(back.vertices[back.faces], vertices[faces], rtol=0, atol=2e-7)
+
+
+def test_rig_registry_names_every_rig_writer_format():
+    """The registry imports the rig writers on first use; its formats are theirs."""
+    from posecli.writers import RIG_EXPORTERS
+    from posecli.writers.fbx import EXPORTERS as FBX
+    from posecli.writers.usd import EXPORTERS as USD
+
+    assert set(RIG_EXPORTERS) == set(FBX) | set(USD)

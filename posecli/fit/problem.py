@@ -21,6 +21,7 @@ import numpy as np
 from posecli.fit.layouts import KeypointMap
 from posecli.ik.core import Skeleton, Targets, _influence_points, _jacobian
 from posecli.ik.limits import default_stiffness, human_joint_limits
+from posecli.ik.spec import effectors
 
 __all__ = ["Body"]
 
@@ -197,25 +198,8 @@ def _shaped(model, betas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 def _atom_targets(model, kmap: KeypointMap, v_shaped: np.ndarray, rest: np.ndarray) -> Targets:
     """One effector per atom: a joint (one influence) or a skinned vertex with its pose
     correctives (as :mod:`posecli.ik.spec` builds vertex targets)."""
-    weights = np.asarray(model.weights, dtype=np.float64)
-    infl = [np.flatnonzero(weights[i]) if kind == "vertex" else np.array([i])
-            for kind, i in kmap.atoms]
-    k = max(len(i) for i in infl)
-    a = len(kmap.atoms)
-    joints, blend = np.zeros((a, k), dtype=np.int64), np.zeros((a, k))
-    points = np.zeros((a, 3))
-    correctives = np.zeros((a, 3, model.num_pose_correctives))
-    for row, ((kind, i), idx) in enumerate(zip(kmap.atoms, infl, strict=True)):
-        joints[row, :len(idx)] = idx
-        if kind == "vertex":
-            blend[row, :len(idx)] = weights[i, idx]
-            points[row] = v_shaped[i]
-            correctives[row] = model.posedirs[i]
-        else:
-            blend[row, 0] = 1.0
-            points[row] = rest[i]
-    return Targets(positions=np.zeros((a, 3)), weights=np.ones(a), joints=joints, blend=blend,
-                   points=points, correctives=correctives)
+    return effectors([(kind, i, np.zeros(3), 1.0) for kind, i in kmap.atoms], model, v_shaped,
+                     rest)
 
 
 def _joint_jacobian(pose, state, skeleton, moving) -> np.ndarray:

@@ -497,10 +497,8 @@ def _lm(body, pose, transl, y, conf, prior, options):
         h, g = _normal_equations(body, pose[idx], transl[idx], y[idx], conf[idx], prior, sigma,
                                  cols, kappa)
         h = h + (damping[idx, None] * _damping_scale(h) + 1e-12)[:, :, None] * np.eye(len(cols))
-        step = np.zeros((len(idx), 3 * n + 3))
-        step[:, cols] = -np.linalg.solve(h, g[..., None])[..., 0]
-        trial_pose = pose[idx] + step[:, :3 * n].reshape(-1, n, 3)
-        trial_t = transl[idx] + step[:, 3 * n:]
+        trial_pose, trial_t = _stepped(pose[idx], transl[idx], cols,
+                                       -np.linalg.solve(h, g[..., None])[..., 0])
         trial = _frame_cost(body, trial_pose, trial_t, y[idx], conf[idx], prior, sigma, kappa)
         better = trial < cost[idx]
         take = idx[better]
@@ -515,6 +513,15 @@ def _lm(body, pose, transl, y, conf, prior, options):
         done[worse] = damping[worse] > 1e8
         live &= ~done
     return pose, transl
+
+
+def _stepped(pose: np.ndarray, transl: np.ndarray, cols: np.ndarray, step: np.ndarray):
+    """``pose (F, J, 3)`` and ``transl (F, 3)`` moved by ``step (F, M)`` in the unknowns
+    ``cols`` of ``z = [r, t]`` (the others stay)."""
+    f, n = pose.shape[:2]
+    full = np.zeros((f, 3 * n + 3))
+    full[:, cols] = step
+    return pose + full[:, :3 * n].reshape(f, n, 3), transl + full[:, 3 * n:]
 
 
 def _damping_scale(h: np.ndarray) -> np.ndarray:
@@ -606,13 +613,10 @@ def _jointly(body, pose, transl, y, conf, options):
     for _ in range(max(1, options.iterations // 4)):
         step_b, step_z = _joint_step(body, pose, transl, y, conf, prior, damping, options,
                                      gamma)
-        full = np.zeros((f, 3 * n + 3))
-        full[:, cols] = step_z
         bound = _beta_bound(model)
         trial_body = Body.at(model, kmap, np.clip(body.betas + step_b, -bound, bound),
                              limited=kappa > 0)
-        trial_pose = pose + full[:, :3 * n].reshape(f, n, 3)
-        trial_t = transl + full[:, 3 * n:]
+        trial_pose, trial_t = _stepped(pose, transl, cols, step_z)
         trial = cost(trial_body, trial_pose, trial_t)
         if trial < current:
             gain = current - trial
@@ -709,10 +713,7 @@ def _sequence(body, pose, transl, y, conf, options) -> tuple[np.ndarray, np.ndar
         off = _add_smoothness(h, g, joints, jj, lam)
         diag = np.einsum("fnn->fn", h)
         h = h + (damping * diag + 1e-12)[:, :, None] * np.eye(len(cols))
-        step = np.zeros((f, 3 * n + 3))
-        step[:, cols] = -_solve_banded(h, off, g)
-        trial_pose = pose + step[:, :3 * n].reshape(f, n, 3)
-        trial_t = transl + step[:, 3 * n:]
+        trial_pose, trial_t = _stepped(pose, transl, cols, -_solve_banded(h, off, g))
         trial = total(trial_pose, trial_t)
         if trial < cost:
             improvement = cost - trial

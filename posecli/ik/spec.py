@@ -47,7 +47,8 @@ from posecli.motion.spec import (
 )
 from posecli.textdocs import cut, printable
 
-__all__ = ["IKProblem", "format_report", "parse_ik", "solve_keyframes", "solved_pose_spec"]
+__all__ = ["IKProblem", "effectors", "format_report", "parse_ik", "solve_keyframes",
+           "solved_pose_spec"]
 
 _KEYS = ("solver", "targets", "fixed", "limits", "stiffness", "max_iterations", "tolerance",
          "regularization")
@@ -172,11 +173,12 @@ def _targets(raw, model, v_shaped, rest, shift, ctx: Context):
             rows.append(("joint", j, position - shift, weight))
             labels.append(str(label) if "joint" not in value
                           else f"{label} ({model.joint_names[j]})")
-    return _effectors(rows, model, v_shaped, rest), labels
+    return effectors(rows, model, v_shaped, rest), labels
 
 
-def _effectors(rows, model, v_shaped, rest) -> Targets:
-    """Targets arrays: joints as single influences, vertices with their skinning weights."""
+def effectors(rows, model, v_shaped, rest) -> Targets:
+    """Targets arrays from rows ``(kind, index, position, weight)`` ("joint" or "vertex"):
+    joints as single influences, vertices with their skinning weights and pose correctives."""
     weights = np.asarray(model.weights, dtype=np.float64)
     influences = [np.flatnonzero(weights[i]) if kind == "vertex" else np.array([i])
                   for kind, i, _, _ in rows]

@@ -20,8 +20,10 @@ from posecli.model.body import BodyModel
 from posecli.motion.spec import PoseSpec
 from posecli.textdocs import shown
 
-__all__ = ["Sequence", "check_frames_memory", "frame_count", "frame_times", "outputs_cost",
-           "sample_track", "sequence_bytes"]
+__all__ = ["FRAME_CHUNK", "Sequence", "check_frames_memory", "frame_count", "frame_times",
+           "outputs_cost", "sample_track", "sequence_bytes"]
+
+FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
 
 # A sequence is built beside copies of its rotations (sampled or resampled joint tracks,
 # quaternions, the stacked result): building it holds about this many times its own bytes.

@@ -28,7 +28,6 @@ from __future__ import annotations
 import math
 import re
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -38,7 +37,14 @@ from posecli.errors import PosecliError
 from posecli.kernels.axes import Z_UP_TO_Y_UP
 from posecli.kernels.euler import axes_to_matrix
 from posecli.motion.skeleton import SkeletonMotion
-from posecli.readers.bvh_hierarchy import CHANNELS, COUNT, NUMBER, fail, parse_hierarchy
+from posecli.readers.bvh_hierarchy import (
+    CHANNELS,
+    COUNT,
+    NUMBER,
+    BvhFile,
+    fail,
+    parse_hierarchy,
+)
 from posecli.readers.bvh_positions import added_positions, local_positions, offset_note
 
 __all__ = [
@@ -56,53 +62,6 @@ UNITS = (("metres", 1.0), ("centimetres", 0.01), ("millimetres", 0.001),
 TYPICAL_HEIGHT = 1.6
 
 _MOTION = re.compile(rb"^[ \t]*MOTION[ \t]*\r?$", re.MULTILINE | re.IGNORECASE)
-
-
-@dataclass(frozen=True, eq=False)
-class BvhFile:
-    """A parsed BVH file, in its own units and degrees.
-
-    names : (J,) joint names in file order (End Sites are not joints);  parents : (J,) int, -1
-    for the root;  offsets : (J, 3) file units;  channels : each joint's channel names, as listed
-    end_sites : (joint, (3,) offset) for every End Site;  lines : line of each joint's keyword
-    frame_time : seconds;  fps : frames per second (1 / frame_time, snapped to a whole number
-    when the file's precision cannot tell them apart);  values : (F, C) the frame rows
-    """
-
-    source: str
-    names: tuple[str, ...]
-    parents: np.ndarray
-    offsets: np.ndarray
-    channels: tuple[tuple[str, ...], ...]
-    end_sites: tuple[tuple[int, np.ndarray], ...]
-    lines: tuple[int, ...]
-    frame_time: float
-    fps: float
-    values: np.ndarray
-
-    @property
-    def num_frames(self) -> int:
-        return self.values.shape[0]
-
-    @property
-    def num_channels(self) -> int:
-        return self.values.shape[1]
-
-    def columns(self) -> list[int]:
-        """First column of each joint's channels in ``values``."""
-        return np.cumsum([0] + [len(c) for c in self.channels[:-1]]).tolist()
-
-    def rest_points(self) -> tuple[np.ndarray, np.ndarray]:
-        """Rest positions of the joints (J, 3) and of the End Sites (E, 3), file units."""
-        # parents come before children in a BVH file; a loop over Python floats, as numpy
-        # row by row costs microseconds a joint
-        offsets, points = self.offsets.tolist(), []
-        for j, p in enumerate(self.parents.tolist()):
-            base = points[p] if p >= 0 else (0.0, 0.0, 0.0)
-            points.append([a + b for a, b in zip(offsets[j], base, strict=True)])
-        rest = np.array(points, dtype=np.float64).reshape(-1, 3)
-        ends = np.array([rest[j] + off for j, off in self.end_sites]).reshape(-1, 3)
-        return rest, ends
 
 
 def read_bvh_file(path: str | Path) -> BvhFile:

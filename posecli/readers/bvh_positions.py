@@ -15,12 +15,9 @@ Two conventions are in the wild, told apart by the numbers (see :mod:`posecli.re
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import numpy as np
 
-if TYPE_CHECKING:
-    from posecli.readers.bvh import BvhFile
+from posecli.readers.bvh_hierarchy import BvhFile
 
 __all__ = ["NEAR_ZERO", "added_positions", "local_positions", "offset_note"]
 

@@ -1,7 +1,7 @@
 """What writing a sequence holds at once, checked against the memory budget before anything is
 posed or written.
 
-Frames are posed in chunks (:data:`~posecli.run.outputs.FRAME_CHUNK` frames), so mesh files
+Frames are posed in chunks (:data:`~posecli.motion.sequence.FRAME_CHUNK` frames), so mesh files
 cost only their chunk (:func:`posing_bytes`); what grows with the frame count is what an output
 keeps for the whole run: the posed joints (for ``--joints`` and the report), a glTF's animation
 buffer, a BVH's text, an animation's pictures. Each term below is an upper estimate in bytes
@@ -13,8 +13,7 @@ from __future__ import annotations
 
 from posecli import limits
 from posecli.model.body import BodyModel
-from posecli.motion.sequence import Sequence, sequence_bytes
-from posecli.run.outputs import FRAME_CHUNK
+from posecli.motion.sequence import FRAME_CHUNK, Sequence, sequence_bytes
 from posecli.writers.images import IMAGE_FORMATS, picture_options
 
 __all__ = ["check_output_memory", "output_bytes", "output_cost", "output_frame_bytes",

@@ -20,7 +20,7 @@ import numpy as np
 
 from posecli.errors import PosecliError
 from posecli.model.body import BodyModel
-from posecli.motion.sequence import Sequence
+from posecli.motion.sequence import FRAME_CHUNK, Sequence
 from posecli.progress import counted
 from posecli.writers.images import IMAGE_FORMATS
 
@@ -29,8 +29,6 @@ __all__ = [
     "motion_file", "output_files", "template_fields", "whole_file", "write_frames",
     "write_sequence",
 ]
-
-FRAME_CHUNK = 64  # frames posed at once: bounded memory, still one GEMM per chunk
 
 
 # Template fields posecli fills, with a sample value of each field's type: a format spec is

@@ -14,7 +14,6 @@ fmt, betas, rotations, transl, times, fps, correctives, skinning, up, name, **fo
 from __future__ import annotations
 
 from posecli.writers.bvh import SEQUENCE_EXPORTERS
-from posecli.writers.fbx import EXPORTERS as _FBX
 from posecli.writers.gltf import EXPORTERS as _GLTF
 from posecli.writers.gltf import MULTI_FILE as _GLTF_MULTI
 from posecli.writers.images import EXPORTERS as _IMAGES
@@ -22,7 +21,20 @@ from posecli.writers.mesh import Mesh
 from posecli.writers.obj import EXPORTERS as _OBJ
 from posecli.writers.ply import EXPORTERS as _PLY
 from posecli.writers.trimesh_formats import EXPORTERS as _TRIMESH
-from posecli.writers.usd import EXPORTERS as _USD
+
+
+def _imported(module: str, name: str):
+    """An exporter imported on its first call (the rig writers stay off the start-up path)."""
+    def export(*args, **kwargs):
+        import importlib
+
+        return getattr(importlib.import_module(module), name)(*args, **kwargs)
+
+    return export
+
+
+_USD = {fmt: _imported("posecli.writers.usd", "skinned_usd") for fmt in ("usda", "usdc", "usdz")}
+_FBX = {"fbx": _imported("posecli.writers.fbx", "skinned_fbx")}
 
 # format name -> exporter returning the bytes of one file
 EXPORTERS = {**_OBJ, **_PLY, **_GLTF, **_TRIMESH, **_IMAGES}
