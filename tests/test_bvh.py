@@ -253,7 +253,7 @@ def test_round_trip_every_order(timelines, tmp_path, name, order):
 def test_centimetres_and_z_up_files(timelines, tmp_path):
     model, seq, joints = timelines["tiny"]
     cm, z_up = tmp_path / "cm.bvh", tmp_path / "zup.bvh"
-    write_sequence(model, seq, OutputPlan(str(cm), "bvh", bvh_scale=100.0))
+    write_sequence(model, seq, OutputPlan(str(cm), "bvh", bvh_scale=0.01))  # m per unit
     write_sequence(model, seq, OutputPlan(str(z_up), "bvh", up="z"))
     assert guess_units(read_bvh_file(cm))[0] == "centimetres"
     bvh = read_bvh_file(z_up)
@@ -262,11 +262,11 @@ def test_centimetres_and_z_up_files(timelines, tmp_path):
         motion = read_bvh(path, up=up)
         index = [motion.names.index(n) for n in model.joint_names]
         assert np.abs(motion.world()[1][:, index] - joints).max() < 1e-5
-        # the Z-up rest skeleton turned upright is the model's again: the same file comes back
+        # the Z-up rest skeleton turned upright is the model's again, and a BVH written from
+        # frames read from a BVH keeps its units (centimetres, metres): the same file comes back
         again = tmp_path / f"again_{up}.bvh"
         write_sequence(model, read_input(str(path), model, motion_up=up).seq,
-                       OutputPlan(str(again), "bvh", bvh_scale=100.0 if up == "y" else 1.0,
-                                  up=up))
+                       OutputPlan(str(again), "bvh", up=up))
         assert again.read_bytes() == path.read_bytes()
 
 
@@ -768,3 +768,44 @@ def test_export_bvh_errors_name_its_own_arguments(kwargs, message):
     with pytest.raises(PosecliError) as caught:
         export_bvh(motion, **kwargs)
     assert str(caught.value) == message
+
+
+@pytest.mark.parametrize("scale, metres", [(None, 0.0254 / 0.45), ("0.01", 0.01)])
+def test_bvh_to_bvh_keeps_the_files_units(tmp_path, scale, metres):
+    # the CMU walk is in CMU units (1/0.45 inch, guessed): the model's skeleton is written in
+    # them too, by pose and by batch alike; --bvh-scale is metres per file unit both ways
+    walk = str(ROOT / "tests" / "data" / "cmu_131_01_walk.bvh")
+    extra = [] if scale is None else ["--bvh-scale", scale]
+    runner = CliRunner()
+    one = runner.invoke(cli, ["pose", "tiny", walk, "-o", str(tmp_path / "walk.bvh"),
+                              "--frames", "0:3", *extra])
+    assert one.exit_code == 0, one.output
+    many = runner.invoke(cli, ["batch", "tiny", walk, "-o", str(tmp_path / "b" / "{stem}.bvh"),
+                               "--frames", "0:3", *extra])
+    assert many.exit_code == 0, many.output
+    data = (tmp_path / "walk.bvh").read_bytes()
+    assert (tmp_path / "b" / "cmu_131_01_walk.bvh").read_bytes() == data
+    bvh = parse_bvh(data, "walk.bvh")
+    tiny = load_model("tiny", dtype=np.float64)
+    _, rest = tiny.shape()  # a retarget keeps the model's shape
+    names = list(tiny.joint_names)
+    for j in range(1, len(names)):  # every bone's length, file units times metres per unit
+        k = list(bvh.names).index(names[j])
+        bone = np.linalg.norm(rest[j] - rest[tiny.parents[j]])
+        assert abs(np.linalg.norm(bvh.offsets[k]) * metres - bone) < 1e-6 * max(bone, 1.0)
+
+
+def test_a_bvh_from_other_inputs_is_in_metres_unless_told(tmp_path):
+    runner = CliRunner()
+    walk = str(ROOT / "configs" / "walk.yaml")
+    tiny = load_model("tiny", dtype=np.float64)
+    _, rest = tiny.shape()
+    knee = list(tiny.joint_names).index("left_knee")
+    bone = np.linalg.norm(rest[knee] - rest[tiny.parents[knee]])
+    for extra, metres in (([], 1.0), (["--bvh-scale", "0.01"], 0.01)):
+        out = tmp_path / f"w{len(extra)}.bvh"
+        done = runner.invoke(cli, ["pose", "tiny", walk, "-o", str(out), *extra])
+        assert done.exit_code == 0, done.output
+        bvh = read_bvh_file(out)
+        offset = bvh.offsets[list(bvh.names).index("left_knee")]
+        assert abs(np.linalg.norm(offset) * metres - bone) < 1e-7

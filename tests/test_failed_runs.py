@@ -413,7 +413,7 @@ def test_saved_bvh_is_the_bvh_output(runner, tmp_path):
     """--save-motion m.bvh holds the bytes `-o m.bvh` writes (the output Blender reads in
     tests/test_bvh.py), with the same order, units and up axis."""
     (tmp_path / "walk.yaml").write_text(WALK)
-    options = ["--bvh-order", "ZYX", "--bvh-scale", "100", "--up", "z"]
+    options = ["--bvh-order", "ZYX", "--bvh-scale", "0.01", "--up", "z"]
     saved = runner.invoke(cli, ["pose", "tiny", str(tmp_path / "walk.yaml"), "-o",
                                 str(tmp_path / "f_{frame}.obj"), "--save-motion",
                                 str(tmp_path / "saved.bvh"), *options])

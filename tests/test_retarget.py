@@ -63,8 +63,12 @@ def posed_joints(model, seq) -> np.ndarray:
 
 def comparable_bones(plan, t_parents, s_parents):
     """(target joint, target child) pairs of unbranched mapped chains, found independently:
-    c's nearest mapped ancestor is t, t has no other such c, map[c] descends from map[t]."""
+    c's nearest mapped ancestor is t, t has no other such c, map[c] descends from map[t], and
+    map[t] does not sit at rest on the source joint of t's nearest mapped ancestor (CMU's
+    lowerback on the Hips, LeftCollar on Chest2: the source bone from there may span the
+    target's bone into t too, test_retarget_bones.py measures those)."""
     mapping = plan.mapping
+    s_rest = plan.source_rest
     pairs = []
     for t in np.flatnonzero(mapping >= 0):
         kids = []
@@ -79,7 +83,12 @@ def comparable_bones(plan, t_parents, s_parents):
         a = s_parents[mapping[kids[0]]]
         while a >= 0 and a != mapping[t]:
             a = s_parents[a]
-        if a == mapping[t]:
+        if a != mapping[t]:
+            continue
+        u = t_parents[t]
+        while u >= 0 and mapping[u] < 0:
+            u = t_parents[u]
+        if u < 0 or np.linalg.norm(s_rest[mapping[t]] - s_rest[mapping[u]]) > 1e-9:
             pairs.append((t, kids[0]))
     return pairs
 
@@ -888,8 +897,15 @@ def test_cmu_layout_with_zero_length_bones_onto_makehuman(makehuman):
     assert mapped["spine_01"] == "LowerBack" and mapped["index_01_l"] == "LeftHandIndex1"
     # the bone from the pelvis is measured past the LowerBack of no length
     assert names[plan.direction_child[names.index("pelvis")]] == "spine_02"
-    pelvis_turn = np.degrees(np.linalg.norm(matrix_to_rotvec(plan.align[names.index("pelvis")])))
-    assert pelvis_turn < 10.0
+    # and the pelvis's own bone (to spine_01, leaning 24 degrees back at rest) is turned onto
+    # the source's upright spine: LowerBack continues nothing, the chain goes on at Spine
+    pelvis, spine_01 = names.index("pelvis"), names.index("spine_01")
+    _, t_rest = makehuman.shape()
+    s_rest = source.rest_joints()
+    own = plan.align[pelvis] @ (t_rest[spine_01] - t_rest[pelvis])
+    assert angles(own, s_rest[source.names.index("Spine")] - s_rest[0]) < 1e-6
+    pelvis_turn = np.degrees(np.linalg.norm(matrix_to_rotvec(plan.align[pelvis])))
+    assert 15.0 < pelvis_turn < 30.0
     seq, _ = retarget_onto(source, makehuman, Retarget(), "cmu")
     # a bone with no joint between its ends in either skeleton points exactly along; through
     # unmapped source joints that turn (CMU's Neck, FingerBase) it cannot: the target has no
@@ -897,13 +913,15 @@ def test_cmu_layout_with_zero_length_bones_onto_makehuman(makehuman):
     pos_t, pos_s = posed_joints(makehuman, seq), source.world()[1]
 
     def direct(j):
-        c = plan.direction_child[j]
+        c, p = plan.direction_child[j], makehuman.parents[j]
         return (c >= 0 and makehuman.parents[c] == j
-                and source.parents[plan.mapping[c]] == plan.mapping[j])
+                and source.parents[plan.mapping[c]] == plan.mapping[j]
+                and not (p >= 0 and plan.mapping[p] >= 0  # not a span's second bone
+                         and np.allclose(s_rest[plan.mapping[j]], s_rest[plan.mapping[p]])))
 
     kids = np.array([j for j in range(len(names)) if direct(j)])
     c = plan.direction_child[kids]
-    assert len(kids) >= 15
+    assert len(kids) >= 12
     assert np.max(angles(pos_t[:, c] - pos_t[:, kids],
                          pos_s[:, plan.mapping[c]] - pos_s[:, plan.mapping[kids]])) < 1e-4
 

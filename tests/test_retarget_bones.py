@@ -20,7 +20,8 @@ CLIPS = [DATA / "cmu_131_01_walk.bvh", DATA / "cmu_131_03_hop.bvh"]
 # bone of the mapped chains of makehuman, the chest's to the neck included (CMU's chest has a
 # joint of no length, lowerneck or Neck, where the neck's bone starts)
 BONES_MAX = [  # the 3dsMax-friendly CMU files in tests/data
-    ("spine_01", "spine_02", "lowerback", "Chest"), ("spine_02", "spine_03", "Chest", "Chest2"),
+    # lowerback sits on the Hips: its bone to the Chest spans pelvis-spine_01-spine_02
+    ("pelvis", "spine_02", "Hips", "Chest"), ("spine_02", "spine_03", "Chest", "Chest2"),
     ("spine_03", "neck_01", "Chest2", "Neck"), ("neck_01", "head", "Neck", "Head"),
     *[(f"{t}_{s}", f"{u}_{s}", f"{S}{a}", f"{S}{b}")
       for s, S in (("l", "Left"), ("r", "Right"))
@@ -78,9 +79,15 @@ def test_every_bone_of_a_real_capture_follows_the_source(clip, makehuman):
     worst = {bone: float(e.max()) for bone, e in errors.items()}
     assert max(worst.values()) < 1e-3, worst
     # the torso as a whole (pelvis to neck against Hips to Neck): the bones between differ
-    # in their proportions, so only close
+    # in their proportions, so only close: within a median of 2 and at most 5 degrees
     torso = bone_errors(makehuman, seq, source, [("pelvis", "neck_01", "Hips", "Neck")])
-    assert np.median(torso[("pelvis", "neck_01")]) < 5.0
+    torso = torso[("pelvis", "neck_01")]
+    assert np.median(torso) < 2.0 and torso.max() < 5.0, (np.median(torso), torso.max())
+    # the hips turn with the source's Hips (not with its lowerback, which sits on them): the
+    # line between the thighs keeps its angle to the source's, that of their rest poses
+    hips = bone_errors(makehuman, seq, source, [("thigh_l", "thigh_r", "LeftHip", "RightHip")])
+    hips = hips[("thigh_l", "thigh_r")]
+    assert np.ptp(hips) < 1e-6 and hips.max() < 1.0
 
 
 def test_a_chest_with_a_joint_of_no_length_on_it(makehuman):
@@ -139,3 +146,30 @@ def test_a_source_facing_elsewhere_gives_the_same_pose(yaw, makehuman):
     np.testing.assert_allclose(seq_t.rotations[:, rest], seq.rotations[:, rest], atol=1e-6)
     np.testing.assert_allclose(seq_t.rotations[:, hips], turn @ seq.rotations[:, hips],
                                atol=1e-6)
+
+
+def test_one_source_bone_spanning_two_target_bones():
+    # source: Hips, lowerback on it (no length), chest 1 m above; target: pelvis, spine_01
+    # 0.5 up and 0.2 back, spine_02 1 m above the pelvis. The lowerback bends 30 degrees
+    # forward (about +X), the Hips stay. By hand: the pelvis's own bone a is turned onto the
+    # source's spine, |a| = |b| = sqrt(0.29); spine_02 goes on the line u = (0, cos 30, sin 30)
+    # from the pelvis where |s u - a| = |b|: s = 2 u.a = 2 sqrt(0.29) cos 30
+    from posecli.kernels.rotations import rotvec_to_matrix
+    from posecli.motion.retarget import plan_retarget, retarget_arrays
+
+    s_par, t_par = np.array([-1, 0, 1]), np.array([-1, 0, 1])
+    s_rest = np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    t_rest = np.array([[0.0, 0.0, 0.0], [0.0, 0.5, -0.2], [0.0, 1.0, 0.0]])
+    plan = plan_retarget(s_par, s_rest, t_par, t_rest, np.array([0, 1, 2]))
+    bend = rotvec_to_matrix(np.array([np.radians(30.0), 0.0, 0.0]))
+    rot = np.stack([np.eye(3), bend, bend])[None]  # world rotations, one frame
+    pos = np.array([[[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], bend @ [0.0, 1.0, 0.0]]])
+    local, _ = retarget_arrays(plan, rot, pos)
+    q0, q1 = local[0, 0], local[0, 0] @ local[0, 1]
+    spine_01 = q0 @ t_rest[1]
+    spine_02 = spine_01 + q1 @ (t_rest[2] - t_rest[1])
+    s = 2.0 * np.sqrt(0.29) * np.cos(np.radians(30.0))
+    np.testing.assert_allclose(spine_02, s * np.array([0.0, np.cos(np.radians(30.0)), 0.5]),
+                               atol=1e-12)
+    # the pelvis's bone points up the source's spine at rest, and the pelvis does not bend
+    np.testing.assert_allclose(spine_01, [0.0, np.sqrt(0.29), 0.0], atol=1e-12)

@@ -101,7 +101,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     body = load_model(model, dtype=dtype)
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals}, skinned=skinned,
                       correctives=correctives == "morph", up=up, bvh_order=bvh_order.upper(),
-                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
+                      bvh_scale=bvh_scale,
                       skinning=skinning, rig_options=rig_options)
     report = b.Report()
     # Every input is read and every output planned before the first file is written: a bad

@@ -139,10 +139,10 @@ input_options = option_group(
     click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
                  help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up."),
     click.option("--bvh-scale", type=float, callback=positive_scale, metavar="FACTOR",
-                 help="Units of a BVH input: metres per file unit, e.g. 0.01 for centimetres "
-                 "(default: guessed from the skeleton's height, as `posecli info FILE.bvh` "
-                 "shows). When only the output is BVH: file units per metre, e.g. 100 writes "
-                 "centimetres (default 1, metres)."),
+                 help="Metres per file unit of BVH files, read and written alike, e.g. 0.01 "
+                 "for centimetres (default: a BVH input's guessed from its skeleton's height, as "
+                 "`posecli info FILE.bvh` shows; a BVH output keeps a BVH input's units, "
+                 "else metres)."),
     section="Input",
 )
 

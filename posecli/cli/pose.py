@@ -82,7 +82,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
       posecli pose makehuman walk.bvh --contacts feet -o walk.glb
       posecli pose makehuman dance.fbx -o dance.glb
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.glb
-      posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 100
+      posecli pose tiny configs/walk.yaml -o walk.bvh --bvh-order ZYX --bvh-scale 0.01
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.usdz --up z
       posecli pose makehuman configs/walk.yaml --source-model tiny -o walk.fbx --fbx-units cm
       posecli pose makehuman configs/makehuman_wave.yaml -o wave.png --skeleton
@@ -123,7 +123,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     plan = OutputPlan(output, fmt, {"ascii": ascii, "normals": normals, "render": pictures},
                       skinned=skinned, correctives=correctives == "morph", up=up,
                       keypoints=keypoints, bvh_order=bvh_order.upper(),
-                      bvh_scale=bvh_scale if bvh_scale and not bvh_in else 1.0,
+                      bvh_scale=bvh_scale,
                       skinning=skinning, rig_options=rig_options)
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
@@ -137,7 +137,7 @@ def _pose(body, spec: str, reading: dict, plan, joints_file, saves: dict) -> Non
     from posecli.motion.sequence import outputs_cost
     from posecli.run.budget import output_cost
     from posecli.run.inputs import read_input
-    from posecli.run.outputs import motion_bytes, write_sequence
+    from posecli.run.outputs import bvh_units, motion_bytes, write_sequence
 
     with outputs_cost(output_cost(body, plan, joints_file)):  # frames refused before made
         read = read_input(spec, body, **reading)
@@ -152,7 +152,7 @@ def _pose(body, spec: str, reading: dict, plan, joints_file, saves: dict) -> Non
             extra[path] = _spec_bytes(read.doc, fmt)
         else:
             extra[path] = motion_bytes(body, read.seq, fmt, path, order=plan.bvh_order,
-                                       scale=plan.bvh_scale, up=plan.up)
+                                       scale=bvh_units(plan, read.seq), up=plan.up)
     write_sequence(body, read.seq, plan, joints_file=joints_file,
                    source="<stdin>" if spec == "-" else spec, extra=extra or None)
 

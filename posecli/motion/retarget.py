@@ -10,7 +10,12 @@ forward kinematics *is* the rotation relative to the rest orientation.
   source joint descends from ``map[t]`` and whose bone from t has a length in both skeletons
   (else the search goes on below it); with several, the one that best continues the bone into
   t (for the root-most mapped joint: the one pointing most upwards). Its source
-  counterpart is ``d_s = J_s[map[c]] - J_s[map[t]]``.
+  counterpart is ``d_s = J_s[map[c]] - J_s[map[t]]``. Where the way to c passes a mapped
+  joint e whose source joint sits on ``map[t]`` (CMU's lowerback, of no length on its Hips,
+  against makehuman's spine_01 above the pelvis), the source bone spans two target bones:
+  t's own bone, to e, is the one aligned (``d_t = J_t[e] - J_t[t]``), and in every frame e
+  turns by the smallest rotation that puts c back on the source bone's line from t (a span;
+  the torso as a whole follows the source's then, not only its bones one by one).
 - Alignment: ``A_t = S(A_p d_t -> d_s) A_p``, with ``S(a -> b)`` the smallest rotation taking
   direction a to b and ``A_p`` the alignment of t's nearest mapped ancestor (I for none). For
   the root-most joint this is the smallest rotation turning ``d_t`` onto ``d_s``; further down
@@ -22,8 +27,9 @@ forward kinematics *is* the rotation relative to the rest orientation.
   source facing +X (Rokoko's rest) would otherwise twist the target's shoulders a quarter turn.
 - Transfer: with ``Q_s`` the world rotation in a frame (relative to rest) of the source joint
   that turns the bone, the *driver* (``map[t]``, or the deepest joint below it on the way to
-  ``map[c]`` that still sits where ``map[t]`` sits: CMU's Neck, of no length on Spine1, turns
-  the bone from the chest to Neck1), the target's is ``Q_t = Q_s A_t``. Then
+  ``map[c]`` (``map[e]`` for a span) that still sits where ``map[t]`` sits: CMU's Neck, of
+  no length on Spine1, turns the bone from the chest to Neck1, while the pelvis turns with
+  the Hips, not with the lowerback on them), the target's is ``Q_t = Q_s A_t``. Then
   ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way its source bone points. At the
   source's rest (``Q_s = I``) the target takes the source's rest pose; a skeleton onto itself
   gives ``A = I`` and the motion back exactly.
@@ -110,6 +116,9 @@ class RetargetPlan:
     above ``sole_level`` (the output's floor is y = 0);  sole_offsets : (P, K, 3) each point
     in each joint's rest frame, metres
     feet_clearance : (m,) each source foot joint's height over the lowest of them at rest
+    spans : (S, 3) int target joints (j, e, c) where one source bone (``map[j]`` to
+    ``map[c]``, ``map[e]`` on ``map[j]``) spans two target bones (j to e, e to c): e turns
+    per frame so that c lies along it from j
     """
 
     parents: np.ndarray
@@ -130,6 +139,7 @@ class RetargetPlan:
     sole_offsets: np.ndarray
     sole_level: float
     feet_clearance: np.ndarray
+    spans: np.ndarray
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -207,8 +217,19 @@ def _facing(align: np.ndarray, d_s: np.ndarray, sideways) -> np.ndarray:
     return smallest_rotation(a, b) @ align
 
 
+def _first_on_path(up_anc: np.ndarray, j: int, c: int, t_rest: np.ndarray) -> int:
+    """The mapped target joint next below ``j`` on the way to its direction child ``c``: the
+    end of j's own bone (``c`` itself, or a joint whose source counterpart sits on j's, as
+    makehuman's spine_01 for CMU's lowerback on the Hips), if that bone has a length."""
+    first = c
+    while up_anc[first] != j:
+        first = int(up_anc[first])
+    return first if np.linalg.norm(t_rest[first] - t_rest[j]) > 1e-9 else c
+
+
 def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways=None):
-    """(align (J_t, 3, 3), direction_child (J_t,)) as the module docstring says; ``sideways``
+    """(align (J_t, 3, 3), direction_child (J_t,), spans (S, 3)) as the module docstring says;
+    ``sideways``
     (target, source) thigh-to-thigh vectors turn the root-most alignment about its bone to the
     source's facing (a spine is upright in both: its direction alone leaves the yaw open)."""
     up_anc = _mapped_ancestor(t_par, mapping)
@@ -219,6 +240,8 @@ def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways=None):
             children[up_anc[j]].append(j)
     align = np.broadcast_to(np.eye(3), (n, 3, 3)).copy()
     direction = np.full(n, -1, dtype=np.int64)
+    bone_end = np.full(n, -1, dtype=np.int64)
+    spans = []
     for j in np.concatenate(levels):
         if mapping[j] < 0:
             continue
@@ -234,13 +257,16 @@ def _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways=None):
         score = [incoming @ (t_rest[c] - t_rest[j]) / np.linalg.norm(t_rest[c] - t_rest[j])
                  for c in options]
         c = options[int(np.argmax(score))]
-        direction[j] = c
-        d_t = a_p @ (t_rest[c] - t_rest[j])
+        direction[j], bone_end[j] = c, _first_on_path(up_anc, j, c, t_rest)
+        d_t = a_p @ (t_rest[bone_end[j]] - t_rest[j])
         d_s = s_rest[mapping[c]] - s_rest[mapping[j]]
         align[j] = smallest_rotation(d_t, d_s) @ a_p
         if up_anc[j] < 0:
             align[j] = _facing(align[j], d_s, sideways)
-    return align, direction
+        e = bone_end[j]
+        if e != c and up_anc[c] == e:
+            spans.append((j, e, c))
+    return align, direction, np.array(spans, dtype=np.int64).reshape(-1, 3)
 
 
 def _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s) -> float:
@@ -283,7 +309,8 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     if len(mapped_legs) == 2:
         (l_t, r_t) = (leg[0] for leg in mapped_legs)
         sideways = (t_rest[l_t] - t_rest[r_t], s_rest[mapping[l_t]] - s_rest[mapping[r_t]])
-    align, direction = _alignments(s_par, s_rest, t_par, t_rest, mapping, levels, sideways)
+    align, direction, spans = _alignments(s_par, s_rest, t_par, t_rest, mapping, levels,
+                                             sideways)
     mapped = np.flatnonzero(mapping >= 0)
     if mapped.size == 0:
         raise PosecliError("retarget: no target joint is mapped to a source joint")
@@ -295,8 +322,10 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
                        dtype=np.int64)
     scale = _scale(s_rest, t_rest, mapping, anchors, mapped_legs, floor_t, floor_s)
     ground_t = floor_t if target_floor is None else float(target_floor)
-    driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[c]) if c >= 0 else mapping[j]
-                       for j, c in enumerate(direction)], dtype=np.int64)
+    ends = direction.copy()
+    ends[spans[:, 0]] = spans[:, 1]
+    driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[e]) if e >= 0 else mapping[j]
+                       for j, e in enumerate(ends)], dtype=np.int64)
     if sole is None:
         sole_joints, sole_weights = t_feet[:, None], np.ones((t_feet.size, 1))
         sole_offsets = np.zeros((t_feet.size, 1, 3))
@@ -308,7 +337,7 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, anchors,
                         scale, s_rest, t_feet, s_feet, floor_s, sole_joints, sole_weights,
-                        sole_offsets, sole_level, feet_clearance(s_rest, s_feet))
+                        sole_offsets, sole_level, feet_clearance(s_rest, s_feet), spans)
 
 
 def _governing(plan: RetargetPlan) -> np.ndarray:
@@ -334,6 +363,7 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     world_m = np.concatenate([source_rotations[:, plan.driver[mapped]] @ plan.align[mapped],
                               eye], axis=1)
     column = _governing(plan)
+    _follow_spans(plan, world_m, column)
     above = np.array([column[p] if p >= 0 else len(mapped) for p in plan.parents[mapped]])
     local = np.empty((frames, len(plan.parents), 3, 3))
     local[:] = np.eye(3)
@@ -353,6 +383,23 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
         "fpkij,pkj->fpki", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
     sole = np.einsum("pk,fpki->fpi", plan.sole_weights, images)
     return local, pos[:, plan.anchors], sole
+
+
+def _follow_spans(plan: RetargetPlan, world: np.ndarray, column: np.ndarray) -> None:
+    """Turn, in place, the world rotation (F, M + 1, 3, 3) of the middle joint e of each span
+    (j, e, c) by the smallest rotation that puts c on the source bone's line from j: with
+    ``u`` that line's direction (where e's bone points), ``a = Q_j (J_e - J_j)`` and the bone
+    ``b = Q_e (J_c - J_e)``, c goes to ``j + s u`` where ``|s u - a| = |b|``, the farther
+    root (the nearest point of the line when it is out of reach)."""
+    rest = plan.rest
+    for j, e, c in plan.spans.tolist():
+        a = world[:, column[j]] @ (rest[e] - rest[j])  # (F, 3)
+        b = world[:, column[e]] @ (rest[c] - rest[e])
+        u = b / np.linalg.norm(b, axis=-1, keepdims=True)
+        au = np.sum(a * u, axis=-1)
+        reach = au * au - np.sum(a * a, axis=-1) + np.sum(b * b, axis=-1)
+        wanted = (au + np.sqrt(np.maximum(reach, 0.0)))[:, None] * u - a
+        world[:, column[e]] = smallest_rotation(b, wanted) @ world[:, column[e]]
 
 
 def source_ground(plan: RetargetPlan, source_positions: np.ndarray) -> float:

@@ -40,6 +40,8 @@ class Sequence:
 
     times : (F,) seconds;  rotations : (F, J, 3, 3);  betas : (F, S);  transl : (F, 3) metres
     fps : frames per second (None for a single pose);  animated : whether this is a timeline
+    units : metres per unit of the BVH file the frames were read from (a BVH output keeps
+    them), None for any other input
     """
 
     times: np.ndarray
@@ -48,6 +50,7 @@ class Sequence:
     transl: np.ndarray
     fps: float | None = None
     animated: bool = False
+    units: float | None = None
 
     @property
     def num_frames(self) -> int:
@@ -61,7 +64,7 @@ class Sequence:
     def select(self, index: Any) -> Sequence:
         """The frames at ``index`` (a slice or an index array)."""
         return Sequence(self.times[index], self.rotations[index], self.betas[index],
-                        self.transl[index], self.fps, self.animated)
+                        self.transl[index], self.fps, self.animated, self.units)
 
 
 def sequence_bytes(frames: int, joints: int, betas: int) -> int:
@@ -156,7 +159,8 @@ def resample(seq: Sequence, fps: float) -> Sequence:
     rot = np.stack([quat_to_matrix(sample_track(seq.times, quats[:, j], times, mode="slerp"))
                     for j in range(quats.shape[1])], axis=1)
     return Sequence(times, rot, sample_track(seq.times, seq.betas, times, mode="linear"),
-                    sample_track(seq.times, seq.transl, times, mode="linear"), fps, True)
+                    sample_track(seq.times, seq.transl, times, mode="linear"), fps, True,
+                    seq.units)
 
 
 def z_up_to_y_up(seq: Sequence, model: BodyModel) -> Sequence:
@@ -171,4 +175,4 @@ def z_up_to_y_up(seq: Sequence, model: BodyModel) -> Sequence:
     rot = seq.rotations.copy()
     rot[:, root] = Z_UP_TO_Y_UP @ rot[:, root]
     transl = (j_root + seq.transl) @ Z_UP_TO_Y_UP.T - j_root
-    return Sequence(seq.times, rot, seq.betas, transl, seq.fps, seq.animated)
+    return Sequence(seq.times, rot, seq.betas, transl, seq.fps, seq.animated, seq.units)

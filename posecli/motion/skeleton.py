@@ -38,6 +38,7 @@ class SkeletonMotion:
     translations : (F, J, 3) float, metres, or None: per-frame local translations of joints
         that move relative to their parent (a BVH file's position channels on non-root
         joints), used instead of ``offsets`` by :meth:`world`; None when no joint does
+    units : metres per unit of the BVH file it was read from, or None
     """
 
     names: tuple[str, ...]
@@ -47,6 +48,7 @@ class SkeletonMotion:
     root_positions: np.ndarray
     fps: float
     translations: np.ndarray | None = None
+    units: float | None = None
 
     def __post_init__(self) -> None:
         j = len(self.names)
@@ -93,7 +95,8 @@ class SkeletonMotion:
         """The frames ``index`` (a slice or an index array) of this motion."""
         return SkeletonMotion(self.names, self.parents, self.offsets, self.rotations[index],
                               self.root_positions[index], self.fps,
-                              None if self.translations is None else self.translations[index])
+                              None if self.translations is None else self.translations[index],
+                              self.units)
 
 
 def _summed(offsets: np.ndarray, parents: np.ndarray) -> np.ndarray:

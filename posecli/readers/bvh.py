@@ -311,4 +311,4 @@ def bvh_motion(bvh: BvhFile, *, scale: float | None = None, up: str = "y") -> Sk
         root_positions = root_positions @ c.T
         translations = None if translations is None else translations @ c.T
     return SkeletonMotion(bvh.names, bvh.parents, offsets, rotations, root_positions, bvh.fps,
-                          translations=translations)
+                          translations=translations, units=float(scale))

@@ -260,7 +260,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     seq = Sequence(times=np.arange(frames) / source.fps, rotations=local,
                    betas=np.zeros((frames, model.num_betas)),
                    transl=root - t_rest[root_joint], fps=source.fps,
-                   animated=animated or frames > 1)
+                   animated=animated or frames > 1, units=source.units)
     return seq, report
 
 
@@ -367,7 +367,7 @@ def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: flo
     seq = Sequence(times=np.arange(count) / motion.fps, rotations=motion.rotations[:, order],
                    betas=np.broadcast_to(betas, (count, betas.shape[0])).copy(),
                    transl=motion.root_positions - rest[root].astype(np.float64),
-                   fps=motion.fps, animated=True)
+                   fps=motion.fps, animated=True, units=motion.units)
     report = []
     if misfit > 1e-4:
         report.append(f"{source}: its rest skeleton differs from the best fitting shape of "

@@ -25,8 +25,8 @@ from posecli.progress import counted
 from posecli.writers.images import IMAGE_FORMATS
 
 __all__ = [
-    "OutputPlan", "check_distinct", "check_sequence", "frames_forward", "motion_bytes",
-    "motion_file", "output_files", "template_fields", "whole_file", "write_frames",
+    "OutputPlan", "bvh_units", "check_distinct", "check_sequence", "frames_forward",
+    "motion_bytes", "motion_file", "output_files", "template_fields", "whole_file", "write_frames",
     "write_sequence",
 ]
 
@@ -95,8 +95,9 @@ class OutputPlan:
     ``{frame:04d}``); ``fmt`` is the mesh format; ``options`` go to the exporter; ``up`` is the
     up axis of written meshes and points; ``keypoints`` is what a joints file holds ("joints"
     or "smplx": the family's extra keypoints too); ``bvh_order`` and ``bvh_scale`` are the
-    rotation order and the file units per metre of a BVH output; ``rig_options`` go to the
-    exporter of a rig format (an FBX's ``units``)."""
+    rotation order and the metres per file unit of a BVH output (None: those of the BVH file
+    the frames were read from, else 1, metres); ``rig_options`` go to the exporter of a rig
+    format (an FBX's ``units``)."""
 
     template: str
     fmt: str
@@ -106,7 +107,7 @@ class OutputPlan:
     up: str = "y"
     keypoints: str = "joints"
     bvh_order: str = "ZXY"
-    bvh_scale: float = 1.0
+    bvh_scale: float | None = None
     skinning: str | None = None  # None: the model's default
     rig_options: dict = field(default_factory=dict)
 
@@ -446,6 +447,13 @@ def motion_file(model: BodyModel, seq: Sequence, fmt: str, target: str, *,
                                            up=up)
 
 
+def bvh_units(plan: OutputPlan, seq: Sequence) -> float:
+    """File units per metre of a BVH output of ``seq``: ``--bvh-scale``'s (metres per unit),
+    else those of the BVH file the frames came from, else 1 (metres)."""
+    metres = plan.bvh_scale if plan.bvh_scale is not None else seq.units
+    return 1.0 if metres is None else 1.0 / metres
+
+
 def motion_bytes(model: BodyModel, seq: Sequence, fmt: str, target: str, **bvh) -> bytes:
     """The sequence as a motion file ``fmt``: "npz" (AMASS style: poses, trans, betas,
     mocap_framerate) or "bvh" (the model's skeleton; ``bvh``: order, scale, up)."""
@@ -462,7 +470,7 @@ def _write_motion(model: BodyModel, seq: Sequence, plan: OutputPlan, joints: lis
     from posecli.io import atomic_write, write_stdout
 
     motion, data = motion_file(model, seq, plan.fmt, plan.template, order=plan.bvh_order,
-                               scale=plan.bvh_scale, up=plan.up)
+                               scale=bvh_units(plan, seq), up=plan.up)
     if joints and plan.keypoints != "joints":
         raise PosecliError(f"{joints[0]}: --keypoints {plan.keypoints} needs the mesh; a "
                            f".{plan.fmt} output has the joints only")
