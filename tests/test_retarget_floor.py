@@ -90,3 +90,36 @@ def test_feet_ending_at_the_ankle_land_the_sole_on_the_floor(clip, makehuman):
     ankles = [source.names.index(n) for n in ("LeftAnkle", "RightAnkle")]
     frame = int(np.argmin(source.world()[1][:, ankles, 1].min(axis=1)))
     assert abs(low[frame]) <= MM5, low[frame]
+
+
+def test_a_body_lying_on_the_floor_is_raised_onto_it(makehuman, monkeypatch):
+    # the CMU walk's first 20 frames turned to lie face down (a quarter turn about +X) 5 cm
+    # over its floor: the feet stand no higher than that, the chest, face and hands lie lower,
+    # so the body is raised just enough that they touch the floor (with every skinning
+    # method); the frames after are left as they were
+    from posecli.kernels.rotations import rotvec_to_matrix
+
+    source = read_bvh(str(CLIPS[0])).select(slice(0, 40))
+    rotations, root = source.rotations.copy(), source.root_positions.copy()
+    rotations[:20, 0] = rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0])) @ rotations[:20, 0]
+    root[:20, 1] = 0.05
+    bent = dataclasses.replace(source, rotations=rotations, root_positions=root)
+    seq, report = retarget_onto(bent, makehuman, Retarget(), "bent")
+    import posecli.run.inputs as inputs
+
+    monkeypatch.setattr(inputs, "_above_floor", lambda *args: (args[-1], ""))
+    plain, _ = retarget_onto(bent, makehuman, Retarget(), "bent")  # the same, not raised
+    assert lowest_vertex(makehuman, plain, "lbs")[:20].min() < -0.05
+    assert any(line.startswith("floor: ") and "raised" in line for line in report), report
+    for method in ("lbs", "dqs", "cor"):
+        low = lowest_vertex(makehuman, seq, method)
+        assert low.min() > -1e-5, (method, low.min())
+    # raised in frames that lie low, touching the floor there (by the method that reaches
+    # lowest), the root moved up only
+    lows = np.min([lowest_vertex(makehuman, seq, m) for m in ("lbs", "dqs", "cor")], 0)
+    raised = seq.transl[:, 1] > plain.transl[:, 1]
+    assert raised[:20].sum() >= 5 and not raised[20:].any()
+    np.testing.assert_allclose(lows[raised], 0.0, atol=1e-5)
+    np.testing.assert_array_equal(seq.transl[:, [0, 2]], plain.transl[:, [0, 2]])
+    np.testing.assert_array_equal(seq.transl[20:], plain.transl[20:])
+    np.testing.assert_array_equal(seq.rotations, plain.rotations)

@@ -7,7 +7,8 @@ import numpy as np
 
 from posecli.kernels.kinematics import tree_levels
 
-__all__ = ["feet_clearance", "feet_over_floor", "ground", "sole_points"]
+__all__ = ["feet_clearance", "feet_over_floor", "ground", "lowest_bound", "moved_by",
+           "reaches", "sole_points"]
 
 UP = 1
 
@@ -26,17 +27,22 @@ def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, 
     weights : (V, J) float;  vertices : (V, 3) rest vertices, metres;  feet : joint indices
     -> (joints (P, K) int, weights (P, K) float, points (P, 3) rest positions)
     """
-    below = np.zeros(len(parents), dtype=bool)
-    below[np.asarray(feet, dtype=np.int64)] = True
-    for idx in tree_levels(np.asarray(parents))[1:]:
-        below[idx] |= below[parents[idx]]
     w = np.asarray(weights, dtype=np.float64)
-    of_feet = np.flatnonzero((w[:, below] > 0).any(axis=1))
+    of_feet = np.flatnonzero(moved_by(w, parents, feet))
     w = w[of_feet]
     count = max(1, int((w > 0).sum(axis=1).max())) if len(of_feet) else 1
     joints = np.argsort(-w, axis=1, kind="stable")[:, :count]
     return joints, np.take_along_axis(w, joints, axis=1), np.asarray(
         vertices, dtype=np.float64)[of_feet]
+
+
+def moved_by(weights: np.ndarray, parents: np.ndarray, feet) -> np.ndarray:
+    """(V,) bool: the vertices that a joint of ``feet``, or a joint below one, moves."""
+    below = np.zeros(len(parents), dtype=bool)
+    below[np.asarray(feet, dtype=np.int64)] = True
+    for idx in tree_levels(np.asarray(parents))[1:]:
+        below[idx] |= below[parents[idx]]
+    return (np.asarray(weights)[:, below] > 0).any(axis=1)
 
 
 def feet_over_floor(source_positions: np.ndarray, feet: np.ndarray, clearance: np.ndarray
@@ -56,3 +62,28 @@ def ground(over: np.ndarray, grounded: np.ndarray | None) -> np.ndarray:
         return np.full_like(over, over.min())
     frames = np.flatnonzero(grounded)
     return np.interp(np.arange(len(over)), frames, over[frames])
+
+
+def reaches(weights: np.ndarray, vertices: np.ndarray, rest: np.ndarray, skip: np.ndarray
+            ) -> np.ndarray:
+    """(J,) for each joint the farthest, at rest, of the vertices it moves, leaving out the
+    vertices ``skip`` ((V,) bool: the soles, kept out of the floor on their own); -inf for a
+    joint that moves none of the others."""
+    w = np.asarray(weights)[~skip]
+    v = np.asarray(vertices, dtype=np.float64)[~skip]
+    out = np.full(w.shape[1], -np.inf)
+    for j in np.flatnonzero((w > 0).any(axis=0)):
+        moved = v[w[:, j] > 0]
+        out[j] = np.sqrt(((moved - rest[j]) ** 2).sum(axis=1).max())
+    return out
+
+
+def lowest_bound(joints: np.ndarray, reach: np.ndarray) -> np.ndarray:
+    """(F,) a height no vertex a joint moves goes below, by linear blend skinning, in each frame:
+    a skinned vertex is ``sum_j w_j (p_j + R_j (v - J_j))`` with weights summing to 1, so it
+    lies no lower than the least of ``p_j.y - |v - J_j|``. joints : (F, J, 3) world positions;
+    reach : (J,) from :func:`reaches`."""
+    moving = np.isfinite(reach)
+    if not moving.any():
+        return np.full(joints.shape[0], np.inf)
+    return (joints[:, moving, UP] - reach[moving]).min(axis=1)

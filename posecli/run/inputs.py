@@ -215,6 +215,43 @@ def _load_map(path: str):
     return parse_user_map(load_document(text, source), source), source
 
 
+def _above_floor(model: BodyModel, v_shaped, t_rest, feet, local, root
+                 ) -> tuple[np.ndarray, str]:
+    """The root raised in the frames where a vertex other than the soles' (a hand, a knee on
+    the floor) would go below y = 0, skinned by linear blending and by the model's default
+    method, and a report line saying so ("" when no frame is): the frames to skin are those
+    where :func:`~posecli.motion.floor.lowest_bound` allows it."""
+    from posecli.kernels.kinematics import forward_kinematics
+    from posecli.motion.floor import lowest_bound, moved_by, reaches
+    from posecli.motion.sequence import FRAME_CHUNK
+
+    reach = reaches(model.weights, v_shaped, t_rest, moved_by(model.weights, model.parents, feet))
+    root_joint = model.levels[0][0]
+    root = root.copy()
+    risky = []
+    for f0 in range(0, len(root), 4096):
+        part = slice(f0, f0 + 4096)
+        _, joints = forward_kinematics(local[part], t_rest, model.parents, model.levels)
+        joints = joints + (root[part] - t_rest[root_joint])[:, None]
+        risky.append(f0 + np.flatnonzero(lowest_bound(joints, reach) < 0))
+    risky = np.concatenate(risky)
+    methods = sorted({"lbs", model.default_skinning})
+    lift = np.zeros(len(risky))
+    for k in range(0, len(risky), FRAME_CHUNK):
+        idx = risky[k:k + FRAME_CHUNK]
+        for method in methods:
+            low = model.forward(local[idx].astype(model.dtype), None,
+                                (root[idx] - t_rest[root_joint]).astype(model.dtype),
+                                skinning=method).vertices[..., 1].min(axis=1)
+            lift[k:k + len(idx)] = np.maximum(lift[k:k + len(idx)], -low)
+    raised = lift > 0
+    if not raised.any():
+        return root, ""
+    root[risky[raised], 1] += lift[raised]
+    return root, (f"floor: {int(raised.sum())} frames raised, by up to "
+                  f"{100 * lift.max():.1f} cm, so that no vertex goes below it")
+
+
 def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                   animated: bool = True) -> tuple[Sequence, list[str]]:
     """A :class:`~posecli.motion.skeleton.SkeletonMotion` as frames of ``model``.
@@ -255,6 +292,9 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
         local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
                                 source.fps, label)
         report.append(line)
+    root, lifted = _above_floor(model, v_shaped, t_rest, t_feet, local, root)
+    if lifted:
+        report.append(lifted)
     frames = local.shape[0]
     root_joint = model.levels[0][0]
     seq = Sequence(times=np.arange(frames) / source.fps, rotations=local,
