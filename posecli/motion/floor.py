@@ -64,17 +64,23 @@ def ground(over: np.ndarray, grounded: np.ndarray | None) -> np.ndarray:
     return np.interp(np.arange(len(over)), frames, over[frames])
 
 
-def reaches(weights: np.ndarray, vertices: np.ndarray, rest: np.ndarray, skip: np.ndarray
-            ) -> np.ndarray:
-    """(J,) for each joint the farthest, at rest, of the vertices it moves, leaving out the
+def reaches(weights: np.ndarray, vertices: np.ndarray, rest: np.ndarray, skip: np.ndarray,
+            posedirs: np.ndarray | None = None) -> np.ndarray:
+    """(J,) for each joint the farthest the vertices it moves get from it, leaving out the
     vertices ``skip`` ((V,) bool: the soles, kept out of the floor on their own); -inf for a
-    joint that moves none of the others."""
+    joint that moves none of the others. With pose correctives ``posedirs (V, 3, P)`` a vertex
+    moves by ``sum_k P_k f_k`` with every ``f_k`` (an entry of ``R - I``) within [-2, 2], so
+    by at most ``2 sum_k |P_k|`` from its rest place."""
     w = np.asarray(weights)[~skip]
     v = np.asarray(vertices, dtype=np.float64)[~skip]
+    slack = np.zeros(len(v))
+    if posedirs is not None and np.shape(posedirs)[-1]:
+        slack = 2.0 * np.linalg.norm(np.asarray(posedirs, dtype=np.float64)[~skip],
+                                     axis=1).sum(axis=1)
     out = np.full(w.shape[1], -np.inf)
     for j in np.flatnonzero((w > 0).any(axis=0)):
-        moved = v[w[:, j] > 0]
-        out[j] = np.sqrt(((moved - rest[j]) ** 2).sum(axis=1).max())
+        moved = w[:, j] > 0
+        out[j] = (np.sqrt(((v[moved] - rest[j]) ** 2).sum(axis=1)) + slack[moved]).max()
     return out
 
 

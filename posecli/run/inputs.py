@@ -225,7 +225,8 @@ def _above_floor(model: BodyModel, v_shaped, t_rest, feet, local, root
     from posecli.motion.floor import lowest_bound, moved_by, reaches
     from posecli.motion.sequence import FRAME_CHUNK
 
-    reach = reaches(model.weights, v_shaped, t_rest, moved_by(model.weights, model.parents, feet))
+    reach = reaches(model.weights, v_shaped, t_rest, moved_by(model.weights, model.parents, feet),
+                    model.posedirs)
     root_joint = model.levels[0][0]
     root = root.copy()
     risky = []
