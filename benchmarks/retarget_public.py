@@ -18,7 +18,10 @@ One row per file and target:
   retarget's rule);
 - ``feet``: in the frames where a source foot is planted (near its floor and still, as
   contacts are detected), the lowest vertex of the target's foot on that side: median and
-  largest, mm; ``-`` when the source has no feet or never plants one.
+  largest, mm; ``-`` when the source has no feet or never plants one;
+- ``flat``: the same over the planted frames where the source's own foot, scaled by the
+  legs' ratio k, is within 5 mm of its floor (the others are frames of a foot landing or
+  lifting, whose height the target carries over).
 
 The SMPL-sized model's mesh is synthetic (random vertices around its joints, random weights),
 so its ``lowest`` and ``feet`` columns say where that mesh goes, not a real body's sole.
@@ -29,6 +32,7 @@ so its ``lowest`` and ``feet`` columns say where that mesh goes, not a real body
 from __future__ import annotations
 
 import argparse
+import os
 import time
 from pathlib import Path
 
@@ -46,6 +50,7 @@ from posecli.run.inputs import Retarget, read_input, read_skeleton_motion
 LIMBS = [(f"{s}_{a}", f"{s}_{b}") for s in "lr"
          for a, b in (("upperarm", "forearm"), ("forearm", "hand"), ("thigh", "shin"),
                       ("shin", "foot"))]
+CONTACTS = tuple(os.environ.get("CONTACTS", "").split(",")) if os.environ.get("CONTACTS") else ()
 CHUNK = 256  # frames posed at a time: the vertices of a long clip at once would not fit
 
 
@@ -70,24 +75,36 @@ def angles(pairs, t_joints: np.ndarray, s_joints: np.ndarray) -> np.ndarray:
     return np.degrees(np.arccos(np.clip(np.sum(d_t * d_s, axis=-1), -1.0, 1.0)))
 
 
-def planted(motion, s_parts) -> dict[str, np.ndarray]:
-    """Side -> (F,) frames where the source's foot on that side is planted."""
+def planted(motion, s_parts) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """Side -> (F,) frames where the source's foot on that side is planted, and side -> (F,)
+    how high over its floor that foot is (its lowest joint less its standing height), metres."""
     s_rest = motion.rest_joints()
     sides = {s: [s_parts[p] for p in (f"{s}_foot", f"{s}_toe") if p in s_parts] for s in "lr"}
     feet = np.array([j for s in "lr" for j in sides[s]], dtype=np.int64)
     if not feet.size:
-        return {}
+        return {}, {}
     _, pos = motion.world()
     lift = feet_clearance(s_rest, feet)
     floor = float((pos[:, feet, 1] - lift).min())
     legs = [s_parts[p] for p in ("l_thigh", "r_thigh") if p in s_parts] or [motion.root]
     size = max(float(s_rest[legs, 1].mean() - s_rest[feet, 1].min()), 1e-6)
     contact = detect_contacts(pos[:, feet], lift, floor, size, motion.fps)
-    out, k = {}, 0
+    out, over, k = {}, {}, 0
     for s in "lr":
         out[s] = contact[:, k:k + len(sides[s])].any(axis=1)
+        over[s] = (pos[:, sides[s], 1] - lift[k:k + len(sides[s])]).min(axis=1) - floor
         k += len(sides[s])
-    return out
+    return out, over
+
+
+def leg_ratio(t_rest, s_rest, t_parts, s_parts) -> float:
+    """The target's legs over the source's (thigh to shin to foot, both sides): the scale the
+    motion is carried over by."""
+    def legs(rest, parts):
+        chains = [[parts.get(f"{s}_{p}") for p in ("thigh", "shin", "foot")] for s in "lr"]
+        return sum(np.linalg.norm(np.diff(rest[c], axis=0), axis=1).sum() for c in chains
+                   if None not in c)
+    return float(legs(t_rest, t_parts) / max(legs(s_rest, s_parts), 1e-9))
 
 
 def foot_vertices(model, t_parts, side: str) -> np.ndarray:
@@ -135,20 +152,26 @@ def measure(path: Path, model) -> dict:
     row = {"mapped": f"{int(np.sum(mapping >= 0))}/{model.num_joints} {how or 'named'}",
            "frames": motion.num_frames, "up": up}
     try:
-        seq = read_input(str(path), model, motion_up=up, retarget=Retarget()).seq
+        seq = read_input(str(path), model, motion_up=up, retarget=Retarget(contacts=CONTACTS)).seq
     except PosecliError as err:
         return {**row, "main": str(err)}
     t_parts, _ = skeleton_parts(list(model.joint_names), model.parents, t_rest)
-    contact = planted(motion, s_parts)
+    contact, over = planted(motion, s_parts)
+    k = leg_ratio(t_rest, s_rest, t_parts, s_parts)
     feet = {s: foot_vertices(model, t_parts, s) for s in contact}
     t_joints, lowest, sole = pose_target(model, seq, {s: v for s, v in feet.items() if v.size})
     pairs = limb_pairs(model, mapping, t_parts)
     deg = angles(pairs, t_joints, motion.world()[1]) if pairs else np.zeros((1, 0))
     on = np.concatenate([sole[s][contact[s]] for s in sole]) if sole else np.zeros(0)
+    # the frames where the source's own foot, scaled by k, is within 5 mm of its floor
+    flat = [sole[s][contact[s] & (k * over[s] <= 0.005)] for s in sole]
+    flat = np.concatenate(flat) if flat else np.zeros(0)
     return {**row, "main": "yes", "bones": deg.shape[1],
             "limbs": (float(np.median(deg)), float(deg.max())) if deg.size else None,
             "lowest": float(lowest.min()) * 1000,
-            "feet": (float(np.median(on)) * 1000, float(on.max()) * 1000) if on.size else None}
+            "feet": (float(np.median(on)) * 1000, float(on.max()) * 1000) if on.size else None,
+            "flat": (float(np.median(flat)) * 1000, float(flat.max()) * 1000) if flat.size
+            else None}
 
 
 def show(name: str, target: str, row: dict) -> str:
@@ -158,7 +181,8 @@ def show(name: str, target: str, row: dict) -> str:
         return f"{head} error: {row['main']}"
     limbs = ("{:6.2f} {:6.2f}".format(*row["limbs"]) if row["limbs"] else f"{'-':>13}")
     feet = ("{:6.1f} {:6.1f}".format(*row["feet"]) if row["feet"] else f"{'-':>13}")
-    return f"{head} yes  {row['bones']:>2} {limbs} {row['lowest']:8.1f}  {feet}"
+    flat = ("{:6.1f} {:6.1f}".format(*row["flat"]) if row["flat"] else f"{'-':>13}")
+    return f"{head} yes  {row['bones']:>2} {limbs} {row['lowest']:8.1f}  {feet}  {flat}"
 
 
 def main() -> None:
@@ -170,7 +194,7 @@ def main() -> None:
         parser.error(f"{args.folder}: no .bvh files")
     targets = {"makehuman": load_model("makehuman", dtype=np.float64), "smpl-size": smpl_sized()}
     print(f"{'file':<28} {'target':<10} up {'frames':>6} {'mapped (of target)':<24} main "
-          f"bones limbs: med   max   lowest mm  feet mm: med max")
+          f"bones limbs: med   max   lowest mm  feet mm: med max  flat: med max")
     start = time.perf_counter()
     for path in files:
         for target, model in targets.items():

@@ -473,7 +473,7 @@ def test_contacts_feet_keep_the_feet_planted(source_name, planted, tiny, makehum
     assert planted < contacts.any(axis=1).mean() < 1.0
     held = read_input(spec, makehuman, retarget=retarget(contacts=("feet",)))
     free = read_input(spec, makehuman, retarget=retarget())
-    assert held.report[-1].startswith("contacts:")
+    assert any(line.startswith("contacts:") for line in held.report), held.report
     slide_held = sliding(posed_joints(makehuman, held.seq)[:, feet], contacts)
     slide_free = sliding(posed_joints(makehuman, free.seq)[:, feet], contacts)
     slide_source = sliding(plan.scale * pos_s, contacts)

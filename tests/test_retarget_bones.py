@@ -173,3 +173,27 @@ def test_one_source_bone_spanning_two_target_bones():
                                atol=1e-12)
     # the pelvis's bone points up the source's spine at rest, and the pelvis does not bend
     np.testing.assert_allclose(spine_01, [0.0, np.sqrt(0.29), 0.0], atol=1e-12)
+
+
+def test_a_source_joint_between_a_bones_ends_bends_it():
+    # source: hips, thigh at the hips, a twist joint half way down, the knee; the twist joint
+    # bends 30 degrees about +X, the thigh does not turn. The target's thigh has no joint
+    # there: it points from the hip to where the source's knee is, by hand
+    # (0, -0.25, 0) + Rx(30) (0, -0.25, 0) = (0, -0.25 (1 + cos 30), -0.25 sin 30)
+    from posecli.kernels.rotations import rotvec_to_matrix
+    from posecli.motion.retarget import plan_retarget, retarget_arrays
+
+    s_par = np.array([-1, 0, 1, 2])
+    s_rest = np.array([[0.0, 1.0, 0.0], [0.1, 0.9, 0.0], [0.1, 0.65, 0.0], [0.1, 0.4, 0.0]])
+    t_par = np.array([-1, 0, 1])
+    t_rest = np.array([[0.0, 1.0, 0.0], [0.1, 0.9, 0.0], [0.1, 0.4, 0.0]])
+    plan = plan_retarget(s_par, s_rest, t_par, t_rest, np.array([0, 1, 3]))
+    bend = rotvec_to_matrix(np.array([np.radians(30.0), 0.0, 0.0]))
+    rot = np.stack([np.eye(3), np.eye(3), bend, bend])[None]
+    pos = np.array([[s_rest[0], s_rest[1], s_rest[2], s_rest[2] + bend @ [0.0, -0.25, 0.0]]])
+    local, _ = retarget_arrays(plan, rot, pos)
+    bone = local[0, 0] @ local[0, 1] @ (t_rest[2] - t_rest[1])
+    c = np.cos(np.radians(30.0))
+    want = np.array([0.0, -0.25 * (1.0 + c), -0.125])
+    np.testing.assert_allclose(bone / np.linalg.norm(bone), want / np.linalg.norm(want),
+                               atol=1e-12)

@@ -79,6 +79,16 @@ def test_no_vertex_below_the_floor_and_the_feet_on_it(name, clip, method, makehu
 
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
+def test_contacts_do_not_push_the_feet_through_the_floor(clip, makehuman):
+    # the contacts' solver holds planted feet where the source plants them; where it would
+    # leave a sole more than 1 mm under the floor, the body is raised onto it
+    read = read_input(str(clip), makehuman, retarget=Retarget(contacts=("feet",)))
+    assert any(line.startswith("contacts:") for line in read.report)
+    for method in ("lbs", "dqs", "cor"):
+        assert lowest_vertex(makehuman, read.seq, method).min() >= -0.001
+
+
+@pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
 def test_feet_ending_at_the_ankle_land_the_sole_on_the_floor(clip, makehuman):
     source = without_toes(read_bvh(str(clip)))
     assert not any("toe" in n.lower() for n in source.names)

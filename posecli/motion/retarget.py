@@ -30,7 +30,11 @@ forward kinematics *is* the rotation relative to the rest orientation.
   ``map[c]`` (``map[e]`` for a span) that still sits where ``map[t]`` sits: CMU's Neck, of
   no length on Spine1, turns the bone from the chest to Neck1, while the pelvis turns with
   the Hips, not with the lowerback on them), the target's is ``Q_t = Q_s A_t``. Then
-  ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way its source bone points. At the
+  ``Q_t d_t ∥ Q_s d_s``: every mapped bone points the way its source bone points. Where the
+  source bone passes a joint of its own that does not sit on ``map[t]`` (MakeHuman's thigh
+  twist joint ``upperleg02`` half way to the knee), whose turn bends it, ``Q_t`` is then
+  turned in every frame by the smallest rotation that puts the bone on the source joints'
+  actual direction, ``p_s[map c] - p_s[map t]`` (an *aimed* joint). At the
   source's rest (``Q_s = I``) the target takes the source's rest pose; a skeleton onto itself
   gives ``A = I`` and the motion back exactly.
 - Unmapped target joints keep local rotation I (at rest relative to their parent); local
@@ -119,6 +123,9 @@ class RetargetPlan:
     spans : (S, 3) int target joints (j, e, c) where one source bone (``map[j]`` to
     ``map[c]``, ``map[e]`` on ``map[j]``) spans two target bones (j to e, e to c): e turns
     per frame so that c lies along it from j
+    aimed : (N,) int target joints whose source bone passes joints of its own on the way to
+    the direction child's (MakeHuman's thigh twist joint ``upperleg02``): turned per frame
+    onto the source bone's direction
     """
 
     parents: np.ndarray
@@ -140,6 +147,7 @@ class RetargetPlan:
     sole_level: float
     feet_clearance: np.ndarray
     spans: np.ndarray
+    aimed: np.ndarray
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -326,6 +334,10 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
     ends[spans[:, 0]] = spans[:, 1]
     driver = np.array([_driver(s_par, s_rest, mapping[j], mapping[e]) if e >= 0 else mapping[j]
                        for j, e in enumerate(ends)], dtype=np.int64)
+    starts = np.zeros(len(t_par), dtype=bool)  # a span's first joint aims its own bone
+    starts[spans[:, 0]] = True
+    aimed = np.array([j for j, c in enumerate(direction) if c >= 0 and not starts[j]
+                      and s_par[mapping[c]] != driver[j]], dtype=np.int64)
     if sole is None:
         sole_joints, sole_weights = t_feet[:, None], np.ones((t_feet.size, 1))
         sole_offsets = np.zeros((t_feet.size, 1, 3))
@@ -337,7 +349,7 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, anchors,
                         scale, s_rest, t_feet, s_feet, floor_s, sole_joints, sole_weights,
-                        sole_offsets, sole_level, feet_clearance(s_rest, s_feet), spans)
+                        sole_offsets, sole_level, feet_clearance(s_rest, s_feet), spans, aimed)
 
 
 def _governing(plan: RetargetPlan) -> np.ndarray:
@@ -352,7 +364,8 @@ def _governing(plan: RetargetPlan) -> np.ndarray:
     return column
 
 
-def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
+def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray,
+                      source_positions: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Local rotations of every target joint, the positions of its anchors ``(F, n, 3)`` and of
     its sole points ``(F, P, 3)`` relative to the root joint, touching only the mapped joints
@@ -363,6 +376,7 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
     world_m = np.concatenate([source_rotations[:, plan.driver[mapped]] @ plan.align[mapped],
                               eye], axis=1)
     column = _governing(plan)
+    _aim(plan, world_m, column, source_positions)
     _follow_spans(plan, world_m, column)
     above = np.array([column[p] if p >= 0 else len(mapped) for p in plan.parents[mapped]])
     local = np.empty((frames, len(plan.parents), 3, 3))
@@ -383,6 +397,20 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray
         "fpkij,pkj->fpki", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
     sole = np.einsum("pk,fpki->fpi", plan.sole_weights, images)
     return local, pos[:, plan.anchors], sole
+
+
+def _aim(plan: RetargetPlan, world: np.ndarray, column: np.ndarray,
+         source_positions: np.ndarray) -> None:
+    """Turn, in place, the world rotation of each aimed joint t by the smallest rotation that
+    takes its bone (to its direction child c) onto the source's, ``p_s[map c] - p_s[map t]``
+    in each frame: a source joint between them bends the bone its driver does not turn."""
+    for t in plan.aimed.tolist():
+        c = int(plan.direction_child[t])
+        bone = world[:, column[t]] @ (plan.rest[c] - plan.rest[t])
+        seen = source_positions[:, plan.mapping[c]] - source_positions[:, plan.mapping[t]]
+        folded = np.linalg.norm(seen, axis=-1) < 1e-9  # the source's joints meet: left be
+        seen[folded] = bone[folded]
+        world[:, column[t]] = smallest_rotation(bone, seen) @ world[:, column[t]]
 
 
 def _follow_spans(plan: RetargetPlan, world: np.ndarray, column: np.ndarray) -> None:
@@ -424,7 +452,7 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
     rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
     rest_t = plan.rest[plan.anchors].mean(axis=0)
-    local, anchors, sole = _local_and_points(plan, source_rotations)
+    local, anchors, sole = _local_and_points(plan, source_rotations, source_positions)
     root = rest_t + k * (s_anchor - rest_s) - anchors.mean(axis=1)
     if not sole.shape[1]:
         return local, root

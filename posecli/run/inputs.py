@@ -215,42 +215,60 @@ def _load_map(path: str):
     return parse_user_map(load_document(text, source), source), source
 
 
-def _above_floor(model: BodyModel, v_shaped, t_rest, feet, local, root
+def _above_floor(model: BodyModel, v_shaped, t_rest, plan, local, root
                  ) -> tuple[np.ndarray, str]:
-    """The root raised in the frames where a vertex other than the soles' (a hand, a knee on
-    the floor) would go below y = 0, skinned by linear blending and by the model's default
-    method, and a report line saying so ("" when no frame is): the frames to skin are those
-    where :func:`~posecli.motion.floor.lowest_bound` allows it."""
-    from posecli.kernels.kinematics import forward_kinematics
-    from posecli.motion.floor import lowest_bound, moved_by, reaches
+    """The root raised in the frames where the soles (which contacts may have moved) or any
+    other vertex (a hand, a knee on the floor) would go below y = 0, skinned by linear
+    blending and by the model's default method, and a report line saying so ("" when no frame
+    is): the frames to skin whole are those where
+    :func:`~posecli.motion.floor.lowest_bound` allows it."""
+    from posecli.motion.floor import moved_by, reaches
     from posecli.motion.sequence import FRAME_CHUNK
 
-    reach = reaches(model.weights, v_shaped, t_rest, moved_by(model.weights, model.parents, feet),
-                    model.posedirs)
+    reach = reaches(model.weights, v_shaped, t_rest,
+                    moved_by(model.weights, model.parents, plan.feet), model.posedirs)
+    lift = np.zeros(len(root))
+    risky = np.concatenate([_soles_up(model, t_rest, plan, local, root, reach, lift, f0)
+                            for f0 in range(0, len(root), FRAME_CHUNK)])
     root_joint = model.levels[0][0]
-    root = root.copy()
-    risky = []
-    for f0 in range(0, len(root), 4096):
-        part = slice(f0, f0 + 4096)
-        _, joints = forward_kinematics(local[part], t_rest, model.parents, model.levels)
-        joints = joints + (root[part] - t_rest[root_joint])[:, None]
-        risky.append(f0 + np.flatnonzero(lowest_bound(joints, reach) < 0))
-    risky = np.concatenate(risky)
-    methods = sorted({"lbs", model.default_skinning})
-    lift = np.zeros(len(risky))
     for k in range(0, len(risky), FRAME_CHUNK):
         idx = risky[k:k + FRAME_CHUNK]
-        for method in methods:
+        transl = (root[idx] + lift[idx, None] * np.eye(3)[1] - t_rest[root_joint])
+        for method in sorted({"lbs", model.default_skinning}):
             low = model.forward(local[idx].astype(model.dtype), None,
-                                (root[idx] - t_rest[root_joint]).astype(model.dtype),
+                                transl.astype(model.dtype),
                                 skinning=method).vertices[..., 1].min(axis=1)
-            lift[k:k + len(idx)] = np.maximum(lift[k:k + len(idx)], -low)
-    raised = lift > 0
-    if not raised.any():
+            lift[idx] += np.maximum(0.0, -low)
+            transl[:, 1] += np.maximum(0.0, -low)
+    if not lift.any():
         return root, ""
-    root[risky[raised], 1] += lift[raised]
-    return root, (f"floor: {int(raised.sum())} frames raised, by up to "
-                  f"{100 * lift.max():.1f} cm, so that no vertex goes below it")
+    root = root.copy()
+    root[:, 1] += lift
+    return root, (f"floor: {int(np.count_nonzero(lift))} frames raised, by up to "
+                  f"{1000 * lift.max():.1f} mm, so that no vertex goes below it")
+
+
+def _soles_up(model: BodyModel, t_rest, plan, local, root, reach, lift, f0: int) -> np.ndarray:
+    """For the chunk of frames from ``f0``: ``lift`` (F,) set where the soles, blended
+    linearly, lie more than 1 mm below y = 0 (contacts may have pushed a foot down; within
+    that, their hold stands as their solver left it); returns the frames whose other
+    vertices may go below (:func:`~posecli.motion.floor.lowest_bound`)."""
+    from posecli.kernels.kinematics import forward_kinematics
+    from posecli.motion.floor import lowest_bound
+    from posecli.motion.sequence import FRAME_CHUNK
+
+    part = slice(f0, f0 + FRAME_CHUNK)
+    rot, joints = forward_kinematics(local[part], t_rest, model.parents, model.levels)
+    joints = joints + (root[part] - t_rest[model.levels[0][0]])[:, None]
+    if plan.sole_joints.size:
+        # sum_k w_pk (p_j + R_j o_pk), j = j_pk
+        sole = np.einsum("pk,fpki->fpi", plan.sole_weights,
+                         joints[:, plan.sole_joints] + np.einsum(
+                             "fpkij,pkj->fpki", rot[:, plan.sole_joints], plan.sole_offsets))
+        low = sole[..., 1].min(axis=1)
+        lift[part] = np.where(low < -1e-3, -low, 0.0)
+        joints[..., 1] += lift[part, None]
+    return f0 + np.flatnonzero(lowest_bound(joints, reach) < 0)
 
 
 def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
@@ -293,7 +311,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
         local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
                                 source.fps, label)
         report.append(line)
-    root, lifted = _above_floor(model, v_shaped, t_rest, t_feet, local, root)
+    root, lifted = _above_floor(model, v_shaped, t_rest, plan, local, root)
     if lifted:
         report.append(lifted)
     frames = local.shape[0]
