@@ -26,7 +26,7 @@ class BuildOrdered(build_ext):
 
 setup(
     ext_modules=[Extension("posecli.kernels._ordered", ["posecli/kernels/_ordered.c"],
-                           depends=["posecli/kernels/_ordered_kernels.h",
+                           depends=["posecli/kernels/_fit.h", "posecli/kernels/_ordered_kernels.h",
                                     "posecli/kernels/_ordered_skeleton.h",
                                     "posecli/kernels/_ordered_skinning.h"], optional=True)],
     cmdclass={"build_ext": BuildOrdered},

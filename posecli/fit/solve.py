@@ -41,6 +41,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.fit import compiled
 from posecli.fit.layouts import KeypointMap
 from posecli.fit.problem import Body
 from posecli.kernels import parallel
@@ -62,6 +63,7 @@ _WIDE_STEPS = 3  # steps of the first, wide pass: a start for the second, not a 
 _WINDOW_BYTES = 256 << 20  # the sequence stage's windows: their normal equations' bytes,
 _CONTEXT, _CONTEXT_KEYS = 32, 3  # their context (frames, frames with keypoints) each side
 _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
+_DAMPING = 1e-4  # the Levenberg-Marquardt damping a frame starts from
 
 
 @dataclass(frozen=True)
@@ -432,6 +434,10 @@ def _frames(body, pose, transl, y, conf, options, progress) -> tuple[np.ndarray,
     """Batched Levenberg-Marquardt on every frame (in chunks)."""
     pose, transl = pose.copy(), transl.copy()
     prior = _priors(body, options)
+    fast = compiled.kernels(body, prior, options.robust, options.limits)
+    if fast is not None:
+        fast.lm(pose, transl, y, conf, options.iterations, _DAMPING, _RTOL, _ATOL, progress)
+        return pose, transl
 
     def chunk(part: slice):
         def run() -> None:
@@ -488,7 +494,7 @@ def _lm(body, pose, transl, y, conf, prior, options):
     cols = body.columns
     kappa = options.limits
     cost = _frame_cost(body, pose, transl, y, conf, prior, sigma, kappa)
-    damping = np.full(f, 1e-4)
+    damping = np.full(f, _DAMPING)
     live = conf.sum(axis=1) > 0
     for _ in range(options.iterations):
         if not live.any():
@@ -605,8 +611,10 @@ def _jointly(body, pose, transl, y, conf, options):
     f, n = pose.shape[:2]
 
     def cost(b, p, t):
-        return float(_frame_cost(b, p, t, y, conf, prior, sigma, kappa).sum()
-                     + gamma * b.betas @ b.betas)
+        fast = compiled.kernels(b, prior, sigma, kappa)
+        per = _frame_cost(b, p, t, y, conf, prior, sigma, kappa) if fast is None else \
+            fast.costs(p, t, y, conf)
+        return float(per.sum() + gamma * b.betas @ b.betas)
 
     current = cost(body, pose, transl)
     damping = 1e-4
@@ -633,13 +641,30 @@ def _jointly(body, pose, transl, y, conf, options):
 
 def _joint_step(body, pose, transl, y, conf, prior, damping, options, gamma):
     """One damped Gauss-Newton step of :func:`_jointly`: the shape's ``(S,)`` and the frames'
-    ``(F, M)``. The frames' blocks are eliminated a chunk at a time (their normal matrices are
-    not all held at once): what each chunk adds to the Schur complement and its right-hand
-    side is summed, and the frames keep only ``H_f^-1 g_f`` and ``H_f^-1 C_f``."""
+    ``(F, M)``. Each frame's block is eliminated (:func:`_eliminated`), ``beta`` solved from
+    the Schur complement, then each frame's step."""
+    fast = compiled.kernels(body, prior, options.robust, options.limits)
+    if fast is None:
+        parts = _eliminated(body, pose, transl, y, conf, prior, damping, options)
+    else:
+        parts = fast.schur(pose, transl, y, conf, damping)
+    hinv_g, hinv_c, schur, rhs, hbb, gb = parts
+    s = len(body.betas)
+    hbb, gb = hbb + gamma * np.eye(s), gb + gamma * body.betas
+    step_b = np.linalg.solve(hbb * (1 + damping) - schur, rhs - gb)
+    return step_b, -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+
+
+def _eliminated(body, pose, transl, y, conf, prior, damping, options):
+    """The frames' blocks of :func:`_joint_step` eliminated a chunk at a time (their normal
+    matrices are not all held at once), with ``H_f`` damped by ``damping`` times its diagonal:
+    ``H_f^-1 g_f (F, M)``, ``H_f^-1 C_f (F, M, S)`` and the sums over the frames of
+    ``C_f^T H_f^-1 C_f (S, S)``, ``C_f^T H_f^-1 g_f (S,)`` and the keypoints' ``H_bb (S, S)``,
+    ``g_b (S,)``."""
     cols, sigma, kappa = body.columns, options.robust, options.limits
     f, s = len(pose), len(body.betas)
     hinv_g, hinv_c = np.empty((f, len(cols))), np.empty((f, len(cols), s))
-    hbb, gb = gamma * np.eye(s), gamma * body.betas
+    hbb, gb = np.zeros((s, s)), np.zeros(s)
     schur, rhs = np.zeros((s, s)), np.zeros(s)
     for f0 in range(0, f, _CHUNK):
         part = slice(f0, min(f0 + _CHUNK, f))
@@ -658,10 +683,9 @@ def _joint_step(body, pose, transl, y, conf, prior, damping, options, gamma):
         h = h + (damping * np.einsum("fnn->fn", h) + 1e-12)[:, :, None] * np.eye(len(cols))
         solved = np.linalg.solve(h, np.concatenate([g[..., None], coupling], axis=2))
         hinv_g[part], hinv_c[part] = solved[..., 0], solved[..., 1:]
-        schur -= np.einsum("fms,fmq->sq", coupling, hinv_c[part])
+        schur += np.einsum("fms,fmq->sq", coupling, hinv_c[part])
         rhs += np.einsum("fms,fm->s", coupling, hinv_g[part])
-    step_b = np.linalg.solve(hbb * (1 + damping) + schur, rhs - gb)
-    return step_b, -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+    return hinv_g, hinv_c, schur, rhs, hbb, gb
 
 
 # Stage 4: the whole sequence -----------------------------------------------------------------

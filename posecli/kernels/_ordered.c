@@ -161,6 +161,8 @@ static void rodrigues(const double *v, double *m)
 
 static int use_avx2 = 0;
 
+#include "_fit.h"
+
 /* ------------------------------------------------------------------------------------------ */
 /* Argument checks                                                                             */
 
@@ -472,6 +474,204 @@ static PyObject *py_cor(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* ------------------------------------------------------------------------------------------ */
+/* The fit's per-frame stages (_fit.h)                                                         */
+
+/* problem = (parents, order, rest, kjoint, moving, prior, frames, lower, upper, sigma, kappa):
+ * int64 parents (J,) (-1 the root), order (J,) (each parent before its children), kjoint (K,),
+ * moving (M,) ascending; float64 rest (J, 3), prior (J, 3, 3), frames (J, 3, 3), lower and upper
+ * (J, 3). Fills P (its slot array allocated, free it with PyMem_Free) or sets an error. */
+static int fit_problem(PyObject *tuple, Py_buffer *b, FitProblem *P)
+{
+    memset(P, 0, sizeof *P);
+    if (!PyArg_ParseTuple(tuple, "y*y*y*y*y*y*y*y*y*dd", &b[0], &b[1], &b[2], &b[3], &b[4],
+                          &b[5], &b[6], &b[7], &b[8], &P->sigma, &P->kappa))
+        return 0;
+    Py_ssize_t nj = b[0].len / 8, nk = b[3].len / 8, nm = b[4].len / 8;
+    P->nj = nj, P->nk = nk, P->nm = nm, P->m = 3 * nm + 3;
+    P->parents = b[0].buf, P->order = b[1].buf, P->rest = b[2].buf, P->kjoint = b[3].buf;
+    P->moving = b[4].buf, P->prior = b[5].buf, P->frames = b[6].buf, P->lower = b[7].buf;
+    P->upper = b[8].buf;
+    if (nj < 1) {
+        PyErr_SetString(PyExc_ValueError, "fit: no joints");
+        return 0;
+    }
+    if (!(need(&b[1], nj, 8, "order") && need(&b[2], nj * 3, 8, "rest")
+          && need(&b[5], nj * 9, 8, "prior") && need(&b[6], nj * 9, 8, "frames")
+          && need(&b[7], nj * 3, 8, "lower") && need(&b[8], nj * 3, 8, "upper")))
+        return 0;
+    P->slot = PyMem_Malloc((size_t)nj * 2 * sizeof(int64_t));
+    if (P->slot == NULL) {
+        PyErr_NoMemory();
+        return 0;
+    }
+    int64_t *where = P->slot + nj;  /* each joint's position in order */
+    for (Py_ssize_t j = 0; j < nj; j++) P->slot[j] = -1, where[j] = -1;
+    int ok = 1;
+    for (Py_ssize_t i = 0; ok && i < nj; i++) {
+        int64_t j = P->order[i];
+        ok = j >= 0 && j < nj && where[j] < 0;
+        if (ok) where[j] = i;
+    }
+    for (Py_ssize_t j = 0; ok && j < nj; j++) {
+        int64_t p = P->parents[j];
+        ok = p >= -1 && p < nj && (p < 0 || where[p] < where[j]);
+    }
+    for (Py_ssize_t k = 0; ok && k < nk; k++) ok = P->kjoint[k] >= 0 && P->kjoint[k] < nj;
+    for (Py_ssize_t q = 0; ok && q < nm; q++) {
+        ok = P->moving[q] >= 0 && P->moving[q] < nj && (q == 0 || P->moving[q] > P->moving[q - 1]);
+        if (ok) P->slot[P->moving[q]] = q;
+    }
+    if (!ok) {
+        PyErr_SetString(PyExc_ValueError, "fit: joints, keypoints or moving joints out of range");
+        PyMem_Free(P->slot);
+        P->slot = NULL;
+    }
+    return ok;
+}
+
+/* A frame's scratch in one block (returned, for PyMem_Free), laid out into wk. */
+static double *fit_work(const FitProblem *P, Py_ssize_t ns, FitWork *wk)
+{
+    const Py_ssize_t nj = P->nj, m = P->m;
+    size_t count = (size_t)(42 * nj + 3 * nj + 4 * P->nk + 2 * m * m + 2 * m + 9 * P->nm
+                            + 10 * nj + 3 * nj * ns + m * ns + 1);
+    double *all = PyMem_Malloc(count * sizeof(double)), *p = all;
+    if (all == NULL) {
+        PyErr_NoMemory();
+        return NULL;
+    }
+    wk->cur.rot = p, p += 9 * nj;
+    wk->cur.wrot = p, p += 9 * nj;
+    wk->cur.wpos = p, p += 3 * nj;
+    wk->trial.rot = p, p += 9 * nj;
+    wk->trial.wrot = p, p += 9 * nj;
+    wk->trial.wpos = p, p += 3 * nj;
+    wk->pose = p, p += 3 * nj;
+    wk->d = p, p += 3 * P->nk;
+    wk->w = p, p += P->nk;
+    wk->h = p, p += m * m;
+    wk->hd = p, p += m * m;
+    wk->g = p, p += m;
+    wk->step = p, p += m;
+    wk->axes = p, p += 9 * P->nm;
+    wk->blocks = p, p += 9 * nj;
+    wk->chain = (int64_t *)p, p += nj;
+    wk->dt = p, p += 3 * nj * ns;
+    wk->sol = p;
+    return all;
+}
+
+/* The frames' arrays: pose (n, J, 3), transl (n, 3), y (n, K, 3), conf (n, K). */
+static int fit_frames_ok(const FitProblem *P, Py_buffer *b, Py_ssize_t n)
+{
+    return n >= 0 && need(&b[0], n * P->nj * 3, 8, "pose") && need(&b[1], n * 3, 8, "transl")
+           && need(&b[2], n * P->nk * 3, 8, "keypoints") && need(&b[3], n * P->nk, 8, "confidence");
+}
+
+/* fit_lm(problem, pose, transl, y, conf, n, iterations, damping, rtol, atol): pose and transl
+ * updated in place, frame after frame */
+static PyObject *py_fit_lm(PyObject *self, PyObject *args)
+{
+    Py_buffer pb[9], b[4];
+    PyObject *problem;
+    Py_ssize_t n, iterations;
+    double damping, rtol, atol;
+    FitProblem P;
+    FitWork wk;
+    memset(pb, 0, sizeof pb);
+    memset(b, 0, sizeof b);
+    if (!PyArg_ParseTuple(args, "Ow*w*y*y*nnddd", &problem, &b[0], &b[1], &b[2], &b[3], &n,
+                          &iterations, &damping, &rtol, &atol))
+        return NULL;
+    int ok = fit_problem(problem, pb, &P) && fit_frames_ok(&P, b, n);
+    double *all = ok ? fit_work(&P, 0, &wk) : NULL;
+    if (all != NULL) {
+        Py_BEGIN_ALLOW_THREADS
+        double *pose = b[0].buf, *transl = b[1].buf;
+        const double *y = b[2].buf, *conf = b[3].buf;
+        for (Py_ssize_t f = 0; f < n; f++)
+            fit_lm_frame(&P, pose + 3 * P.nj * f, transl + 3 * f, y + 3 * P.nk * f,
+                         conf + P.nk * f, iterations, damping, rtol, atol, &wk);
+        Py_END_ALLOW_THREADS
+    }
+    PyMem_Free(all);
+    PyMem_Free(P.slot);
+    release(pb, 9);
+    release(b, 4);
+    if (all == NULL) return NULL;
+    Py_RETURN_NONE;
+}
+
+/* fit_cost(problem, pose, transl, y, conf, out, n): out (n,) each frame's cost */
+static PyObject *py_fit_cost(PyObject *self, PyObject *args)
+{
+    Py_buffer pb[9], b[5];
+    PyObject *problem;
+    Py_ssize_t n;
+    FitProblem P;
+    FitWork wk;
+    memset(pb, 0, sizeof pb);
+    memset(b, 0, sizeof b);
+    if (!PyArg_ParseTuple(args, "Oy*y*y*y*w*n", &problem, &b[0], &b[1], &b[2], &b[3], &b[4], &n))
+        return NULL;
+    int ok = fit_problem(problem, pb, &P) && fit_frames_ok(&P, b, n) && need(&b[4], n, 8, "out");
+    double *all = ok ? fit_work(&P, 0, &wk) : NULL;
+    if (all != NULL) {
+        Py_BEGIN_ALLOW_THREADS
+        const double *pose = b[0].buf, *transl = b[1].buf, *y = b[2].buf, *conf = b[3].buf;
+        double *out = b[4].buf;
+        for (Py_ssize_t f = 0; f < n; f++) {
+            fit_forward(&P, pose + 3 * P.nj * f, &wk.cur);
+            out[f] = fit_data(&P, &wk.cur, transl + 3 * f, y + 3 * P.nk * f, conf + P.nk * f,
+                              NULL, NULL) + fit_priors(&P, pose + 3 * P.nj * f);
+        }
+        Py_END_ALLOW_THREADS
+    }
+    PyMem_Free(all);
+    PyMem_Free(P.slot);
+    release(pb, 9);
+    release(b, 5);
+    if (all == NULL) return NULL;
+    Py_RETURN_NONE;
+}
+
+/* fit_schur(problem, dirs, pose, transl, y, conf, out, n, s, damping): dirs (J, 3, S); out
+ * (n, M + M S + 2 S S + 2 S), see fit_schur_frame */
+static PyObject *py_fit_schur(PyObject *self, PyObject *args)
+{
+    Py_buffer pb[9], b[6];
+    PyObject *problem;
+    Py_ssize_t n, ns;
+    double damping;
+    FitProblem P;
+    FitWork wk;
+    memset(pb, 0, sizeof pb);
+    memset(b, 0, sizeof b);
+    if (!PyArg_ParseTuple(args, "Oy*y*y*y*y*w*nnd", &problem, &b[5], &b[0], &b[1], &b[2], &b[3],
+                          &b[4], &n, &ns, &damping))
+        return NULL;
+    int ok = fit_problem(problem, pb, &P) && fit_frames_ok(&P, b, n) && ns >= 0;
+    Py_ssize_t width = P.m + P.m * ns + 2 * ns * ns + 2 * ns;
+    ok = ok && need(&b[5], P.nj * 3 * ns, 8, "dirs") && need(&b[4], n * width, 8, "out");
+    double *all = ok ? fit_work(&P, ns, &wk) : NULL;
+    if (all != NULL) {
+        Py_BEGIN_ALLOW_THREADS
+        const double *pose = b[0].buf, *transl = b[1].buf, *y = b[2].buf, *conf = b[3].buf;
+        for (Py_ssize_t f = 0; f < n; f++)
+            fit_schur_frame(&P, pose + 3 * P.nj * f, transl + 3 * f, y + 3 * P.nk * f,
+                            conf + P.nk * f, b[5].buf, ns, damping, (double *)b[4].buf + width * f,
+                            &wk);
+        Py_END_ALLOW_THREADS
+    }
+    PyMem_Free(all);
+    PyMem_Free(P.slot);
+    release(pb, 9);
+    release(b, 6);
+    if (all == NULL) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyObject *py_variant(PyObject *self, PyObject *args)
 {
     return PyUnicode_FromString(use_avx2 ? "avx2" : (HAVE_VECTORS ? "vector" : "scalar"));
@@ -511,6 +711,14 @@ static PyMethodDef methods[] = {
      "transforms of n frames"},
     {"dqs", py_dqs, METH_VARARGS, "dqs(...): dual-quaternion skinning of vertices v0:v1"},
     {"cor", py_cor, METH_VARARGS, "cor(...): centre-of-rotation skinning of vertices v0:v1"},
+    {"fit_lm", py_fit_lm, METH_VARARGS,
+     "fit_lm(problem, pose, transl, y, conf, n, iterations, damping, rtol, atol): "
+     "Levenberg-Marquardt on each of n frames, in place"},
+    {"fit_cost", py_fit_cost, METH_VARARGS,
+     "fit_cost(problem, pose, transl, y, conf, out, n): each frame's cost"},
+    {"fit_schur", py_fit_schur, METH_VARARGS,
+     "fit_schur(problem, dirs, pose, transl, y, conf, out, n, s, damping): each frame's share "
+     "of the step on frames and shape"},
     {"variant", py_variant, METH_NOARGS, "the instruction set in use"},
     {"set_variant", py_set_variant, METH_VARARGS, "use 'avx2' or 'generic' code"},
     {NULL, NULL, 0, NULL},
