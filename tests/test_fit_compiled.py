@@ -77,11 +77,12 @@ CASES = [("tiny", "joints", 1), ("tiny", "smpl22", 2), ("makehuman", "joints", 3
 
 
 @pytest.mark.parametrize(("name", "layout", "seed"), CASES)
-def test_levenberg_marquardt_equals_numpy(bodies, name, layout, seed):
+def test_levenberg_marquardt_equals_numpy(bodies, monkeypatch, name, layout, seed):
     body, pose, transl, y, conf = problem(bodies[name], layout, seed)
     prior = solve._priors(body, OPTIONS)
     fast = compiled.kernels(body, prior, OPTIONS.robust, OPTIONS.limits)
     assert fast is not None
+    numpy_only(monkeypatch)  # the reference below all in NumPy
     # the case is what it claims: limits exceeded, robust weights far below 1 somewhere
     assert np.any(solve._excess(body, pose) != 0)
     want_p, want_t = solve._lm(body, pose.copy(), transl.copy(), y, conf, prior, OPTIONS)
@@ -97,10 +98,15 @@ def test_levenberg_marquardt_equals_numpy(bodies, name, layout, seed):
 
 
 @pytest.mark.parametrize(("name", "layout", "seed"), CASES)
-def test_costs_and_shape_step_equal_numpy(bodies, name, layout, seed):
+def test_costs_and_shape_step_equal_numpy(bodies, monkeypatch, name, layout, seed):
     body, pose, transl, y, conf = problem(bodies[name], layout, seed)
     prior = solve._priors(body, OPTIONS)
     fast = compiled.kernels(body, prior, OPTIONS.robust, OPTIONS.limits)
+    points, jac = fast.keypoints(pose, transl, shape=True)
+    numpy_only(monkeypatch)
+    close(points, body.keypoints(pose, transl))
+    close(jac, body.shape_jacobian(pose, transl))
+    assert np.abs(jac).max() > 0.01  # the shape moves the keypoints
     want = solve._frame_cost(body, pose, transl, y, conf, prior, OPTIONS.robust, OPTIONS.limits)
     close(fast.costs(pose, transl, y, conf), want)
     got = fast.schur(pose, transl, y, conf, 1e-3)
@@ -251,16 +257,18 @@ def test_short_frame_arrays_raise(bodies, what, frames):
                               np.empty((2, 1000)), 2, fast.dirs.shape[2], 1e-3)
 
 
-def test_options_reach_the_compiled_code(bodies):
+def test_options_reach_the_compiled_code(bodies, monkeypatch):
     """Each option changes the compiled result as it changes the NumPy one (a term the
     compiled code dropped would pass the other tests only where it is small)."""
     body, pose, transl, y, conf = problem(bodies["makehuman"], "joints", 9, frames=12)
     base = OPTIONS
+    kernels = compiled.kernels
+    numpy_only(monkeypatch)
     for change in (dict(robust=0.0), dict(limits=0.0), dict(stiffness=1e-2), dict(twist=0.1),
                    dict(iterations=1)):
         options = replace(base, **change)
         prior = solve._priors(body, options)
-        fast = compiled.kernels(body, prior, options.robust, options.limits)
+        fast = kernels(body, prior, options.robust, options.limits)
         want = solve._lm(body, pose.copy(), transl.copy(), y, conf, prior, options)[0]
         got = pose.copy()
         fast.lm(got, transl.copy(), y, conf, options.iterations, solve._DAMPING, solve._RTOL,

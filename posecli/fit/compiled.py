@@ -50,6 +50,24 @@ class FrameKernels:
 
         _chunks(len(pose), run)
 
+    def keypoints(self, pose: np.ndarray, transl: np.ndarray, *,
+                  shape: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Keypoints (F, K, 3) of ``pose (F, J, 3)``, ``transl (F, 3)``, as
+        :meth:`posecli.fit.problem.Body.keypoints`; with ``shape`` also their Jacobian in the
+        betas (F, K, 3, S), as :meth:`~posecli.fit.problem.Body.shape_jacobian`."""
+        pose, transl = _c(pose), _c(transl)
+        f, k, s = len(pose), len(self.problem[3]), self.dirs.shape[2]
+        points = np.empty((f, k, 3))
+        jac = np.empty((f, k, 3, s) if shape else (0,))
+
+        def run(part: slice) -> None:
+            self.module.fit_points(self.problem, self.dirs, pose[part], transl[part],
+                                   points[part], jac[part] if shape else jac,
+                                   part.stop - part.start, s, shape)
+
+        _chunks(f, run)
+        return (points, jac) if shape else points
+
     def costs(self, pose: np.ndarray, transl: np.ndarray, y: np.ndarray,
               conf: np.ndarray) -> np.ndarray:
         """(F,) each frame's cost, as :func:`posecli.fit.solve._frame_cost`."""
@@ -86,16 +104,18 @@ class FrameKernels:
         return hg, hc.reshape(f, m, s), cc.reshape(s, s), cg, hbb.reshape(s, s), gb
 
 
-def kernels(body, prior: np.ndarray, sigma: float, kappa: float) -> FrameKernels | None:
+def kernels(body, prior: np.ndarray | None = None, sigma: float = 0.0,
+            kappa: float = 0.0) -> FrameKernels | None:
     """The compiled stages for ``body`` with the per-frame prior ``prior (3J, 3J)`` (block
-    diagonal), or None where they do not apply."""
+    diagonal; None for none), or None where they do not apply."""
     module = compiled_module()
     if module is None or not hasattr(module, "fit_lm") or body._selection is None or \
             body._vertex_slots.size:
         return None
     sk = body.skeleton
     n = len(sk.parents)
-    blocks = prior.reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :]  # (J, 3, 3)
+    blocks = np.zeros((n, 3, 3)) if prior is None else \
+        prior.reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :]  # (J, 3, 3)
     problem = (np.ascontiguousarray(sk.parents, dtype=np.int64),
                np.ascontiguousarray(np.concatenate(sk.levels), dtype=np.int64),
                _c(sk.rest_joints), np.ascontiguousarray(body._joint_atoms[body._selection]),
@@ -117,6 +137,14 @@ def _keypoints(y: np.ndarray, conf: np.ndarray) -> tuple[np.ndarray, np.ndarray]
 
 
 def _chunks(frames: int, run) -> None:
-    """``run(part)`` for fixed chunks of the frames, on posecli's threads."""
+    """``run(part)`` for fixed chunks of the frames, on posecli's threads: one task a thread
+    (:func:`posecli.kernels.parallel.run` gives the caller's thread the first task alone),
+    each taking every so many chunks in turn."""
     parts = [slice(f0, min(f0 + CHUNK, frames)) for f0 in range(0, frames, CHUNK)]
-    parallel.run([lambda part=part: run(part) for part in parts])
+    tasks = min(len(parts), parallel.thread_count())
+
+    def task(first: int) -> None:
+        for part in parts[first::tasks]:
+            run(part)
+
+    parallel.run([lambda first=first: task(first) for first in range(tasks)])

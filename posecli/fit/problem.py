@@ -18,6 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from posecli.fit import compiled
 from posecli.fit.layouts import KeypointMap
 from posecli.ik.core import Skeleton, Targets, _influence_points, _jacobian
 from posecli.ik.limits import default_stiffness, human_joint_limits
@@ -115,6 +116,9 @@ class Body:
 
     def keypoints(self, pose: np.ndarray, transl: np.ndarray) -> np.ndarray:
         """pose (F, J, 3), transl (F, 3) -> keypoints (F, K, 3)."""
+        fast = compiled.kernels(self)
+        if fast is not None:
+            return fast.keypoints(pose, transl)
         state = _influence_points(pose, self.skeleton, self.targets)
         return self.matrix @ self._atoms(state, transl)
 
@@ -155,6 +159,9 @@ class Body:
         directions, a joint moves by ``dT_j = dT_parent + Rw_parent (D_j - D_parent)`` (the
         root by ``D_root``), a skinned vertex by ``sum_k w_k (Rw_k (S_v - D_k) + dT_k)`` with
         ``S_v`` its shape directions."""
+        fast = compiled.kernels(self)
+        if fast is not None:
+            return fast.keypoints(pose, transl, shape=True)[1]
         model, sk = self.model, self.skeleton
         state = _influence_points(pose, sk, self.targets)
         wr = state[1]

@@ -554,8 +554,12 @@ def _gamma(options: FitOptions, conf: np.ndarray) -> float:
 def _shape_for_rotations(body, pose, transl, y, conf, options) -> np.ndarray:
     """``beta`` by weighted linear least squares for the fitted rotations (and translations),
     iteratively reweighted by the robust cost of its own residuals."""
-    jac = body.shape_jacobian(pose, transl)  # (F, K, 3, S): keypoints are linear in beta
-    x0 = body.keypoints(pose, transl) - jac @ body.betas
+    fast = compiled.kernels(body)
+    if fast is None:
+        points, jac = body.keypoints(pose, transl), body.shape_jacobian(pose, transl)
+    else:
+        points, jac = fast.keypoints(pose, transl, shape=True)
+    x0 = points - jac @ body.betas  # jac (F, K, 3, S): keypoints are linear in beta
     a = jac.reshape(-1, jac.shape[-1])
     b = (np.nan_to_num(y) - x0).reshape(-1)
     weights = conf

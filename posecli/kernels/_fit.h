@@ -10,14 +10,22 @@
  * B_j^T r_j beyond [lower_j, upper_j] (B_j the limit frame). A joint x moves with the rotation of
  * each proper ancestor a as [t_a - x]x Rw_parent(a) J_l(r_a) (J_l the left Jacobian of SO(3)),
  * with the translation as the identity. The unknowns of a frame are the rotations of the moving
- * joints (three columns each, in the order given) and the translation (the last three). */
+ * joints (three columns each, in the order given) and the translation (the last three).
+ *
+ * Inside, the moving joints' blocks of unknowns come descendants first (the reverse of tree
+ * order), the translation last. H couples two joints only where one is the other's ancestor
+ * (both move a keypoint below them), so in that order its Cholesky factor has no fill-in: the
+ * factorisation skips the zeros (exact: a product with a zero is a zero) and does about a fifth
+ * of a dense one's work on a body's tree. */
 
 typedef struct {
     Py_ssize_t nj, nk, nm, m;  /* joints, keypoints, moving joints, unknowns 3 nm + 3 */
     const int64_t *parents, *order, *kjoint, *moving;
     const double *rest, *prior, *frames, *lower, *upper;  /* (J,3) (J,3,3) (J,3,3) (J,3) (J,3) */
     double sigma, kappa;
-    int64_t *slot;  /* (J,) the block of columns of a moving joint, -1 for the others */
+    int64_t *slot;     /* (J,) the block of unknowns of a moving joint, -1 for the others */
+    int64_t *block;    /* (nm,) the joint of each block */
+    int64_t *natural;  /* (nm,) each block's place in the order of `moving` */
 } FitProblem;
 
 typedef struct {
@@ -26,7 +34,7 @@ typedef struct {
 
 typedef struct {
     FitState cur, trial;
-    double *pose, *d, *w, *h, *hd, *g, *step, *axes, *blocks, *dt, *sol;
+    double *pose, *d, *w, *h, *hd, *g, *step, *axes, *blocks, *dt, *sol, *both;
     int64_t *chain;
 } FitWork;
 
@@ -142,7 +150,7 @@ static void fit_prior_normal(const FitProblem *P, const double *pose, double *h,
 {
     const Py_ssize_t m = P->m;
     for (Py_ssize_t q = 0; q < P->nm; q++) {
-        int64_t j = P->moving[q];
+        int64_t j = P->block[q];
         const double *r = pose + 3 * j, *pj = P->prior + 9 * j, *b = P->frames + 9 * j;
         double *hq = h + 3 * q * m + 3 * q, *gq = g + 3 * q;
         for (int i = 0; i < 3; i++) {
@@ -164,12 +172,12 @@ static void fit_prior_normal(const FitProblem *P, const double *pose, double *h,
     }
 }
 
-/* axes[q] = Rw_parent(a) J_l(r_a) for the moving joints a = moving[q] (the root's parent: I). */
+/* axes[q] = Rw_parent(a) J_l(r_a) for the moving joints a = block[q] (the root's parent: I). */
 static void fit_axes(const FitProblem *P, const double *pose, const FitState *s, double *axes)
 {
     static const double eye[9] = {1, 0, 0, 0, 1, 0, 0, 0, 1};
     for (Py_ssize_t q = 0; q < P->nm; q++) {
-        int64_t a = P->moving[q], p = P->parents[a];
+        int64_t a = P->block[q], p = P->parents[a];
         double jl[9];
         fit_left_jacobian(pose + 3 * a, jl);
         fit_mul3(p < 0 ? eye : s->wrot + 9 * p, jl, axes + 9 * q);
@@ -281,37 +289,54 @@ static void fit_normal(const FitProblem *P, const double *pose, const FitState *
         for (Py_ssize_t l = 0; l < i; l++) wk->h[i * m + l] = wk->h[l * m + i];
 }
 
-/* Cholesky factor L (lower, in place) of the symmetric a (M, M); 0 if it is not positive
- * definite. */
-static int fit_cholesky(double *a, Py_ssize_t m)
+/* Cholesky factor L (lower, in place) of the symmetric a (M, M), 0 if it is not positive
+ * definite; col (M,) and rows (M,) scratch. Each entry is a_ij - l_i0 l_j0 - l_i1 l_j1 - ... in
+ * that order (then divided by l_jj), skipping the terms with a zero factor; the subtractions go
+ * a column of L at a time (right-looking) over the column's non-zero rows. */
+static int fit_cholesky(double *a, Py_ssize_t m, double *col, int64_t *rows)
 {
     for (Py_ssize_t j = 0; j < m; j++) {
-        double *aj = a + j * m, s = aj[j];
-        for (Py_ssize_t k = 0; k < j; k++) s = s - aj[k] * aj[k];
-        if (!(s > 0.0)) return 0;
-        aj[j] = sqrt(s);
+        double d = a[j * m + j];
+        if (!(d > 0.0)) return 0;
+        d = sqrt(d);
+        a[j * m + j] = d;
+        Py_ssize_t nnz = 0;
         for (Py_ssize_t i = j + 1; i < m; i++) {
-            double *ai = a + i * m, t = ai[j];
-            for (Py_ssize_t k = 0; k < j; k++) t = t - ai[k] * aj[k];
-            ai[j] = t / aj[j];
+            if (a[i * m + j] == 0.0) continue;
+            col[nnz] = a[i * m + j] = a[i * m + j] / d;
+            rows[nnz++] = i;
+        }
+        for (Py_ssize_t u = 0; u < nnz; u++) {
+            double lij = col[u], *ai = a + rows[u] * m;
+            for (Py_ssize_t v = 0; v <= u; v++) ai[rows[v]] = ai[rows[v]] - lij * col[v];
         }
     }
     return 1;
 }
 
-/* x = (L L^T)^-1 x for the factor of fit_cholesky; x has stride `stride` (a column of a
- * row-major block). */
-static void fit_chol_solve(const double *l, Py_ssize_t m, double *x, Py_ssize_t stride)
+/* x = (L L^T)^-1 x for the factor of fit_cholesky and the r columns of x (M, r), row-major;
+ * each column's operations in the same order whatever r. */
+static void fit_chol_solve(const double *l, Py_ssize_t m, double *x, Py_ssize_t r)
 {
     for (Py_ssize_t i = 0; i < m; i++) {
-        double t = x[i * stride];
-        for (Py_ssize_t k = 0; k < i; k++) t = t - l[i * m + k] * x[k * stride];
-        x[i * stride] = t / l[i * m + i];
+        double *xi = x + i * r;
+        for (Py_ssize_t k = 0; k < i; k++) {
+            double lik = l[i * m + k];
+            if (lik == 0.0) continue;
+            const double *xk = x + k * r;
+            for (Py_ssize_t c = 0; c < r; c++) xi[c] = xi[c] - lik * xk[c];
+        }
+        for (Py_ssize_t c = 0; c < r; c++) xi[c] = xi[c] / l[i * m + i];
     }
     for (Py_ssize_t i = m - 1; i >= 0; i--) {
-        double t = x[i * stride];
-        for (Py_ssize_t k = i + 1; k < m; k++) t = t - l[k * m + i] * x[k * stride];
-        x[i * stride] = t / l[i * m + i];
+        double *xi = x + i * r;
+        for (Py_ssize_t k = i + 1; k < m; k++) {
+            double lki = l[k * m + i];
+            if (lki == 0.0) continue;
+            const double *xk = x + k * r;
+            for (Py_ssize_t c = 0; c < r; c++) xi[c] = xi[c] - lki * xk[c];
+        }
+        for (Py_ssize_t c = 0; c < r; c++) xi[c] = xi[c] / l[i * m + i];
     }
 }
 
@@ -325,7 +350,7 @@ static int fit_damped(const FitWork *wk, Py_ssize_t m, double damping, int mean)
     memcpy(wk->hd, wk->h, (size_t)(m * m) * sizeof(double));
     for (Py_ssize_t i = 0; i < m; i++)
         wk->hd[i * m + i] = wk->h[i * m + i] + (damping * (wk->h[i * m + i] + shift) + 1e-12);
-    return fit_cholesky(wk->hd, m);
+    return fit_cholesky(wk->hd, m, wk->step, wk->chain);
 }
 
 /* z + step in the unknowns: the moving joints' rotations and the translation. */
@@ -334,7 +359,7 @@ static void fit_stepped(const FitProblem *P, const double *pose, const double *t
 {
     memcpy(out_pose, pose, (size_t)(3 * P->nj) * sizeof(double));
     for (Py_ssize_t q = 0; q < P->nm; q++)
-        for (int c = 0; c < 3; c++) out_pose[3 * P->moving[q] + c] += step[3 * q + c];
+        for (int c = 0; c < 3; c++) out_pose[3 * P->block[q] + c] += step[3 * q + c];
     for (int c = 0; c < 3; c++) out_transl[c] = transl[c] + step[3 * P->nm + c];
 }
 
@@ -420,22 +445,45 @@ static void fit_schur_frame(const FitProblem *P, const double *pose, const doubl
     fit_data(P, &wk->cur, transl, y, conf, wk->d, wk->w);
     fit_shape_jacobian(P, &wk->cur, dirs, ns, wk->dt);
     fit_normal(P, pose, &wk->cur, wk->d, wk->w, wk, wk->dt, ns, coup, hbb, gb);
-    memcpy(hg, wk->g, (size_t)m * sizeof(double));
-    memcpy(hc, coup, (size_t)(m * ns) * sizeof(double));
-    if (fit_damped(wk, m, damping, 0)) {
-        fit_chol_solve(wk->hd, m, hg, 1);
-        for (Py_ssize_t q = 0; q < ns; q++) fit_chol_solve(wk->hd, m, hc + q, ns);
-    } else {
-        for (Py_ssize_t i = 0; i < m * (ns + 1); i++) hg[i] = NAN;
+    double *both = wk->both;  /* [g | C] (M, 1 + S), solved at once */
+    for (Py_ssize_t i = 0; i < m; i++) {
+        both[i * (ns + 1)] = wk->g[i];
+        memcpy(both + i * (ns + 1) + 1, coup + i * ns, (size_t)ns * sizeof(double));
     }
+    int ok = fit_damped(wk, m, damping, 0);
+    if (ok) fit_chol_solve(wk->hd, m, both, ns + 1);
+    else
+        for (Py_ssize_t i = 0; i < m * (ns + 1); i++) both[i] = NAN;
     for (Py_ssize_t s = 0; s < ns; s++) {
         double acc = 0.0;
-        for (Py_ssize_t i = 0; i < m; i++) acc = acc + coup[i * ns + s] * hg[i];
+        for (Py_ssize_t i = 0; i < m; i++) acc = acc + coup[i * ns + s] * both[i * (ns + 1)];
         cg[s] = acc;
         for (Py_ssize_t r = 0; r < ns; r++) {
             double c2 = 0.0;
-            for (Py_ssize_t i = 0; i < m; i++) c2 = c2 + coup[i * ns + s] * hc[i * ns + r];
+            for (Py_ssize_t i = 0; i < m; i++)
+                c2 = c2 + coup[i * ns + s] * both[i * (ns + 1) + 1 + r];
             cc[s * ns + r] = c2;
         }
+    }
+    for (Py_ssize_t i = 0; i < m; i++) {  /* rows in the order of `moving`, as the caller's */
+        Py_ssize_t to = i < 3 * P->nm ? 3 * P->natural[i / 3] + i % 3 : i;
+        hg[to] = both[i * (ns + 1)];
+        memcpy(hc + to * ns, both + i * (ns + 1) + 1, (size_t)ns * sizeof(double));
+    }
+}
+
+/* One frame's keypoints x_k (K, 3) and, with jac, their shape Jacobian (K, 3, S) for the
+ * frame's rotations (problem.py's Body.keypoints and Body.shape_jacobian). */
+static void fit_points_frame(const FitProblem *P, const double *pose, const double *transl,
+                             const double *dirs, Py_ssize_t ns, double *points, double *jac,
+                             FitWork *wk)
+{
+    fit_forward(P, pose, &wk->cur);
+    if (jac != NULL) fit_shape_jacobian(P, &wk->cur, dirs, ns, wk->dt);
+    for (Py_ssize_t k = 0; k < P->nk; k++) {
+        int64_t j = P->kjoint[k];
+        for (int c = 0; c < 3; c++) points[3 * k + c] = wk->cur.wpos[3 * j + c] + transl[c];
+        if (jac != NULL)
+            memcpy(jac + 3 * ns * k, wk->dt + 3 * ns * j, (size_t)(3 * ns) * sizeof(double));
     }
 }

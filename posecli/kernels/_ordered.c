@@ -500,12 +500,13 @@ static int fit_problem(PyObject *tuple, Py_buffer *b, FitProblem *P)
           && need(&b[5], nj * 9, 8, "prior") && need(&b[6], nj * 9, 8, "frames")
           && need(&b[7], nj * 3, 8, "lower") && need(&b[8], nj * 3, 8, "upper")))
         return 0;
-    P->slot = PyMem_Malloc((size_t)nj * 2 * sizeof(int64_t));
+    P->slot = PyMem_Malloc((size_t)(2 * nj + 2 * nm + 1) * sizeof(int64_t));
     if (P->slot == NULL) {
         PyErr_NoMemory();
         return 0;
     }
     int64_t *where = P->slot + nj;  /* each joint's position in order */
+    P->block = where + nj, P->natural = P->block + nm;
     for (Py_ssize_t j = 0; j < nj; j++) P->slot[j] = -1, where[j] = -1;
     int ok = 1;
     for (Py_ssize_t i = 0; ok && i < nj; i++) {
@@ -522,6 +523,13 @@ static int fit_problem(PyObject *tuple, Py_buffer *b, FitProblem *P)
         ok = P->moving[q] >= 0 && P->moving[q] < nj && (q == 0 || P->moving[q] > P->moving[q - 1]);
         if (ok) P->slot[P->moving[q]] = q;
     }
+    /* the blocks descendants first: the moving joints in reverse tree order */
+    for (Py_ssize_t i = nj - 1, b = 0; ok && i >= 0; i--) {
+        int64_t j = P->order[i];
+        if (P->slot[j] < 0) continue;
+        P->natural[b] = P->slot[j], P->block[b] = j, P->slot[j] = b;
+        b++;
+    }
     if (!ok) {
         PyErr_SetString(PyExc_ValueError, "fit: joints, keypoints or moving joints out of range");
         PyMem_Free(P->slot);
@@ -535,7 +543,7 @@ static double *fit_work(const FitProblem *P, Py_ssize_t ns, FitWork *wk)
 {
     const Py_ssize_t nj = P->nj, m = P->m;
     size_t count = (size_t)(42 * nj + 3 * nj + 4 * P->nk + 2 * m * m + 2 * m + 9 * P->nm
-                            + 10 * nj + 3 * nj * ns + m * ns + 1);
+                            + 10 * nj + m + 3 * nj * ns + 2 * m * ns + m + 1);
     double *all = PyMem_Malloc(count * sizeof(double)), *p = all;
     if (all == NULL) {
         PyErr_NoMemory();
@@ -556,9 +564,10 @@ static double *fit_work(const FitProblem *P, Py_ssize_t ns, FitWork *wk)
     wk->step = p, p += m;
     wk->axes = p, p += 9 * P->nm;
     wk->blocks = p, p += 9 * nj;
-    wk->chain = (int64_t *)p, p += nj;
+    wk->chain = (int64_t *)p, p += nj + m;  /* a keypoint's chain; the factor's rows */
     wk->dt = p, p += 3 * nj * ns;
-    wk->sol = p;
+    wk->sol = p, p += m * ns;
+    wk->both = p;
     return all;
 }
 
@@ -672,6 +681,45 @@ static PyObject *py_fit_schur(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
+/* fit_points(problem, dirs, pose, transl, points, jac, n, s, with_jac): points (n, K, 3),
+ * jac (n, K, 3, S) with with_jac, dirs (J, 3, S) */
+static PyObject *py_fit_points(PyObject *self, PyObject *args)
+{
+    Py_buffer pb[9], b[5];
+    PyObject *problem;
+    Py_ssize_t n, ns;
+    int with_jac;
+    FitProblem P;
+    FitWork wk;
+    memset(pb, 0, sizeof pb);
+    memset(b, 0, sizeof b);
+    if (!PyArg_ParseTuple(args, "Oy*y*y*w*w*nnp", &problem, &b[2], &b[0], &b[1], &b[3], &b[4],
+                          &n, &ns, &with_jac))
+        return NULL;
+    int ok = fit_problem(problem, pb, &P) && n >= 0 && ns >= 0
+             && need(&b[0], n * P.nj * 3, 8, "pose") && need(&b[1], n * 3, 8, "transl")
+             && need(&b[3], n * P.nk * 3, 8, "points")
+             && (!with_jac || (need(&b[2], P.nj * 3 * ns, 8, "dirs")
+                               && need(&b[4], n * P.nk * 3 * ns, 8, "jac")));
+    double *all = ok ? fit_work(&P, with_jac ? ns : 0, &wk) : NULL;
+    if (all != NULL) {
+        Py_BEGIN_ALLOW_THREADS
+        const double *pose = b[0].buf, *transl = b[1].buf;
+        double *points = b[3].buf, *jac = b[4].buf;
+        for (Py_ssize_t f = 0; f < n; f++)
+            fit_points_frame(&P, pose + 3 * P.nj * f, transl + 3 * f, b[2].buf, ns,
+                             points + 3 * P.nk * f, with_jac ? jac + 3 * P.nk * ns * f : NULL,
+                             &wk);
+        Py_END_ALLOW_THREADS
+    }
+    PyMem_Free(all);
+    PyMem_Free(P.slot);
+    release(pb, 9);
+    release(b, 5);
+    if (all == NULL) return NULL;
+    Py_RETURN_NONE;
+}
+
 static PyObject *py_variant(PyObject *self, PyObject *args)
 {
     return PyUnicode_FromString(use_avx2 ? "avx2" : (HAVE_VECTORS ? "vector" : "scalar"));
@@ -719,6 +767,9 @@ static PyMethodDef methods[] = {
     {"fit_schur", py_fit_schur, METH_VARARGS,
      "fit_schur(problem, dirs, pose, transl, y, conf, out, n, s, damping): each frame's share "
      "of the step on frames and shape"},
+    {"fit_points", py_fit_points, METH_VARARGS,
+     "fit_points(problem, dirs, pose, transl, points, jac, n, s, with_jac): keypoints and "
+     "their shape Jacobian"},
     {"variant", py_variant, METH_NOARGS, "the instruction set in use"},
     {"set_variant", py_set_variant, METH_VARARGS, "use 'avx2' or 'generic' code"},
     {NULL, NULL, 0, NULL},
