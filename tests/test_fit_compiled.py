@@ -252,9 +252,13 @@ def test_short_frame_arrays_raise(bodies, what, frames):
     out = np.empty(2)
     with pytest.raises(ValueError, match=what):
         fast.module.fit_cost(tuple(prob), *arrays, out, 2)
+    with pytest.raises(ValueError, match="sums"):
+        fast.module.fit_schur(tuple(prob), fast.dirs, *_arguments(body)[2],
+                              np.empty((2, 1000)), np.empty(1), 2, fast.dirs.shape[2], 1e-3)
     with pytest.raises(ValueError, match="dirs"):
         fast.module.fit_schur(tuple(prob), fast.dirs[:1].copy(), *_arguments(body)[2],
-                              np.empty((2, 1000)), 2, fast.dirs.shape[2], 1e-3)
+                              np.empty((2, 1000)), np.empty(1000), 2, fast.dirs.shape[2],
+                              1e-3)
 
 
 def test_options_reach_the_compiled_code(bodies, monkeypatch):

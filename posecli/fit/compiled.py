@@ -85,23 +85,24 @@ class FrameKernels:
               damping: float) -> tuple[np.ndarray, ...]:
         """The frames' shares of :func:`posecli.fit.solve._joint_step` with H damped by
         ``damping`` times its diagonal: ``H^-1 g (F, M)``, ``H^-1 C (F, M, S)`` and, summed over
-        the frames (a fixed pairwise order), ``C^T H^-1 C (S, S)``, ``C^T H^-1 g (S,)``,
-        ``H_bb (S, S)`` and ``g_b (S,)`` of the keypoints."""
+        the frames (in order within a chunk, the chunks in a fixed pairwise order),
+        ``C^T H^-1 C (S, S)``, ``C^T H^-1 g (S,)``, ``H_bb (S, S)`` and ``g_b (S,)`` of the
+        keypoints."""
         pose, transl, (y, conf) = _c(pose), _c(transl), _keypoints(y, conf)
         f, s = len(pose), self.dirs.shape[2]
         m = 3 * len(self.problem[4]) + 3
-        out = np.empty((f, m + m * s + 2 * s * s + 2 * s))
+        out = np.empty((f, m + m * s))
+        sums = np.zeros((-(-f // CHUNK), 2 * s * s + 2 * s))
 
         def run(part: slice) -> None:
             self.module.fit_schur(self.problem, self.dirs, pose[part], transl[part], y[part],
-                                  conf[part], out[part], part.stop - part.start, s, damping)
+                                  conf[part], out[part], sums[part.start // CHUNK],
+                                  part.stop - part.start, s, damping)
 
         _chunks(f, run)
-        cuts = np.cumsum([m, m * s, s * s, s, s * s])
-        hg, hc, cc, cg, hbb, gb = np.split(out, cuts, axis=1)
-        sums = tree_sum(np.concatenate([cc, cg, hbb, gb], axis=1), axis=0)
-        cc, cg, hbb, gb = np.split(sums, np.cumsum([s * s, s, s * s]))
-        return hg, hc.reshape(f, m, s), cc.reshape(s, s), cg, hbb.reshape(s, s), gb
+        hg, hc = out[:, :m], out[:, m:].reshape(f, m, s)
+        cc, cg, hbb, gb = np.split(tree_sum(sums, axis=0), np.cumsum([s * s, s, s * s]))
+        return hg, hc, cc.reshape(s, s), cg, hbb.reshape(s, s), gb
 
 
 def kernels(body, prior: np.ndarray | None = None, sigma: float = 0.0,

@@ -264,7 +264,8 @@ static void fit_keypoint(const FitProblem *P, Py_ssize_t k, const double *blocks
 
 /* The IRLS-weighted Gauss-Newton normal equations of one frame at its state s (residuals d,
  * weights w): H (M, M) and g (M,), the priors and limits included (solve.py's
- * _normal_equations); with dt also the shape's C, H_bb and g_b (zeroed here). */
+ * _normal_equations); with dt also the shape's C (M, S), and the keypoints' H_bb and g_b added
+ * to hbb and gb. */
 static void fit_normal(const FitProblem *P, const double *pose, const FitState *s,
                        const double *d, const double *w, FitWork *wk, const double *dt,
                        Py_ssize_t ns, double *coup, double *hbb, double *gb)
@@ -274,8 +275,6 @@ static void fit_normal(const FitProblem *P, const double *pose, const FitState *
     memset(wk->g, 0, (size_t)m * sizeof(double));
     if (dt != NULL) {
         memset(coup, 0, (size_t)(m * ns) * sizeof(double));
-        memset(hbb, 0, (size_t)(ns * ns) * sizeof(double));
-        memset(gb, 0, (size_t)ns * sizeof(double));
     }
     fit_axes(P, pose, s, wk->axes);
     for (Py_ssize_t k = 0; k < P->nk; k++) {
@@ -432,14 +431,15 @@ static void fit_shape_jacobian(const FitProblem *P, const FitState *s, const dou
 }
 
 /* One frame's share of the joint step on frames and shape (solve.py's _joint_step): with
- * H damped by its diagonal (damping), out = [H^-1 g (M), H^-1 C (M, S), C^T H^-1 C (S, S),
- * C^T H^-1 g (S), H_bb (S, S), g_b (S)]. */
+ * H damped by its diagonal (damping), out = [H^-1 g (M), H^-1 C (M, S)], and
+ * [C^T H^-1 C (S, S), C^T H^-1 g (S), H_bb (S, S), g_b (S)] added to sums. */
 static void fit_schur_frame(const FitProblem *P, const double *pose, const double *transl,
                             const double *y, const double *conf, const double *dirs,
-                            Py_ssize_t ns, double damping, double *out, FitWork *wk)
+                            Py_ssize_t ns, double damping, double *out, double *sums,
+                            FitWork *wk)
 {
     const Py_ssize_t m = P->m;
-    double *hg = out, *hc = hg + m, *cc = hc + m * ns, *cg = cc + ns * ns, *hbb = cg + ns;
+    double *hg = out, *hc = hg + m, *cc = sums, *cg = cc + ns * ns, *hbb = cg + ns;
     double *gb = hbb + ns * ns, *coup = wk->sol;
     fit_forward(P, pose, &wk->cur);
     fit_data(P, &wk->cur, transl, y, conf, wk->d, wk->w);
@@ -457,12 +457,12 @@ static void fit_schur_frame(const FitProblem *P, const double *pose, const doubl
     for (Py_ssize_t s = 0; s < ns; s++) {
         double acc = 0.0;
         for (Py_ssize_t i = 0; i < m; i++) acc = acc + coup[i * ns + s] * both[i * (ns + 1)];
-        cg[s] = acc;
+        cg[s] += acc;
         for (Py_ssize_t r = 0; r < ns; r++) {
             double c2 = 0.0;
             for (Py_ssize_t i = 0; i < m; i++)
                 c2 = c2 + coup[i * ns + s] * both[i * (ns + 1) + 1 + r];
-            cc[s * ns + r] = c2;
+            cc[s * ns + r] += c2;
         }
     }
     for (Py_ssize_t i = 0; i < m; i++) {  /* rows in the order of `moving`, as the caller's */

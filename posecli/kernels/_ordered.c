@@ -645,11 +645,12 @@ static PyObject *py_fit_cost(PyObject *self, PyObject *args)
     Py_RETURN_NONE;
 }
 
-/* fit_schur(problem, dirs, pose, transl, y, conf, out, n, s, damping): dirs (J, 3, S); out
- * (n, M + M S + 2 S S + 2 S), see fit_schur_frame */
+/* fit_schur(problem, dirs, pose, transl, y, conf, out, sums, n, s, damping): dirs (J, 3, S);
+ * out (n, M + M S) each frame's, sums (2 S S + 2 S) the frames' summed in order, see
+ * fit_schur_frame */
 static PyObject *py_fit_schur(PyObject *self, PyObject *args)
 {
-    Py_buffer pb[9], b[6];
+    Py_buffer pb[9], b[7];
     PyObject *problem;
     Py_ssize_t n, ns;
     double damping;
@@ -657,26 +658,29 @@ static PyObject *py_fit_schur(PyObject *self, PyObject *args)
     FitWork wk;
     memset(pb, 0, sizeof pb);
     memset(b, 0, sizeof b);
-    if (!PyArg_ParseTuple(args, "Oy*y*y*y*y*w*nnd", &problem, &b[5], &b[0], &b[1], &b[2], &b[3],
-                          &b[4], &n, &ns, &damping))
+    if (!PyArg_ParseTuple(args, "Oy*y*y*y*y*w*w*nnd", &problem, &b[5], &b[0], &b[1], &b[2],
+                          &b[3], &b[4], &b[6], &n, &ns, &damping))
         return NULL;
     int ok = fit_problem(problem, pb, &P) && fit_frames_ok(&P, b, n) && ns >= 0;
-    Py_ssize_t width = P.m + P.m * ns + 2 * ns * ns + 2 * ns;
-    ok = ok && need(&b[5], P.nj * 3 * ns, 8, "dirs") && need(&b[4], n * width, 8, "out");
+    Py_ssize_t width = P.m + P.m * ns, summed = 2 * ns * ns + 2 * ns;
+    ok = ok && need(&b[5], P.nj * 3 * ns, 8, "dirs") && need(&b[4], n * width, 8, "out")
+         && need(&b[6], summed, 8, "sums");
     double *all = ok ? fit_work(&P, ns, &wk) : NULL;
     if (all != NULL) {
         Py_BEGIN_ALLOW_THREADS
         const double *pose = b[0].buf, *transl = b[1].buf, *y = b[2].buf, *conf = b[3].buf;
+        double *sums = b[6].buf;
+        memset(sums, 0, (size_t)summed * sizeof(double));
         for (Py_ssize_t f = 0; f < n; f++)
             fit_schur_frame(&P, pose + 3 * P.nj * f, transl + 3 * f, y + 3 * P.nk * f,
                             conf + P.nk * f, b[5].buf, ns, damping, (double *)b[4].buf + width * f,
-                            &wk);
+                            sums, &wk);
         Py_END_ALLOW_THREADS
     }
     PyMem_Free(all);
     PyMem_Free(P.slot);
     release(pb, 9);
-    release(b, 6);
+    release(b, 7);
     if (all == NULL) return NULL;
     Py_RETURN_NONE;
 }
@@ -765,8 +769,8 @@ static PyMethodDef methods[] = {
     {"fit_cost", py_fit_cost, METH_VARARGS,
      "fit_cost(problem, pose, transl, y, conf, out, n): each frame's cost"},
     {"fit_schur", py_fit_schur, METH_VARARGS,
-     "fit_schur(problem, dirs, pose, transl, y, conf, out, n, s, damping): each frame's share "
-     "of the step on frames and shape"},
+     "fit_schur(problem, dirs, pose, transl, y, conf, out, sums, n, s, damping): the frames' "
+     "shares of the step on frames and shape"},
     {"fit_points", py_fit_points, METH_VARARGS,
      "fit_points(problem, dirs, pose, transl, points, jac, n, s, with_jac): keypoints and "
      "their shape Jacobian"},
