@@ -26,7 +26,10 @@ stages, each exact and batched over frames:
    again from those keypoints' robust weights (graduated non-convexity: an outlier pulls a
    wide fit but cannot capture it); ``beta`` again by linear least squares for the fitted
    rotations (keypoints are linear in ``beta`` for fixed rotations), reweighted alike; then the
-   frames at the robust scale;
+   frames at the robust scale. Where every keypoint is one joint of the body, this stage's
+   frame-by-frame parts (the Levenberg-Marquardt, the frames' costs and their elimination from
+   the joint step with the shape) run in compiled code, frame after frame, the same mathematics
+   to rounding (:mod:`posecli.fit.compiled`);
 4. with ``lambda > 0``, Gauss-Newton steps on the whole sequence at once: the smoothness term
    couples a frame to the two before and after, so the normal matrix is block-banded (5 blocks
    wide) and is solved as such, by a block Cholesky factorisation in time. Frames without any
