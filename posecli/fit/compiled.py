@@ -109,9 +109,8 @@ def kernels(body, prior: np.ndarray | None = None, sigma: float = 0.0,
             kappa: float = 0.0) -> FrameKernels | None:
     """The compiled stages for ``body`` with the per-frame prior ``prior (3J, 3J)`` (block
     diagonal; None for none), or None where they do not apply."""
-    module = compiled_module()
-    if module is None or not hasattr(module, "fit_lm") or body._selection is None or \
-            body._vertex_slots.size:
+    module, joints = compiled_module(), body.keypoint_joints
+    if module is None or not hasattr(module, "fit_lm") or joints is None:
         return None
     sk = body.skeleton
     n = len(sk.parents)
@@ -119,7 +118,7 @@ def kernels(body, prior: np.ndarray | None = None, sigma: float = 0.0,
         prior.reshape(n, 3, n, 3)[np.arange(n), :, np.arange(n), :]  # (J, 3, 3)
     problem = (np.ascontiguousarray(sk.parents, dtype=np.int64),
                np.ascontiguousarray(np.concatenate(sk.levels), dtype=np.int64),
-               _c(sk.rest_joints), np.ascontiguousarray(body._joint_atoms[body._selection]),
+               _c(sk.rest_joints), np.ascontiguousarray(joints, dtype=np.int64),
                np.ascontiguousarray(body.moving, dtype=np.int64), _c(blocks), _c(sk.frames),
                _c(sk.lower), _c(sk.upper), float(sigma), float(kappa))
     s = len(body.betas)

@@ -66,6 +66,13 @@ class Body:
         put(self, "columns", np.concatenate([(3 * moving[:, None] + np.arange(3)).ravel(),
                                              3 * n + np.arange(3)]))
 
+    @property
+    def keypoint_joints(self) -> np.ndarray | None:
+        """(K,) the joint of each keypoint where every keypoint is one joint, else None."""
+        if self._selection is None or self._vertex_slots.size:
+            return None
+        return self._joint_atoms[self._selection]
+
     def _movable(self) -> np.ndarray:
         """(J,) bool: the joints whose rotation moves some keypoint (the others stay at rest)."""
         sk, model = self.skeleton, self.model
