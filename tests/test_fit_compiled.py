@@ -21,7 +21,7 @@ from posecli.fit.problem import Body
 from posecli.fit.solve import FitOptions, fit
 from posecli.kernels import parallel
 from posecli.kernels.ordered import compiled_module
-from posecli.kernels.rotations import matrix_to_rotvec
+from posecli.kernels.rotations import matrix_to_rotvec, rotvec_to_matrix
 from posecli.run.inputs import Retarget, read_input
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -141,6 +141,9 @@ def test_whole_fits_of_a_real_clip_equal_numpy(bodies, monkeypatch, name, layout
     kmap, y = walk(model, layout)
     rng = np.random.default_rng(8)
     noisy = y + rng.normal(scale=0.01, size=y.shape)
+    wrong = rng.random(y.shape[:2]) < 0.05  # outliers 50 cm off
+    away = rng.normal(size=y.shape)
+    noisy[wrong] += 0.5 * (away / np.linalg.norm(away, axis=2, keepdims=True))[wrong]
     conf = np.ones(y.shape[:2])
     options = FitOptions(smooth=smooth)
     got = fit(model, kmap, noisy, conf, options)
@@ -149,7 +152,7 @@ def test_whole_fits_of_a_real_clip_equal_numpy(bodies, monkeypatch, name, layout
     close(got.pose, want.pose, 1e-8)
     close(got.transl, want.transl, 1e-8)
     close(got.betas, want.betas, 1e-8)
-    assert got.mpjpe < 0.02
+    assert float(np.linalg.norm(got.fitted - y, axis=2).mean()) < 0.02  # near the truth
 
 
 def test_same_bytes_for_any_thread_count(bodies):
@@ -278,3 +281,27 @@ def test_options_reach_the_compiled_code(bodies, monkeypatch):
         fast.lm(got, transl.copy(), y, conf, options.iterations, solve._DAMPING, solve._RTOL,
                 solve._ATOL)
         close(got, want)
+
+
+def test_one_weighted_bone_of_several_turns_the_least():
+    """A joint with several bones of which the weights leave one: the smallest rotation onto
+    it (a Procrustes fit would leave the turn about that bone to rounding, and the two paths
+    above would part there), the same for inputs a rounding apart."""
+    bones = np.array([[0.0, 0.1, 0.0], [0.08, 0.05, 0.0], [-0.08, 0.05, 0.01]])
+    rng = np.random.default_rng(3)
+    seen = rng.normal(size=(6, 3, 3))
+    w = np.zeros((6, 3))
+    w[np.arange(6), np.arange(6) % 3] = rng.uniform(0.2, 1.0, size=6)
+    got = solve._turns(bones, seen, w)
+    wobbled = solve._turns(bones, seen * (1 + 1e-13), w * (1 + 1e-13))
+    for f in range(6):
+        c = f % 3
+        a = bones[c] / np.linalg.norm(bones[c])
+        b = seen[f, c] / np.linalg.norm(seen[f, c])
+        axis = np.cross(a, b)
+        angle = np.arctan2(np.linalg.norm(axis), a @ b)
+        want = rotvec_to_matrix(axis / np.linalg.norm(axis) * angle)
+        np.testing.assert_allclose(got[f], want, atol=1e-12)
+    np.testing.assert_allclose(wobbled, got, atol=1e-11)
+    both = np.ones((1, 3))  # several bones weighted: Procrustes, not the first bone's turn
+    assert np.abs(solve._turns(bones, seen[:1], both) - got[:1]).max() > 1e-3

@@ -339,17 +339,13 @@ def _align(body: Body, pose, transl, y, conf) -> np.ndarray:
 
 def _turns(bones: np.ndarray, seen: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Rotations (F, 3, 3) taking rest bones (C, 3) onto observed ones (F, C, 3): the smallest
-    for one bone, else Procrustes on the unit directions weighted by ``w (F, C)``."""
+    for one bone (or where ``w (F, C)`` leaves one: a single direction does not fix the turn
+    about itself, which a Procrustes fit would leave to rounding), else Procrustes on the unit
+    directions weighted by ``w``."""
     a = bones / np.maximum(np.linalg.norm(bones, axis=1, keepdims=True), 1e-12)
     b = seen / np.maximum(np.linalg.norm(seen, axis=2, keepdims=True), 1e-12)
     if len(bones) == 1:
-        v = np.cross(a[0], b[:, 0])
-        c = b[:, 0] @ a[0]
-        k = np.zeros((len(b), 3, 3))
-        k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-        k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-        scale = np.where(c > -1 + 1e-9, 1.0 / np.maximum(1.0 + c, 1e-9), 0.0)
-        return np.eye(3) + k + (k @ k) * scale[:, None, None]
+        return _smallest_turn(np.broadcast_to(a[0], b[:, 0].shape), b[:, 0])
     # h[f] = sum_c w[f, c] a_c b[f, c]^T;  R = V diag(1, 1, d) U^T
     h = np.einsum("fc,ci,fcj->fij", w, a, b)
     u, _, vt = np.linalg.svd(h)
@@ -358,7 +354,24 @@ def _turns(bones: np.ndarray, seen: np.ndarray, w: np.ndarray) -> np.ndarray:
     fix = np.zeros((len(b), 3, 3))
     fix[:, 0, 0] = fix[:, 1, 1] = 1.0
     fix[:, 2, 2] = d
-    return np.swapaxes(vt, 1, 2) @ fix @ np.swapaxes(u, 1, 2)
+    rot = np.swapaxes(vt, 1, 2) @ fix @ np.swapaxes(u, 1, 2)
+    one = np.count_nonzero(w, axis=1) == 1
+    if one.any():
+        c = np.argmax(w[one], axis=1)
+        rot[one] = _smallest_turn(a[c], b[one, c])
+    return rot
+
+
+def _smallest_turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) the smallest rotations taking unit directions ``a (F, 3)`` onto ``b (F, 3)``
+    (the identity where they are opposite)."""
+    v = np.cross(a, b)
+    c = np.einsum("fi,fi->f", a, b)
+    k = np.zeros((len(b), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    scale = np.where(c > -1 + 1e-9, 1.0 / np.maximum(1.0 + c, 1e-9), 0.0)
+    return np.eye(3) + k + (k @ k) * scale[:, None, None]
 
 
 def _kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
