@@ -26,7 +26,10 @@ stages, each exact and batched over frames:
    again from those keypoints' robust weights (graduated non-convexity: an outlier pulls a
    wide fit but cannot capture it); ``beta`` again by linear least squares for the fitted
    rotations (keypoints are linear in ``beta`` for fixed rotations), reweighted alike; then the
-   frames at the robust scale;
+   frames at the robust scale. Where every keypoint is one joint of the body, this stage's
+   frame-by-frame parts (the Levenberg-Marquardt, the frames' costs and their elimination from
+   the joint step with the shape) run in compiled code, frame after frame, the same mathematics
+   to rounding (:mod:`posecli.fit.compiled`);
 4. with ``lambda > 0``, Gauss-Newton steps on the whole sequence at once: the smoothness term
    couples a frame to the two before and after, so the normal matrix is block-banded (5 blocks
    wide) and is solved as such, by a block Cholesky factorisation in time. Frames without any
@@ -41,6 +44,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from posecli.errors import PosecliError
+from posecli.fit import compiled
 from posecli.fit.layouts import KeypointMap
 from posecli.fit.problem import Body
 from posecli.kernels import parallel
@@ -62,6 +66,7 @@ _WIDE_STEPS = 3  # steps of the first, wide pass: a start for the second, not a 
 _WINDOW_BYTES = 256 << 20  # the sequence stage's windows: their normal equations' bytes,
 _CONTEXT, _CONTEXT_KEYS = 32, 3  # their context (frames, frames with keypoints) each side
 _CHUNK = 128  # frames solved at once in stage 3 (bounds the Jacobians' memory)
+_DAMPING = 1e-4  # the Levenberg-Marquardt damping a frame starts from
 
 
 @dataclass(frozen=True)
@@ -334,17 +339,13 @@ def _align(body: Body, pose, transl, y, conf) -> np.ndarray:
 
 def _turns(bones: np.ndarray, seen: np.ndarray, w: np.ndarray) -> np.ndarray:
     """Rotations (F, 3, 3) taking rest bones (C, 3) onto observed ones (F, C, 3): the smallest
-    for one bone, else Procrustes on the unit directions weighted by ``w (F, C)``."""
+    for one bone (or where ``w (F, C)`` leaves one: a single direction does not fix the turn
+    about itself, which a Procrustes fit would leave to rounding), else Procrustes on the unit
+    directions weighted by ``w``."""
     a = bones / np.maximum(np.linalg.norm(bones, axis=1, keepdims=True), 1e-12)
     b = seen / np.maximum(np.linalg.norm(seen, axis=2, keepdims=True), 1e-12)
     if len(bones) == 1:
-        v = np.cross(a[0], b[:, 0])
-        c = b[:, 0] @ a[0]
-        k = np.zeros((len(b), 3, 3))
-        k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-        k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-        scale = np.where(c > -1 + 1e-9, 1.0 / np.maximum(1.0 + c, 1e-9), 0.0)
-        return np.eye(3) + k + (k @ k) * scale[:, None, None]
+        return _smallest_turn(np.broadcast_to(a[0], b[:, 0].shape), b[:, 0])
     # h[f] = sum_c w[f, c] a_c b[f, c]^T;  R = V diag(1, 1, d) U^T
     h = np.einsum("fc,ci,fcj->fij", w, a, b)
     u, _, vt = np.linalg.svd(h)
@@ -353,7 +354,24 @@ def _turns(bones: np.ndarray, seen: np.ndarray, w: np.ndarray) -> np.ndarray:
     fix = np.zeros((len(b), 3, 3))
     fix[:, 0, 0] = fix[:, 1, 1] = 1.0
     fix[:, 2, 2] = d
-    return np.swapaxes(vt, 1, 2) @ fix @ np.swapaxes(u, 1, 2)
+    rot = np.swapaxes(vt, 1, 2) @ fix @ np.swapaxes(u, 1, 2)
+    one = np.count_nonzero(w, axis=1) == 1
+    if one.any():
+        c = np.argmax(w[one], axis=1)
+        rot[one] = _smallest_turn(a[c], b[one, c])
+    return rot
+
+
+def _smallest_turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """(F, 3, 3) the smallest rotations taking unit directions ``a (F, 3)`` onto ``b (F, 3)``
+    (the identity where they are opposite)."""
+    v = np.cross(a, b)
+    c = np.einsum("fi,fi->f", a, b)
+    k = np.zeros((len(b), 3, 3))
+    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    scale = np.where(c > -1 + 1e-9, 1.0 / np.maximum(1.0 + c, 1e-9), 0.0)
+    return np.eye(3) + k + (k @ k) * scale[:, None, None]
 
 
 def _kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -432,6 +450,10 @@ def _frames(body, pose, transl, y, conf, options, progress) -> tuple[np.ndarray,
     """Batched Levenberg-Marquardt on every frame (in chunks)."""
     pose, transl = pose.copy(), transl.copy()
     prior = _priors(body, options)
+    fast = compiled.kernels(body, prior, options.robust, options.limits)
+    if fast is not None:
+        fast.lm(pose, transl, y, conf, options.iterations, _DAMPING, _RTOL, _ATOL, progress)
+        return pose, transl
 
     def chunk(part: slice):
         def run() -> None:
@@ -488,7 +510,7 @@ def _lm(body, pose, transl, y, conf, prior, options):
     cols = body.columns
     kappa = options.limits
     cost = _frame_cost(body, pose, transl, y, conf, prior, sigma, kappa)
-    damping = np.full(f, 1e-4)
+    damping = np.full(f, _DAMPING)
     live = conf.sum(axis=1) > 0
     for _ in range(options.iterations):
         if not live.any():
@@ -548,8 +570,12 @@ def _gamma(options: FitOptions, conf: np.ndarray) -> float:
 def _shape_for_rotations(body, pose, transl, y, conf, options) -> np.ndarray:
     """``beta`` by weighted linear least squares for the fitted rotations (and translations),
     iteratively reweighted by the robust cost of its own residuals."""
-    jac = body.shape_jacobian(pose, transl)  # (F, K, 3, S): keypoints are linear in beta
-    x0 = body.keypoints(pose, transl) - jac @ body.betas
+    fast = compiled.kernels(body)
+    if fast is None:
+        points, jac = body.keypoints(pose, transl), body.shape_jacobian(pose, transl)
+    else:
+        points, jac = fast.keypoints(pose, transl, shape=True)
+    x0 = points - jac @ body.betas  # jac (F, K, 3, S): keypoints are linear in beta
     a = jac.reshape(-1, jac.shape[-1])
     b = (np.nan_to_num(y) - x0).reshape(-1)
     weights = conf
@@ -605,8 +631,10 @@ def _jointly(body, pose, transl, y, conf, options):
     f, n = pose.shape[:2]
 
     def cost(b, p, t):
-        return float(_frame_cost(b, p, t, y, conf, prior, sigma, kappa).sum()
-                     + gamma * b.betas @ b.betas)
+        fast = compiled.kernels(b, prior, sigma, kappa)
+        per = _frame_cost(b, p, t, y, conf, prior, sigma, kappa) if fast is None else \
+            fast.costs(p, t, y, conf)
+        return float(per.sum() + gamma * b.betas @ b.betas)
 
     current = cost(body, pose, transl)
     damping = 1e-4
@@ -633,13 +661,30 @@ def _jointly(body, pose, transl, y, conf, options):
 
 def _joint_step(body, pose, transl, y, conf, prior, damping, options, gamma):
     """One damped Gauss-Newton step of :func:`_jointly`: the shape's ``(S,)`` and the frames'
-    ``(F, M)``. The frames' blocks are eliminated a chunk at a time (their normal matrices are
-    not all held at once): what each chunk adds to the Schur complement and its right-hand
-    side is summed, and the frames keep only ``H_f^-1 g_f`` and ``H_f^-1 C_f``."""
+    ``(F, M)``. Each frame's block is eliminated (:func:`_eliminated`), ``beta`` solved from
+    the Schur complement, then each frame's step."""
+    fast = compiled.kernels(body, prior, options.robust, options.limits)
+    if fast is None:
+        parts = _eliminated(body, pose, transl, y, conf, prior, damping, options)
+    else:
+        parts = fast.schur(pose, transl, y, conf, damping)
+    hinv_g, hinv_c, schur, rhs, hbb, gb = parts
+    s = len(body.betas)
+    hbb, gb = hbb + gamma * np.eye(s), gb + gamma * body.betas
+    step_b = np.linalg.solve(hbb * (1 + damping) - schur, rhs - gb)
+    return step_b, -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+
+
+def _eliminated(body, pose, transl, y, conf, prior, damping, options):
+    """The frames' blocks of :func:`_joint_step` eliminated a chunk at a time (their normal
+    matrices are not all held at once), with ``H_f`` damped by ``damping`` times its diagonal:
+    ``H_f^-1 g_f (F, M)``, ``H_f^-1 C_f (F, M, S)`` and the sums over the frames of
+    ``C_f^T H_f^-1 C_f (S, S)``, ``C_f^T H_f^-1 g_f (S,)`` and the keypoints' ``H_bb (S, S)``,
+    ``g_b (S,)``."""
     cols, sigma, kappa = body.columns, options.robust, options.limits
     f, s = len(pose), len(body.betas)
     hinv_g, hinv_c = np.empty((f, len(cols))), np.empty((f, len(cols), s))
-    hbb, gb = gamma * np.eye(s), gamma * body.betas
+    hbb, gb = np.zeros((s, s)), np.zeros(s)
     schur, rhs = np.zeros((s, s)), np.zeros(s)
     for f0 in range(0, f, _CHUNK):
         part = slice(f0, min(f0 + _CHUNK, f))
@@ -658,10 +703,9 @@ def _joint_step(body, pose, transl, y, conf, prior, damping, options, gamma):
         h = h + (damping * np.einsum("fnn->fn", h) + 1e-12)[:, :, None] * np.eye(len(cols))
         solved = np.linalg.solve(h, np.concatenate([g[..., None], coupling], axis=2))
         hinv_g[part], hinv_c[part] = solved[..., 0], solved[..., 1:]
-        schur -= np.einsum("fms,fmq->sq", coupling, hinv_c[part])
+        schur += np.einsum("fms,fmq->sq", coupling, hinv_c[part])
         rhs += np.einsum("fms,fm->s", coupling, hinv_g[part])
-    step_b = np.linalg.solve(hbb * (1 + damping) + schur, rhs - gb)
-    return step_b, -(hinv_g + np.einsum("fms,s->fm", hinv_c, step_b))
+    return hinv_g, hinv_c, schur, rhs, hbb, gb
 
 
 # Stage 4: the whole sequence -----------------------------------------------------------------
