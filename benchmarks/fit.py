@@ -149,8 +149,8 @@ def main() -> None:
     args = ap.parse_args()
     smpl = smpl_sized()
     mh = load_model("makehuman", dtype="float64")
-    print(f"posecli fit, {args.frames} frames of the CMU 131_01 walk (120 fps), exact "
-          "keypoints, random shape")
+    print(f"posecli fit, {args.frames} frames ({args.frames // 4} on makehuman) of the CMU "
+          "131_01 walk (120 fps), exact keypoints, random shape")
     print(f"  {'model':12s} {'layout':8s} {'temporal':>8s} {'frames/s':>9s} {'keypoint err':>13s}"
           f" {'x forward':>10s}")
     for name, body, layout, frames in (("smpl-sized", smpl, "smpl22", args.frames),

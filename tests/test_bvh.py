@@ -809,3 +809,34 @@ def test_a_bvh_from_other_inputs_is_in_metres_unless_told(tmp_path):
         bvh = read_bvh_file(out)
         offset = bvh.offsets[list(bvh.names).index("left_knee")]
         assert abs(np.linalg.norm(offset) * metres - bone) < 1e-7
+
+
+def test_a_z_up_file_is_turned_y_up_by_default(timelines, tmp_path):
+    # posecli writes a Z-up file of tiny's walk; pose reads it back Y-up without being told
+    # (the guess: root to head along +Z), says so, and gives what --motion-up z gives
+    model, seq, joints = timelines["tiny"]
+    z_up = tmp_path / "zup.bvh"
+    write_sequence(model, seq, OutputPlan(str(z_up), "bvh", up="z"))
+    runner = CliRunner()
+    outs = {}
+    for up in ("auto", "z", "y"):
+        out = tmp_path / f"{up}.bvh"
+        done = runner.invoke(cli, ["pose", "tiny", str(z_up), "-o", str(out), "--motion-up", up])
+        assert done.exit_code == 0, done.output
+        outs[up] = out.read_bytes()
+        noted = "stands along +Z" in done.stderr
+        assert noted == (up == "auto"), done.stderr
+    assert outs["auto"] == outs["z"] != outs["y"]
+    # and the guessed file's joints are the walk's, Y-up
+    motion = read_bvh(tmp_path / "auto.bvh")
+    index = [motion.names.index(n) for n in model.joint_names]
+    assert np.abs(motion.world()[1][:, index] - joints).max() < 1e-5
+
+
+def test_decimetres_are_guessed(timelines, tmp_path):
+    # a 1.6 m body in decimetres (MakeHuman 1.0's unit) is 16 units tall: CMU units would make
+    # it 0.9 m, decimetres 1.6 m
+    model, seq, _ = timelines["tiny"]
+    dm = tmp_path / "dm.bvh"
+    write_sequence(model, seq, OutputPlan(str(dm), "bvh", bvh_scale=0.1))
+    assert guess_units(read_bvh_file(dm)) == ("decimetres", 0.1)

@@ -136,8 +136,10 @@ input_options = option_group(
                  "output (resamples a motion file with slerp; overrides a timeline's fps)."),
     click.option("--frames", "frame_range", metavar="START:STOP:STEP",
                  help="Only these frames (Python slice rules, after --fps)."),
-    click.option("--motion-up", type=click.Choice(["y", "z"]), default="y", show_default=True,
-                 help="Up axis of a motion file; z turns a Z-up capture (AMASS) into Y-up."),
+    click.option("--motion-up", type=click.Choice(["auto", "y", "z"]), default="auto",
+                 show_default=True, help="Up axis of a motion file; z turns a Z-up capture "
+                 "(AMASS) into Y-up; auto: a BVH file's from its rest skeleton (root to head, "
+                 "as `posecli info FILE.bvh` shows), y for anything else."),
     click.option("--bvh-scale", type=float, callback=positive_scale, metavar="FACTOR",
                  help="Metres per file unit of BVH files, read and written alike, e.g. 0.01 "
                  "for centimetres (default: a BVH input's guessed from its skeleton's height, as "

@@ -55,7 +55,7 @@ __all__ = [
 
 # Units a BVH file's lengths come in, with their size in metres. "CMU" is the length unit of the
 # CMU motion capture database's ASF skeletons (1/0.45 inch), which its BVH conversions keep.
-UNITS = (("metres", 1.0), ("centimetres", 0.01), ("millimetres", 0.001),
+UNITS = (("metres", 1.0), ("decimetres", 0.1), ("centimetres", 0.01), ("millimetres", 0.001),
          ("inches", 0.0254), ("feet", 0.3048), ("CMU units (1/0.45 inch)", 0.0254 / 0.45))
 # Rest-skeleton extent along the up axis (joints and End Sites) of an adult, metres: a guessed
 # unit makes the skeleton's height closest to this, in ratio.
@@ -243,8 +243,8 @@ def describe_bvh(bvh: BvhFile, *, scale: float | None = None) -> dict:
     height = skeleton_height(bvh)
     unit, metres = guess_units(bvh) if scale is None else ("given by --bvh-scale", scale)
     up, why = guess_up(bvh)
-    hint = ("; --motion-up z turns it Y-up" if up[1] == "z" else
-            "" if up[1] == "y" else "; neither Y nor Z: check the capture")
+    hint = ("; pose and batch turn it Y-up (--motion-up auto)" if up == "+z" else
+            "" if up[1] == "y" else "; neither Y nor +Z: check the capture")
     return {
         "file": bvh.source,
         "joints": len(bvh.names),

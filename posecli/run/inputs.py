@@ -23,7 +23,7 @@ from posecli.motion.skeleton import SkeletonMotion
 from posecli.motion.timeline import sequence_from_spec
 
 __all__ = ["SKELETON_SUFFIXES", "Input", "Retarget", "bvh_input", "document_input", "has_ik",
-           "read_input", "read_skeleton_motion", "retarget_onto"]
+           "read_input", "read_skeleton_file", "read_skeleton_motion", "retarget_onto"]
 
 SKELETON_SUFFIXES = (".bvh", ".fbx")  # motion files that carry their own skeleton
 CONTACT_GROUPS = {"feet": ("l_foot", "l_toe", "r_foot", "r_toe"), "hands": ("l_hand", "r_hand")}
@@ -67,14 +67,17 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                bvh_scale: float | None = None, retarget: Retarget | None = None) -> Input:
     """Read a pose spec or motion file (AMASS ``.npz``, ``.bvh``, ``.fbx``) for ``model``,
     retargeting where needed; ``bvh_scale`` (metres per unit of a BVH file, None to guess)
-    matters to BVH files only."""
+    matters to BVH files only; ``motion_up`` "auto" is a BVH file's guessed up axis
+    (:func:`posecli.readers.bvh.guess_up`) and "y" for any other input."""
     from posecli.io import read_text
     from posecli.motion.spec import load_document
 
     retarget = retarget or Retarget()
+    suffix = "" if path == "-" else Path(path).suffix.lower()
+    if motion_up == "auto" and suffix != ".bvh":
+        motion_up = "y"
     if retarget.fit is not None:
         return _fitted(path, model, retarget, fps=fps, frames=frames, motion_up=motion_up)
-    suffix = "" if path == "-" else Path(path).suffix.lower()
     if retarget.source_model:
         if suffix in SKELETON_SUFFIXES:
             raise PosecliError(f"{path}: a {suffix[1:].upper()} file carries its own skeleton: "
@@ -82,10 +85,13 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
         return _on_source_model(path, model, fps=fps, frames=frames, motion_up=motion_up,
                                 retarget=retarget)
     if suffix in SKELETON_SUFFIXES:
-        motion = read_skeleton_motion(path, bvh_scale=bvh_scale, motion_up=motion_up)
+        motion, notes = read_skeleton_file(path, bvh_scale=bvh_scale, motion_up=motion_up)
         if _same_skeleton(motion, model) and _drives_directly(retarget):
-            return bvh_input(motion, model, path, fps=fps, frames=frames)
-        return _bvh_retargeted(motion, model, path, fps=fps, frames=frames, retarget=retarget)
+            read = bvh_input(motion, model, path, fps=fps, frames=frames)
+        else:
+            read = _bvh_retargeted(motion, model, path, fps=fps, frames=frames,
+                                   retarget=retarget)
+        return Input(read.seq, read.doc, notes + read.report)
     if retarget.asked:
         raise PosecliError(f"{path}: --map, --contacts and --partial apply to a retarget: a "
                            ".bvh or .fbx input, or --source-model for a motion file or pose "
@@ -125,18 +131,34 @@ def _fitted(path: str, model: BodyModel, retarget: Retarget, *, fps, frames,
 
 def read_skeleton_motion(path: str, *, bvh_scale: float | None = None,
                          motion_up: str = "y") -> SkeletonMotion:
-    """A BVH file (``bvh_scale`` metres per unit, None to guess; ``motion_up`` its up axis) or
-    a binary FBX file (whose GlobalSettings state both) as a skeleton motion."""
-    if Path(path).suffix.lower() == ".bvh":
-        from posecli.readers.bvh import read_bvh
+    """A BVH file (``bvh_scale`` metres per unit, None to guess; ``motion_up`` its up axis,
+    "auto" to guess) or a binary FBX file (whose GlobalSettings state both) as a skeleton
+    motion."""
+    return read_skeleton_file(path, bvh_scale=bvh_scale, motion_up=motion_up)[0]
 
-        return read_bvh(path, scale=bvh_scale, up=motion_up)
+
+def read_skeleton_file(path: str, *, bvh_scale: float | None = None, motion_up: str = "y"
+                       ) -> tuple[SkeletonMotion, list[str]]:
+    """:func:`read_skeleton_motion`, and report lines: a BVH file whose guessed up axis is +Z
+    read with ``motion_up="auto"`` is turned Y-up, and a line says so."""
+    if Path(path).suffix.lower() == ".bvh":
+        from posecli.readers.bvh import bvh_motion, guess_up, read_bvh_file
+
+        bvh = read_bvh_file(path)
+        notes = []
+        if motion_up == "auto":
+            up, why = guess_up(bvh)
+            motion_up = "z" if up == "+z" else "y"
+            if motion_up == "z":
+                notes.append(f"{path}: its skeleton stands along +Z ({why}): read as Z-up "
+                             "(--motion-up y reads it as it is)")
+        return bvh_motion(bvh, scale=bvh_scale, up=motion_up), notes
     from posecli.readers.fbx import read_fbx
 
-    if motion_up != "y":
+    if motion_up not in ("y", "auto"):
         raise PosecliError(f"{path}: --motion-up: an FBX file states its up axis in its "
                            "GlobalSettings, which posecli applies")
-    return read_fbx(path)
+    return read_fbx(path), []
 
 
 def has_ik(doc: dict) -> bool:
