@@ -104,14 +104,18 @@ def test_feet_ending_at_the_ankle_land_the_sole_on_the_floor(clip, makehuman):
 
 def test_a_body_lying_on_the_floor_is_raised_onto_it(makehuman, monkeypatch):
     # the CMU walk's first 20 frames turned to lie face down (a quarter turn about +X) 5 cm
-    # over its floor: the feet stand no higher than that, the chest, face and hands lie lower,
-    # so the body is raised just enough that they touch the floor (with every skinning
-    # method); the frames after are left as they were
+    # over its floor, the knees bent 126 degrees: the feet stand no higher than that, the
+    # chest, face, hands and knees lie lower, so the body is raised just enough that they
+    # touch the floor, by linear blending and by makehuman's default skinning (cor), which
+    # goes 19 mm lower than linear blending at the bent knees; dqs within 5 mm of it.
+    # The frames after are left as they were
     from posecli.kernels.rotations import rotvec_to_matrix
 
     source = read_bvh(str(CLIPS[0])).select(slice(0, 40))
     rotations, root = source.rotations.copy(), source.root_positions.copy()
     rotations[:20, 0] = rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0])) @ rotations[:20, 0]
+    for knee in ("LeftKnee", "RightKnee"):
+        rotations[:20, source.names.index(knee)] = rotvec_to_matrix(np.array([2.2, 0.0, 0.0]))
     root[:20, 1] = 0.05
     bent = dataclasses.replace(source, rotations=rotations, root_positions=root)
     seq, report = retarget_onto(bent, makehuman, Retarget(), "bent")
@@ -121,15 +125,35 @@ def test_a_body_lying_on_the_floor_is_raised_onto_it(makehuman, monkeypatch):
     plain, _ = retarget_onto(bent, makehuman, Retarget(), "bent")  # the same, not raised
     assert lowest_vertex(makehuman, plain, "lbs")[:20].min() < -0.05
     assert any(line.startswith("floor: ") and "raised" in line for line in report), report
-    for method in ("lbs", "dqs", "cor"):
+    assert makehuman.default_skinning == "cor"
+    for method, bound in (("lbs", 1e-5), ("cor", 1e-5), ("dqs", MM5)):
         low = lowest_vertex(makehuman, seq, method)
-        assert low.min() > -1e-5, (method, low.min())
+        assert low.min() > -bound, (method, low.min())
     # raised in frames that lie low, touching the floor there (by the method that reaches
     # lowest), the root moved up only
-    lows = np.min([lowest_vertex(makehuman, seq, m) for m in ("lbs", "dqs", "cor")], 0)
+    lows = np.min([lowest_vertex(makehuman, seq, m) for m in ("lbs", "cor")], 0)
     raised = seq.transl[:, 1] > plain.transl[:, 1]
     assert raised[:20].sum() >= 5 and not raised[20:].any()
     np.testing.assert_allclose(lows[raised], 0.0, atol=1e-5)
     np.testing.assert_array_equal(seq.transl[:, [0, 2]], plain.transl[:, [0, 2]])
     np.testing.assert_array_equal(seq.transl[20:], plain.transl[20:])
     np.testing.assert_array_equal(seq.rotations, plain.rotations)
+
+
+def test_the_bound_on_how_low_a_vertex_goes():
+    # by hand: joint 0 at y = 1 moves v1, 0.3 m from it; joint 1 at y = 0.5 moves v0, 0.1 m
+    # from it, whose pose corrective can move it by 2 x 0.01 more (an entry of R - I is at
+    # most 2): reaches 0.3 and 0.12, the bound min(1 - 0.3, 0.5 - 0.12) = 0.38; v2 on joint 1
+    # is a sole's (skipped), 0.45 m from it, and joint 2 moves nothing
+    from posecli.motion.floor import lowest_bound, reaches
+
+    rest = np.array([[0.0, 1.0, 0.0], [0.0, 0.5, 0.0], [0.0, 0.1, 0.0]])
+    vertices = np.array([[0.0, 0.4, 0.0], [0.3, 1.0, 0.0], [0.0, 0.05, 0.0]])
+    weights = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    posedirs = np.zeros((3, 3, 1))
+    posedirs[0, 1, 0] = -0.01
+    reach = reaches(weights, vertices, rest, np.array([False, False, True]), posedirs)
+    np.testing.assert_allclose(reach[:2], [0.3, 0.12], atol=1e-15)
+    assert reach[2] == -np.inf
+    joints = np.array([rest, rest + [0.0, 0.2, 0.0]])  # two frames, the second 0.2 m up
+    np.testing.assert_allclose(lowest_bound(joints, reach), [0.38, 0.58], atol=1e-15)
