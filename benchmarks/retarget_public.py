@@ -27,6 +27,7 @@ The SMPL-sized model's mesh is synthetic (random vertices around its joints, ran
 so its ``lowest`` and ``feet`` columns say where that mesh goes, not a real body's sole.
 
     python benchmarks/retarget_public.py FOLDER
+    CONTACTS=feet python benchmarks/retarget_public.py FOLDER    # with --contacts feet
 """
 
 from __future__ import annotations
