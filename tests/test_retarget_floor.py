@@ -157,3 +157,21 @@ def test_the_bound_on_how_low_a_vertex_goes():
     assert reach[2] == -np.inf
     joints = np.array([rest, rest + [0.0, 0.2, 0.0]])  # two frames, the second 0.2 m up
     np.testing.assert_allclose(lowest_bound(joints, reach), [0.38, 0.58], atol=1e-15)
+
+
+def test_lowest_sole_blends_linearly():
+    # one point at (1, 0, 0), half on joint 0 (at the origin, not turned, raised 0.2) and half
+    # on joint 1 (at rest at (1, 1, 0), turned a quarter about +Z, left in place): by hand
+    # 0.5 (0 + 0.2) + 0.5 (1 + Rz(90) ((1, 0, 0) - (1, 1, 0))).y = 0.1 + 0.5 (1 + 0) = 0.6;
+    # a second point at (0, -1, 0) on joint 0 alone: -1 + 0.2 = -0.8, the lowest
+    from posecli.kernels.rotations import rotvec_to_matrix
+    from posecli.motion.floor import lowest_sole
+
+    rest = np.array([[0.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    rot = np.stack([np.eye(3), rotvec_to_matrix(np.array([0.0, 0.0, np.pi / 2]))])[None]
+    pos = np.array([[[0.0, 0.2, 0.0], [1.0, 1.0, 0.0]]])
+    one = (np.array([[0, 1]]), np.array([[0.5, 0.5]]), np.array([[1.0, 0.0, 0.0]]))
+    np.testing.assert_allclose(lowest_sole(rot, pos, rest, one), [0.6], atol=1e-15)
+    two = (np.array([[0, 1], [0, 0]]), np.array([[0.5, 0.5], [1.0, 0.0]]),
+           np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
+    np.testing.assert_allclose(lowest_sole(rot, pos, rest, two), [-0.8], atol=1e-15)

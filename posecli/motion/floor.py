@@ -7,8 +7,8 @@ import numpy as np
 
 from posecli.kernels.kinematics import tree_levels
 
-__all__ = ["feet_clearance", "feet_over_floor", "ground", "lowest_bound", "moved_by",
-           "reaches", "sole_points"]
+__all__ = ["feet_clearance", "feet_over_floor", "ground", "lowest_bound", "lowest_sole",
+           "moved_by", "reaches", "sole_points"]
 
 UP = 1
 
@@ -93,3 +93,19 @@ def lowest_bound(joints: np.ndarray, reach: np.ndarray) -> np.ndarray:
     if not moving.any():
         return np.full(joints.shape[0], np.inf)
     return (joints[:, moving, UP] - reach[moving]).min(axis=1)
+
+
+def lowest_sole(rot: np.ndarray, pos: np.ndarray, rest: np.ndarray, sole) -> np.ndarray:
+    """(F,) the height of the lowest of the sole points ``sole`` (:func:`sole_points`' joints,
+    weights and rest points), blended linearly from the joints' world rotations ``rot``
+    (F, J, 3, 3) and positions ``pos`` (F, J, 3): a point's height is
+    ``sum_j W_pj (R_j[y] . x_p + p_j[y] - R_j[y] . J_j)``, the skinning rows of the few joints
+    involved blended first."""
+    joints, weights, points = sole
+    used, inverse = np.unique(joints, return_inverse=True)
+    dense = np.zeros((len(points), len(used)))
+    np.add.at(dense, (np.arange(len(points))[:, None], inverse.reshape(joints.shape)), weights)
+    row = rot[:, used, UP, :]  # (F, U, 3)
+    shift = pos[:, used, UP] - np.einsum("fuc,uc->fu", row, rest[used])
+    blended = dense @ np.concatenate([row, shift[..., None]], axis=2)  # (F, P, 4)
+    return (np.einsum("fpc,pc->fp", blended[..., :3], points) + blended[..., 3]).min(axis=1)

@@ -276,18 +276,16 @@ def _soles_up(model: BodyModel, t_rest, plan, local, root, reach, lift, f0: int)
     that, their hold stands as their solver left it); returns the frames whose other
     vertices may go below (:func:`~posecli.motion.floor.lowest_bound`)."""
     from posecli.kernels.kinematics import forward_kinematics
-    from posecli.motion.floor import lowest_bound
+    from posecli.motion.floor import lowest_bound, lowest_sole
     from posecli.motion.sequence import FRAME_CHUNK
 
     part = slice(f0, f0 + FRAME_CHUNK)
     rot, joints = forward_kinematics(local[part], t_rest, model.parents, model.levels)
     joints = joints + (root[part] - t_rest[model.levels[0][0]])[:, None]
     if plan.sole_joints.size:
-        # sum_k w_pk (p_j + R_j o_pk), j = j_pk
-        sole = np.einsum("pk,fpki->fpi", plan.sole_weights,
-                         joints[:, plan.sole_joints] + np.einsum(
-                             "fpkij,pkj->fpki", rot[:, plan.sole_joints], plan.sole_offsets))
-        low = sole[..., 1].min(axis=1)
+        points = plan.sole_offsets[:, 0] + plan.rest[plan.sole_joints[:, 0]]
+        low = lowest_sole(rot, joints, plan.rest,
+                          (plan.sole_joints, plan.sole_weights, points))
         lift[part] = np.where(low < -1e-3, -low, 0.0)
         joints[..., 1] += lift[part, None]
     return f0 + np.flatnonzero(lowest_bound(joints, reach) < 0)
