@@ -14,6 +14,7 @@ import sys
 
 import bpy
 import numpy as np
+from _blender import evaluated_vertices
 
 
 def main(path: str, out: str, frames: list[int]) -> None:
@@ -23,17 +24,8 @@ def main(path: str, out: str, frames: list[int]) -> None:
     (body,) = [o for o in scene.objects if o.type == "MESH"]
     (armature,) = [o for o in scene.objects if o.type == "ARMATURE"]
     keys = body.data.shape_keys
-    posed = []
-    for frame in frames:
-        scene.frame_set(frame)
-        evaluated = body.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        mesh = evaluated.to_mesh()
-        co = np.empty(3 * len(mesh.vertices))
-        mesh.vertices.foreach_get("co", co)
-        world = np.array(evaluated.matrix_world)
-        posed.append(co.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3])
-        evaluated.to_mesh_clear()
-    np.savez(out, vertices=np.array(posed), frame_start=scene.frame_start,
+    posed = evaluated_vertices(bpy, body, frames)
+    np.savez(out, vertices=posed, frame_start=scene.frame_start,
              frame_end=scene.frame_end,
              shape_keys=len(keys.key_blocks) if keys else 0, bones=len(armature.data.bones))
 

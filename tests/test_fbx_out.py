@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _blender import evaluated_vertices
 from _ufbx import read as ufbx_read
 
 from posecli import PosecliError, load_model
@@ -226,19 +227,8 @@ def blender_frames(path: Path, n_frames: int) -> tuple[object, np.ndarray]:
     bpy = pytest.importorskip("bpy")
     bpy.ops.wm.read_factory_settings(use_empty=True)
     bpy.ops.import_scene.fbx(filepath=str(path))
-    scene = bpy.context.scene
     (mesh,) = [o for o in bpy.data.objects if o.type == "MESH"]
-    frames = []
-    for f in range(n_frames):
-        scene.frame_set(1 + f)
-        evaluated = mesh.evaluated_get(bpy.context.evaluated_depsgraph_get())
-        data = evaluated.to_mesh()
-        co = np.zeros(3 * len(data.vertices))
-        data.vertices.foreach_get("co", co)
-        world = np.array(evaluated.matrix_world)
-        frames.append(co.reshape(-1, 3) @ world[:3, :3].T + world[:3, 3])
-        evaluated.to_mesh_clear()
-    return bpy, np.array(frames)
+    return bpy, evaluated_vertices(bpy, mesh, range(1, n_frames + 1))
 
 
 @pytest.mark.parametrize(("which", "units", "up"), [

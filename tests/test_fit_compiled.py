@@ -207,7 +207,7 @@ def test_without_the_compiled_code_the_fit_is_the_same(tmp_path):
 def _arguments(body):
     fast = compiled.kernels(body, solve._priors(body, OPTIONS), 0.15, 1e-3)
     f, k = 2, len(body.kmap.names)
-    frames = (np.zeros((f, fast.joints, 3)), np.zeros((f, 3)), np.zeros((f, k, 3)),
+    frames = (np.zeros((f, len(fast.problem[0]), 3)), np.zeros((f, 3)), np.zeros((f, k, 3)),
               np.ones((f, k)))
     return fast, list(fast.problem), frames
 
@@ -232,7 +232,7 @@ BAD_PROBLEMS = {
 def test_bad_problems_raise_and_touch_nothing(bodies, case):
     body = Body.at(bodies["tiny"], resolve("smpl22", bodies["tiny"]), np.zeros(4))
     fast, prob, (pose, transl, y, conf) = _arguments(body)
-    assert fast.joints == N
+    assert len(fast.problem[0]) == N  # the body's parents
     index, value = BAD_PROBLEMS[case]
     prob[index] = value
     pose0 = pose.copy()

@@ -33,7 +33,6 @@ class FrameKernels:
     module: object
     problem: tuple
     dirs: np.ndarray
-    joints: int
 
     def lm(self, pose: np.ndarray, transl: np.ndarray, y: np.ndarray, conf: np.ndarray,
            iterations: int, damping: float, rtol: float, atol: float, progress=None) -> None:
@@ -123,7 +122,7 @@ def kernels(body, prior: np.ndarray | None = None, sigma: float = 0.0,
                _c(sk.lower), _c(sk.upper), float(sigma), float(kappa))
     s = len(body.betas)
     dirs = _c(np.asarray(body.model.J_shapedirs, dtype=np.float64)[:, :, :s])
-    return FrameKernels(module, problem, dirs, n)
+    return FrameKernels(module, problem, dirs)
 
 
 def _c(a: np.ndarray) -> np.ndarray:

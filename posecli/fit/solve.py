@@ -49,7 +49,7 @@ from posecli.fit.layouts import KeypointMap
 from posecli.fit.problem import Body
 from posecli.kernels import parallel
 from posecli.kernels.parallel import one_blas_thread
-from posecli.kernels.rotations import matrix_to_rotvec
+from posecli.kernels.rotations import matrix_to_rotvec, smallest_rotation
 from posecli.motion.joint_maps import body_parts
 
 __all__ = ["FitOptions", "FitResult", "fit", "fit_bytes"]
@@ -344,8 +344,9 @@ def _turns(bones: np.ndarray, seen: np.ndarray, w: np.ndarray) -> np.ndarray:
     directions weighted by ``w``."""
     a = bones / np.maximum(np.linalg.norm(bones, axis=1, keepdims=True), 1e-12)
     b = seen / np.maximum(np.linalg.norm(seen, axis=2, keepdims=True), 1e-12)
+    seen_or_rest = np.where(np.any(b != 0, axis=2, keepdims=True), b, a)  # no length: I
     if len(bones) == 1:
-        return _smallest_turn(np.broadcast_to(a[0], b[:, 0].shape), b[:, 0])
+        return smallest_rotation(np.broadcast_to(a[0], b[:, 0].shape), seen_or_rest[:, 0])
     # h[f] = sum_c w[f, c] a_c b[f, c]^T;  R = V diag(1, 1, d) U^T
     h = np.einsum("fc,ci,fcj->fij", w, a, b)
     u, _, vt = np.linalg.svd(h)
@@ -358,20 +359,8 @@ def _turns(bones: np.ndarray, seen: np.ndarray, w: np.ndarray) -> np.ndarray:
     one = np.count_nonzero(w, axis=1) == 1
     if one.any():
         c = np.argmax(w[one], axis=1)
-        rot[one] = _smallest_turn(a[c], b[one, c])
+        rot[one] = smallest_rotation(a[c], seen_or_rest[one, c])
     return rot
-
-
-def _smallest_turn(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """(F, 3, 3) the smallest rotations taking unit directions ``a (F, 3)`` onto ``b (F, 3)``
-    (the identity where they are opposite)."""
-    v = np.cross(a, b)
-    c = np.einsum("fi,fi->f", a, b)
-    k = np.zeros((len(b), 3, 3))
-    k[:, 0, 1], k[:, 0, 2], k[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
-    k[:, 1, 0], k[:, 2, 0], k[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
-    scale = np.where(c > -1 + 1e-9, 1.0 / np.maximum(1.0 + c, 1e-9), 0.0)
-    return np.eye(3) + k + (k @ k) * scale[:, None, None]
 
 
 def _kabsch(p: np.ndarray, q: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

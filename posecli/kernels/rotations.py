@@ -30,6 +30,7 @@ __all__ = [
     "rotvec_to_quat",
     "skew",
     "slerp",
+    "smallest_rotation",
 ]
 
 # Below this angle (radians) the trigonometric ratios are replaced by their Taylor series, which
@@ -274,3 +275,30 @@ def slerp(q0: np.ndarray, q1: np.ndarray, t: np.ndarray) -> np.ndarray:
     w1 = np.where(near, t, np.sin(t * omega) / safe)
     q = w0 * q0 + w1 * q1
     return q / np.linalg.norm(q, axis=-1, keepdims=True)
+
+
+def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The rotation by the smallest angle taking direction a to direction b.
+
+    a, b : (..., 3) float, non-zero  ->  (..., 3, 3) float. Opposite directions: a half turn
+    about an axis perpendicular to a.
+    """
+    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
+    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
+    k = np.cross(a, b)
+    c = np.sum(a * b, axis=-1)
+    eye = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3))
+    kx = np.zeros(a.shape[:-1] + (3, 3))
+    kx[..., 0, 1], kx[..., 0, 2], kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
+    kx[..., 1, 0], kx[..., 2, 0], kx[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
+    near = c < -1.0 + 1e-9
+    f = 1.0 / np.where(near, 1.0, 1.0 + c)
+    # R = I + [k]x + [k]x^2 / (1 + cos t), k = a x b = sin(t) n
+    rot = eye + kx + f[..., None, None] * (kx @ kx)
+    if np.any(near):
+        helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
+        n = np.cross(a, helper)
+        n /= np.linalg.norm(n, axis=-1, keepdims=True)
+        half = 2.0 * n[..., :, None] * n[..., None, :] - eye  # a half turn about n
+        rot = np.where(near[..., None, None], half, rot)
+    return rot

@@ -69,38 +69,12 @@ import numpy as np
 from posecli.errors import PosecliError
 from posecli.kernels.axes import UP
 from posecli.kernels.kinematics import ancestor_matrix, is_below, tree_depths, tree_levels
-from posecli.motion.floor import feet_clearance, feet_over_floor, ground
+from posecli.kernels.rotations import smallest_rotation
+from posecli.motion.floor import feet_clearance, feet_over_floor, ground, lowest_sole
 from posecli.motion.skeleton import SkeletonMotion
 
 __all__ = ["RetargetPlan", "plan_retarget", "retarget", "retarget_arrays",
            "smallest_rotation", "source_ground"]
-
-
-def smallest_rotation(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """The rotation by the smallest angle taking direction a to direction b.
-
-    a, b : (..., 3) float, non-zero  ->  (..., 3, 3) float. Opposite directions: a half turn
-    about an axis perpendicular to a.
-    """
-    a = a / np.linalg.norm(a, axis=-1, keepdims=True)
-    b = b / np.linalg.norm(b, axis=-1, keepdims=True)
-    k = np.cross(a, b)
-    c = np.sum(a * b, axis=-1)
-    eye = np.broadcast_to(np.eye(3), a.shape[:-1] + (3, 3))
-    kx = np.zeros(a.shape[:-1] + (3, 3))
-    kx[..., 0, 1], kx[..., 0, 2], kx[..., 1, 2] = -k[..., 2], k[..., 1], -k[..., 0]
-    kx[..., 1, 0], kx[..., 2, 0], kx[..., 2, 1] = k[..., 2], -k[..., 1], k[..., 0]
-    near = c < -1.0 + 1e-9
-    f = 1.0 / np.where(near, 1.0, 1.0 + c)
-    # R = I + [k]x + [k]x^2 / (1 + cos t), k = a x b = sin(t) n
-    rot = eye + kx + f[..., None, None] * (kx @ kx)
-    if np.any(near):
-        helper = np.where(np.abs(a[..., :1]) < 0.9, [1.0, 0.0, 0.0], [0.0, 1.0, 0.0])
-        n = np.cross(a, helper)
-        n /= np.linalg.norm(n, axis=-1, keepdims=True)
-        half = 2.0 * n[..., :, None] * n[..., None, :] - eye  # a half turn about n
-        rot = np.where(near[..., None, None], half, rot)
-    return rot
 
 
 @dataclass(frozen=True, eq=False)
@@ -117,8 +91,8 @@ class RetargetPlan:
     feet : (n,) target joints held above the floor;  source_feet : (m,) source joints
     source_floor : height of the source's lowest foot joints at rest, metres
     sole_joints, sole_weights : (P, K) joints and weights that carry the points kept at or
-    above ``sole_level`` (the output's floor is y = 0);  sole_offsets : (P, K, 3) each point
-    in each joint's rest frame, metres
+    above ``sole_level`` (the output's floor is y = 0);  sole_points : (P, 3) their rest
+    positions, metres
     feet_clearance : (m,) each source foot joint's height over the lowest of them at rest
     spans : (S, 3) int target joints (j, e, c) where one source bone (``map[j]`` to
     ``map[c]``, ``map[e]`` on ``map[j]``) spans two target bones (j to e, e to c): e turns
@@ -143,7 +117,7 @@ class RetargetPlan:
     source_floor: float
     sole_joints: np.ndarray
     sole_weights: np.ndarray
-    sole_offsets: np.ndarray
+    sole_points: np.ndarray
     sole_level: float
     feet_clearance: np.ndarray
     spans: np.ndarray
@@ -340,16 +314,16 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
                       and s_par[mapping[c]] != driver[j]], dtype=np.int64)
     if sole is None:
         sole_joints, sole_weights = t_feet[:, None], np.ones((t_feet.size, 1))
-        sole_offsets = np.zeros((t_feet.size, 1, 3))
+        sole_points = t_rest[t_feet]
         sole_level = max(0.0, floor_t - ground_t)
     else:
         sole_joints = np.asarray(sole[0], dtype=np.int64)
         sole_weights = np.asarray(sole[1], dtype=np.float64)
-        sole_offsets = np.asarray(sole[2], dtype=np.float64)[:, None] - t_rest[sole_joints]
+        sole_points = np.asarray(sole[2], dtype=np.float64)
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, anchors,
                         scale, s_rest, t_feet, s_feet, floor_s, sole_joints, sole_weights,
-                        sole_offsets, sole_level, feet_clearance(s_rest, s_feet), spans, aimed)
+                        sole_points, sole_level, feet_clearance(s_rest, s_feet), spans, aimed)
 
 
 def _governing(plan: RetargetPlan) -> np.ndarray:
@@ -367,9 +341,9 @@ def _governing(plan: RetargetPlan) -> np.ndarray:
 def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray,
                       source_positions: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Local rotations of every target joint, the positions of its anchors ``(F, n, 3)`` and of
-    its sole points ``(F, P, 3)`` relative to the root joint, touching only the mapped joints
-    and the paths to those points."""
+    """Local rotations of every target joint, the positions of its anchors ``(F, n, 3)`` and the
+    height of its lowest sole point ``(F,)`` relative to the root joint (linear blend skinning),
+    touching only the mapped joints and the paths to those points."""
     frames = source_rotations.shape[0]
     mapped = np.flatnonzero(plan.mapping >= 0)
     eye = np.broadcast_to(np.eye(3), (frames, 1, 3, 3))
@@ -392,11 +366,11 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray,
         # p[f, j] = p[f, parent] + Q[f, parent] (J_j - J_parent)
         pos[:, idx] = pos[:, par] + (world_m[:, column[par]] @ (
             plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
-    # s[f, p] = sum_k w[p, k] (p[f, j_pk] + Q[f, j_pk] o_pk)  (linear blend skinning)
-    images = pos[:, plan.sole_joints] + np.einsum(
-        "fpkij,pkj->fpki", world_m[:, column[plan.sole_joints]], plan.sole_offsets)
-    sole = np.einsum("pk,fpki->fpi", plan.sole_weights, images)
-    return local, pos[:, plan.anchors], sole
+    if not plan.sole_joints.size:
+        return local, pos[:, plan.anchors], None
+    lowest = lowest_sole(world_m[:, column], pos, plan.rest,
+                         (plan.sole_joints, plan.sole_weights, plan.sole_points))
+    return local, pos[:, plan.anchors], lowest
 
 
 def _aim(plan: RetargetPlan, world: np.ndarray, column: np.ndarray,
@@ -452,11 +426,10 @@ def retarget_arrays(plan: RetargetPlan, source_rotations: np.ndarray,
     s_anchor = source_positions[:, plan.mapping[plan.anchors]].mean(axis=1)
     rest_s = plan.source_rest[plan.mapping[plan.anchors]].mean(axis=0)
     rest_t = plan.rest[plan.anchors].mean(axis=0)
-    local, anchors, sole = _local_and_points(plan, source_rotations, source_positions)
+    local, anchors, lowest = _local_and_points(plan, source_rotations, source_positions)
     root = rest_t + k * (s_anchor - rest_s) - anchors.mean(axis=1)
-    if not sole.shape[1]:
+    if lowest is None:
         return local, root
-    lowest = sole[..., UP].min(axis=1)
     if plan.source_feet.size:
         # the sole k (h(f) - floor(f)) over its standing height: on it where the source stands
         over = feet_over_floor(source_positions, plan.source_feet, plan.feet_clearance)

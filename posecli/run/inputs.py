@@ -283,9 +283,8 @@ def _soles_up(model: BodyModel, t_rest, plan, local, root, reach, lift, f0: int)
     rot, joints = forward_kinematics(local[part], t_rest, model.parents, model.levels)
     joints = joints + (root[part] - t_rest[model.levels[0][0]])[:, None]
     if plan.sole_joints.size:
-        points = plan.sole_offsets[:, 0] + plan.rest[plan.sole_joints[:, 0]]
         low = lowest_sole(rot, joints, plan.rest,
-                          (plan.sole_joints, plan.sole_weights, points))
+                          (plan.sole_joints, plan.sole_weights, plan.sole_points))
         lift[part] = np.where(low < -1e-3, -low, 0.0)
         joints[..., 1] += lift[part, None]
     return f0 + np.flatnonzero(lowest_bound(joints, reach) < 0)
