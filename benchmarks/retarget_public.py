@@ -1,5 +1,5 @@
-"""Retargeting public BVH files: every ``.bvh`` in FOLDER onto ``makehuman`` and onto an
-SMPL-sized model (``benchmarks/fit.py``'s: SMPL's 24 joints where ``tiny`` has them), as
+"""Retargeting public BVH files: every ``.bvh`` in FOLDER onto ``makehuman`` and onto ``tiny``
+(SMPL's 24 joints and an SMPL-sized body, 1.78 m, a closed surface with soles), as
 ``posecli pose`` reads them (:func:`posecli.run.inputs.read_input` with ``Retarget()``), with
 ``--motion-up`` the up axis ``posecli info`` reports for the file (``+y`` or ``+z``; y for any
 other).
@@ -23,9 +23,6 @@ One row per file and target:
   legs' ratio k, is within 5 mm of its floor (the others are frames of a foot landing or
   lifting, whose height the target carries over).
 
-The SMPL-sized model's mesh is synthetic (random vertices around its joints, random weights),
-so its ``lowest`` and ``feet`` columns say where that mesh goes, not a real body's sole.
-
     python benchmarks/retarget_public.py FOLDER
     CONTACTS=feet python benchmarks/retarget_public.py FOLDER    # with --contacts feet
 """
@@ -38,7 +35,6 @@ import time
 from pathlib import Path
 
 import numpy as np
-from fit import smpl_sized
 
 from posecli import load_model
 from posecli.errors import PosecliError
@@ -193,7 +189,8 @@ def main() -> None:
     files = sorted(args.folder.glob("*.bvh"))
     if not files:
         parser.error(f"{args.folder}: no .bvh files")
-    targets = {"makehuman": load_model("makehuman", dtype=np.float64), "smpl-size": smpl_sized()}
+    targets = {"makehuman": load_model("makehuman", dtype=np.float64),
+               "tiny": load_model("tiny", dtype=np.float64)}
     print(f"{'file':<28} {'target':<10} up {'frames':>6} {'mapped (of target)':<24} main "
           f"bones limbs: med   max   lowest mm  feet mm: med max  flat: med max")
     start = time.perf_counter()

@@ -10,7 +10,7 @@ from posecli.cli.app import cli
 
 EXPECTED = {
     "Input": ["--fps", "--frames", "--motion-up", "--bvh-scale"],
-    "Retarget and contacts": ["--source-model", "--map", "--contacts", "--partial"],
+    "Retarget and contacts": ["--source-model", "--map", "--contacts", "--partial", "--plant"],
     "Outputs": ["--output", "--joints", "--keypoints", "--save-spec", "--format", "--ascii",
                 "--normals", "--skinned", "--correctives", "--skinning", "--up", "--fbx-units",
                 "--bvh-order",

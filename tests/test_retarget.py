@@ -206,7 +206,9 @@ def test_convention_onto_itself_is_exact(name, tiny, makehuman):
     else:
         source = random_motion(model)
         want = source.world()[1]
-    seq, _ = retarget_onto(source, model, Retarget(), "test")
+    # (its feet are where the source's are; planting is left out: it goes by the soles of the
+    # mesh, which stand off the foot joints by a few millimetres as a foot tips)
+    seq, _ = retarget_onto(source, model, Retarget(plant=False), "test")
     plan = plan_between(source, source)
     np.testing.assert_array_equal(plan.align, np.broadcast_to(np.eye(3), plan.align.shape))
     assert plan.scale == 1.0
@@ -227,7 +229,7 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
     tpose, _ = baked_tpose(makehuman)
     _, a_rest = makehuman.shape()
     # T-pose source at rest -> makehuman (A-pose rest): the T-pose, to the micrometre
-    seq, _ = retarget_onto(tpose, makehuman, Retarget(), "tpose")
+    seq, _ = retarget_onto(tpose, makehuman, Retarget(plant=False), "tpose")
     np.testing.assert_allclose(lifted(posed_joints(makehuman, seq), tpose.rest_joints()[None]),
                                0.0, atol=1e-6)
     # A-pose makehuman at rest -> the T-pose skeleton: the A-pose
@@ -243,7 +245,7 @@ def test_convention_rest_onto_rest_tpose_and_apose(makehuman):
                                -tpose.rest_joints()[feet, 1].min(), atol=1e-6)
     # a motion on the T-pose skeleton lands on makehuman as the same joint positions
     moving = with_motion(tpose)
-    seq, _ = retarget_onto(moving, makehuman, Retarget(), "tpose")
+    seq, _ = retarget_onto(moving, makehuman, Retarget(plant=False), "tpose")
     # (raised or lowered as a whole so that its soles stand where the source's feet do: a
     # random motion puts them through its floor now and then)
     assert np.abs(lifted(posed_joints(makehuman, seq), moving.world()[1])).max() < 0.05
@@ -263,7 +265,7 @@ def test_convention_identities_cmu_tpose_onto_makehuman(prefix, makehuman):
         d_t = plan.align[j] @ (t_rest[c] - t_rest[j])
         d_s = s_rest[mapping[c]] - s_rest[mapping[j]]
         assert angles(d_t, d_s) < 1e-4
-    seq, _ = retarget_onto(source, makehuman, Retarget(), "cmu")
+    seq, _ = retarget_onto(source, makehuman, Retarget(plant=False), "cmu")
     pos_t = posed_joints(makehuman, seq)
     pos_s = source.world()[1]
     kids = np.flatnonzero(plan.direction_child >= 0)
@@ -906,7 +908,7 @@ def test_cmu_layout_with_zero_length_bones_onto_makehuman(makehuman):
     assert angles(own, s_rest[source.names.index("Spine")] - s_rest[0]) < 1e-6
     pelvis_turn = np.degrees(np.linalg.norm(matrix_to_rotvec(plan.align[pelvis])))
     assert 15.0 < pelvis_turn < 30.0
-    seq, _ = retarget_onto(source, makehuman, Retarget(), "cmu")
+    seq, _ = retarget_onto(source, makehuman, Retarget(plant=False), "cmu")
     # a bone with no joint between its ends in either skeleton points exactly along; through
     # unmapped source joints that turn (CMU's Neck, FingerBase) it cannot: the target has no
     # joint there to follow them

@@ -74,10 +74,17 @@ def bone_errors(model, seq, source, bones):
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
 def test_every_bone_of_a_real_capture_follows_the_source(clip, makehuman):
     source = read_bvh(str(clip))
-    seq = read_input(str(clip), makehuman).seq
+    seq = read_input(str(clip), makehuman, retarget=Retarget(plant=False)).seq
     errors = bone_errors(makehuman, seq, source, BONES_MAX)
     worst = {bone: float(e.max()) for bone, e in errors.items()}
     assert max(worst.values()) < 1e-3, worst
+    # with the feet planted (the default) the thighs and shins turn by up to 8 degrees where
+    # a foot is near the floor, and only they: the feet keep their world directions
+    planted = bone_errors(makehuman, read_input(str(clip), makehuman).seq, source, BONES_MAX)
+    legs = [bone for bone in planted if bone[0].startswith(("thigh", "calf"))]
+    assert len(legs) == 4
+    assert max(float(planted[b].max()) for b in legs) <= 8.0 + 1e-6
+    assert max(float(e.max()) for b, e in planted.items() if b not in legs) < 1e-3
     # the torso as a whole (pelvis to neck against Hips to Neck): the bones between differ
     # in their proportions, so only close: within a median of 2 and at most 5 degrees
     torso = bone_errors(makehuman, seq, source, [("pelvis", "neck_01", "Hips", "Neck")])

@@ -118,11 +118,13 @@ def test_a_body_lying_on_the_floor_is_raised_onto_it(makehuman, monkeypatch):
         rotations[:20, source.names.index(knee)] = rotvec_to_matrix(np.array([2.2, 0.0, 0.0]))
     root[:20, 1] = 0.05
     bent = dataclasses.replace(source, rotations=rotations, root_positions=root)
-    seq, report = retarget_onto(bent, makehuman, Retarget(), "bent")
+    # (the legs as the source has them: planting would stretch them back down after the
+    # raise; test_planting.py)
+    seq, report = retarget_onto(bent, makehuman, Retarget(plant=False), "bent")
     import posecli.run.inputs as inputs
 
     monkeypatch.setattr(inputs, "_above_floor", lambda *args: (args[-1], ""))
-    plain, _ = retarget_onto(bent, makehuman, Retarget(), "bent")  # the same, not raised
+    plain, _ = retarget_onto(bent, makehuman, Retarget(plant=False), "bent")  # not raised
     assert lowest_vertex(makehuman, plain, "lbs")[:20].min() < -0.05
     assert any(line.startswith("floor: ") and "raised" in line for line in report), report
     assert makehuman.default_skinning == "cor"

@@ -58,7 +58,7 @@ __all__ = ["batch"]
 def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correctives, fps,
           frame_range, motion_up, up, jobs, scheduler, keep_going, skip_existing, json_report,
           quiet, dtype, bvh_order, bvh_scale, fbx_units, contact_sheet, fit_layout, units,
-          source_model=None, joint_map=None, contacts=(), partial=False,
+          source_model=None, joint_map=None, contacts=(), partial=False, plant=True,
           skinning=None) -> None:
     """Pose MODEL for many INPUTS (pose specs, motion files) in one run, model loaded once.
 
@@ -109,7 +109,7 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
                "retarget": Retarget(source_model, joint_map, contacts, partial=partial,
-                                    fit=fitting)}
+                                    plant=plant, fit=fitting)}
     planned = plan_mod.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
                                    report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)

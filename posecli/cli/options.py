@@ -198,6 +198,10 @@ retarget_options = option_group(
     click.option("--partial", is_flag=True, default=False, help="Allow a retarget that "
                  "leaves main body parts (thighs, shins, upper arms, forearms, spine, head) "
                  "unmapped; without it that is an error."),
+    click.option("--plant/--no-plant", default=True, show_default=True,
+                 help="Bend the target's legs (each bone by at most 8 degrees) to put its "
+                 "soles where the source has its feet while they are near the floor; "
+                 "--no-plant: every mapped bone points exactly where the source's does."),
     section="Retarget and contacts",
 )
 

@@ -61,8 +61,8 @@ __all__ = ["pose"]
 @_run
 def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correctives, fps,
          frame_range, motion_up, keypoints, up, save_spec, dtype, bvh_order, bvh_scale, fbx_units,
-         source_model=None, joint_map=None, contacts=(), partial=False, save_motion=None,
-         skinning=None, **render) -> None:
+         source_model=None, joint_map=None, contacts=(), partial=False, plant=True,
+         save_motion=None, skinning=None, **render) -> None:
     """Pose MODEL with SPEC and write the mesh.
 
     SPEC is a pose spec (YAML; a timeline when it has keyframes), a motion file (.npz, AMASS
@@ -127,7 +127,8 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
                       skinning=skinning, rig_options=rig_options)
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
-               "retarget": Retarget(source_model, joint_map, contacts, partial=partial)}
+               "retarget": Retarget(source_model, joint_map, contacts, partial=partial,
+                                    plant=plant)}
     with stage_bars("pose"):
         _pose(load_model(model, dtype=dtype), spec, reading, plan, joints_file, saves)
 

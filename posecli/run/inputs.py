@@ -11,7 +11,7 @@ the body it was made for (see :mod:`posecli.motion.retarget` and :mod:`posecli.m
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -47,6 +47,9 @@ class Retarget:
     joint_map : a YAML file ``target joint: source joint`` (or null), or None
     contacts : groups to hold where the source is in contact: "feet", "hands"
     partial : allow main body parts of the target to stay unmapped (else an error)
+    plant : bend the target's legs to put its soles where the source has its feet while they
+        are near the floor (:mod:`posecli.motion.planting`); False: every mapped bone follows
+        the source's direction exactly
     fit : the inputs are keypoint files (joint positions): the model is fitted to them as
         this :class:`posecli.run.fitting.FitRequest` says, or None
     """
@@ -56,10 +59,12 @@ class Retarget:
     contacts: tuple[str, ...] = ()
     partial: bool = False
     fit: object | None = None
+    plant: bool = True
 
     @property
     def asked(self) -> bool:
-        return bool(self.source_model or self.joint_map or self.contacts or self.partial)
+        return bool(self.source_model or self.joint_map or self.contacts or self.partial
+                    or not self.plant)
 
 
 def read_input(path: str, model: BodyModel, *, fps: float | None = None,
@@ -93,9 +98,9 @@ def read_input(path: str, model: BodyModel, *, fps: float | None = None,
                                    retarget=retarget)
         return Input(read.seq, read.doc, notes + read.report)
     if retarget.asked:
-        raise PosecliError(f"{path}: --map, --contacts and --partial apply to a retarget: a "
-                           ".bvh or .fbx input, or --source-model for a motion file or pose "
-                           "spec")
+        raise PosecliError(f"{path}: --map, --contacts, --partial and --no-plant apply to a "
+                           "retarget: a .bvh or .fbx input, or --source-model for a motion "
+                           "file or pose spec")
     if suffix == ".npz":
         from posecli.readers.amass import read_motion
 
@@ -111,13 +116,11 @@ def _fitted(path: str, model: BodyModel, retarget: Retarget, *, fps, frames,
             motion_up) -> Input:
     """A keypoint file -> the frames of the model fitted to it (``frames`` picks keypoint
     frames before the fit; ``fps`` and ``motion_up`` are the keypoints')."""
-    from dataclasses import replace
-
     from posecli.run.fitting import prepare, solve
 
     if retarget.asked:
-        raise PosecliError(f"{path}: --fit fits the model to keypoints: --source-model, --map "
-                           "and --contacts apply to motions")
+        raise PosecliError(f"{path}: --fit fits the model to keypoints: --source-model, --map, "
+                           "--contacts and --no-plant apply to motions")
     request = replace(retarget.fit, fps=fps or retarget.fit.fps, up=motion_up)
     prepared = prepare(path, model, request)
     if frames is not None:
@@ -179,8 +182,9 @@ def document_input(doc: dict, model: BodyModel, source: str, *, fps: float | Non
         read = document_input(doc, body, source, fps=fps, frames=frames)
         return _from_body(read, body, model, retarget, source)
     if retarget is not None and retarget.asked:
-        raise PosecliError(f"{source}: --map, --contacts and --partial apply to a retarget: give "
-                           "--source-model for the model this pose spec was made for")
+        raise PosecliError(f"{source}: --map, --contacts, --partial and --no-plant apply to a "
+                           "retarget: give --source-model for the model this pose spec was "
+                           "made for")
     if fps is not None:
         if "keyframes" not in doc:
             raise PosecliError(f"{source}: --fps needs a timeline ('keyframes') or a motion file")
@@ -235,6 +239,39 @@ def _load_map(path: str):
 
     text, source = read_text(path, what="joint map")
     return parse_user_map(load_document(text, source), source), source
+
+
+def _planting(plan, model: BodyModel, parts, v_shaped, world_p, standing):
+    """The arguments of :func:`posecli.motion.planting.plant_feet` after the pose (target
+    tree, legs, their soles, wanted heights and holds), or None without feet to plant: each
+    target sole is wanted where the source has its foot, scaled, while that foot is near its
+    floor. The source foot's height over its floor is that of its lowest joint over its
+    standing height (:func:`posecli.motion.floor.feet_over_floor`, per side), less the floor
+    under it."""
+    from posecli.motion.floor import feet_over_floor, ground, sole_points
+    from posecli.motion.planting import holding
+
+    t_parts, s_parts = parts
+    feet = plan.source_feet.tolist()
+    if not feet:
+        return None
+    floor = ground(feet_over_floor(world_p, plan.source_feet, plan.feet_clearance), standing)
+    legs, soles, over = [], [], []
+    for side in "lr":
+        leg = [t_parts.get(f"{side}_{p}") for p in ("thigh", "shin", "foot")]
+        mine = [feet.index(s_parts[p]) for p in (f"{side}_foot", f"{side}_toe")
+                if s_parts.get(p) in feet]
+        if None in leg or not mine or min(plan.mapping[leg]) < 0:
+            continue
+        legs.append(leg)
+        soles.append(sole_points(model.weights, v_shaped, model.parents, [leg[2]]))
+        over.append(plan.scale * (feet_over_floor(world_p, plan.source_feet[mine],
+                                                  plan.feet_clearance[mine]) - floor))
+    if not legs:
+        return None
+    over = np.stack(over, axis=1)
+    return (plan.rest, model.parents, model.levels, np.array(legs), soles,
+            np.maximum(over, 0.0), holding(over))
 
 
 def _above_floor(model: BodyModel, v_shaped, t_rest, plan, local, root
@@ -298,6 +335,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     """
     from posecli.motion.floor import sole_points
     from posecli.motion.joint_maps import build_map, foot_joints, skeleton_parts
+    from posecli.motion.planting import plant_feet
     from posecli.motion.retarget import plan_retarget, retarget_arrays
 
     user, map_source = _load_map(retarget.joint_map) if retarget.joint_map else (None, "")
@@ -321,7 +359,13 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                          legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
                                 if f"{side}_{p}" in t_parts] for side in "lr"])
     world_r, world_p = source.world()
-    local, root = retarget_arrays(plan, world_r, world_p, _standing(plan, world_p, source.fps))
+    standing = _standing(plan, world_p, source.fps)
+    local, root = retarget_arrays(plan, world_r, world_p, standing)
+    planting = (_planting(plan, model, (t_parts, s_parts), v_shaped, world_p, standing)
+                if retarget.plant else None)
+    unplanted = local
+    if planting:
+        local, root = plant_feet(local, root, *planting)
     report = [f"retarget: {label}: {_how(how_s, user, len(s_names))} onto {model.name} "
               f"({how_t or 'named'}): {int(np.sum(mapping >= 0))} of "
               f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"
@@ -330,9 +374,16 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
         local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
                                 source.fps, label)
         report.append(line)
-    root, lifted = _above_floor(model, v_shaped, t_rest, plan, local, root)
+    raised, lifted = _above_floor(model, v_shaped, t_rest, plan, local, root)
     if lifted:
         report.append(lifted)
+        idx = np.flatnonzero(raised[:, 1] != root[:, 1])
+        if planting:  # the legs stretch back down to the floor where they can
+            local[idx], _ = plant_feet(local[idx], raised[idx], *planting[:5],
+                                       *(a[idx] for a in planting[5:]), move_body=False,
+                                       reference=unplanted[idx])
+            raised, _ = _above_floor(model, v_shaped, t_rest, plan, local, raised)
+    root = raised
     frames = local.shape[0]
     root_joint = model.levels[0][0]
     seq = Sequence(times=np.arange(frames) / source.fps, rotations=local,
@@ -460,8 +511,8 @@ def bvh_input(motion: SkeletonMotion, model: BodyModel, source: str, *, fps: flo
 def _drives_directly(retarget: Retarget) -> bool:
     """Whether a motion of the model's own skeleton drives it as it is: nothing asked of a
     retarget, or only a --map that maps every joint it names onto itself (so the motion
-    comes back exactly, its shape and floor included)."""
-    if not retarget.asked:
+    comes back exactly, its shape and floor included; --no-plant changes nothing there)."""
+    if not replace(retarget, plant=True).asked:
         return True
     if retarget.source_model or retarget.contacts or not retarget.joint_map:
         return False

@@ -1,0 +1,218 @@
+"""Planted feet (posecli.motion.planting): legs of two bones bent by hand-worked amounts, the
+hold's weights as literals, the body brought down between two held legs, and the switch on
+the command line."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from posecli.kernels.kinematics import tree_levels
+from posecli.kernels.rotations import rotvec_to_matrix
+from posecli.motion.planting import MOST, SLACK, holding, plant_feet, sole_heights
+
+# a pelvis and two legs of 0.4 m bones (thigh, shin) and a foot whose sole is a point 5 cm
+# under the ankle; the pelvis is the root at y = 1, the hips 0.1 under it and 0.1 aside
+REST = np.array([[0.0, 1.0, 0.0],
+                 [0.1, 0.9, 0.0], [0.1, 0.5, 0.0], [0.1, 0.1, 0.0],
+                 [-0.1, 0.9, 0.0], [-0.1, 0.5, 0.0], [-0.1, 0.1, 0.0]])
+PARENTS = np.array([-1, 0, 1, 2, 0, 4, 5])
+LEVELS = tree_levels(PARENTS)
+LEGS = np.array([[1, 2, 3], [4, 5, 6]])
+SOLES = [(np.array([[foot]]), np.ones((1, 1)), REST[[foot]] - [0.0, 0.05, 0.0])
+         for foot in (3, 6)]
+TREE = (REST, PARENTS, LEVELS)
+
+
+def bent(*thetas):
+    """Local rotations with each leg's thigh turned forward by theta (degrees) about +X and
+    its knee back by 2 theta: the ankle straight under the hip, 0.8 cos(theta) under it, the
+    foot turned by -theta."""
+    local = np.broadcast_to(np.eye(3), (1, 7, 3, 3)).copy()
+    for (thigh, shin, _), t in zip(LEGS, thetas, strict=True):
+        local[0, thigh] = rotvec_to_matrix(np.array([np.radians(t), 0.0, 0.0]))
+        local[0, shin] = rotvec_to_matrix(np.array([-2.0 * np.radians(t), 0.0, 0.0]))
+    return local
+
+
+def from_vertical(local, root, bone):
+    """Degrees between a leg bone (thigh 0, shin 1 of the first leg) and straight down."""
+    from posecli.kernels.kinematics import forward_kinematics
+
+    _, pos = forward_kinematics(local, REST, PARENTS, LEVELS)
+    a, b = [(1, 2), (2, 3)][bone]
+    d = pos[0, b] - pos[0, a]
+    return np.degrees(np.arccos(-d[1] / np.linalg.norm(d)))
+
+
+ROOT = np.array([[0.0, 1.0, 0.0]])
+
+
+def test_holding_weights_by_hand():
+    # 1 up to 5 mm, 0 from 30 mm, smoothstep between: at 10 mm x = 0.8, 0.64 (3 - 1.6)
+    got = holding(np.array([-0.01, 0.0, 0.005, 0.01, 0.0175, 0.03, 0.2]))
+    np.testing.assert_allclose(got, [1.0, 1.0, 1.0, 0.896, 0.5, 0.0, 0.0], atol=1e-12)
+
+
+def test_a_bent_leg_stretches_its_sole_down_to_its_height():
+    # knee at 30 degrees: the ankle at 0.9 - 0.8 cos 30 = 0.207180, the sole 0.05 cos 30
+    # under it (the foot tips by -30): 0.163879. Wanted at 0.15 and held fully, it goes to
+    # 0.15 + SLACK = 0.152: the ankle to 0.195301, the thighs at arccos(0.704699 / 0.8)
+    local = bent(30.0, 30.0)
+    sole = 0.9 - 0.8 * np.cos(np.radians(30)) - 0.05 * np.cos(np.radians(30))
+    np.testing.assert_allclose(sole_heights(local, ROOT, *TREE, SOLES)[0], [sole, sole],
+                               atol=1e-12)
+    wanted, hold = np.array([[0.15, sole]]), np.array([[1.0, 0.0]])
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, wanted, hold, move_body=False)
+    np.testing.assert_array_equal(root, ROOT)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0], [0.152, sole],
+                               atol=1e-9)
+    ankle = 0.152 + 0.05 * np.cos(np.radians(30))
+    theta = np.degrees(np.arccos((0.9 - ankle) / 0.8))
+    assert 28.0 < theta < 28.5
+    np.testing.assert_allclose(from_vertical(out, root, 0), theta, atol=1e-7)
+    np.testing.assert_allclose(from_vertical(out, root, 1), theta, atol=1e-7)
+    # the foot keeps its world rotation (-30 about +X), the other leg is untouched
+    from posecli.kernels.kinematics import forward_kinematics
+
+    world, pos = forward_kinematics(out, REST, PARENTS, LEVELS)
+    np.testing.assert_allclose(world[0, 3], rotvec_to_matrix(np.array([-np.pi / 6, 0, 0])),
+                               atol=1e-12)
+    np.testing.assert_allclose(pos[0, 3, [0, 2]], [0.1, 0.0], atol=1e-12)
+    np.testing.assert_array_equal(out[:, 4:], local[:, 4:])
+
+
+def test_the_bones_turn_by_at_most_8_degrees():
+    # wanted 11 cm lower: the thigh and shin would turn by more than MOST, so they stop at
+    # 30 - 8 = 22 degrees from straight down, the sole at 0.9 - 0.8 cos 22 - 0.05 cos 30
+    assert np.isclose(np.degrees(MOST), 8.0)
+    local = bent(30.0, 30.0)
+    out, _ = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[0.05, 0.2]]),
+                        np.array([[1.0, 0.0]]), move_body=False)
+    np.testing.assert_allclose(from_vertical(out, ROOT, 0), 22.0, atol=1e-2)
+    np.testing.assert_allclose(from_vertical(out, ROOT, 1), 22.0, atol=1e-2)
+    want = 0.9 - 0.8 * np.cos(np.radians(22)) - 0.05 * np.cos(np.radians(30))
+    assert abs(sole_heights(out, ROOT, *TREE, SOLES)[0, 0] - want) < 2e-4
+
+
+def test_two_held_legs_share_the_difference_through_the_body():
+    # both legs bent 30 degrees and held; the first sole wanted 2 cm under where it is, the
+    # second where it is: the first moves 2 cm - SLACK = 18 mm, the body goes down half of
+    # it (9 mm), the first leg stretches 9 mm and the second bends 9 mm
+    local = bent(30.0, 30.0)
+    h = sole_heights(local, ROOT, *TREE, SOLES)[0]
+    wanted = np.array([[h[0] - 0.02, h[1]]])
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, wanted, np.ones((1, 2)))
+    np.testing.assert_allclose(root, [[0.0, 1.0 - 0.009, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0],
+                               [h[0] - 0.018, h[1]], atol=1e-9)
+
+
+def test_a_straight_leg_brings_the_move_body():
+    # the first leg straight (it cannot stretch), its sole wanted 1 cm lower; the second
+    # bent 30 degrees and free: the body goes down 1 cm - SLACK = 8 mm, the second leg bends
+    # to keep its sole where it was, the first's reaches its goal
+    local = bent(0.0, 30.0)
+    h = sole_heights(local, ROOT, *TREE, SOLES)[0]
+    np.testing.assert_allclose(h[0], 0.05, atol=1e-12)
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[0.04, 0.0]]),
+                           np.array([[1.0, 0.0]]))
+    np.testing.assert_allclose(root, [[0.0, 1.0 - 0.008, 0.0]], atol=1e-9)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0], [0.042, h[1]],
+                               atol=1e-9)
+    # and without move_body it stays where it is
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[0.04, 0.0]]),
+                           np.array([[1.0, 0.0]]), move_body=False)
+    np.testing.assert_array_equal(root, ROOT)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0], h, atol=1e-9)
+
+
+@pytest.mark.parametrize("wanted, hold", [
+    ([[0.0, 0.0]], [[0.0, 0.0]]),  # free: nothing held
+    ("slack", [[1.0, 1.0]]),  # held, and within the slack of where they are
+])
+def test_nothing_moves_where_nothing_is_asked(wanted, hold):
+    local = bent(20.0, 35.0)
+    h = sole_heights(local, ROOT, *TREE, SOLES)
+    if wanted == "slack":
+        wanted = h + np.array([[SLACK, -SLACK]]) * 0.99
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.asarray(wanted),
+                           np.asarray(hold))
+    np.testing.assert_array_equal(out, local)
+    np.testing.assert_array_equal(root, ROOT)
+
+
+def test_a_sole_is_never_left_under_the_floor():
+    # a free sole 1 mm under y = 0 (within the slack of a wanted 0) comes up onto it
+    local = bent(30.0, 30.0)
+    h = sole_heights(local, ROOT, *TREE, SOLES)[0]
+    root = ROOT - [0.0, h[0] + 0.001, 0.0]
+    out, root = plant_feet(local, root, *TREE, LEGS, SOLES, np.zeros((1, 2)),
+                           np.zeros((1, 2)), move_body=False)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0], [0.0, 0.0],
+                               atol=1e-9)
+
+
+def test_cli_no_plant_keeps_the_bones_exact(tmp_path):
+    # --no-plant reaches the retarget from the command line; the default plants the feet
+    from click.testing import CliRunner
+
+    from posecli.cli import cli
+    from posecli.readers import load_model
+    from posecli.readers.amass import read_motion
+    from posecli.run.inputs import Retarget, read_input
+
+    walk = str(Path(__file__).parent / "data" / "cmu_131_01_walk.bvh")
+    model = load_model("makehuman", dtype=np.float64)
+    runner = CliRunner()
+    got = {}
+    for flag in ("--plant", "--no-plant"):
+        motion = tmp_path / f"{flag}.npz"
+        result = runner.invoke(cli, ["pose", "makehuman", walk, "-o", str(tmp_path / "w.glb"),
+                                     "--frames", "0:40", "--save-motion", str(motion),
+                                     "--dtype", "float64", flag])
+        assert result.exit_code == 0, result.output
+        got[flag] = read_motion(motion, model).rotations
+    want = read_input(walk, model, frames=slice(0, 40), retarget=Retarget(plant=False)).seq
+    np.testing.assert_allclose(got["--no-plant"], want.rotations, atol=1e-9)
+    assert np.abs(got["--plant"] - want.rotations).max() > 1e-3
+    # on a pose spec (no retarget) the switch is an error of one line, exit 1
+    wave = str(Path(__file__).parent.parent / "configs" / "wave.yaml")
+    result = runner.invoke(cli, ["pose", "tiny", wave, "-o",
+                                 str(tmp_path / "x.obj"), "--no-plant"])
+    assert result.exit_code == 1 and "--no-plant" in result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and not (tmp_path / "x.obj").exists()
+
+
+def test_the_ankle_moves_straight_down():
+    # a leg reaching forward (thigh 40 degrees forward, knee 20 back): its sole lowered by
+    # 6 mm - SLACK keeps the ankle over the same point of the floor
+    from posecli.kernels.kinematics import forward_kinematics
+
+    local = bent(0.0, 30.0)
+    local[0, 1] = rotvec_to_matrix(np.array([np.radians(40.0), 0.0, 0.0]))
+    local[0, 2] = rotvec_to_matrix(np.array([-np.radians(20.0), 0.0, 0.0]))
+    h = sole_heights(local, ROOT, *TREE, SOLES)[0]
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[h[0] - 0.006, h[1]]]),
+                           np.array([[1.0, 0.0]]), move_body=False)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0],
+                               [h[0] - 0.004, h[1]], atol=1e-9)
+    before = forward_kinematics(local, REST, PARENTS, LEVELS)[1][0, 3]
+    after = forward_kinematics(out, REST, PARENTS, LEVELS)[1][0, 3]
+    np.testing.assert_allclose(after - before, [0.0, -0.004, 0.0], atol=1e-9)
+
+
+def test_the_body_stays_where_going_down_would_sink_a_held_sole():
+    # both legs straight and held, the first sole wanted 1 cm lower: the body goes down half
+    # of 1 cm - SLACK (4 mm) and the second leg bends up 4 mm (5.7 degrees); going down the
+    # other 4 mm would take it 8.1 degrees, more than it may turn, its sole would sink, so the
+    # body stays there and the first sole 4 mm over its goal
+    local = bent(0.0, 0.0)
+    h = sole_heights(local, ROOT, *TREE, SOLES)[0]
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[h[0] - 0.01, h[1]]]),
+                           np.ones((1, 2)))
+    np.testing.assert_allclose(root, [[0.0, 1.0 - 0.004, 0.0]], atol=1e-12)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0],
+                               [h[0] - 0.004, h[1]], atol=1e-9)
