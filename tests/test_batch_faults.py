@@ -290,3 +290,37 @@ def test_relative_model_paths_become_absolute_and_builtin_names_stay(tmp_path, m
 
     task = executors._absolute(Task(0, "x", targets=("rel/a.ply", str(tmp_path / "b.ply"))))
     assert task.targets == (str(tmp_path / "rel" / "a.ply"), str(tmp_path / "b.ply"))
+
+
+def test_a_pool_that_breaks_between_waits_names_the_first_task_not_done(monkeypatch):
+    # a worker dies while the window is being filled: the pool's own submit then refuses new
+    # work (BrokenProcessPool), which must end as the one-line error of the earliest task in
+    # flight, not as a traceback from the submit
+    import concurrent.futures
+    from concurrent.futures import Future
+    from concurrent.futures.process import BrokenProcessPool
+
+    class Broken:
+        def __init__(self, *args, **kwargs):
+            self.submitted = 0
+            self._processes = {}
+
+        def submit(self, *args):
+            self.submitted += 1
+            if self.submitted > 2:
+                raise BrokenProcessPool("A child process terminated abruptly, the process pool "
+                                        "is not usable anymore")
+            future = Future()
+            future.set_exception(BrokenProcessPool("A process in the process pool was "
+                                                   "terminated abruptly"))
+            return future
+
+        def shutdown(self, **kwargs):
+            pass
+
+    monkeypatch.setattr(concurrent.futures, "ProcessPoolExecutor", Broken)
+    monkeypatch.setattr(executors, "_deaths", lambda workers: "killed by SIGKILL")
+    with pytest.raises(executors.PosecliError) as info:
+        list(executors.run_processes("tiny", "float32", iter(_tasks(6)), None, 2))
+    assert str(info.value).startswith("in0: a worker process died (killed by SIGKILL); not "
+                                      "done: this input (from out0.ply) and every later one")

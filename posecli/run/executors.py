@@ -169,7 +169,7 @@ def _settle(futures: list) -> None:
 def run_processes(model_arg: str, dtype: str, tasks: Iterable[Task], plan: OutputPlan,
                   jobs: int) -> Iterator[tuple]:
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import Future, ProcessPoolExecutor
     from concurrent.futures.process import BrokenProcessPool
 
     pool = ProcessPoolExecutor(jobs, mp_context=multiprocessing.get_context(),
@@ -179,7 +179,12 @@ def run_processes(model_arg: str, dtype: str, tasks: Iterable[Task], plan: Outpu
     workers: dict = {}  # pid -> process, kept to say how one ended
 
     def submit(task):
-        future = pool.submit(_work, model_arg, dtype, _absolute(task), plan)
+        try:
+            future = pool.submit(_work, model_arg, dtype, _absolute(task), plan)
+        except BrokenProcessPool as exc:  # a worker died since the last wait: the error is
+            future = Future()  # told by the earliest task in flight, when it is waited for
+            future.set_exception(exc)
+            return future
         workers.update(getattr(pool, "_processes", None) or {})
         return future
 
