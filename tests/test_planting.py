@@ -216,3 +216,75 @@ def test_the_body_stays_where_going_down_would_sink_a_held_sole():
     np.testing.assert_allclose(root, [[0.0, 1.0 - 0.004, 0.0]], atol=1e-12)
     np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0],
                                [h[0] - 0.004, h[1]], atol=1e-9)
+
+
+RAISE = 0.02
+
+
+def test_legs_stretch_back_down_after_the_body_is_raised(monkeypatch):
+    # the body raised 2 cm in the CMU walk's first 10 frames (as for a hand on the floor): the
+    # root stays raised, and the planted feet stretch back down towards the floor; the frames
+    # after are as they were
+    import posecli.run.inputs as inputs
+    from posecli.readers import load_model
+    from posecli.readers.bvh import read_bvh
+    from posecli.run.inputs import Retarget, retarget_onto
+
+    walk = read_bvh(str(Path(__file__).parent / "data" / "cmu_131_01_walk.bvh"))
+    model = load_model("makehuman", dtype=np.float64)
+    base, report = retarget_onto(walk, model, Retarget(), "walk")
+    assert not any(line.startswith("floor:") for line in report)
+    calls = []
+    real = inputs._above_floor
+
+    def raised(*args):
+        root, line = real(*args)
+        calls.append(1)
+        if len(calls) == 1:
+            root = root.copy()
+            root[:10, 1] += RAISE
+            return root, "floor: 10 frames raised"
+        return root, line
+
+    monkeypatch.setattr(inputs, "_above_floor", raised)
+    seq, _ = retarget_onto(walk, model, Retarget(), "walk")
+    assert len(calls) == 2
+    np.testing.assert_allclose(seq.transl[:10], base.transl[:10] + [0.0, RAISE, 0.0],
+                               atol=1e-12)
+    np.testing.assert_array_equal(seq.rotations[10:], base.rotations[10:])
+    feet = np.flatnonzero((np.asarray(model.weights)[:, [model.joint_names.index(n) for n in
+                           ("foot_l", "foot_r", "ball_l", "ball_r")]] > 0).any(axis=1))
+
+    def lowest_foot(s):
+        out = model.forward(s.rotations[:10], s.betas[:10], s.transl[:10], skinning="lbs")
+        return np.asarray(out.vertices)[:, feet, 1].min(axis=1)
+
+    before, after = lowest_foot(base), lowest_foot(seq)
+    down = before < 1e-3  # frames where a foot stood on the floor
+    assert down.sum() >= 5
+    # back down by as much as 8 degrees of thigh and shin take them (a leg near straight, as
+    # in a stance, cannot stretch): at least 6 mm in most of those frames
+    assert np.all(after[down] <= before[down] + RAISE + 5e-4), after[down] - before[down]
+    assert np.sum(after[down] <= before[down] + RAISE - 0.006) >= 5, after[down] - before[down]
+    assert not np.allclose(seq.rotations[:10], base.rotations[:10])
+    # the thighs and shins still within 8 degrees of the source's directions in all
+    exact, _ = retarget_onto(walk, model, Retarget(plant=False), "walk")
+    legs = [[model.joint_names.index(f"{p}_{s}") for p in ("thigh", "calf", "foot")]
+            for s in "lr"]
+    tree = (model.J_template.astype(np.float64), model.parents, model.levels)
+    from posecli.motion.planting import _directions
+
+    turned = np.degrees(np.arccos(np.clip(np.sum(
+        _directions(seq.rotations[:10], tree, legs) * _directions(exact.rotations[:10], tree,
+                                                                  legs), axis=-1), -1, 1)))
+    assert turned.max() <= 8.0 + 1e-6 and turned.max() > 1.0, turned.max()
+
+
+def test_the_turn_is_counted_from_the_reference_pose():
+    # the legs bent 30 degrees, the pose the bones followed 24: lowering the sole a long way
+    # turns them through 24 on to 24 - 8 = 16 degrees from straight down (from 30 alone they
+    # would stop at 22)
+    out, _ = plant_feet(bent(30.0, 30.0), ROOT, *TREE, LEGS, SOLES, np.array([[0.0, 0.5]]),
+                        np.array([[1.0, 0.0]]), move_body=False, reference=bent(24.0, 24.0))
+    np.testing.assert_allclose(from_vertical(out, ROOT, 0), 16.0, atol=1e-2)
+    np.testing.assert_allclose(from_vertical(out, ROOT, 1), 16.0, atol=1e-2)

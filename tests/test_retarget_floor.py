@@ -66,10 +66,9 @@ def test_no_vertex_below_the_floor_and_the_feet_on_it(name, clip, method, makehu
     low = lowest_vertex(model, read.seq, method)
     assert low.min() >= -MM5, low.min()
     if method == "lbs":
-        # without pose correctives (makehuman has none) the feet's vertices are blended as the
+        # the feet's vertices, pose correctives and all (tiny has them), are blended as the
         # retarget blends them: none below the floor at all
-        bare = dataclasses.replace(model, posedirs=np.zeros((model.num_vertices, 3, 0)))
-        assert lowest_vertex(bare, read.seq, method).min() >= -1e-9
+        assert low.min() >= -1e-9, low.min()
     # as high over the floor as the source's feet are over theirs (k = 1.001 here), within
     # 5 mm, and on it (5 mm) in most frames: one foot or the other is down in these clips
     k = float(read.report[0].rsplit("scale ", 1)[1])
@@ -177,3 +176,32 @@ def test_lowest_sole_blends_linearly():
     two = (np.array([[0, 1], [0, 0]]), np.array([[0.5, 0.5], [1.0, 0.0]]),
            np.array([[1.0, 0.0, 0.0], [0.0, -1.0, 0.0]]))
     np.testing.assert_allclose(lowest_sole(rot, pos, rest, two), [-0.8], atol=1e-15)
+    # with pose correctives: joint 1 turned a quarter about +Z locally, vec(R - I) is
+    # (-1, -1, 0, 1, -1, 0, 0, 0, 0); the second point's y takes 0.05 of its fifth entry (-1):
+    # 5 cm lower, -0.85; without the local rotations the correctives are left out
+    correctives = np.zeros((2, 3, 9))
+    correctives[1, 1, 4] = 0.05
+    local = np.stack([np.eye(3), rotvec_to_matrix(np.array([0.0, 0.0, np.pi / 2]))])[None]
+    np.testing.assert_allclose(lowest_sole(rot, pos, rest, (*two, correctives), local),
+                               [-0.85], atol=1e-15)
+    np.testing.assert_allclose(lowest_sole(rot, pos, rest, (*two, correctives)), [-0.8],
+                               atol=1e-15)
+
+
+def test_sole_points_carry_the_pose_correctives():
+    # tiny's feet: the vertices its ankles and toes move, each with its rows of posedirs
+    from posecli.motion.floor import sole_points
+
+    tiny = load_model("tiny", dtype=np.float64)
+    names = list(tiny.joint_names)
+    ankles = [names.index("left_ankle"), names.index("right_ankle")]
+    below = ankles + [names.index("left_foot"), names.index("right_foot")]
+    v_shaped = np.asarray(tiny.shape()[0], dtype=np.float64)
+    joints, weights, points, correctives = sole_points(tiny.weights, v_shaped, tiny.parents,
+                                                       ankles, tiny.posedirs)
+    moved = np.flatnonzero((np.asarray(tiny.weights)[:, below] > 0).any(axis=1))
+    assert 0 < len(moved) < len(v_shaped)
+    np.testing.assert_array_equal(points, v_shaped[moved])
+    np.testing.assert_array_equal(correctives, np.asarray(tiny.posedirs)[moved])
+    np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-6)
+    assert sole_points(tiny.weights, v_shaped, tiny.parents, ankles)[3] is None

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from posecli.kernels.blendshapes import pose_feature
 from posecli.kernels.kinematics import tree_levels
 
 __all__ = ["feet_clearance", "feet_over_floor", "ground", "lowest_bound", "lowest_sole",
@@ -19,21 +20,26 @@ def feet_clearance(s_rest: np.ndarray, s_feet: np.ndarray) -> np.ndarray:
     return s_rest[s_feet, UP] - s_rest[s_feet, UP].min() if s_feet.size else np.zeros(0)
 
 
-def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sole_points(weights: np.ndarray, vertices: np.ndarray, parents: np.ndarray, feet,
+                posedirs: np.ndarray | None = None) -> tuple:
     """The vertices of the feet (those a foot joint, or a joint below one, moves) with all
     their skinning influences, to keep the skinned body out of the floor by linear blending.
 
     weights : (V, J) float;  vertices : (V, 3) rest vertices, metres;  feet : joint indices
-    -> (joints (P, K) int, weights (P, K) float, points (P, 3) rest positions)
+    posedirs : (V, 3, 9 (J - 1)) the model's pose correctives, or None
+    -> (joints (P, K) int, weights (P, K) float, points (P, 3) rest positions, their pose
+    correctives (P, 3, 9 (J - 1)) or None without any)
     """
     w = np.asarray(weights, dtype=np.float64)
     of_feet = np.flatnonzero(moved_by(w, parents, feet))
     w = w[of_feet]
     count = max(1, int((w > 0).sum(axis=1).max())) if len(of_feet) else 1
     joints = np.argsort(-w, axis=1, kind="stable")[:, :count]
-    return joints, np.take_along_axis(w, joints, axis=1), np.asarray(
-        vertices, dtype=np.float64)[of_feet]
+    correctives = None
+    if posedirs is not None and np.shape(posedirs)[-1]:
+        correctives = np.asarray(posedirs, dtype=np.float64)[of_feet]
+    return (joints, np.take_along_axis(w, joints, axis=1),
+            np.asarray(vertices, dtype=np.float64)[of_feet], correctives)
 
 
 def moved_by(weights: np.ndarray, parents: np.ndarray, feet) -> np.ndarray:
@@ -95,17 +101,22 @@ def lowest_bound(joints: np.ndarray, reach: np.ndarray) -> np.ndarray:
     return (joints[:, moving, UP] - reach[moving]).min(axis=1)
 
 
-def lowest_sole(rot: np.ndarray, pos: np.ndarray, rest: np.ndarray, sole) -> np.ndarray:
+def lowest_sole(rot: np.ndarray, pos: np.ndarray, rest: np.ndarray, sole,
+                local: np.ndarray | None = None) -> np.ndarray:
     """(F,) the height of the lowest of the sole points ``sole`` (:func:`sole_points`' joints,
-    weights and rest points), blended linearly from the joints' world rotations ``rot``
-    (F, J, 3, 3) and positions ``pos`` (F, J, 3): a point's height is
+    weights, rest points and, optionally, pose correctives), blended linearly from the joints'
+    world rotations ``rot`` (F, J, 3, 3) and positions ``pos`` (F, J, 3): a point's height is
     ``sum_j W_pj (R_j[y] . x_p + p_j[y] - R_j[y] . J_j)``, the skinning rows of the few joints
-    involved blended first."""
-    joints, weights, points = sole
+    involved blended first. With correctives and the local rotations ``local``
+    (F, J, 3, 3), each point is first moved by them, ``x_p + P_p vec(R_k - I, k >= 1)``."""
+    joints, weights, points = sole[:3]
+    if len(sole) > 3 and sole[3] is not None and local is not None:
+        points = points + np.einsum("pck,fk->fpc", sole[3], pose_feature(local))
     used, inverse = np.unique(joints, return_inverse=True)
-    dense = np.zeros((len(points), len(used)))
-    np.add.at(dense, (np.arange(len(points))[:, None], inverse.reshape(joints.shape)), weights)
+    dense = np.zeros((len(joints), len(used)))
+    np.add.at(dense, (np.arange(len(joints))[:, None], inverse.reshape(joints.shape)), weights)
     row = rot[:, used, UP, :]  # (F, U, 3)
     shift = pos[:, used, UP] - np.einsum("fuc,uc->fu", row, rest[used])
     blended = dense @ np.concatenate([row, shift[..., None]], axis=2)  # (F, P, 4)
-    return (np.einsum("fpc,pc->fp", blended[..., :3], points) + blended[..., 3]).min(axis=1)
+    points = np.broadcast_to(points, blended.shape[:2] + (3,))
+    return (np.einsum("fpc,fpc->fp", blended[..., :3], points) + blended[..., 3]).min(axis=1)

@@ -49,7 +49,7 @@ def sole_heights(local: np.ndarray, root: np.ndarray, rest: np.ndarray, parents:
     :func:`posecli.motion.floor.sole_points` gives them
     """
     rot, pos = _posed(local, root, rest, parents, levels)
-    return np.stack([lowest_sole(rot, pos, rest, sole) for sole in soles], axis=1)
+    return np.stack([lowest_sole(rot, pos, rest, sole, local) for sole in soles], axis=1)
 
 
 def plant_feet(local: np.ndarray, root: np.ndarray, rest: np.ndarray, parents: np.ndarray,
@@ -123,7 +123,8 @@ def _reach(local, root, tree, legs, soles, goal, ref, passes: int = 3):
     pose in ``local`` -> (local, how far over its goal each sole is left (F, S))."""
     rest, parents, levels = tree
     rot, pos = _posed(local, root, *tree)
-    left = np.stack([lowest_sole(rot, pos, rest, sole) for sole in soles], axis=1) - goal
+    left = np.stack([lowest_sole(rot, pos, rest, sole, local) for sole in soles],
+                    axis=1) - goal
     drop = np.zeros_like(goal)
     moved = local
     for _ in range(passes):  # the sole moves with the shin's share of its skin a little too
@@ -135,7 +136,8 @@ def _reach(local, root, tree, legs, soles, goal, ref, passes: int = 3):
                 _move_ankle(moved, rot, pos, idx, drop[idx, s], leg, parents, rest,
                             ref[idx, s])
         r, p = _posed(moved, root, *tree)
-        left = np.stack([lowest_sole(r, p, rest, sole) for sole in soles], axis=1) - goal
+        left = np.stack([lowest_sole(r, p, rest, sole, moved) for sole in soles],
+                        axis=1) - goal
     return moved, left
 
 

@@ -92,7 +92,7 @@ class RetargetPlan:
     source_floor : height of the source's lowest foot joints at rest, metres
     sole_joints, sole_weights : (P, K) joints and weights that carry the points kept at or
     above ``sole_level`` (the output's floor is y = 0);  sole_points : (P, 3) their rest
-    positions, metres
+    positions, metres;  sole_correctives : (P, 3, 9 (J_t - 1)) their pose correctives, or None
     feet_clearance : (m,) each source foot joint's height over the lowest of them at rest
     spans : (S, 3) int target joints (j, e, c) where one source bone (``map[j]`` to
     ``map[c]``, ``map[e]`` on ``map[j]``) spans two target bones (j to e, e to c): e turns
@@ -118,10 +118,16 @@ class RetargetPlan:
     sole_joints: np.ndarray
     sole_weights: np.ndarray
     sole_points: np.ndarray
+    sole_correctives: np.ndarray | None
     sole_level: float
     feet_clearance: np.ndarray
     spans: np.ndarray
     aimed: np.ndarray
+
+    @property
+    def sole(self) -> tuple:
+        """The sole points as :func:`posecli.motion.floor.lowest_sole` takes them."""
+        return self.sole_joints, self.sole_weights, self.sole_points, self.sole_correctives
 
 
 def _mapped_ancestor(parents: np.ndarray, mapping: np.ndarray) -> np.ndarray:
@@ -314,16 +320,18 @@ def plan_retarget(source_parents: np.ndarray, source_rest: np.ndarray,
                       and s_par[mapping[c]] != driver[j]], dtype=np.int64)
     if sole is None:
         sole_joints, sole_weights = t_feet[:, None], np.ones((t_feet.size, 1))
-        sole_points = t_rest[t_feet]
+        sole_points, sole_correctives = t_rest[t_feet], None
         sole_level = max(0.0, floor_t - ground_t)
     else:
         sole_joints = np.asarray(sole[0], dtype=np.int64)
         sole_weights = np.asarray(sole[1], dtype=np.float64)
         sole_points = np.asarray(sole[2], dtype=np.float64)
+        sole_correctives = sole[3] if len(sole) > 3 else None
         sole_level = 0.0
     return RetargetPlan(t_par, levels, t_rest, mapping, align, direction, driver, anchors,
                         scale, s_rest, t_feet, s_feet, floor_s, sole_joints, sole_weights,
-                        sole_points, sole_level, feet_clearance(s_rest, s_feet), spans, aimed)
+                        sole_points, sole_correctives, sole_level,
+                        feet_clearance(s_rest, s_feet), spans, aimed)
 
 
 def _governing(plan: RetargetPlan) -> np.ndarray:
@@ -368,8 +376,7 @@ def _local_and_points(plan: RetargetPlan, source_rotations: np.ndarray,
             plan.rest[idx] - plan.rest[par])[..., None])[..., 0]
     if not plan.sole_joints.size:
         return local, pos[:, plan.anchors], None
-    lowest = lowest_sole(world_m[:, column], pos, plan.rest,
-                         (plan.sole_joints, plan.sole_weights, plan.sole_points))
+    lowest = lowest_sole(world_m[:, column], pos, plan.rest, plan.sole, local)
     return local, pos[:, plan.anchors], lowest
 
 

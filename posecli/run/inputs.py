@@ -264,7 +264,8 @@ def _planting(plan, model: BodyModel, parts, v_shaped, world_p, standing):
         if None in leg or not mine or min(plan.mapping[leg]) < 0:
             continue
         legs.append(leg)
-        soles.append(sole_points(model.weights, v_shaped, model.parents, [leg[2]]))
+        soles.append(sole_points(model.weights, v_shaped, model.parents, [leg[2]],
+                                 model.posedirs))
         over.append(plan.scale * (feet_over_floor(world_p, plan.source_feet[mine],
                                                   plan.feet_clearance[mine]) - floor))
     if not legs:
@@ -320,8 +321,7 @@ def _soles_up(model: BodyModel, t_rest, plan, local, root, reach, lift, f0: int)
     rot, joints = forward_kinematics(local[part], t_rest, model.parents, model.levels)
     joints = joints + (root[part] - t_rest[model.levels[0][0]])[:, None]
     if plan.sole_joints.size:
-        low = lowest_sole(rot, joints, plan.rest,
-                          (plan.sole_joints, plan.sole_weights, plan.sole_points))
+        low = lowest_sole(rot, joints, plan.rest, plan.sole, local[part])
         lift[part] = np.where(low < -1e-3, -low, 0.0)
         joints[..., 1] += lift[part, None]
     return f0 + np.flatnonzero(lowest_bound(joints, reach) < 0)
@@ -353,7 +353,8 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
                          target_feet=t_feet,
                          sole=sole_points(model.weights, v_shaped, model.parents,
-                                          [j for j in t_feet if model.parents[j] not in t_feet]),
+                                          [j for j in t_feet if model.parents[j] not in t_feet],
+                                          model.posedirs),
                          source_feet=foot_joints(s_parts, source.parents, s_rest),
                          target_floor=float(v_shaped[:, 1].min()),
                          legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
