@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from posecli.kernels import ordered
 from posecli.kernels.blendshapes import pose_feature
 from posecli.kernels.kinematics import tree_levels
 
@@ -12,6 +13,7 @@ __all__ = ["feet_clearance", "feet_over_floor", "ground", "lowest_bound", "lowes
            "moved_by", "reaches", "sole_points"]
 
 UP = 1
+_CHUNK = 256  # frames at a time in lowest_sole (its (frames, points, 3) temporaries)
 
 
 def feet_clearance(s_rest: np.ndarray, s_feet: np.ndarray) -> np.ndarray:
@@ -106,17 +108,43 @@ def lowest_sole(rot: np.ndarray, pos: np.ndarray, rest: np.ndarray, sole,
     """(F,) the height of the lowest of the sole points ``sole`` (:func:`sole_points`' joints,
     weights, rest points and, optionally, pose correctives), blended linearly from the joints'
     world rotations ``rot`` (F, J, 3, 3) and positions ``pos`` (F, J, 3): a point's height is
-    ``sum_j W_pj (R_j[y] . x_p + p_j[y] - R_j[y] . J_j)``, the skinning rows of the few joints
-    involved blended first. With correctives and the local rotations ``local``
-    (F, J, 3, 3), each point is first moved by them, ``x_p + P_p vec(R_k - I, k >= 1)``."""
-    joints, weights, points = sole[:3]
-    if len(sole) > 3 and sole[3] is not None and local is not None:
-        points = points + np.einsum("pck,fk->fpc", sole[3], pose_feature(local))
-    used, inverse = np.unique(joints, return_inverse=True)
-    dense = np.zeros((len(joints), len(used)))
-    np.add.at(dense, (np.arange(len(joints))[:, None], inverse.reshape(joints.shape)), weights)
-    row = rot[:, used, UP, :]  # (F, U, 3)
-    shift = pos[:, used, UP] - np.einsum("fuc,uc->fu", row, rest[used])
-    blended = dense @ np.concatenate([row, shift[..., None]], axis=2)  # (F, P, 4)
-    points = np.broadcast_to(points, blended.shape[:2] + (3,))
-    return (np.einsum("fpc,fpc->fp", blended[..., :3], points) + blended[..., 3]).min(axis=1)
+    ``sum_j W_pj ((R_j[y] . x_p) + (p_j[y] - R_j[y] . J_j))`` over its joints in increasing
+    order, each dot product ``(a0 b0 + a1 b1) + a2 b2``. With correctives and the local
+    rotations ``local`` (F, J, 3, 3), each point is first moved by them,
+    ``x_p + P_p vec(R_k - I, k >= 1)`` (:func:`posecli.kernels.ordered.blend`): the same bits
+    for any BLAS, thread count or chunk of frames."""
+    joints, weights, points = (np.asarray(a) for a in sole[:3])
+    correctives = sole[3] if len(sole) > 3 and local is not None else None
+    panels = None
+    if correctives is not None:
+        n = points.shape[0] * 3
+        panels = ordered.pack_panels(points.reshape(-1).astype(np.float64),
+                                     np.asarray(correctives, np.float64).reshape(n, -1))
+    # per joint: the points it moves and their weights (a point's joints then come in order)
+    groups = []
+    for u in np.unique(joints[weights > 0]).tolist():
+        p, k = np.nonzero((joints == u) & (weights > 0))
+        order = np.argsort(p, kind="stable")
+        groups.append((u, p[order], weights[p[order], k[order]]))
+    out = np.empty(rot.shape[0])
+    for f0 in range(0, rot.shape[0], _CHUNK):
+        part = slice(f0, f0 + _CHUNK)
+        n = len(out[part])
+        if panels is None:
+            x = np.broadcast_to(points, (n,) + points.shape)
+        else:
+            feature = np.ascontiguousarray(pose_feature(local[part]), dtype=np.float64)
+            moved = np.empty((n, panels.padded))
+            ordered.blend(panels, feature, np.arange(feature.shape[1], dtype=np.int64), moved)
+            x = moved[:, :panels.columns].reshape(n, -1, 3)
+        height = np.zeros((n, points.shape[0]))
+        for u, idx, w in groups:
+            a = rot[part, u, UP, :]  # (n, 3)
+            shift = pos[part, u, UP] - ((a[:, 0] * rest[u, 0] + a[:, 1] * rest[u, 1])
+                                        + a[:, 2] * rest[u, 2])
+            xs = x[:, idx]
+            dot = ((a[:, 0, None] * xs[..., 0] + a[:, 1, None] * xs[..., 1])
+                   + a[:, 2, None] * xs[..., 2])
+            height[:, idx] += w * (dot + shift[:, None])
+        out[part] = np.min(height, axis=1)
+    return out

@@ -396,13 +396,13 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
 
 def _check_retarget_memory(source, model: BodyModel, label: str) -> None:
     """What a retarget holds for its frames: the source's world rotations and positions (and
-    their forward-kinematics copies), the target's local rotations twice (plain, with
-    contacts) and the sequence they become."""
+    their forward-kinematics copies), the target's local rotations six times (plain, planted
+    and the planting's working copies, with contacts) and the sequence they become."""
     from posecli import limits
     from posecli.motion.sequence import sequence_bytes
 
     frames, j_s, j_t = source.num_frames, source.num_joints, model.num_joints
-    need = frames * (2 * j_s * 96 + 2 * j_t * 72) + sequence_bytes(frames, j_t, model.num_betas)
+    need = frames * (2 * j_s * 96 + 6 * j_t * 72) + sequence_bytes(frames, j_t, model.num_betas)
     limits.check_memory(need, f"{label}: retargeting {frames:,} frames of {j_s} joints onto "
                               f"{j_t}")
 
