@@ -205,3 +205,39 @@ def test_sole_points_carry_the_pose_correctives():
     np.testing.assert_array_equal(correctives, np.asarray(tiny.posedirs)[moved])
     np.testing.assert_allclose(weights.sum(axis=1), 1.0, atol=1e-6)
     assert sole_points(tiny.weights, v_shaped, tiny.parents, ankles)[3] is None
+
+
+def test_lowest_sole_is_the_plain_sum_the_same_in_any_chunk(monkeypatch):
+    # random rotations, positions, weights and correctives: a plain loop over frames, points
+    # and influences gives the same heights (to rounding), and chunks of 7 frames give the
+    # same bits as chunks of 256
+    from posecli.kernels.blendshapes import pose_feature
+    from posecli.kernels.rotations import rotvec_to_matrix
+    from posecli.motion import floor
+
+    rng = np.random.default_rng(5)
+    frames, joints, points = 20, 5, 30
+    rest = rng.normal(size=(joints, 3))
+    local = rotvec_to_matrix(rng.normal(size=(frames, joints, 3)))
+    rot = rotvec_to_matrix(rng.normal(size=(frames, joints, 3)))
+    pos = rng.normal(size=(frames, joints, 3))
+    idx = np.stack([rng.permutation(joints)[:3] for _ in range(points)])
+    w = rng.random((points, 3))
+    w /= w.sum(axis=1, keepdims=True)
+    w[::4, 2] = 0.0  # some points with fewer influences
+    x = rng.normal(size=(points, 3))
+    correctives = rng.normal(size=(points, 3, 9 * (joints - 1))) * 0.01
+    sole = (idx, w, x, correctives)
+    want = np.empty(frames)
+    for f in range(frames):
+        feat = pose_feature(local[f])
+        heights = []
+        for p in range(points):
+            xp = x[p] + correctives[p] @ feat
+            heights.append(sum(w[p, k] * (rot[f, j, 1] @ (xp - rest[j]) + pos[f, j, 1])
+                               for k, j in enumerate(idx[p])))
+        want[f] = min(heights)
+    got = floor.lowest_sole(rot, pos, rest, sole, local)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    monkeypatch.setattr(floor, "_CHUNK", 7)
+    np.testing.assert_array_equal(floor.lowest_sole(rot, pos, rest, sole, local), got)
