@@ -219,12 +219,14 @@ def test_the_body_stays_where_going_down_would_sink_a_held_sole():
 
 
 RAISE = 0.02
+RAISED = slice(0, 16)
 
 
 def test_legs_stretch_back_down_after_the_body_is_raised(monkeypatch):
-    # the body raised 2 cm in the CMU walk's first 10 frames (as for a hand on the floor): the
-    # root stays raised, and the planted feet stretch back down towards the floor; the frames
-    # after are as they were
+    # the body raised 2 cm in the CMU walk's first 16 frames (as for a hand on the floor;
+    # the planting already bends the legs by up to 8 degrees in frames 10 to 14): the root
+    # stays raised, the planted feet stretch back down towards the floor, no thigh or shin
+    # further than 8 degrees from the source's; the frames after are as they were
     import posecli.run.inputs as inputs
     from posecli.readers import load_model
     from posecli.readers.bvh import read_bvh
@@ -242,21 +244,21 @@ def test_legs_stretch_back_down_after_the_body_is_raised(monkeypatch):
         calls.append(1)
         if len(calls) == 1:
             root = root.copy()
-            root[:10, 1] += RAISE
+            root[RAISED, 1] += RAISE
             return root, "floor: 10 frames raised"
         return root, line
 
     monkeypatch.setattr(inputs, "_above_floor", raised)
     seq, _ = retarget_onto(walk, model, Retarget(), "walk")
     assert len(calls) == 2
-    np.testing.assert_allclose(seq.transl[:10], base.transl[:10] + [0.0, RAISE, 0.0],
+    np.testing.assert_allclose(seq.transl[RAISED], base.transl[RAISED] + [0.0, RAISE, 0.0],
                                atol=1e-12)
-    np.testing.assert_array_equal(seq.rotations[10:], base.rotations[10:])
+    np.testing.assert_array_equal(seq.rotations[16:], base.rotations[16:])
     feet = np.flatnonzero((np.asarray(model.weights)[:, [model.joint_names.index(n) for n in
                            ("foot_l", "foot_r", "ball_l", "ball_r")]] > 0).any(axis=1))
 
     def lowest_foot(s):
-        out = model.forward(s.rotations[:10], s.betas[:10], s.transl[:10], skinning="lbs")
+        out = model.forward(s.rotations[RAISED], s.betas[RAISED], s.transl[RAISED], skinning="lbs")
         return np.asarray(out.vertices)[:, feet, 1].min(axis=1)
 
     before, after = lowest_foot(base), lowest_foot(seq)
@@ -266,7 +268,7 @@ def test_legs_stretch_back_down_after_the_body_is_raised(monkeypatch):
     # in a stance, cannot stretch): at least 6 mm in most of those frames
     assert np.all(after[down] <= before[down] + RAISE + 5e-4), after[down] - before[down]
     assert np.sum(after[down] <= before[down] + RAISE - 0.006) >= 5, after[down] - before[down]
-    assert not np.allclose(seq.rotations[:10], base.rotations[:10])
+    assert not np.allclose(seq.rotations[RAISED], base.rotations[RAISED])
     # the thighs and shins still within 8 degrees of the source's directions in all
     exact, _ = retarget_onto(walk, model, Retarget(plant=False), "walk")
     legs = [[model.joint_names.index(f"{p}_{s}") for p in ("thigh", "calf", "foot")]
@@ -275,7 +277,7 @@ def test_legs_stretch_back_down_after_the_body_is_raised(monkeypatch):
     from posecli.motion.planting import _directions
 
     turned = np.degrees(np.arccos(np.clip(np.sum(
-        _directions(seq.rotations[:10], tree, legs) * _directions(exact.rotations[:10], tree,
+        _directions(seq.rotations[RAISED], tree, legs) * _directions(exact.rotations[RAISED], tree,
                                                                   legs), axis=-1), -1, 1)))
     assert turned.max() <= 8.0 + 1e-6 and turned.max() > 1.0, turned.max()
 
