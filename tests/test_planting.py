@@ -290,3 +290,20 @@ def test_the_turn_is_counted_from_the_reference_pose():
                         np.array([[1.0, 0.0]]), move_body=False, reference=bent(24.0, 24.0))
     np.testing.assert_allclose(from_vertical(out, ROOT, 0), 16.0, atol=1e-2)
     np.testing.assert_allclose(from_vertical(out, ROOT, 1), 16.0, atol=1e-2)
+
+
+def test_a_leg_that_cannot_bend_up_so_far_lifts_the_body():
+    # the first leg bent 30 degrees, its sole wanted 4 cm lower, the second straight and held
+    # where it is: half way would take the body down 19 mm and the second knee up 19 mm, 12.8
+    # degrees; it bends 8 (0.8 (1 - cos 8) = 7.79 mm up), so the body goes down only that far
+    # and the first leg stretches the rest (38 - 7.79 mm, to 25.4 degrees)
+    local = bent(30.0, 0.0)
+    h = sole_heights(local, ROOT, *TREE, SOLES)[0]
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[h[0] - 0.04, h[1]]]),
+                           np.ones((1, 2)))
+    up = 0.8 * (1.0 - np.cos(np.radians(8.0)))
+    np.testing.assert_allclose(root[0, 1], 1.0 - up, atol=1e-5)
+    np.testing.assert_allclose(sole_heights(out, root, *TREE, SOLES)[0],
+                               [h[0] - 0.038, h[1]], atol=1e-5)
+    theta = np.degrees(np.arccos((0.8 * np.cos(np.radians(30)) + 0.038 - up) / 0.8))
+    np.testing.assert_allclose(from_vertical(out, root, 0), theta, atol=1e-2)

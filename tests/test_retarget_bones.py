@@ -104,7 +104,7 @@ def test_a_chest_with_a_joint_of_no_length_on_it(makehuman):
     assert np.all(source.offsets[neck] == 0)
     assert np.degrees(np.arccos((np.trace(source.rotations[:, neck], axis1=1, axis2=2) - 1)
                                 / 2)).max() > 5
-    seq, _ = retarget_onto(source, makehuman, Retarget(), "mb")
+    seq, _ = retarget_onto(source, makehuman, Retarget(plant=False), "mb")  # legs as well
     errors = bone_errors(makehuman, seq, source, BONES_MB)
     worst = {bone: float(e.max()) for bone, e in errors.items()}
     assert max(worst.values()) < 1e-3, worst

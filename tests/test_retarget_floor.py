@@ -108,21 +108,13 @@ def test_a_body_lying_on_the_floor_is_raised_onto_it(makehuman, monkeypatch):
     # touch the floor, by linear blending and by makehuman's default skinning (cor), which
     # goes 19 mm lower than linear blending at the bent knees; dqs within 5 mm of it.
     # The frames after are left as they were
-    from posecli.kernels.rotations import rotvec_to_matrix
-
-    source = read_bvh(str(CLIPS[0])).select(slice(0, 40))
-    rotations, root = source.rotations.copy(), source.root_positions.copy()
-    rotations[:20, 0] = rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0])) @ rotations[:20, 0]
-    for knee in ("LeftKnee", "RightKnee"):
-        rotations[:20, source.names.index(knee)] = rotvec_to_matrix(np.array([2.2, 0.0, 0.0]))
-    root[:20, 1] = 0.05
-    bent = dataclasses.replace(source, rotations=rotations, root_positions=root)
+    bent = lying_face_down()
     # (the legs as the source has them: planting would stretch them back down after the
     # raise; test_planting.py)
     seq, report = retarget_onto(bent, makehuman, Retarget(plant=False), "bent")
     import posecli.run.inputs as inputs
 
-    monkeypatch.setattr(inputs, "_above_floor", lambda *args: (args[-1], ""))
+    monkeypatch.setattr(inputs, "_above_floor", lambda *args: (args[5], ""))  # the root
     plain, _ = retarget_onto(bent, makehuman, Retarget(plant=False), "bent")  # not raised
     assert lowest_vertex(makehuman, plain, "lbs")[:20].min() < -0.05
     assert any(line.startswith("floor: ") and "raised" in line for line in report), report
@@ -241,3 +233,59 @@ def test_lowest_sole_is_the_plain_sum_the_same_in_any_chunk(monkeypatch):
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
     monkeypatch.setattr(floor, "_CHUNK", 7)
     np.testing.assert_array_equal(floor.lowest_sole(rot, pos, rest, sole, local), got)
+
+
+
+def lying_face_down(frames: int = 20) -> SkeletonMotion:
+    """The CMU walk's first 40 frames, the first ``frames`` turned to lie face down (a quarter
+    turn about +X) 5 cm over its floor with the knees bent 126 degrees."""
+    from posecli.kernels.rotations import rotvec_to_matrix
+
+    source = read_bvh(str(CLIPS[0])).select(slice(0, 40))
+    rotations, root = source.rotations.copy(), source.root_positions.copy()
+    rotations[:frames, 0] = (rotvec_to_matrix(np.array([np.pi / 2, 0.0, 0.0]))
+                             @ rotations[:frames, 0])
+    for knee in ("LeftKnee", "RightKnee"):
+        rotations[:frames, source.names.index(knee)] = rotvec_to_matrix(
+            np.array([2.2, 0.0, 0.0]))
+    root[:frames, 1] = 0.05
+    return dataclasses.replace(source, rotations=rotations, root_positions=root)
+
+
+@pytest.mark.parametrize("method", ["dqs", "cor"])
+def test_the_output_s_skinning_is_kept_off_the_floor_too(method):
+    # tiny lying face down: skinned by its default (linear blending) it lies on the floor,
+    # but dual quaternions and centres of rotation bulge its bent knees 3.4 and 3.2 cm
+    # through it; told the output's method, the retarget keeps that one off the floor too
+    tiny = load_model("tiny", dtype=np.float64)
+    assert tiny.default_skinning == "lbs"
+    lying = lying_face_down()
+    plain, _ = retarget_onto(lying, tiny, Retarget(), "lying")
+    assert lowest_vertex(tiny, plain, "lbs").min() > -1e-5
+    assert lowest_vertex(tiny, plain, method).min() < -0.03
+    seq, report = retarget_onto(lying, tiny, Retarget(skinning=method), "lying")
+    assert lowest_vertex(tiny, seq, method).min() > -1e-5
+    assert lowest_vertex(tiny, seq, "lbs").min() > -1e-5
+    assert any(line.startswith("floor: 20 frames raised") for line in report), report
+
+
+@pytest.mark.parametrize("command", ["pose", "batch"])
+def test_the_cli_tells_the_retarget_its_skinning(command, tmp_path, monkeypatch):
+    from click.testing import CliRunner
+
+    import posecli.run.inputs as inputs
+    from posecli.cli import cli
+
+    seen = []
+    real = inputs.retarget_onto
+
+    def spy(source, model, retarget, *args, **kwargs):
+        seen.append(retarget.skinning)
+        return real(source, model, retarget, *args, **kwargs)
+
+    monkeypatch.setattr(inputs, "retarget_onto", spy)
+    out = tmp_path / ("w.glb" if command == "pose" else "{stem}_{frame:03d}.obj")
+    result = CliRunner().invoke(cli, [command, "tiny", str(CLIPS[0]), "-o", str(out),
+                                      "--frames", "0:2", "--skinning", "dqs"])
+    assert result.exit_code == 0, result.output
+    assert seen == ["dqs"]

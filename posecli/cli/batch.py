@@ -109,7 +109,8 @@ def batch(model, inputs, output, fmt, from_list, ascii, normals, skinned, correc
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
                "retarget": Retarget(source_model, joint_map, contacts, partial=partial,
-                                    plant=plant, fit=fitting)}
+                                    plant=plant, fit=fitting,
+                                    skinning=skinning)}
     planned = plan_mod.plan_inputs(body, items, plan, base, skip_existing=skip_existing,
                                    report=report, **reading)
     bad = next((p for p in planned if p.error is not None), None)

@@ -128,7 +128,7 @@ def pose(model, spec, output, fmt, ascii, normals, joints_file, skinned, correct
     reading = {"fps": fps, "frames": parse_frames(frame_range) if frame_range else None,
                "motion_up": motion_up, "bvh_scale": bvh_scale if bvh_in else None,
                "retarget": Retarget(source_model, joint_map, contacts, partial=partial,
-                                    plant=plant)}
+                                    plant=plant, skinning=skinning)}
     with stage_bars("pose"):
         _pose(load_model(model, dtype=dtype), spec, reading, plan, joints_file, saves)
 

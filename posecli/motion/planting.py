@@ -89,7 +89,13 @@ def plant_feet(local: np.ndarray, root: np.ndarray, rest: np.ndarray, parents: n
         base[:, 1] -= np.prod(hold[rows], axis=1) * 0.5 * (move.max(axis=1)
                                                            + move.min(axis=1))
     part, short = _reach(part, base, tree, legs, soles, goal, ref)
-    # a leg that could not get so far: the body down by as much, every leg to its goal,
+    # a leg that could not bend up so far (its turn used up): the body up by as much
+    under = np.flatnonzero(short.min(axis=1) < -1e-6)
+    if under.size:
+        base[under, 1] -= short[under].min(axis=1)
+        part[under], short[under] = _reach(local[rows[under]], base[under], tree, legs, soles,
+                                           goal[under], ref[under])
+    # a leg that could not get so far down: the body down by as much, every leg to its goal,
     # where no sole then stays under its goal (the other legs bend as far as it takes)
     drop = np.maximum(short.max(axis=1), 0.0)
     low = np.flatnonzero(drop > 1e-6)
@@ -128,7 +134,7 @@ def _reach(local, root, tree, legs, soles, goal, ref, passes: int = 3):
     drop = np.zeros_like(goal)
     moved = local
     for _ in range(passes):  # the sole moves with the shin's share of its skin a little too
-        drop += np.where(np.abs(left) > 1e-5, left, 0.0)
+        drop += np.where(np.abs(left) > 1e-9, left, 0.0)
         moved = local.copy()
         for s, leg in enumerate(legs):
             idx = np.flatnonzero(drop[:, s] != 0.0)

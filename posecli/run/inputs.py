@@ -52,6 +52,8 @@ class Retarget:
         the source's direction exactly
     fit : the inputs are keypoint files (joint positions): the model is fitted to them as
         this :class:`posecli.run.fitting.FitRequest` says, or None
+    skinning : the skinning method the output uses (kept off the floor with linear blending),
+        or None: the model's default
     """
 
     source_model: str | None = None
@@ -60,6 +62,7 @@ class Retarget:
     partial: bool = False
     fit: object | None = None
     plant: bool = True
+    skinning: str | None = None
 
     @property
     def asked(self) -> bool:
@@ -249,7 +252,7 @@ def _planting(plan, model: BodyModel, parts, v_shaped, world_p, standing):
     standing height (:func:`posecli.motion.floor.feet_over_floor`, per side), less the floor
     under it."""
     from posecli.motion.floor import feet_over_floor, ground, sole_points
-    from posecli.motion.planting import holding
+    from posecli.motion.planting import NEAR, holding
 
     t_parts, s_parts = parts
     feet = plan.source_feet.tolist()
@@ -271,16 +274,18 @@ def _planting(plan, model: BodyModel, parts, v_shaped, world_p, standing):
     if not legs:
         return None
     over = np.stack(over, axis=1)
+    # a source foot within NEAR of its floor stands on it (a capture's planted foot hovers a
+    # few millimetres): wanted on the floor there, NEAR lower than the source's above
     return (plan.rest, model.parents, model.levels, np.array(legs), soles,
-            np.maximum(over, 0.0), holding(over))
+            np.maximum(over - NEAR, 0.0), holding(over))
 
 
-def _above_floor(model: BodyModel, v_shaped, t_rest, plan, local, root
+def _above_floor(model: BodyModel, v_shaped, t_rest, plan, local, root, skinning=None
                  ) -> tuple[np.ndarray, str]:
     """The root raised in the frames where the soles (which contacts may have moved) or any
     other vertex (a hand, a knee on the floor) would go below y = 0, skinned by linear
-    blending and by the model's default method, and a report line saying so ("" when no frame
-    is): the frames to skin whole are those where
+    blending and by ``skinning`` (the output's method; None: the model's default), and a
+    report line saying so ("" when no frame is): the frames to skin whole are those where
     :func:`~posecli.motion.floor.lowest_bound` allows it."""
     from posecli.motion.floor import moved_by, reaches
     from posecli.motion.sequence import FRAME_CHUNK
@@ -294,7 +299,7 @@ def _above_floor(model: BodyModel, v_shaped, t_rest, plan, local, root
     for k in range(0, len(risky), FRAME_CHUNK):
         idx = risky[k:k + FRAME_CHUNK]
         transl = (root[idx] + lift[idx, None] * np.eye(3)[1] - t_rest[root_joint])
-        for method in sorted({"lbs", model.default_skinning}):
+        for method in sorted({"lbs", skinning or model.default_skinning}):
             low = model.forward(local[idx].astype(model.dtype), None,
                                 transl.astype(model.dtype),
                                 skinning=method).vertices[..., 1].min(axis=1)
@@ -375,7 +380,8 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
         local, line = _contacts(plan, model, t_parts, retarget.contacts, world_p, local, root,
                                 source.fps, label)
         report.append(line)
-    raised, lifted = _above_floor(model, v_shaped, t_rest, plan, local, root)
+    raised, lifted = _above_floor(model, v_shaped, t_rest, plan, local, root,
+                                  retarget.skinning)
     if lifted:
         report.append(lifted)
         idx = np.flatnonzero(raised[:, 1] != root[:, 1])
@@ -383,7 +389,8 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
             local[idx], _ = plant_feet(local[idx], raised[idx], *planting[:5],
                                        *(a[idx] for a in planting[5:]), move_body=False,
                                        reference=unplanted[idx])
-            raised, _ = _above_floor(model, v_shaped, t_rest, plan, local, raised)
+            raised, _ = _above_floor(model, v_shaped, t_rest, plan, local, raised,
+                                     retarget.skinning)
     root = raised
     frames = local.shape[0]
     root_joint = model.levels[0][0]
