@@ -8,13 +8,16 @@ point exactly where the source's do put one foot lower than the source has it: t
 reaches the floor and the other hangs over it, or a foot the source lifts a little stays on
 the floor. :func:`plant_feet` moves each foot straight up or down onto its wanted height by
 a two-bone solve of its leg: the hip stays, the knee keeps its side of the hip-to-ankle
-line, the foot keeps its world rotation. A leg that cannot stretch so far (near straight)
-brings the body down with it, the other legs bending to keep their soles where they were.
+line, the foot keeps its world rotation, and the thigh and shin turn by at most :data:`MOST`
+from the directions the source gave them. Where every leg is held the body goes half way
+between what they want; a leg that cannot bend up so far brings the body up, one that
+cannot stretch so far brings it down, the other legs bending to keep their soles where
+they were.
 
 How much is held is a weight per frame and leg: 1 while the source's foot, scaled, is
 within :data:`NEAR` of its floor, 0 from :data:`FREE` over it, smooth between, so nothing
 jumps as a foot lands or lifts. A sole within :data:`SLACK` of its wanted height is left
-where the bones put it: onto a skeleton of its own proportions nothing moves.
+where the bones put it, and none is left below the floor.
 """
 
 from __future__ import annotations
@@ -42,11 +45,12 @@ def holding(height: np.ndarray) -> np.ndarray:
 
 def sole_heights(local: np.ndarray, root: np.ndarray, rest: np.ndarray, parents: np.ndarray,
                  levels, soles) -> np.ndarray:
-    """(F, S) the height of each leg's lowest sole point, blended linearly.
+    """(F, S) the height of each leg's lowest sole point, blended linearly (with its pose
+    correctives where the sole has them).
 
     local : (F, J, 3, 3) local rotations;  root : (F, 3) the root joint's world positions
-    rest : (J, 3);  soles : per leg (joints (P, K), weights (P, K), rest points (P, 3)) as
-    :func:`posecli.motion.floor.sole_points` gives them
+    rest : (J, 3);  soles : per leg (joints (P, K), weights (P, K), rest points (P, 3) and
+    correctives or None) as :func:`posecli.motion.floor.sole_points` gives them
     """
     rot, pos = _posed(local, root, rest, parents, levels)
     return np.stack([lowest_sole(rot, pos, rest, sole, local) for sole in soles], axis=1)
