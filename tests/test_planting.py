@@ -11,7 +11,7 @@ import pytest
 
 from posecli.kernels.kinematics import tree_levels
 from posecli.kernels.rotations import rotvec_to_matrix
-from posecli.motion.planting import MOST, SLACK, holding, plant_feet, sole_heights
+from posecli.motion.planting import FREE, MOST, NEAR, SLACK, holding, plant_feet, sole_heights
 
 # a pelvis and two legs of 0.4 m bones (thigh, shin) and a foot whose sole is a point 5 cm
 # under the ankle; the pelvis is the root at y = 1, the hips 0.1 under it and 0.1 aside
@@ -307,3 +307,65 @@ def test_a_leg_that_cannot_bend_up_so_far_lifts_the_body():
                                [h[0] - 0.038, h[1]], atol=1e-5)
     theta = np.degrees(np.arccos((0.8 * np.cos(np.radians(30)) + 0.038 - up) / 0.8))
     np.testing.assert_allclose(from_vertical(out, root, 0), theta, atol=1e-2)
+
+
+def test_a_knee_is_not_stretched_straighter_than_3_degrees():
+    # thigh and shin 5 degrees off straight down (the knee bent 10), the sole wanted a long
+    # way lower: the leg stretches until the knee is bent 3 degrees, each bone 1.5 off
+    local = bent(5.0, 5.0)
+    out, _ = plant_feet(local, ROOT, *TREE, LEGS, SOLES, np.array([[0.0, 0.5]]),
+                        np.array([[1.0, 0.0]]), move_body=False)
+    np.testing.assert_allclose(from_vertical(out, ROOT, 0), 1.5, atol=1e-6)
+    np.testing.assert_allclose(from_vertical(out, ROOT, 1), 1.5, atol=1e-6)
+
+
+def test_the_sole_s_pose_correctives_are_planted_with_it():
+    # the sole point also moves 2 cm times (R_shin[1, 1] - 1) along the foot's own y (a pose
+    # corrective of the shin's local rotation): at 30 degrees R_shin[1, 1] = cos 60 = 0.5,
+    # the sole 0.9 - 0.8 cos 30 - 0.06 cos 30 = 0.155218 high; held by half towards 0.15 it
+    # goes half way to 0.15 + SLACK, that counted by hand from the posed joints
+    from posecli.kernels.kinematics import forward_kinematics
+
+    correctives = np.zeros((1, 3, 9 * 6))
+    correctives[0, 1, 9 * (2 - 1) + 4] = 0.02  # joint 2 (the first shin), entry [1, 1]
+    soles = [(*SOLES[0], correctives), SOLES[1]]
+    local = bent(30.0, 30.0)
+    out, root = plant_feet(local, ROOT, *TREE, LEGS, soles, np.array([[0.15, 0.5]]),
+                           np.array([[0.5, 0.0]]), move_body=False)
+    before = 0.9 - 0.86 * np.cos(np.radians(30))
+    world, pos = forward_kinematics(out, REST, PARENTS, LEVELS)
+    offset = np.array([0.0, -0.05 + 0.02 * (out[0, 2, 1, 1] - 1.0), 0.0])
+    sole = pos[0, 3] + world[0, 3] @ offset
+    np.testing.assert_allclose(sole[1], 0.5 * before + 0.5 * (0.15 + SLACK),
+                               atol=1e-6)  # three passes
+    assert abs(out[0, 2, 1, 1] - 1.0) > 0.3  # the corrective is a centimetre here
+
+
+def test_a_source_foot_within_5_mm_of_its_floor_is_wanted_on_it(monkeypatch):
+    # the CMU walk: where a leg is held fully (its source foot within NEAR of its floor) its
+    # sole is wanted at y = 0; where it is held in part, NEAR under the source's scaled height
+    # (that height read back from the hold's smoothstep)
+    import posecli.motion.planting as planting
+    from posecli.readers import load_model
+    from posecli.readers.bvh import read_bvh
+    from posecli.run.inputs import Retarget, retarget_onto
+
+    calls = []
+    real = planting.plant_feet
+
+    def spy(*args, **kwargs):
+        calls.append((args[7], args[8]))
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(planting, "plant_feet", spy)
+    walk = read_bvh(str(Path(__file__).parent / "data" / "cmu_131_01_walk.bvh"))
+    retarget_onto(walk, load_model("makehuman", dtype=np.float64), Retarget(), "walk")
+    wanted, hold = calls[0]
+    full, part = hold == 1.0, (hold > 0.0) & (hold < 1.0)
+    assert full.sum() > 50 and part.sum() > 10
+    np.testing.assert_array_equal(wanted[full], 0.0)
+    # x^2 (3 - 2 x) = hold, x = (FREE - h) / (FREE - NEAR)
+    x = np.array([min(np.roots([-2.0, 3.0, 0.0, -w]), key=lambda r: abs(r - 0.5)).real
+                  for w in hold[part]])
+    height = FREE - x * (FREE - NEAR)
+    np.testing.assert_allclose(wanted[part], np.maximum(height - NEAR, 0.0), atol=1e-9)

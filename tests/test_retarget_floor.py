@@ -78,13 +78,17 @@ def test_no_vertex_below_the_floor_and_the_feet_on_it(name, clip, method, makehu
 
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
-def test_contacts_do_not_push_the_feet_through_the_floor(clip, makehuman):
+@pytest.mark.parametrize("name", ["makehuman", "tiny"])  # tiny: its soles' pose correctives
+def test_contacts_do_not_push_the_feet_through_the_floor(name, clip, makehuman):
     # the contacts' solver holds planted feet where the source plants them; where it would
     # leave a sole more than 1 mm under the floor, the body is raised onto it
-    read = read_input(str(clip), makehuman, retarget=Retarget(contacts=("feet",)))
+    model = makehuman if name == "makehuman" else load_model("tiny", dtype=np.float64)
+    read = read_input(str(clip), model, retarget=Retarget(contacts=("feet",),
+                                                          skinning=model.default_skinning))
     assert any(line.startswith("contacts:") for line in read.report)
-    for method in ("lbs", "dqs", "cor"):
-        assert lowest_vertex(makehuman, read.seq, method).min() >= -0.001
+    for method in ("lbs", "dqs", "cor"):  # tiny's bulge more: within 5 mm when not asked for
+        bound = 0.001 if name == "makehuman" or method == "lbs" else MM5
+        assert lowest_vertex(model, read.seq, method).min() >= -bound
 
 
 @pytest.mark.parametrize("clip", CLIPS, ids=lambda p: p.stem)
