@@ -39,7 +39,7 @@ import numpy as np
 from posecli import load_model
 from posecli.errors import PosecliError
 from posecli.ik.contacts import detect_contacts
-from posecli.motion.floor import feet_clearance
+from posecli.motion.floor import feet_clearance, moved_by
 from posecli.motion.joint_maps import build_map, skeleton_parts
 from posecli.readers.bvh import guess_up, read_bvh_file
 from posecli.run.inputs import Retarget, read_input, read_skeleton_motion
@@ -108,11 +108,7 @@ def foot_vertices(model, t_parts, side: str) -> np.ndarray:
     """Vertices the target's foot on ``side`` (or a joint below it) moves."""
     if f"{side}_foot" not in t_parts:
         return np.zeros(0, dtype=np.int64)
-    below = np.zeros(model.num_joints, dtype=bool)
-    below[t_parts[f"{side}_foot"]] = True
-    for idx in model.levels[1:]:
-        below[idx] |= below[model.parents[idx]]
-    return np.flatnonzero((np.asarray(model.weights)[:, below] > 0).any(axis=1))
+    return np.flatnonzero(moved_by(model.weights, model.parents, [t_parts[f"{side}_foot"]]))
 
 
 def pose_target(model, seq, feet: dict[str, np.ndarray]):

@@ -6,13 +6,13 @@ from __future__ import annotations
 import numpy as np
 
 from posecli.kernels import ordered
+from posecli.kernels.axes import UP
 from posecli.kernels.blendshapes import pose_feature
 from posecli.kernels.kinematics import tree_levels
 
 __all__ = ["feet_clearance", "feet_over_floor", "ground", "lowest_bound", "lowest_sole",
            "moved_by", "reaches", "sole_points"]
 
-UP = 1
 _CHUNK = 256  # frames at a time in lowest_sole (its (frames, points, 3) temporaries)
 
 

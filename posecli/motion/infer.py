@@ -26,9 +26,11 @@ from __future__ import annotations
 
 import numpy as np
 
+from posecli.kernels.axes import UP
+from posecli.kernels.kinematics import ancestors, common_ancestor, is_below
+
 __all__ = ["MAIN_PARTS", "infer_parts", "missing_parts"]
 
-UP = 1
 # The parts a retarget must map (the spine: any of spine, spine1, chest).
 MAIN_PARTS = ("l_thigh", "r_thigh", "l_shin", "r_shin", "l_upperarm", "r_upperarm",
               "l_forearm", "r_forearm", "spine", "head")
@@ -69,29 +71,16 @@ def _points(parents, rest, top, leaf, eps) -> list[tuple[int, np.ndarray]]:
     return points
 
 
-def _ancestors(parents, j) -> list[int]:
-    out = []
-    while j >= 0:
-        out.append(int(j))
-        j = int(parents[j])
-    return out
-
-
-def _meet(parents, a, b) -> int:
-    above = set(_ancestors(parents, a))
-    return next(j for j in _ancestors(parents, b) if j in above)
-
-
 def _legs(parents, rest, leaves, eps):
     """(pelvis, two leg leaves) or None."""
     order = sorted(leaves, key=lambda j: rest[j, UP])
     if len(order) < 2:
         return None
     low = order[0]
-    root = _ancestors(parents, low)[-1]
+    root = ([low, *ancestors(parents, low)])[-1]
     reach = (rest[root, UP] - rest[low, UP]) / 3.0
     for other in order[1:]:
-        m = _meet(parents, low, other)
+        m = common_ancestor(parents, [low, other])
         if rest[m, UP] - max(rest[low, UP], rest[other, UP]) > max(reach, eps):
             return m, (low, other)
     return None
@@ -201,7 +190,7 @@ def _upper(parents, rest, leaves, hips_side, left, eps):
     lft, rgt = max(side, key=side.get), min(side, key=side.get)
     if side[lft] <= eps or side[rgt] >= -eps:
         return None
-    return _meet(parents, lft, rgt), {"l": lft, "r": rgt}
+    return common_ancestor(parents, [lft, rgt]), {"l": lft, "r": rgt}
 
 
 def _spine_and_head(parents, rest, hips, chest, top, eps) -> dict[str, int]:
@@ -241,7 +230,7 @@ def infer_parts(parents: np.ndarray, rest: np.ndarray) -> dict[str, int]:
         return {}
     found = dict(zip(("l", "r") if sides[0] > 0 else ("r", "l"), chains, strict=True))
     tops = {_path(parents, pelvis, e)[0] for e in ends}
-    upper = [j for j in leaves if not tops & set(_ancestors(parents, j))]
+    upper = [j for j in leaves if not tops & {j, *ancestors(parents, j)}]
     parts = _sided(found)
     arms = _upper(parents, rest, upper, rest[pelvis], left, eps)
     if arms is None:
@@ -251,8 +240,8 @@ def infer_parts(parents: np.ndarray, rest: np.ndarray) -> dict[str, int]:
     forks = _forks(parents, rest, eps)
     parts.update(_sided({s: a for s in "lr" if (a := _arm(
         _points(parents, rest, chest, hands[s], eps), thigh, forks)) is not None}))
-    heads = [j for j in upper if j not in hands.values() and j != chest
-             and chest in _ancestors(parents, j)]
+    heads = [j for j in upper if j not in hands.values() and is_below(parents, j, chest)]
     top = max(heads, key=lambda j: rest[j, UP]) if heads else -1
-    parts.update(_spine_and_head(parents, rest, _meet(parents, pelvis, chest), chest, top, eps))
+    parts.update(_spine_and_head(parents, rest, common_ancestor(parents, [pelvis, chest]),
+                                 chest, top, eps))
     return parts

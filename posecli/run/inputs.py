@@ -244,39 +244,38 @@ def _load_map(path: str):
     return parse_user_map(load_document(text, source), source), source
 
 
-def _planting(plan, model: BodyModel, parts, v_shaped, world_p, standing):
-    """The arguments of :func:`posecli.motion.planting.plant_feet` after the pose (target
-    tree, legs, their soles, wanted heights and holds), or None without feet to plant: each
-    target sole is wanted where the source has its foot, scaled, while that foot is near its
-    floor. The source foot's height over its floor is that of its lowest joint over its
-    standing height (:func:`posecli.motion.floor.feet_over_floor`, per side), less the floor
-    under it."""
+def _planting(plan, model: BodyModel, legs, s_parts, v_shaped, world_p, standing):
+    """The arguments of :func:`posecli.motion.planting.plant_feet` after the pose: (the target
+    tree, its planted legs and their soles), the wanted heights and the holds (F, S); or None
+    without feet to plant. ``legs``: per side (thigh, shin, foot), None where a part is
+    missing. Each target sole is wanted where the source has its foot, scaled, while that
+    foot is near its floor. The source foot's height over its floor is that of its lowest
+    joint over its standing height (:func:`posecli.motion.floor.feet_over_floor`, per side),
+    less the floor under it."""
     from posecli.motion.floor import feet_over_floor, ground, sole_points
     from posecli.motion.planting import NEAR, holding
 
-    t_parts, s_parts = parts
     feet = plan.source_feet.tolist()
     if not feet:
         return None
     floor = ground(feet_over_floor(world_p, plan.source_feet, plan.feet_clearance), standing)
-    legs, soles, over = [], [], []
-    for side in "lr":
-        leg = [t_parts.get(f"{side}_{p}") for p in ("thigh", "shin", "foot")]
+    planted, soles, over = [], [], []
+    for side, leg in zip("lr", legs, strict=True):
         mine = [feet.index(s_parts[p]) for p in (f"{side}_foot", f"{side}_toe")
                 if s_parts.get(p) in feet]
         if None in leg or not mine or min(plan.mapping[leg]) < 0:
             continue
-        legs.append(leg)
+        planted.append(leg)
         soles.append(sole_points(model.weights, v_shaped, model.parents, [leg[2]],
                                  model.posedirs))
         over.append(plan.scale * (feet_over_floor(world_p, plan.source_feet[mine],
                                                   plan.feet_clearance[mine]) - floor))
-    if not legs:
+    if not planted:
         return None
     over = np.stack(over, axis=1)
     # a source foot within NEAR of its floor stands on it (a capture's planted foot hovers a
     # few millimetres): wanted on the floor there, NEAR lower than the source's above
-    return (plan.rest, model.parents, model.levels, np.array(legs), soles,
+    return ((plan.rest, model.parents, model.levels, np.array(planted), soles),
             np.maximum(over - NEAR, 0.0), holding(over))
 
 
@@ -355,6 +354,7 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
     unmapped = _unmapped_main(t_parts, mapping, t_names, s_names, model.name, label,
                               retarget.partial)
     t_feet = foot_joints(t_parts, model.parents, t_rest)
+    legs = [[t_parts.get(f"{side}_{p}") for p in ("thigh", "shin", "foot")] for side in "lr"]
     plan = plan_retarget(source.parents, s_rest, model.parents, t_rest, mapping,
                          target_feet=t_feet,
                          sole=sole_points(model.weights, v_shaped, model.parents,
@@ -362,16 +362,16 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
                                           model.posedirs),
                          source_feet=foot_joints(s_parts, source.parents, s_rest),
                          target_floor=float(v_shaped[:, 1].min()),
-                         legs=[[t_parts[f"{side}_{p}"] for p in ("thigh", "shin", "foot")
-                                if f"{side}_{p}" in t_parts] for side in "lr"])
+                         legs=[[j for j in leg if j is not None] for leg in legs])
     world_r, world_p = source.world()
     standing = _standing(plan, world_p, source.fps)
     local, root = retarget_arrays(plan, world_r, world_p, standing)
-    planting = (_planting(plan, model, (t_parts, s_parts), v_shaped, world_p, standing)
+    planting = (_planting(plan, model, legs, s_parts, v_shaped, world_p, standing)
                 if retarget.plant else None)
     unplanted = local
     if planting:
-        local, root = plant_feet(local, root, *planting)
+        tree, wanted, hold = planting
+        local, root = plant_feet(local, root, *tree, wanted, hold)
     report = [f"retarget: {label}: {_how(how_s, user, len(s_names))} onto {model.name} "
               f"({how_t or 'named'}): {int(np.sum(mapping >= 0))} of "
               f"{len(t_names)} joints mapped, scale {plan.scale:.3f}"
@@ -386,9 +386,8 @@ def retarget_onto(source, model: BodyModel, retarget: Retarget, label: str, *,
         report.append(lifted)
         idx = np.flatnonzero(raised[:, 1] != root[:, 1])
         if planting:  # the legs stretch back down to the floor where they can
-            local[idx], _ = plant_feet(local[idx], raised[idx], *planting[:5],
-                                       *(a[idx] for a in planting[5:]), move_body=False,
-                                       reference=unplanted[idx])
+            local[idx], _ = plant_feet(local[idx], raised[idx], *tree, wanted[idx], hold[idx],
+                                       move_body=False, reference=unplanted[idx])
             raised, _ = _above_floor(model, v_shaped, t_rest, plan, local, raised,
                                      retarget.skinning)
     root = raised
